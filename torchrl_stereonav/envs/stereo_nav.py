@@ -1,0 +1,651 @@
+"""The paper's simulated stereo navigation task as a batched TorchRL environment."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_stereonav import geometry
+from torchrl_stereonav.envs.render import StereoRenderer
+
+__all__ = ["ACTION_NAMES", "StereoNavConfig", "StereoNavEnv", "motion_table"]
+
+ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forward_24in")
+"""Names of the default actions, by index."""
+
+_INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
+# Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
+_START_CANDIDATES = 16
+
+
+@dataclass(frozen=True)
+class StereoNavConfig:
+    """Everything that defines the task. Defaults are the paper's set-up (section 3).
+
+    Where the paper is silent the choice is documented on the field.
+
+    Attributes:
+        arena_size: side of the square arena, metres (paper: 4 x 4 m).
+        target_width: target width ``W``, metres (paper: 6 cm).
+        target_height: target height, metres (paper: 15 cm).
+        baseline: stereo baseline ``b``, metres (paper: 8 cm).
+        image_width: pixels (paper: 320).
+        image_height: pixels (paper: 240).
+        hfov_deg: horizontal field of view, degrees, in (0, 180). Not in the paper;
+            60 degrees (f = 277.1 px) is a typical small-robot camera.
+        camera_height: height of the optical axes above the floor, metres. Not in
+            the paper ("front-top of the robot"); 10 cm keeps the 15-cm target
+            wholly in the image rows down to 0.3 m. Rows never enter the state.
+        turn_deg: heading change of actions 0 (left) and 1 (right), degrees (paper: 3).
+        forward_inches: distances of the forward actions 2, 3, 4 (paper: 6, 12, 24 in).
+        catch_min_distance, catch_max_distance, catch_half_width: the gripper's
+            catch zone, a box in the rig frame that the target's centre must be in:
+            ``min <= Z <= max`` ahead of the baseline and ``|X| <= half_width``
+            sideways. Not in the paper. Defaults: 0.10-0.30 m ahead, +-5 cm, i.e.
+            jaws opening to 16 cm around a 6-cm target, reaching 30 cm. The zone is
+            deeper (20 cm) than the shortest move (15.24 cm) and closer than
+            30 cm needs the target within ~1 degree of the axis; together with the
+            visibility rule this leaves no dead ends (see :class:`StereoNavEnv`).
+        catch_reward: reward for catching (paper: +1000); the episode terminates.
+        lost_reward: reward when the target leaves either image (paper: -1000);
+            the action is undone and the episode goes on.
+        max_episode_steps: truncation cap. Not in the paper; 200 steps is ~25x the
+            oracle's mean from random starts.
+        target_position: world ``(x, y)`` of the target when ``random_target`` is
+            False (default: the arena centre).
+        random_target: draw the target uniformly per episode, ``target_margin``
+            away from the walls.
+        target_margin: wall clearance of random targets, metres.
+        from_pixels: also emit ``pixels_left`` / ``pixels_right``.
+        background, foreground: grey levels (0-255) of the background and target.
+    """
+
+    arena_size: float = 4.0
+    target_width: float = 0.06
+    target_height: float = 0.15
+    baseline: float = 0.08
+    image_width: int = 320
+    image_height: int = 240
+    hfov_deg: float = 60.0
+    camera_height: float = 0.10
+    turn_deg: float = 3.0
+    forward_inches: tuple[float, ...] = (6.0, 12.0, 24.0)
+    catch_min_distance: float = 0.10
+    catch_max_distance: float = 0.30
+    catch_half_width: float = 0.05
+    catch_reward: float = 1000.0
+    lost_reward: float = -1000.0
+    max_episode_steps: int = 200
+    target_position: tuple[float, float] = (2.0, 2.0)
+    random_target: bool = False
+    target_margin: float = 0.5
+    from_pixels: bool = False
+    background: int = 200
+    foreground: int = 0
+    _rig: geometry.StereoRig = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "forward_inches", tuple(float(v) for v in self.forward_inches))
+        object.__setattr__(
+            self, "target_position", tuple(float(v) for v in self.target_position)
+        )
+        positive = (
+            "arena_size", "target_width", "target_height", "turn_deg",
+            "catch_max_distance", "catch_half_width",
+        )  # fmt: skip
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        # StereoRig validates baseline, image sizes, hfov_deg and camera_height.
+        rig = geometry.StereoRig(
+            baseline=self.baseline,
+            image_width=self.image_width,
+            image_height=self.image_height,
+            hfov_deg=self.hfov_deg,
+            camera_height=self.camera_height,
+        )
+        object.__setattr__(self, "_rig", rig)
+        if abs(self.target_width - self.baseline) < 1e-3:
+            raise ValueError(
+                f"target_width ({self.target_width}) must differ from baseline ({self.baseline}) "
+                "by at least 1 mm: with W = b the pseudo-disparity is 0 at every distance (eq. 4)"
+            )
+        if not self.turn_deg < 180:
+            raise ValueError(f"turn_deg must lie in (0, 180), got {self.turn_deg!r}")
+        if not self.forward_inches or any(not v > 0 for v in self.forward_inches):
+            raise ValueError(
+                f"forward_inches must be a non-empty tuple of positive distances, "
+                f"got {self.forward_inches!r}"
+            )
+        if not 0 <= self.catch_min_distance < self.catch_max_distance:
+            raise ValueError(
+                "catch zone needs 0 <= catch_min_distance < catch_max_distance, got "
+                f"{self.catch_min_distance!r} and {self.catch_max_distance!r}"
+            )
+        if not self.catch_reward > 0 or not self.lost_reward < 0:
+            raise ValueError(
+                f"catch_reward must be > 0 and lost_reward < 0, got {self.catch_reward!r} "
+                f"and {self.lost_reward!r}"
+            )
+        if isinstance(self.max_episode_steps, bool) or not isinstance(self.max_episode_steps, int):
+            raise ValueError(f"max_episode_steps must be an int, got {self.max_episode_steps!r}")
+        if self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if not 0 <= self.target_margin < self.arena_size / 2:
+            raise ValueError(
+                f"target_margin must lie in [0, arena_size / 2), got {self.target_margin!r}"
+            )
+        if len(self.target_position) != 2 or not all(
+            0 <= v <= self.arena_size for v in self.target_position
+        ):
+            raise ValueError(
+                f"target_position must be (x, y) inside [0, {self.arena_size}]^2, "
+                f"got {self.target_position!r}"
+            )
+        for name in ("background", "foreground"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
+                raise ValueError(f"{name} must be an int grey level in [0, 255], got {value!r}")
+        if self.background == self.foreground:
+            raise ValueError("background and foreground must differ, or the target is invisible")
+
+    @property
+    def rig(self) -> geometry.StereoRig:
+        """The stereo pair these settings describe."""
+        return self._rig
+
+    @property
+    def num_actions(self) -> int:
+        """Two turns plus one action per forward distance."""
+        return 2 + len(self.forward_inches)
+
+    def replace(self, **changes) -> StereoNavConfig:
+        """A copy with some fields changed; unknown names raise ``TypeError``."""
+        allowed = {f.name for f in dataclasses.fields(self) if f.init}
+        unknown = sorted(set(changes) - allowed)
+        if unknown:
+            raise TypeError(
+                f"unknown StereoNavConfig field(s) {unknown}; allowed: {sorted(allowed)}"
+            )
+        return dataclasses.replace(self, **changes)
+
+
+def motion_table(config: StereoNavConfig) -> torch.Tensor:
+    """``[num_actions, 2]`` float64 (heading change in radians, forward metres) per action.
+
+    Examples:
+        >>> motion_table(StereoNavConfig())[[0, 4]]
+        tensor([[0.0524, 0.0000],
+                [0.0000, 0.6096]], dtype=torch.float64)
+    """
+    turn = math.radians(config.turn_deg)
+    rows = [(turn, 0.0), (-turn, 0.0)] + [(0.0, v * geometry.INCH) for v in config.forward_inches]
+    return torch.tensor(rows, dtype=torch.float64)
+
+
+class StereoNavEnv(EnvBase):
+    """A robot with a stereo pair must catch a small target (Zhou et al., section 3).
+
+    The robot lives in a 4 x 4 m arena and sees the target (6 cm wide, 15 cm
+    tall) with two parallel pinhole cameras 8 cm apart (320 x 240 images). The
+    learner's state is the paper's ``(x_left, d')`` (eq. 7): the left-most target
+    column in the left image and the pseudo-disparity ``x_left - x_right``
+    (eq. 2). All geometry is in :mod:`torchrl_stereonav.geometry`.
+
+    The env is stateful and batched: ``batch_size`` is ``()`` or ``[B]`` and every
+    row is an independent robot. It runs on any device.
+
+    Observation:
+        ========================  =======  ========  =================  ==========================================
+        key                       dtype    shape     range              meaning
+        ========================  =======  ========  =================  ==========================================
+        ``x_left``                int64    ``[]``    ``[0, W-1]``       left-most target column, left image
+        ``x_right``               int64    ``[]``    ``[0, W-1]``       right-most target column, right image
+        ``pseudo_disparity``      int64    ``[]``    ``[-(W-1), W-1]``  ``x_left - x_right`` (eq. 2)
+        ``disparity``             float32  ``[]``    ``> 0``            real disparity ``f b / Z`` of the target
+        ``physical_state``        int64    ``[2]``   as above           ``(x_left, pseudo_disparity)``
+        ``lost``                  bool     ``[]``                       last action lost the target; undone
+        ``pose``                  float64  ``[3]``   arena, ``[-pi,pi)``  robot ``(x, y, heading)``, privileged
+        ``target_position``       float64  ``[2]``   arena              target ``(x, y)``, privileged
+        ``pixels_left``/``_right``  uint8  ``[H,W,3]``  0-255           images, only with ``from_pixels``
+        ========================  =======  ========  =================  ==========================================
+
+        ``pose`` and ``target_position`` are the simulator's ground truth, for the
+        oracle, evaluation and plots; a learner must not read them. On the
+        catching step the target may be too close to image wholly; the columns
+        are then clipped to the image (a terminal observation is never
+        bootstrapped from).
+
+    Actions:
+        ``Categorical(5)``, int64, shape ``batch_size``: 0 turn left 3 deg,
+        1 turn right 3 deg, 2/3/4 drive forward 6/12/24 inches (15.24, 30.48,
+        60.96 cm). A forward move into a wall stops at the wall. Turns are about
+        the centre of the baseline.
+
+    Rewards:
+        +1000 when the target's centre ends the action inside the catch zone;
+        -1000 when the action leaves the target not wholly inside both images
+        (or behind the rig), in which case the robot is put back where it was
+        (``lost = True``) and the observation is the pre-action one; 0 otherwise.
+        The catch is tested first: the gripper senses the target even where the
+        cameras no longer see it whole.
+
+    Starting state:
+        Uniform over the arena and headings, among poses where the target is
+        wholly inside both images and outside the catch zone. All such poses are
+        reachable: turning towards the target keeps it in view, and driving
+        straight at a centred target keeps it in view down to the catch zone,
+        whose 20-cm depth exceeds the shortest move (the test suite checks with
+        the oracle that sampled starts are solvable). A given start is used
+        instead when ``reset`` receives a ``"pose"`` entry (and optionally
+        ``"target_position"``); it must satisfy the same conditions. The target is
+        at ``config.target_position`` unless ``config.random_target``.
+
+    Episode end:
+        *Terminated* on a catch. *Truncated* after ``config.max_episode_steps``
+        steps (lost steps count). Partial resets follow TorchRL's ``"_reset"``
+        mask; rows not reset keep their state exactly.
+
+    Args:
+        config: a :class:`StereoNavConfig` (defaults: the paper).
+
+    Keyword Args:
+        batch_size: ``()`` (one robot) or ``[B]``.
+        device: where all tensors live.
+        seed: seeds the env's own ``torch.Generator`` (the global RNG is never used).
+        **overrides: :class:`StereoNavConfig` fields to change, e.g. ``from_pixels=True``.
+
+    Examples:
+        >>> env = StereoNavEnv(batch_size=[2], seed=0)
+        >>> td = env.rollout(3)
+        >>> td.batch_size
+        torch.Size([2, 3])
+        >>> bool((td["next", "pseudo_disparity"] == td["next", "x_left"] - td["next", "x_right"]).all())
+        True
+        >>> start = env.reset(TensorDict({"pose": torch.tensor([[1.0, 2.0, 0.0]] * 2)}, [2]))
+        >>> start["physical_state"][0].tolist()          # 1 m straight ahead: x_left, d'
+        [162, 5]
+    """
+
+    def __init__(
+        self,
+        config: StereoNavConfig | None = None,
+        *,
+        batch_size: Sequence[int] | torch.Size | int = (),
+        device: torch.device | str | None = None,
+        seed: int | None = None,
+        **overrides,
+    ) -> None:
+        config = config if config is not None else StereoNavConfig()
+        if not isinstance(config, StereoNavConfig):
+            raise TypeError(f"config must be a StereoNavConfig, got {type(config).__name__}")
+        if overrides:
+            config = config.replace(**overrides)
+        if isinstance(batch_size, int):
+            batch_size = (batch_size,)
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) > 1 or any(b < 1 for b in batch_size):
+            raise ValueError(f"batch_size must be () or [B] with B >= 1, got {tuple(batch_size)}")
+        super().__init__(device=device if device is not None else "cpu", batch_size=batch_size)
+        self.config = config
+        self.rig = config.rig
+        self._num_rows = batch_size.numel()
+        # One robot on the CPU runs the geometry core on Python floats: the same
+        # code as for tensors, without ~70 torch dispatches for single numbers.
+        self._ops = (
+            geometry.FLOAT_OPS
+            if self.device.type == "cpu" and self._num_rows == 1
+            else geometry.TENSOR_OPS
+        )
+        table = motion_table(config)
+        self._motion_list = [tuple(row) for row in table.tolist()]
+        self._turn_table = table[:, 0].to(self.device)
+        self._forward_table = table[:, 1].to(self.device)
+        self._default_target = torch.tensor(
+            config.target_position, dtype=torch.float64, device=self.device
+        )
+        self._renderer = (
+            StereoRenderer(
+                self.rig,
+                target_height=config.target_height,
+                background=config.background,
+                foreground=config.foreground,
+                device=self.device,
+            )
+            if config.from_pixels
+            else None
+        )
+        self._generator = torch.Generator(device=self.device)
+        self._set_seed(seed)
+        self._state: tuple | None = None
+        self._target: tuple | None = None
+        self._target_tensor: torch.Tensor | None = None
+        self._steps: torch.Tensor | int | None = None
+        self._make_spec()
+
+    # ------------------------------------------------------------------ specs
+    def _make_spec(self) -> None:
+        cfg, shape, device = self.config, self.batch_size, self.device
+        width = cfg.image_width
+        column = Bounded(0, width - 1, shape=shape, dtype=torch.int64, device=device)
+        observation = {
+            "x_left": column,
+            "x_right": column.clone(),
+            "pseudo_disparity": Bounded(
+                -(width - 1), width - 1, shape=shape, dtype=torch.int64, device=device
+            ),
+            "disparity": Unbounded(shape=shape, dtype=torch.float32, device=device),
+            "physical_state": Bounded(
+                torch.tensor([0, -(width - 1)], device=device).expand(*shape, 2),
+                torch.tensor([width - 1, width - 1], device=device).expand(*shape, 2),
+                shape=(*shape, 2),
+                dtype=torch.int64,
+                device=device,
+            ),
+            "lost": Categorical(2, shape=shape, dtype=torch.bool, device=device),
+            "pose": Unbounded(shape=(*shape, 3), dtype=torch.float64, device=device),
+            "target_position": Unbounded(shape=(*shape, 2), dtype=torch.float64, device=device),
+        }
+        if cfg.from_pixels:
+            image = Bounded(
+                0, 255, shape=(*shape, cfg.image_height, width, 3), dtype=torch.uint8, device=device
+            )
+            observation["pixels_left"] = image
+            observation["pixels_right"] = image.clone()
+        self.observation_spec = Composite(observation, shape=shape, device=device)
+        self.action_spec = Categorical(cfg.num_actions, shape=shape, dtype=torch.int64, device=device)
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
+        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=device
+        )
+
+    # ------------------------------------------------------------------ seeding
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(int(seed))
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The env's own random generator (start poses and random targets)."""
+        return self._generator
+
+    # ------------------------------------------------------------------ physics
+    # The state is a tuple of components, Python floats for one CPU robot and
+    # [*batch_size] tensors otherwise:
+    #   (x, y, heading, Z, u_lo_left, u_hi_left, u_lo_right, u_hi_right)
+    # i.e. the pose and what the observation needs. The target, fixed within an
+    # episode, is kept apart (self._target and its stacked self._target_tensor).
+    def _project(self, x, y, heading, cos, sin, target_x, target_y, ops):
+        """The state of a pose, with its ``(visible, caught)`` flags."""
+        cfg, rig = self.config, self.rig
+        lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
+        edges = geometry.image_edges(lateral, forward, rig=rig, width=cfg.target_width, ops=ops)
+        visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
+        caught = geometry.catch_test(
+            lateral,
+            forward,
+            min_distance=cfg.catch_min_distance,
+            max_distance=cfg.catch_max_distance,
+            half_width=cfg.catch_half_width,
+        )
+        return (x, y, heading, forward, *edges), visible, caught
+
+    def _state_of(self, pose: torch.Tensor, target: torch.Tensor):
+        """Tensor state and flags for ``[..., 3]`` poses and ``[..., 2]`` targets."""
+        heading = pose[..., 2]
+        return self._project(
+            pose[..., 0], pose[..., 1], heading, torch.cos(heading),
+            torch.cos(heading - math.pi / 2), target[..., 0], target[..., 1], geometry.TENSOR_OPS,
+        )  # fmt: skip
+
+    def _observation(self, state, lost) -> dict[str, torch.Tensor]:
+        ops, rig = self._ops, self.rig
+        x, y, heading, forward, *edges = state
+        x_left, x_right = geometry.columns(edges[0], edges[3], image_width=rig.image_width, ops=ops)
+        pseudo_disparity = x_left - x_right
+        disparity = rig.focal * rig.baseline / forward
+        if ops is geometry.FLOAT_OPS:
+            wrap = (lambda v: v) if not self.batch_size else (lambda v: [v])
+            device, as_tensor = self.device, torch.tensor
+            obs = {
+                "x_left": as_tensor(wrap(x_left), device=device),
+                "x_right": as_tensor(wrap(x_right), device=device),
+                "pseudo_disparity": as_tensor(wrap(pseudo_disparity), device=device),
+                "disparity": as_tensor(wrap(disparity), dtype=torch.float32, device=device),
+                "physical_state": as_tensor(wrap([x_left, pseudo_disparity]), device=device),
+                "lost": as_tensor(wrap(lost), device=device),
+                "pose": as_tensor(wrap([x, y, heading]), dtype=torch.float64, device=device),
+                "target_position": self._target_tensor,
+            }
+            if self._renderer is not None:
+                edges = as_tensor(wrap(edges), dtype=torch.float64)
+                forward = as_tensor(wrap(forward), dtype=torch.float64)
+        else:
+            edges = torch.stack(edges, dim=-1)
+            obs = {
+                "x_left": x_left,
+                "x_right": x_right,
+                "pseudo_disparity": pseudo_disparity,
+                "disparity": disparity.float(),
+                "physical_state": torch.stack((x_left, pseudo_disparity), dim=-1),
+                "lost": lost,
+                "pose": torch.stack((x, y, heading), dim=-1),
+                "target_position": self._target_tensor,
+            }
+        if self._renderer is not None:
+            obs["pixels_left"], obs["pixels_right"] = self._renderer(edges, forward)
+        return obs
+
+    # ------------------------------------------------------------------ step
+    def _check_action(self, action: torch.Tensor | None):
+        """The validated action: an int (one CPU robot) or an int64 tensor."""
+        if action is None:
+            raise KeyError("StereoNavEnv.step needs an 'action' entry")
+        n = self.config.num_actions
+        if not isinstance(action, torch.Tensor) or action.dtype not in _INTEGER_DTYPES:
+            raise TypeError(
+                f"action must be an integer tensor of indices in [0, {n - 1}], got "
+                f"{getattr(action, 'dtype', type(action).__name__)}"
+            )
+        if action.shape != self.batch_size:
+            raise ValueError(
+                f"action must have shape {tuple(self.batch_size)} (the env's batch_size), "
+                f"got {tuple(action.shape)}"
+            )
+        if self._ops is geometry.FLOAT_OPS:
+            value = int(action)
+            low = high = value
+        else:
+            low, high = (int(v) for v in torch.aminmax(action))
+        if low < 0 or high >= n:
+            raise ValueError(
+                f"action values must lie in [0, {n - 1}] ({', '.join(ACTION_NAMES[:n])}), "
+                f"got {sorted(set(action.flatten().tolist()))}"
+            )
+        if self._ops is geometry.FLOAT_OPS:
+            return value
+        return action.to(device=self.device, dtype=torch.int64)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._state is None:
+            raise RuntimeError("StereoNavEnv.step called before reset")
+        cfg, ops, old = self.config, self._ops, self._state
+        action = self._check_action(tensordict.get("action", None))
+        if ops is geometry.FLOAT_OPS:
+            turn, distance = self._motion_list[action]
+        else:
+            turn = self._turn_table.index_select(0, action.reshape(-1)).reshape(action.shape)
+            distance = self._forward_table.index_select(0, action.reshape(-1)).reshape(action.shape)
+        x, y, heading, cos, sin = geometry.advance_pose(
+            old[0], old[1], old[2], turn, distance, arena_size=cfg.arena_size, ops=ops
+        )
+        new, visible, caught = self._project(x, y, heading, cos, sin, *self._target, ops)
+        lost = ops.logical_not(caught | visible)
+        stepping = tensordict.get("_step", None)
+        if stepping is None:
+            keep, steps = lost, self._steps + 1
+        else:  # TorchRL partial steps: the other rows stand still.
+            stepping = stepping.reshape(self.batch_size).to(self.device)
+            if ops is geometry.FLOAT_OPS:
+                stepping = bool(stepping)
+            caught, lost = caught & stepping, lost & stepping
+            keep, steps = lost | ops.logical_not(stepping), self._steps + stepping
+        state = tuple(ops.where(keep, o, n) for o, n in zip(old, new))
+        self._state, self._steps = state, steps
+        truncated = (steps >= cfg.max_episode_steps) & ops.logical_not(caught)
+        out = self._observation(state, lost)
+        if ops is geometry.FLOAT_OPS:
+            reward = cfg.catch_reward if caught else (cfg.lost_reward if lost else 0.0)
+            shape = (*self.batch_size, 1)
+            out["reward"] = torch.full(shape, reward, dtype=torch.float32, device=self.device)
+            out["terminated"] = torch.full(shape, caught, dtype=torch.bool, device=self.device)
+            out["truncated"] = torch.full(shape, truncated, dtype=torch.bool, device=self.device)
+            out["done"] = torch.full(shape, caught or truncated, dtype=torch.bool, device=self.device)
+        else:
+            reward = torch.where(caught, cfg.catch_reward, torch.where(lost, cfg.lost_reward, 0.0))
+            out["reward"] = reward.to(torch.float32).unsqueeze(-1)
+            out["terminated"] = caught.unsqueeze(-1)
+            out["truncated"] = truncated.unsqueeze(-1)
+            out["done"] = out["terminated"] | out["truncated"]
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    # ------------------------------------------------------------------ reset
+    def _sample_targets(self, n: int) -> torch.Tensor:
+        cfg = self.config
+        if not cfg.random_target:
+            return self._default_target.expand(n, 2)
+        span = cfg.arena_size - 2 * cfg.target_margin
+        draw = torch.rand(n, 2, generator=self._generator, device=self.device, dtype=torch.float64)
+        return cfg.target_margin + span * draw
+
+    def _sample_starts(self, target: torch.Tensor) -> torch.Tensor:
+        """Rejection-samples one valid start pose ``[n, 3]`` per row of ``target`` ``[n, 2]``."""
+        n, cfg, device = target.shape[0], self.config, self.device
+        pose = torch.empty(n, 3, dtype=torch.float64, device=device)
+        scale = torch.tensor([cfg.arena_size, cfg.arena_size, 2 * math.pi], dtype=torch.float64)
+        shift = torch.tensor([0.0, 0.0, -math.pi], dtype=torch.float64)
+        scale, shift = scale.to(device), shift.to(device)
+        pending = torch.arange(n, device=device)
+        while pending.numel():
+            k = pending.numel()
+            draw = torch.rand(
+                k, _START_CANDIDATES, 3, generator=self._generator, device=device,
+                dtype=torch.float64,
+            )  # fmt: skip
+            candidates = draw * scale + shift
+            _, visible, caught = self._state_of(candidates, target[pending].unsqueeze(1))
+            valid = visible & ~caught
+            found = valid.any(dim=1)
+            first = valid.to(torch.int8).argmax(dim=1)
+            chosen = candidates[torch.arange(k, device=device), first]
+            pose[pending[found]] = chosen[found]
+            pending = pending[~found]
+        return pose
+
+    def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
+        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
+        pose = tensordict.get("pose", None)
+        if pose is None:
+            return None
+        if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
+            raise TypeError(f"reset 'pose' must be a floating-point tensor, got {pose!r}")
+        if pose.shape != (*self.batch_size, 3):
+            raise ValueError(
+                f"reset 'pose' must have shape {(*self.batch_size, 3)}, got {tuple(pose.shape)}"
+            )
+        pose = pose.to(self.device, torch.float64).reshape(-1, 3)[rows]
+        target = tensordict.get("target_position", None)
+        if target is None:
+            target = self._sample_targets(rows.numel())
+        else:
+            if not isinstance(target, torch.Tensor) or target.shape != (*self.batch_size, 2):
+                raise ValueError(
+                    f"reset 'target_position' must be a tensor of shape {(*self.batch_size, 2)}, "
+                    f"got {getattr(target, 'shape', target)!r}"
+                )
+            target = target.to(self.device, torch.float64).reshape(-1, 2)[rows]
+        _, visible, caught = self._state_of(pose, target)
+        inside = ((pose[:, :2] >= 0) & (pose[:, :2] <= self.config.arena_size)).all(-1)
+        bad = ~(inside & visible & ~caught)
+        if bool(bad.any()):
+            raise ValueError(
+                "reset 'pose' must be inside the arena, with the target wholly visible in "
+                "both images and outside the catch zone; invalid rows: "
+                f"{rows[bad].tolist()} with poses {pose[bad].tolist()}"
+            )
+        return pose, target
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None or self._state is None:  # the first reset starts every robot
+            rows = torch.arange(self._num_rows, device=self.device)
+        else:
+            rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
+        given = None if tensordict is None else self._given_starts(tensordict, rows)
+        if given is None:
+            target = self._sample_targets(rows.numel())
+            pose = self._sample_starts(target)
+        else:
+            pose, target = given
+        if rows.numel():
+            if self._target_tensor is None:
+                all_pose, all_target = pose, target
+            else:
+                all_pose = self.pose.reshape(-1, 3).index_copy(0, rows, pose)
+                all_target = self._target_tensor.reshape(-1, 2).index_copy(0, rows, target)
+            state = self._state_of(all_pose, all_target)[0]
+            steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
+            if self._steps is not None:
+                keep = torch.ones(self._num_rows, dtype=torch.bool, device=self.device)
+                steps = torch.where(keep.index_fill(0, rows, False), self._steps_tensor(), steps)
+            self._target_tensor = all_target.reshape(*self.batch_size, 2)
+            if self._ops is geometry.FLOAT_OPS:
+                self._state = tuple(c.item() for c in state)
+                self._target = tuple(all_target.flatten().tolist())
+                self._steps = int(steps)
+            else:
+                self._state = tuple(c.reshape(self.batch_size) for c in state)
+                self._target = (self._target_tensor[..., 0], self._target_tensor[..., 1])
+                self._steps = steps.reshape(self.batch_size)
+        lost = False if self._ops is geometry.FLOAT_OPS else torch.zeros(
+            self.batch_size, dtype=torch.bool, device=self.device
+        )
+        out = self._observation(self._state, lost)
+        flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _steps_tensor(self) -> torch.Tensor:
+        return torch.as_tensor(self._steps, device=self.device).reshape(self._num_rows)
+
+    # ------------------------------------------------------------------ extras
+    def _components(self, indices: tuple[int, ...]) -> torch.Tensor:
+        if self._state is None:
+            raise RuntimeError("the env has no state before its first reset")
+        values = [self._state[i] for i in indices]
+        if self._ops is geometry.FLOAT_OPS:
+            return torch.tensor(values, dtype=torch.float64).reshape(*self.batch_size, len(values))
+        return torch.stack(values, dim=-1)
+
+    @property
+    def pose(self) -> torch.Tensor:
+        """Current robot poses ``[*batch_size, 3]`` (privileged; a copy)."""
+        return self._components((0, 1, 2))
+
+    @property
+    def target_position(self) -> torch.Tensor:
+        """Current target positions ``[*batch_size, 2]`` (privileged)."""
+        if self._target_tensor is None:
+            raise RuntimeError("the env has no state before its first reset")
+        return self._target_tensor

@@ -1,0 +1,222 @@
+"""A privileged shortest-path planner over the simulator's deterministic dynamics.
+
+The oracle is the yardstick of every learning result ("test steps / oracle
+steps"). It reads the true pose and target position (never available to a
+learner) and runs a breadth-first search over the poses the five actions reach,
+batched over many starts at once, with the very motion and projection code the
+env uses (:mod:`torchrl_stereonav.geometry`).
+
+An action that loses sight of the target is undone by the env at the cost of a
+step, so it is never part of a shortest plan; the search drops it. Poses are
+merged when they agree on the turn count since the start and on the position to
+1 micrometre, which only ever merges poses the dynamics cannot tell apart.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_stereonav import geometry
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table
+
+__all__ = ["OraclePlan", "OraclePolicy", "plan"]
+
+_POSITION_QUANTUM = 1e-6  # metres: poses closer than this are merged
+_MAX_STARTS_PER_SEARCH = 2048  # the merge key packs the start index into 11 bits
+
+
+@dataclass(frozen=True)
+class OraclePlan:
+    """Result of :func:`plan` for ``N`` starts.
+
+    Attributes:
+        steps: ``[N]`` int64, fewest actions that catch the target; ``-1`` where
+            no plan of at most ``max_steps`` actions exists.
+        first_action: ``[N]`` int64, the smallest first action among the
+            shortest plans; ``-1`` where ``steps`` is ``-1`` or ``0``.
+    """
+
+    steps: torch.Tensor
+    first_action: torch.Tensor
+
+
+@torch.no_grad()
+def plan(
+    config: StereoNavConfig,
+    pose: torch.Tensor,
+    target_position: torch.Tensor | None = None,
+    *,
+    max_steps: int = 40,
+) -> OraclePlan:
+    """Fewest steps to catch the target from each pose (breadth-first search).
+
+    Args:
+        config: the task (arena, rig, actions, catch zone).
+        pose: ``[N, 3]`` start poses ``(x, y, heading)`` (a ``[3]`` pose counts as ``N = 1``).
+        target_position: ``[N, 2]`` or ``[2]`` target centres; defaults to
+            ``config.target_position``.
+        max_steps: search depth; starts needing more report ``-1``.
+
+    Returns:
+        An :class:`OraclePlan`.
+
+    Examples:
+        >>> cfg = StereoNavConfig()
+        >>> # 1 m in front of the target, facing it: two 12-inch moves end 0.39 m
+        >>> # away, outside the zone; 24 + 6 inches end 0.24 m away, inside it.
+        >>> plan(cfg, torch.tensor([1.0, 2.0, 0.0])).steps.tolist()
+        [2]
+    """
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 0:
+        raise ValueError(f"max_steps must be an int >= 0, got {max_steps!r}")
+    if not isinstance(pose, torch.Tensor) or not pose.is_floating_point() or pose.shape[-1] != 3:
+        raise ValueError(f"pose must be a float tensor of shape [N, 3] or [3], got {pose!r}")
+    pose = pose.reshape(-1, 3).to(torch.float64)
+    device = pose.device
+    if target_position is None:
+        target_position = torch.tensor(config.target_position, dtype=torch.float64)
+    target_position = target_position.to(device, torch.float64).reshape(-1, 2)
+    target_position = target_position.expand(pose.shape[0], 2)
+    results = [
+        _search(config, pose[i : i + _MAX_STARTS_PER_SEARCH],
+                target_position[i : i + _MAX_STARTS_PER_SEARCH], max_steps)
+        for i in range(0, pose.shape[0], _MAX_STARTS_PER_SEARCH)
+    ]  # fmt: skip
+    return OraclePlan(
+        steps=torch.cat([r[0] for r in results]), first_action=torch.cat([r[1] for r in results])
+    )
+
+
+def _flags(config: StereoNavConfig, x, y, cos, sin, target_x, target_y):
+    rig = config.rig
+    lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
+    edges = geometry.image_edges(lateral, forward, rig=rig, width=config.target_width)
+    visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
+    caught = geometry.catch_test(
+        lateral,
+        forward,
+        min_distance=config.catch_min_distance,
+        max_distance=config.catch_max_distance,
+        half_width=config.catch_half_width,
+    )
+    return visible, caught
+
+
+def _merge_keys(owner, turns, x, y, turn_span: int) -> torch.Tensor:
+    qx = torch.round(x / _POSITION_QUANTUM).long()
+    qy = torch.round(y / _POSITION_QUANTUM).long()
+    cells = int(math.ceil(1.0 / _POSITION_QUANTUM)) * 8 + 1  # covers arenas up to 8 m
+    return ((owner * turn_span + turns) * cells + qx) * cells + qy
+
+
+def _search(config, pose, target, max_steps):
+    device = pose.device
+    n = pose.shape[0]
+    table = motion_table(config).to(device)
+    num_actions = table.shape[0]
+    steps = torch.full((n,), -1, dtype=torch.int64, device=device)
+    first_action = torch.full((n,), -1, dtype=torch.int64, device=device)
+    x, y, heading = pose[:, 0], pose[:, 1], pose[:, 2]
+    tx, ty = target[:, 0], target[:, 1]
+    _, caught = _flags(config, x, y, torch.cos(heading), torch.cos(heading - math.pi / 2), tx, ty)
+    steps[caught] = 0
+    owner = torch.arange(n, device=device)
+    live = ~caught
+    owner, x, y, heading = owner[live], x[live], y[live], heading[live]
+    turns = torch.zeros_like(owner)
+    first = torch.full_like(owner, -1)
+    turn_span = 2 * max_steps + 1
+    visited = torch.empty(0, dtype=torch.int64, device=device)
+    actions = torch.arange(num_actions, device=device)
+    turn_delta = torch.zeros(num_actions, dtype=torch.int64, device=device)
+    turn_delta[0], turn_delta[1] = 1, -1
+    for depth in range(1, max_steps + 1):
+        if owner.numel() == 0:
+            break
+        m = owner.numel()
+        act = actions.repeat(m)
+        rep = lambda v: v.repeat_interleave(num_actions)  # noqa: E731
+        owner_e, first_e = rep(owner), rep(first)
+        first_e = torch.where(first_e < 0, act, first_e)
+        nx, ny, nh, cos, sin = geometry.advance_pose(
+            rep(x), rep(y), rep(heading), table[act, 0], table[act, 1],
+            arena_size=config.arena_size,
+        )  # fmt: skip
+        visible, caught = _flags(config, nx, ny, cos, sin, tx[owner_e], ty[owner_e])
+        if bool(caught.any()):
+            best = torch.full((n,), num_actions, dtype=torch.int64, device=device)
+            best.scatter_reduce_(0, owner_e[caught], first_e[caught], reduce="amin")
+            solved = best < num_actions
+            steps[solved] = depth
+            first_action[solved] = best[solved]
+        unsolved = steps[owner_e] < 0
+        keep = visible & ~caught & unsolved
+        owner_e, first_e, act = owner_e[keep], first_e[keep], act[keep]
+        nx, ny, nh = nx[keep], ny[keep], nh[keep]
+        turns_e = rep(turns)[keep] + turn_delta[act]
+        keys = _merge_keys(owner_e, turns_e + max_steps, nx, ny, turn_span)
+        unique, inverse = torch.unique(keys, return_inverse=True)
+        # One node per merged pose, carrying the smallest first action that reaches it.
+        best_first = torch.full((unique.numel(),), num_actions, dtype=torch.int64, device=device)
+        best_first.scatter_reduce_(0, inverse, first_e, reduce="amin")
+        representative = torch.full((unique.numel(),), keys.numel(), dtype=torch.int64, device=device)
+        representative.scatter_reduce_(
+            0, inverse, torch.arange(keys.numel(), device=device), reduce="amin"
+        )
+        fresh = ~torch.isin(unique, visited)
+        pick = representative[fresh]
+        owner, x, y, heading = owner_e[pick], nx[pick], ny[pick], nh[pick]
+        turns, first = turns_e[pick], best_first[fresh]
+        visited = torch.cat((visited, unique[fresh])).sort().values
+    return steps, first_action
+
+
+class OraclePolicy(TensorDictModuleBase):
+    """A TensorDict policy that takes the first action of a shortest plan.
+
+    Reads the privileged ``"pose"`` and ``"target_position"`` entries of
+    :class:`~torchrl_stereonav.envs.StereoNavEnv` and writes ``"action"``. It
+    replans every step (one breadth-first search per call), so it is meant for
+    evaluation and tests, not for speed.
+
+    Args:
+        config: the env's config.
+
+    Keyword Args:
+        max_steps: search depth of each replanning.
+
+    Examples:
+        >>> from torchrl_stereonav import StereoNavEnv
+        >>> env = StereoNavEnv(seed=0)
+        >>> td = env.rollout(50, OraclePolicy(env.config))
+        >>> bool(td["next", "terminated"][-1]), bool(td["next", "lost"].any())
+        (True, False)
+    """
+
+    in_keys = ["pose", "target_position"]
+    out_keys = ["action"]
+
+    def __init__(self, config: StereoNavConfig, *, max_steps: int = 40) -> None:
+        super().__init__()
+        self.config = config
+        self.max_steps = max_steps
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        pose = tensordict.get("pose")
+        result = plan(
+            self.config,
+            pose.reshape(-1, 3),
+            tensordict.get("target_position").reshape(-1, 2),
+            max_steps=self.max_steps,
+        )
+        if bool((result.first_action < 0).any()):
+            raise RuntimeError(
+                f"the oracle found no plan of at most {self.max_steps} steps for some poses"
+            )
+        tensordict.set("action", result.first_action.reshape(pose.shape[:-1]))
+        return tensordict
