@@ -182,7 +182,8 @@ class OraclePolicy(TensorDictModuleBase):
     Reads the privileged ``"pose"`` and ``"target_position"`` entries of
     :class:`~torchrl_stereonav.envs.StereoNavEnv` and writes ``"action"``. It
     replans every step (one breadth-first search per call), so it is meant for
-    evaluation and tests, not for speed.
+    evaluation and tests, not for speed. A pose with the target already in the
+    catch zone gets action 0; a pose with no plan within ``max_steps`` raises.
 
     Args:
         config: the env's config.
@@ -214,9 +215,12 @@ class OraclePolicy(TensorDictModuleBase):
             tensordict.get("target_position").reshape(-1, 2),
             max_steps=self.max_steps,
         )
-        if bool((result.first_action < 0).any()):
+        if bool((result.steps < 0).any()):
             raise RuntimeError(
                 f"the oracle found no plan of at most {self.max_steps} steps for some poses"
             )
-        tensordict.set("action", result.first_action.reshape(pose.shape[:-1]))
+        # Rows already holding the target (a finished episode waiting for the
+        # others) get action 0; their episodes are over either way.
+        action = result.first_action.clamp_min(0)
+        tensordict.set("action", action.reshape(pose.shape[:-1]))
         return tensordict

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Sequence
 
 import torch
@@ -21,6 +22,8 @@ ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forwa
 """Names of the default actions, by index."""
 
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
+# Observation entries whose presence marks a tensordict as coming from a step.
+_MEASURED_KEYS = ("x_left", "x_right", "pseudo_disparity", "physical_state")
 # Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
 _START_CANDIDATES = 16
 
@@ -245,9 +248,11 @@ class StereoNavEnv(EnvBase):
         straight at a centred target keeps it in view down to the catch zone,
         whose 20-cm depth exceeds the shortest move (the test suite checks with
         the oracle that sampled starts are solvable). A given start is used
-        instead when ``reset`` receives a ``"pose"`` entry (and optionally
-        ``"target_position"``); it must satisfy the same conditions. The target is
-        at ``config.target_position`` unless ``config.random_target``.
+        instead when ``reset`` receives a tensordict with a ``"pose"`` entry (and
+        optionally ``"target_position"``) and no measured observation such as
+        ``"x_left"``, i.e. a start request rather than the output of a step; it
+        must satisfy the same conditions. The target is at
+        ``config.target_position`` unless ``config.random_target``.
 
     Episode end:
         *Terminated* on a catch. *Truncated* after ``config.max_episode_steps``
@@ -323,12 +328,15 @@ class StereoNavEnv(EnvBase):
             if config.from_pixels
             else None
         )
+        self._templates = tuple(
+            torch.zeros((), dtype=dtype, device=self.device)
+            for dtype in (torch.int64, torch.float64, torch.float32, torch.bool)
+        )
         self._generator = torch.Generator(device=self.device)
         self._set_seed(seed)
-        self._state: tuple | None = None
-        self._target: tuple | None = None
-        self._target_tensor: torch.Tensor | None = None
-        self._steps: torch.Tensor | int | None = None
+        # Mutable simulation state, on a plain object: EnvBase.__setattr__ costs ~1 us
+        # per assignment on the one-robot hot path.
+        self._sim = SimpleNamespace(state=None, target=None, target_tensor=None, steps=None)
         self._make_spec()
 
     # ------------------------------------------------------------------ specs
@@ -385,7 +393,7 @@ class StereoNavEnv(EnvBase):
     # [*batch_size] tensors otherwise:
     #   (x, y, heading, Z, u_lo_left, u_hi_left, u_lo_right, u_hi_right)
     # i.e. the pose and what the observation needs. The target, fixed within an
-    # episode, is kept apart (self._target and its stacked self._target_tensor).
+    # episode, is kept apart (self._sim.target and its stacked self._sim.target_tensor).
     def _project(self, x, y, heading, cos, sin, target_x, target_y, ops):
         """The state of a pose, with its ``(visible, caught)`` flags."""
         cfg, rig = self.config, self.rig
@@ -409,28 +417,22 @@ class StereoNavEnv(EnvBase):
             torch.cos(heading - math.pi / 2), target[..., 0], target[..., 1], geometry.TENSOR_OPS,
         )  # fmt: skip
 
-    def _observation(self, state, lost) -> dict[str, torch.Tensor]:
+    def _observation(self, state, lost, done_flags=None) -> dict[str, torch.Tensor]:
+        """Observation entries (and, given ``(reward, terminated, truncated)``, the step's
+        reward and done entries) of a state."""
         ops, rig = self._ops, self.rig
         x, y, heading, forward, *edges = state
         x_left, x_right = geometry.columns(edges[0], edges[3], image_width=rig.image_width, ops=ops)
         pseudo_disparity = x_left - x_right
         disparity = rig.focal * rig.baseline / forward
         if ops is geometry.FLOAT_OPS:
-            wrap = (lambda v: v) if not self.batch_size else (lambda v: [v])
-            device, as_tensor = self.device, torch.tensor
-            obs = {
-                "x_left": as_tensor(wrap(x_left), device=device),
-                "x_right": as_tensor(wrap(x_right), device=device),
-                "pseudo_disparity": as_tensor(wrap(pseudo_disparity), device=device),
-                "disparity": as_tensor(wrap(disparity), dtype=torch.float32, device=device),
-                "physical_state": as_tensor(wrap([x_left, pseudo_disparity]), device=device),
-                "lost": as_tensor(wrap(lost), device=device),
-                "pose": as_tensor(wrap([x, y, heading]), dtype=torch.float64, device=device),
-                "target_position": self._target_tensor,
-            }
+            obs = self._float_outputs(
+                x_left, x_right, pseudo_disparity, disparity, lost, (x, y, heading), done_flags
+            )
             if self._renderer is not None:
-                edges = as_tensor(wrap(edges), dtype=torch.float64)
-                forward = as_tensor(wrap(forward), dtype=torch.float64)
+                edges = torch.tensor(edges, dtype=torch.float64, device=self.device)
+                forward = torch.tensor(forward, dtype=torch.float64, device=self.device)
+                edges, forward = edges.reshape(*self.batch_size, 4), forward.reshape(self.batch_size)
         else:
             edges = torch.stack(edges, dim=-1)
             obs = {
@@ -441,11 +443,42 @@ class StereoNavEnv(EnvBase):
                 "physical_state": torch.stack((x_left, pseudo_disparity), dim=-1),
                 "lost": lost,
                 "pose": torch.stack((x, y, heading), dim=-1),
-                "target_position": self._target_tensor,
+                "target_position": self._sim.target_tensor.clone(),
             }
+            if done_flags is not None:
+                reward, terminated, truncated = done_flags
+                obs["reward"] = reward.to(torch.float32).unsqueeze(-1)
+                obs["terminated"] = terminated.unsqueeze(-1)
+                obs["truncated"] = truncated.unsqueeze(-1)
+                obs["done"] = obs["terminated"] | obs["truncated"]
         if self._renderer is not None:
             obs["pixels_left"], obs["pixels_right"] = self._renderer(edges, forward)
         return obs
+
+    def _float_outputs(self, x_left, x_right, pseudo_disparity, disparity, lost, pose, done_flags):
+        # ``new_full`` on a template tensor is the cheapest way to make a small tensor
+        # (about 4x faster than ``torch.tensor``); this path is dominated by such calls.
+        ints, floats, singles, flags = self._templates
+        shape = self.batch_size
+        wrap = (lambda v: [v]) if shape else (lambda v: v)
+        out = {
+            "x_left": ints.new_full(shape, x_left),
+            "x_right": ints.new_full(shape, x_right),
+            "pseudo_disparity": ints.new_full(shape, pseudo_disparity),
+            "disparity": singles.new_full(shape, disparity),
+            "physical_state": ints.new_tensor(wrap((x_left, pseudo_disparity))),
+            "lost": flags.new_full(shape, lost),
+            "pose": floats.new_tensor(wrap(pose)),
+            "target_position": floats.new_tensor(wrap(self._sim.target)),
+        }
+        if done_flags is not None:
+            reward, terminated, truncated = done_flags
+            shape = (*shape, 1)
+            out["reward"] = singles.new_full(shape, reward)
+            out["terminated"] = flags.new_full(shape, terminated)
+            out["truncated"] = flags.new_full(shape, truncated)
+            out["done"] = flags.new_full(shape, terminated or truncated)
+        return out
 
     # ------------------------------------------------------------------ step
     def _check_action(self, action: torch.Tensor | None):
@@ -478,9 +511,9 @@ class StereoNavEnv(EnvBase):
         return action.to(device=self.device, dtype=torch.int64)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._state is None:
+        if self._sim.state is None:
             raise RuntimeError("StereoNavEnv.step called before reset")
-        cfg, ops, old = self.config, self._ops, self._state
+        cfg, ops, old = self.config, self._ops, self._sim.state
         action = self._check_action(tensordict.get("action", None))
         if ops is geometry.FLOAT_OPS:
             turn, distance = self._motion_list[action]
@@ -490,34 +523,25 @@ class StereoNavEnv(EnvBase):
         x, y, heading, cos, sin = geometry.advance_pose(
             old[0], old[1], old[2], turn, distance, arena_size=cfg.arena_size, ops=ops
         )
-        new, visible, caught = self._project(x, y, heading, cos, sin, *self._target, ops)
+        new, visible, caught = self._project(x, y, heading, cos, sin, *self._sim.target, ops)
         lost = ops.logical_not(caught | visible)
         stepping = tensordict.get("_step", None)
         if stepping is None:
-            keep, steps = lost, self._steps + 1
+            keep, steps = lost, self._sim.steps + 1
         else:  # TorchRL partial steps: the other rows stand still.
             stepping = stepping.reshape(self.batch_size).to(self.device)
             if ops is geometry.FLOAT_OPS:
                 stepping = bool(stepping)
             caught, lost = caught & stepping, lost & stepping
-            keep, steps = lost | ops.logical_not(stepping), self._steps + stepping
+            keep, steps = lost | ops.logical_not(stepping), self._sim.steps + stepping
         state = tuple(ops.where(keep, o, n) for o, n in zip(old, new))
-        self._state, self._steps = state, steps
+        self._sim.state, self._sim.steps = state, steps
         truncated = (steps >= cfg.max_episode_steps) & ops.logical_not(caught)
-        out = self._observation(state, lost)
         if ops is geometry.FLOAT_OPS:
             reward = cfg.catch_reward if caught else (cfg.lost_reward if lost else 0.0)
-            shape = (*self.batch_size, 1)
-            out["reward"] = torch.full(shape, reward, dtype=torch.float32, device=self.device)
-            out["terminated"] = torch.full(shape, caught, dtype=torch.bool, device=self.device)
-            out["truncated"] = torch.full(shape, truncated, dtype=torch.bool, device=self.device)
-            out["done"] = torch.full(shape, caught or truncated, dtype=torch.bool, device=self.device)
         else:
             reward = torch.where(caught, cfg.catch_reward, torch.where(lost, cfg.lost_reward, 0.0))
-            out["reward"] = reward.to(torch.float32).unsqueeze(-1)
-            out["terminated"] = caught.unsqueeze(-1)
-            out["truncated"] = truncated.unsqueeze(-1)
-            out["done"] = out["terminated"] | out["truncated"]
+        out = self._observation(state, lost, (reward, caught, truncated))
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ reset
@@ -554,9 +578,15 @@ class StereoNavEnv(EnvBase):
         return pose
 
     def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
-        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
+        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none.
+
+        A reset tensordict is a start request when it carries ``"pose"`` and none
+        of the measured observations: a tensordict from a previous step (as
+        TorchRL passes for partial resets) also holds ``"pose"``, and must not
+        pin the robots where they stand.
+        """
         pose = tensordict.get("pose", None)
-        if pose is None:
+        if pose is None or any(key in tensordict.keys() for key in _MEASURED_KEYS):
             return None
         if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
             raise TypeError(f"reset 'pose' must be a floating-point tensor, got {pose!r}")
@@ -588,7 +618,7 @@ class StereoNavEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None or self._state is None:  # the first reset starts every robot
+        if mask is None or self._sim.state is None:  # the first reset starts every robot
             rows = torch.arange(self._num_rows, device=self.device)
         else:
             rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
@@ -599,41 +629,41 @@ class StereoNavEnv(EnvBase):
         else:
             pose, target = given
         if rows.numel():
-            if self._target_tensor is None:
+            if self._sim.target_tensor is None:
                 all_pose, all_target = pose, target
             else:
                 all_pose = self.pose.reshape(-1, 3).index_copy(0, rows, pose)
-                all_target = self._target_tensor.reshape(-1, 2).index_copy(0, rows, target)
+                all_target = self._sim.target_tensor.reshape(-1, 2).index_copy(0, rows, target)
             state = self._state_of(all_pose, all_target)[0]
             steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
-            if self._steps is not None:
+            if self._sim.steps is not None:
                 keep = torch.ones(self._num_rows, dtype=torch.bool, device=self.device)
                 steps = torch.where(keep.index_fill(0, rows, False), self._steps_tensor(), steps)
-            self._target_tensor = all_target.reshape(*self.batch_size, 2)
+            self._sim.target_tensor = all_target.reshape(*self.batch_size, 2)
             if self._ops is geometry.FLOAT_OPS:
-                self._state = tuple(c.item() for c in state)
-                self._target = tuple(all_target.flatten().tolist())
-                self._steps = int(steps)
+                self._sim.state = tuple(c.item() for c in state)
+                self._sim.target = tuple(all_target.flatten().tolist())
+                self._sim.steps = int(steps)
             else:
-                self._state = tuple(c.reshape(self.batch_size) for c in state)
-                self._target = (self._target_tensor[..., 0], self._target_tensor[..., 1])
-                self._steps = steps.reshape(self.batch_size)
+                self._sim.state = tuple(c.reshape(self.batch_size) for c in state)
+                self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
+                self._sim.steps = steps.reshape(self.batch_size)
         lost = False if self._ops is geometry.FLOAT_OPS else torch.zeros(
             self.batch_size, dtype=torch.bool, device=self.device
         )
-        out = self._observation(self._state, lost)
+        out = self._observation(self._sim.state, lost)
         flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def _steps_tensor(self) -> torch.Tensor:
-        return torch.as_tensor(self._steps, device=self.device).reshape(self._num_rows)
+        return torch.as_tensor(self._sim.steps, device=self.device).reshape(self._num_rows)
 
     # ------------------------------------------------------------------ extras
     def _components(self, indices: tuple[int, ...]) -> torch.Tensor:
-        if self._state is None:
+        if self._sim.state is None:
             raise RuntimeError("the env has no state before its first reset")
-        values = [self._state[i] for i in indices]
+        values = [self._sim.state[i] for i in indices]
         if self._ops is geometry.FLOAT_OPS:
             return torch.tensor(values, dtype=torch.float64).reshape(*self.batch_size, len(values))
         return torch.stack(values, dim=-1)
@@ -646,6 +676,6 @@ class StereoNavEnv(EnvBase):
     @property
     def target_position(self) -> torch.Tensor:
         """Current target positions ``[*batch_size, 2]`` (privileged)."""
-        if self._target_tensor is None:
+        if self._sim.target_tensor is None:
             raise RuntimeError("the env has no state before its first reset")
-        return self._target_tensor
+        return self._sim.target_tensor

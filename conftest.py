@@ -1,0 +1,6 @@
+"""Makes ``benchmarks`` importable from the tests (it is not part of the package)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -1,0 +1,88 @@
+"""Untrained baselines on StereoNavEnv: a uniform-random policy beside the oracle.
+
+From a fixed, seeded set of random starts, measures the oracle's fewest steps to
+catch the target and what a uniform-random policy achieves within the step cap.
+These are the yardsticks later learning results are read against.
+
+    python recipes/demo_rollout.py --out runs/demo
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import step_mdp
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
+
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
+from torchrl_stereonav.oracle import plan
+
+
+@dataclass
+class Config:
+    """Demo settings (each field is a command-line option)."""
+
+    out: Path = field(default=Path("runs/demo"), metadata={"help": "output directory"})
+    starts: int = field(default=100, metadata={"help": "number of random start poses"})
+    seed: int = field(default=0, metadata={"help": "seed of the starts and the random policy"})
+    max_episode_steps: int = field(default=200, metadata={"help": "step cap per episode"})
+    progress: bool = field(default=True, metadata={"help": "show a tqdm progress bar"})
+
+
+def main(argv: list[str] | None = None) -> dict:
+    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    print(f"config: {config_to_dict(config)}")
+    started = time.perf_counter()
+    config.out.mkdir(parents=True, exist_ok=True)
+    write_json(config.out / "config.json", config_to_dict(config))
+    logger = CSVLogger(exp_name="demo", log_dir=str(config.out))
+
+    env = StereoNavEnv(batch_size=[config.starts], seed=config.seed,
+                       max_episode_steps=config.max_episode_steps)  # fmt: skip
+    td = env.reset()
+    oracle = plan(env.config, td["pose"], td["target_position"]).steps
+
+    generator = torch.Generator().manual_seed(config.seed)
+    caught_at = torch.full((config.starts,), -1)
+    lost = torch.zeros(config.starts, dtype=torch.long)
+    for t in tqdm(range(config.max_episode_steps), disable=not config.progress, desc="random policy"):
+        td["action"] = torch.randint(0, env.config.num_actions, env.batch_size, generator=generator)
+        stepped = env.step(td)
+        out = stepped["next"]
+        running = caught_at < 0
+        lost += (out["lost"] & running).long()
+        caught_at[running & out["terminated"].squeeze(-1)] = t + 1
+        if bool((caught_at >= 0).all()):
+            break
+        td = step_mdp(stepped)
+
+    success = caught_at >= 0
+    for i in range(config.starts):
+        logger.log_scalar("demo/oracle_steps", float(oracle[i]), step=i)
+        logger.log_scalar("demo/random_steps", float(caught_at[i]), step=i)
+    results = {
+        "starts": config.starts,
+        "seed": config.seed,
+        "oracle_mean_steps": round(float(oracle.double().mean()), 4),
+        "oracle_min_steps": int(oracle.min()),
+        "oracle_max_steps": int(oracle.max()),
+        "random_success_rate": round(float(success.double().mean()), 4),
+        "random_mean_steps_when_caught": (
+            round(float(caught_at[success].double().mean()), 4) if bool(success.any()) else None
+        ),
+        "random_mean_lost_events": round(float(lost.double().mean()), 4),
+        "max_episode_steps": config.max_episode_steps,
+        "wall_seconds": time.perf_counter() - started,
+    }
+    write_json(config.out / "results.json", results)
+    print(f"results: {results}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""The oracle: hand-made cases, brute-force optimality, executability, solvable starts."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav.oracle import OraclePolicy, plan
+
+CFG = StereoNavConfig()
+
+
+@pytest.mark.parametrize(
+    "pose, steps, first",
+    [
+        ((1.6, 2.0, 0.0), 1, 2),  # 0.40 m ahead: 6 in lands 0.25 m ahead, in the zone
+        ((1.0, 2.0, 0.0), 2, 2),  # 1 m: 24 + 6 in (either order; smallest first action 2)
+        ((1.55, 2.0, 0.0), 1, 2),
+        ((0.6, 2.0, 0.0), 2, 4),  # 1.4 m: only 24 + 24 in (ends 0.18 m ahead) does it in two
+    ],
+)
+def test_hand_made_cases(pose, steps, first):
+    result = plan(CFG, torch.tensor(pose, dtype=torch.float64))
+    assert result.steps.tolist() == [steps]
+    assert result.first_action.tolist() == [first]
+
+
+def test_a_start_needing_turns_first():
+    # 12 degrees off the bearing at 0.40 m: the zone's 5 cm half width needs turning first.
+    pose = torch.tensor([1.6, 2.0, math.radians(12)], dtype=torch.float64)
+    result = plan(CFG, pose)
+    # Turning right (action 1) brings the target towards the axis.
+    assert result.first_action.tolist() == [1]
+    assert result.steps.item() >= 2
+
+
+def replay(starts: torch.Tensor, sequences: list[tuple[int, ...]]) -> torch.Tensor:
+    """Whether each action sequence, from its start, catches the target at any step."""
+    n = len(sequences)
+    env = StereoNavEnv(batch_size=[n], seed=0)
+    td = env.reset(TensorDict({"pose": starts.expand(n, 3).clone()}, [n]))
+    caught = torch.zeros(n, dtype=torch.bool)
+    for step in range(len(sequences[0])):
+        td["action"] = torch.tensor([seq[step] for seq in sequences])
+        out = env.step(td)
+        caught |= out["next", "terminated"].squeeze(-1)
+        td = out["next"].exclude("reward", "done", "terminated", "truncated")
+    return caught
+
+
+def test_brute_force_no_shorter_plan_exists():
+    env = StereoNavEnv(batch_size=[400], seed=11)
+    starts = env.reset()["pose"]
+    result = plan(CFG, starts)
+    checked = 0
+    for steps in (2, 3, 4):
+        picks = (result.steps == steps).nonzero().flatten()[:3]
+        for i in picks.tolist():
+            shorter = list(itertools.product(range(5), repeat=steps - 1))
+            assert not replay(starts[i], shorter).any(), (starts[i], steps)
+            checked += 1
+    assert checked >= 6
+
+
+def test_following_the_oracle_catches_in_exactly_its_step_count():
+    env = StereoNavEnv(batch_size=[16], seed=4)
+    td = env.reset()
+    expected = plan(CFG, td["pose"], td["target_position"]).steps
+    policy = OraclePolicy(env.config)
+    rollout = env.rollout(40, policy, tensordict=td, auto_reset=False, break_when_all_done=True,
+                          break_when_any_done=False)  # fmt: skip
+    terminated = rollout["next", "terminated"].squeeze(-1)
+    first_catch = terminated.long().argmax(dim=1) + 1
+    assert terminated.any(dim=1).all()
+    assert (first_catch == expected).all()
+    # Shortest plans never waste a step losing the target.
+    for row in range(16):
+        assert not rollout["next", "lost"][row, : first_catch[row]].any()
+
+
+def test_random_starts_are_all_solvable():
+    env = StereoNavEnv(batch_size=[300], seed=2)
+    td = env.reset()
+    result = plan(CFG, td["pose"], td["target_position"])
+    assert (result.steps >= 1).all()
+    # Random targets too.
+    env = StereoNavEnv(batch_size=[100], seed=3, random_target=True)
+    td = env.reset()
+    assert (plan(env.config, td["pose"], td["target_position"]).steps >= 1).all()
+
+
+def test_max_steps_cutoff_and_bad_arguments():
+    far = torch.tensor([0.05, 0.05, math.atan2(1.95, 1.95)], dtype=torch.float64)
+    assert plan(CFG, far, max_steps=2).steps.tolist() == [-1]
+    assert plan(CFG, far).steps.item() > 2
+    with pytest.raises(ValueError, match="max_steps"):
+        plan(CFG, far, max_steps=-1)
+    with pytest.raises(ValueError, match="pose"):
+        plan(CFG, torch.zeros(4, 2))

@@ -1,0 +1,36 @@
+"""Smoke runs of the recipes with tiny budgets: they run end to end and write their outputs."""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
+
+def run_recipe(name: str, *args: str) -> None:
+    argv = sys.argv
+    sys.argv = [str(RECIPES / name), *args]
+    try:
+        runpy.run_path(str(RECIPES / name), run_name="__main__")
+    finally:
+        sys.argv = argv
+
+
+def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
+    out = tmp_path / "demo"
+    run_recipe("demo_rollout.py", "--out", str(out), "--starts", "12", "--max_episode_steps", "30",
+               "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    config = json.loads((out / "config.json").read_text())
+    assert config["starts"] == 12 and config["max_episode_steps"] == 30
+    assert results["starts"] == 12
+    assert 1 <= results["oracle_min_steps"] <= results["oracle_mean_steps"] <= results["oracle_max_steps"]
+    assert 0.0 <= results["random_success_rate"] <= 1.0
+    assert results["wall_seconds"] > 0
+    assert any(out.rglob("*.csv")), "the TorchRL CSV logger wrote no metrics"
+    assert "config:" in capsys.readouterr().out

@@ -1,0 +1,57 @@
+"""Rendered stereo images agree exactly with the analytic columns."""
+
+from __future__ import annotations
+
+import torch
+
+from torchrl_stereonav import StereoNavEnv
+
+
+def target_columns(image: torch.Tensor, foreground: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """First and last column holding a target pixel, per image of ``[B, H, W, 3]``."""
+    hit = (image[..., 0] == foreground).any(dim=-2)  # [B, W]
+    columns = torch.arange(image.shape[-2])
+    first = torch.where(hit, columns, image.shape[-2]).amin(-1)
+    last = torch.where(hit, columns, -1).amax(-1)
+    return first, last
+
+
+def test_pixels_agree_exactly_with_x_left_and_x_right():
+    env = StereoNavEnv(batch_size=[32], seed=0, from_pixels=True)
+    td = env.rollout(8, break_when_any_done=False)
+    nxt = td["next"]
+    visible = ~nxt["terminated"].squeeze(-1)
+    left = nxt["pixels_left"][visible]
+    right = nxt["pixels_right"][visible]
+    first_left, _ = target_columns(left, 0)
+    _, last_right = target_columns(right, 0)
+    assert (first_left == nxt["x_left"][visible]).all()
+    assert (last_right == nxt["x_right"][visible]).all()
+    assert visible.sum() > 200
+
+
+def test_images_are_two_grey_levels_and_the_right_image_is_shifted_left():
+    env = StereoNavEnv(seed=1, from_pixels=True, background=230, foreground=10)
+    td = env.reset()
+    left, right = td["pixels_left"], td["pixels_right"]
+    assert left.shape == (240, 320, 3) and left.dtype == torch.uint8
+    assert set(left.unique().tolist()) == {10, 230} and set(right.unique().tolist()) == {10, 230}
+    assert (left[..., 0] == left[..., 2]).all()
+    first_left, last_left = target_columns(left.unsqueeze(0), 10)
+    first_right, last_right = target_columns(right.unsqueeze(0), 10)
+    # The right camera sees the target further left by the real disparity f b / Z.
+    disparity = float(td["disparity"])
+    assert abs(float(first_left - first_right) - disparity) <= 1.0
+    assert abs(float(last_left - last_right) - disparity) <= 1.0
+
+
+def test_target_rows_follow_the_camera_height():
+    env = StereoNavEnv(seed=0, from_pixels=True)
+    from tensordict import TensorDict
+
+    td = env.reset(TensorDict({"pose": torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)}, []))
+    rows = (td["pixels_left"][..., 0] == 0).any(-1).nonzero().flatten()
+    f = env.rig.focal
+    # 1 m away, camera 0.10 m up, target 0.15 m tall: rows cy - f 0.05 .. cy + f 0.10.
+    assert rows.min().item() == int(120 - f * 0.05)
+    assert rows.max().item() == int(120 + f * 0.10)
