@@ -23,7 +23,7 @@ def make_env(batch_size=(), **kwargs) -> StereoNavEnv:
 
 def reset_at(env: StereoNavEnv, *poses) -> TensorDict:
     pose = torch.tensor(poses, dtype=torch.float64).reshape(*env.batch_size, 3)
-    return env.reset(TensorDict({"pose": pose}, env.batch_size))
+    return env.reset(TensorDict({"pose": pose}, env.batch_size), set_state=True)
 
 
 def act(env: StereoNavEnv, td: TensorDict, *actions) -> TensorDict:
@@ -188,7 +188,7 @@ def test_partial_reset_leaves_other_rows_untouched():
     before = td.exclude("action").clone()
     mask = torch.tensor([[True], [False], [True], [False]])
     # TorchRL's contract: the caller passes the current data; rows not reset come from it.
-    after = env.reset(before.clone().set("_reset", mask))
+    after = env.reset(before.clone().set("_reset", mask), set_state=False)
     raw = env._sim.state  # and the env's own state of rows 1, 3 is untouched too
     assert all((c[[1, 3]] == o[[1, 3]]).all() for c, o in zip(raw, state_before))
     keys = ("x_left", "x_right", "pseudo_disparity", "disparity", "pose", "physical_state")
@@ -206,9 +206,34 @@ def test_given_start_and_target():
     env = make_env((2,))
     pose = torch.tensor([[1.0, 1.0, 0.0], [3.0, 3.0, math.pi]], dtype=torch.float64)
     target = torch.tensor([[2.0, 1.0], [2.0, 3.0]], dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose, "target_position": target}, [2]))
+    td = env.reset(TensorDict({"pose": pose, "target_position": target}, [2]), set_state=True)
     assert td["physical_state"].tolist() == [[162, 5], [162, 5]]
     assert (td["target_position"] == target).all()
+
+
+def test_given_start_reaches_the_env_through_transforms_and_serial_env():
+    pose = torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
+    env = TransformedEnv(make_env(), StepCounter())
+    td = env.reset(TensorDict({"pose": pose}, []), set_state=True)
+    assert td["physical_state"].tolist() == [162, 5]
+    serial = SerialEnv(2, functools.partial(StereoNavEnv, seed=0))
+    td = serial.reset(TensorDict({"pose": pose.expand(2, 3).clone()}, [2]), set_state=True)
+    assert td["physical_state"].tolist() == [[162, 5], [162, 5]]
+
+
+def test_state_is_ignored_unless_asked_for():
+    env = make_env()
+    td = reset_at(env, *FACING)
+    # set_state=False: a fresh random start even though the input holds a pose.
+    assert env.reset(td.clone(), set_state=False)["pose"].tolist() != list(FACING)
+    # TorchRL 0.14's transitional default honours it, with a FutureWarning.
+    with pytest.warns(FutureWarning):
+        assert env.reset(td.clone())["pose"].tolist() == list(FACING)
+    # Auto-resets inside rollouts never pin a robot to where its episode ended.
+    env = make_env((8,), max_episode_steps=2)
+    rollout = env.rollout(6, break_when_any_done=False)
+    starts = rollout["pose"][:, [0, 2, 4]]
+    assert not (starts[:, 1:] == starts[:, :1]).all(-1).any()
 
 
 def test_random_targets_stay_clear_of_the_walls():
@@ -358,9 +383,9 @@ def test_bad_reset_requests():
     with pytest.raises(ValueError, match="outside the catch zone"):
         reset_at(env, FACING, (1.8, 2.0, 0.0))  # already in the gripper
     with pytest.raises(ValueError, match="shape"):
-        env.reset(TensorDict({"pose": torch.zeros(2, 2, dtype=torch.float64)}, [2]))
+        env.reset(TensorDict({"pose": torch.zeros(2, 2, dtype=torch.float64)}, [2]), set_state=True)
     with pytest.raises(TypeError, match="floating-point"):
-        env.reset(TensorDict({"pose": torch.zeros(2, 3, dtype=torch.int64)}, [2]))
+        env.reset(TensorDict({"pose": torch.zeros(2, 3, dtype=torch.int64)}, [2]), set_state=True)
     with pytest.raises(ValueError, match="batch_size"):
         StereoNavEnv(batch_size=(2, 2))
     with pytest.raises(TypeError, match="StereoNavConfig"):

@@ -43,7 +43,7 @@ def replay(starts: torch.Tensor, sequences: list[tuple[int, ...]]) -> torch.Tens
     """Whether each action sequence, from its start, catches the target at any step."""
     n = len(sequences)
     env = StereoNavEnv(batch_size=[n], seed=0)
-    td = env.reset(TensorDict({"pose": starts.expand(n, 3).clone()}, [n]))
+    td = env.reset(TensorDict({"pose": starts.expand(n, 3).clone()}, [n]), set_state=True)
     caught = torch.zeros(n, dtype=torch.bool)
     for step in range(len(sequences[0])):
         td["action"] = torch.tensor([seq[step] for seq in sequences])

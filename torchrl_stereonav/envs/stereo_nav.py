@@ -22,8 +22,6 @@ ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forwa
 """Names of the default actions, by index."""
 
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
-# Observation entries whose presence marks a tensordict as coming from a step.
-_MEASURED_KEYS = ("x_left", "x_right", "pseudo_disparity", "physical_state")
 # Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
 _START_CANDIDATES = 16
 
@@ -248,10 +246,12 @@ class StereoNavEnv(EnvBase):
         straight at a centred target keeps it in view down to the catch zone,
         whose 20-cm depth exceeds the shortest move (the test suite checks with
         the oracle that sampled starts are solvable). A given start is used
-        instead when ``reset`` receives a tensordict with a ``"pose"`` entry (and
-        optionally ``"target_position"``) and no measured observation such as
-        ``"x_left"``, i.e. a start request rather than the output of a step; it
-        must satisfy the same conditions. The target is at
+        instead with ``env.reset(TensorDict({"pose": ...}), set_state=True)``
+        (optionally with ``"target_position"``), TorchRL's set-state reset, which
+        also works through transforms and batched envs; it must satisfy the same
+        conditions. (TorchRL 0.14 still honours a ``"pose"`` passed without
+        ``set_state``, with a ``FutureWarning``; rollouts and collectors never
+        do, so auto-resets always draw fresh starts.) The target is at
         ``config.target_position`` unless ``config.random_target``.
 
     Episode end:
@@ -275,10 +275,13 @@ class StereoNavEnv(EnvBase):
         torch.Size([2, 3])
         >>> bool((td["next", "pseudo_disparity"] == td["next", "x_left"] - td["next", "x_right"]).all())
         True
-        >>> start = env.reset(TensorDict({"pose": torch.tensor([[1.0, 2.0, 0.0]] * 2)}, [2]))
+        >>> pose = torch.tensor([[1.0, 2.0, 0.0]] * 2, dtype=torch.float64)
+        >>> start = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
         >>> start["physical_state"][0].tolist()          # 1 m straight ahead: x_left, d'
         [162, 5]
     """
+
+    _supports_set_state = True
 
     def __init__(
         self,
@@ -369,6 +372,15 @@ class StereoNavEnv(EnvBase):
             observation["pixels_left"] = image
             observation["pixels_right"] = image.clone()
         self.observation_spec = Composite(observation, shape=shape, device=device)
+        # The privileged pose and target are also the env's settable state, so that
+        # ``reset(td, set_state=True)`` reaches the env through TorchRL transforms and
+        # batched envs (TransformedEnv forwards only reset and state keys).
+        self.state_spec = Composite(
+            pose=observation["pose"].clone(),
+            target_position=observation["target_position"].clone(),
+            shape=shape,
+            device=device,
+        )
         self.action_spec = Categorical(cfg.num_actions, shape=shape, dtype=torch.int64, device=device)
         self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
@@ -578,15 +590,9 @@ class StereoNavEnv(EnvBase):
         return pose
 
     def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
-        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none.
-
-        A reset tensordict is a start request when it carries ``"pose"`` and none
-        of the measured observations: a tensordict from a previous step (as
-        TorchRL passes for partial resets) also holds ``"pose"``, and must not
-        pin the robots where they stand.
-        """
+        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
         pose = tensordict.get("pose", None)
-        if pose is None or any(key in tensordict.keys() for key in _MEASURED_KEYS):
+        if pose is None:
             return None
         if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
             raise TypeError(f"reset 'pose' must be a floating-point tensor, got {pose!r}")
@@ -616,13 +622,15 @@ class StereoNavEnv(EnvBase):
             )
         return pose, target
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase | None = None, set_state: bool = False, **kwargs
+    ) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None or self._sim.state is None:  # the first reset starts every robot
             rows = torch.arange(self._num_rows, device=self.device)
         else:
             rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
-        given = None if tensordict is None else self._given_starts(tensordict, rows)
+        given = self._given_starts(tensordict, rows) if set_state and tensordict is not None else None
         if given is None:
             target = self._sample_targets(rows.numel())
             pose = self._sample_starts(target)
