@@ -1,0 +1,137 @@
+"""TargetDetector (the vision path) and WidthEquivalence (eqs. 5-6)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.transforms import HybridStateQuantizer, TargetDetector, WidthEquivalence
+
+
+# ----------------------------------------------------------------------------- detector
+def test_detector_equals_the_analytic_columns_on_clean_renders():
+    data = StereoNavEnv(batch_size=[24], seed=5, from_pixels=True).rollout(
+        10, break_when_any_done=False
+    )
+    nxt = data["next"]
+    visible = ~nxt["terminated"].squeeze(-1)
+    measured = TargetDetector()(nxt.clone())
+    for key in ("x_left", "x_right", "pseudo_disparity", "physical_state"):
+        assert torch.equal(measured[key][visible], nxt[key][visible]), key
+    assert measured["target_found"].all()
+
+
+def test_not_found_and_light_targets():
+    blank = torch.full((2, 240, 320, 3), 200, dtype=torch.uint8)
+    x_left, x_right, found = TargetDetector().measure(blank, blank)
+    assert x_left.tolist() == [-1, -1] and x_right.tolist() == [-1, -1] and not found.any()
+    env = StereoNavEnv(seed=0, from_pixels=True, background=0, foreground=255)
+    td = env.reset()
+    x_left, x_right, found = TargetDetector(threshold=128, dark_target=False).measure(
+        td["pixels_left"], td["pixels_right"]
+    )
+    assert (int(x_left), int(x_right), bool(found)) == (int(td["x_left"]), int(td["x_right"]), True)
+
+
+def test_pipeline_from_pixels_gives_the_same_states_as_analytic_features():
+    def run(transforms):
+        env = TransformedEnv(StereoNavEnv(batch_size=[4], seed=9, from_pixels=True), transforms)
+        check_env_specs(env)
+        env.set_seed(9)
+        td = env.reset()
+        generator = torch.Generator().manual_seed(0)
+        indices = [td["state_index"].clone()]
+        for _ in range(15):
+            td["action"] = torch.randint(0, 5, (4,), generator=generator)
+            td = step_mdp(env.step(td))
+            indices.append(td["state_index"].clone())
+        return torch.stack(indices)
+
+    analytic = run(HybridStateQuantizer())
+    vision = run(Compose(TargetDetector(), HybridStateQuantizer()))
+    assert torch.equal(analytic, vision)
+
+
+def test_detector_bad_input():
+    with pytest.raises(ValueError, match="threshold"):
+        TargetDetector(threshold=300)
+    with pytest.raises(TypeError, match="uint8"):
+        TargetDetector().measure(torch.zeros(240, 320, 3), torch.zeros(240, 320, 3))
+
+
+# ----------------------------------------------------------------------------- width
+def at_pose(width: float, pose) -> TensorDict:
+    env = StereoNavEnv(batch_size=[len(pose)], target_width=width)
+    return env.reset(TensorDict({"pose": torch.tensor(pose, dtype=torch.float64)}, [len(pose)]),
+                     set_state=True)  # fmt: skip
+
+
+POSES = [(1.5, 2.0, 0.0), (1.0, 1.8, 0.1), (0.3, 2.2, -0.05), (1.7, 2.05, 0.1), (2.0, 0.8, 1.5)]
+
+
+def test_given_width_maps_to_the_reference_within_quantisation():
+    narrow, reference = at_pose(0.03, POSES), at_pose(0.06, POSES)
+    mapped = WidthEquivalence(0.06, width=0.03)(narrow.clone())
+    # Hand-computed factor (b - W1) / (b - W2) = 0.02 / 0.05.
+    expected = torch.round(0.4 * narrow["pseudo_disparity"].double()).long()
+    assert torch.equal(mapped["pseudo_disparity"], expected)
+    assert torch.equal(mapped["physical_state"][:, 0], narrow["x_left"])
+    # Against the 6-cm target at the same poses: both measurements are within 1 px of eq. 4.
+    assert (mapped["pseudo_disparity"] - reference["pseudo_disparity"]).abs().max() <= 1
+    # A wider target (7 cm > the mapped-to 6 cm) works the same way, factor 0.02 / 0.01.
+    wide = at_pose(0.07, POSES)
+    mapped = WidthEquivalence(0.06, width=0.07)(wide.clone())
+    assert (mapped["pseudo_disparity"] - reference["pseudo_disparity"]).abs().max() <= 2
+
+
+def test_round_trip_between_widths():
+    d = torch.arange(0, 60)
+    td = TensorDict({"pseudo_disparity": d, "x_left": torch.zeros_like(d)}, [60])
+    there = WidthEquivalence(0.03, width=0.06)(td.clone())  # 6 cm seen, 3 cm reference: x 2.5
+    back = WidthEquivalence(0.06, width=0.03)(there.clone())
+    assert torch.equal(there["pseudo_disparity"][:5], torch.round(2.5 * d[:5].double()).long())
+    assert (back["pseudo_disparity"] - d).abs().max() <= 1
+
+
+def test_online_width_estimate_converges():
+    env = TransformedEnv(StereoNavEnv(batch_size=[8], seed=3, target_width=0.03), WidthEquivalence(0.06))
+    check_env_specs(env)
+    td = env.rollout(30, break_when_any_done=False)
+    estimate = td["next", "width_estimate"][:, -1]
+    assert (estimate - 0.03).abs().max() < 0.006
+    # The first estimate of an episode is eq. 6 on its first observation alone
+    # (x_left and x_right are untouched by the transform, so the raw d' is their difference).
+    d = td["disparity"][:, 0].double()
+    raw = (td["x_left"][:, 0] - td["x_right"][:, 0]).double()
+    torch.testing.assert_close(td["width_estimate"][:, 0].double(), 0.08 * (d - raw) / d,
+                               rtol=1e-6, atol=1e-7)  # fmt: skip
+
+
+def test_singular_widths_are_refused():
+    with pytest.raises(ValueError, match="width must be > 0 and differ from the baseline"):
+        WidthEquivalence(0.06, width=0.0805)
+    with pytest.raises(ValueError, match="reference_width"):
+        WidthEquivalence(0.08, width=0.03)
+    # An online estimate at the baseline (d' = 0 at d = 10 px means W = b).
+    td = TensorDict({"pseudo_disparity": torch.tensor([0]), "x_left": torch.tensor([5]),
+                     "disparity": torch.tensor([10.0])}, [1])  # fmt: skip
+    with pytest.raises(ValueError, match="WidthEquivalence: width must differ from the baseline"):
+        WidthEquivalence(0.06)(td)
+
+
+def test_estimate_restarts_only_for_reset_rows():
+    eq = WidthEquivalence(0.06)
+    env = TransformedEnv(StereoNavEnv(batch_size=[2], seed=0, target_width=0.03), eq)
+    td = env.reset()
+    for _ in range(3):
+        td["action"] = torch.tensor([0, 1])
+        td = step_mdp(env.step(td))
+    sums = eq._sums[1].clone()
+    out = env.reset(td.set("_reset", torch.tensor([[True], [False]])), set_state=False)
+    assert eq._sums[1][1] == sums[1]  # robot 1 keeps its four observations
+    # robot 0 restarted: its sum holds only the new start's disparity
+    assert float(eq._sums[1][0]) == pytest.approx(float(out["disparity"][0]))

@@ -1,0 +1,97 @@
+"""Figures: the hybrid state map (the paper's Figure 6).
+
+Needs matplotlib (the ``plot`` extra). Functions draw on a given or new axes and
+return it; they never show or print.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Sequence
+
+import torch
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+
+    from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
+
+__all__ = ["plot_state_map"]
+
+_ACTION_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
+
+
+def plot_state_map(
+    quantizer: HybridStateQuantizer,
+    ax: Axes | None = None,
+    *,
+    greedy_action: torch.Tensor | None = None,
+    action_names: Sequence[str] | None = None,
+    d_limits: tuple[float, float] | None = None,
+) -> Axes:
+    """Draws the cells: ``x_left`` horizontal, ``d'`` vertical on a log axis.
+
+    Initial (static) cells are outlined with solid lines, cells created by
+    splitting with dashed lines, as in the paper's Figure 6. With
+    ``greedy_action`` (``[num_cells]`` ints) cells are filled by colour.
+
+    ``d'`` runs on a symmetric-log axis (linear below 1 px, logarithmic above),
+    since it can be 0 or slightly negative. Cell edges are drawn at the grid's
+    half-integers: a cell covering ``d' = 4 .. 7`` spans ``3.5 .. 7.5``.
+
+    Args:
+        quantizer: the map.
+        ax: axes to draw on (a new figure's if None).
+        greedy_action: optional per-cell action to colour the cells by.
+        action_names: legend labels of the actions.
+        d_limits: ``d'`` range shown; default: ``-1`` to the largest finite edge x 2.
+
+    Examples:
+        >>> import matplotlib
+        >>> matplotlib.use("Agg")
+        >>> from torchrl_stereonav.transforms import HybridStateQuantizer
+        >>> ax = plot_state_map(HybridStateQuantizer(10, 7))
+        >>> len(ax.patches)
+        70
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch, Rectangle
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 5))
+    low, high = d_limits if d_limits is not None else (-1.0, 2.0 * max(quantizer.d_edges or [8]))
+    boxes = quantizer.boxes.cpu().tolist()
+    parents = quantizer.parents.cpu()
+    split_family = set()
+    for cell in range(quantizer.num_cells):
+        if int(parents[cell]) >= 0:
+            split_family.update((cell, int(parents[cell])))
+    for cell, (x0, x1, d0, d1) in enumerate(boxes):
+        bottom = max(d0 + quantizer.d_low - 0.5, low)
+        top = min(d1 + quantizer.d_low - 0.5, high)
+        face = "none"
+        if greedy_action is not None:
+            face = _ACTION_COLOURS[int(greedy_action[cell]) % len(_ACTION_COLOURS)]
+        ax.add_patch(
+            Rectangle(
+                (x0 - 0.5, bottom),
+                x1 - x0,
+                top - bottom,
+                facecolor=face,
+                alpha=1.0 if greedy_action is None else 0.45,
+                edgecolor="black",
+                linestyle="--" if cell in split_family else "-",
+                linewidth=0.8 if cell in split_family else 1.2,
+            )
+        )
+    ax.set_xlim(-0.5, quantizer.image_width - 0.5)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_ylim(low, high)
+    ax.set_xlabel("x_left (px)")
+    ax.set_ylabel("pseudo-disparity d' (px, log)")
+    created = quantizer.num_cells - quantizer.initial_cells
+    ax.set_title(f"state map: {quantizer.initial_cells} initial cells, {created} created by splits")
+    if greedy_action is not None:
+        names = action_names or [f"action {a}" for a in range(len(_ACTION_COLOURS))]
+        handles = [Patch(facecolor=c, alpha=0.45, label=n) for c, n in zip(_ACTION_COLOURS, names)]
+        ax.legend(handles=handles, loc="upper right", fontsize="small")
+    return ax

@@ -1,0 +1,21 @@
+"""Observation transforms: the hybrid state map, the vision path, width equivalence."""
+
+from torchrl_stereonav.transforms.detector import TargetDetector
+from torchrl_stereonav.transforms.equivalence import WidthEquivalence
+from torchrl_stereonav.transforms.quantizer import (
+    HybridStateQuantizer,
+    SplitResult,
+    grow_rows,
+    log_edges,
+    uniform_edges,
+)
+
+__all__ = [
+    "HybridStateQuantizer",
+    "SplitResult",
+    "TargetDetector",
+    "WidthEquivalence",
+    "grow_rows",
+    "log_edges",
+    "uniform_edges",
+]

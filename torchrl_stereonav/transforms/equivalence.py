@@ -1,0 +1,155 @@
+"""Physically equivalent states across object widths (the paper's eqs. 5-6)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from torchrl_stereonav.geometry import equivalent_pseudo_disparity
+
+__all__ = ["WidthEquivalence"]
+
+
+class WidthEquivalence(Transform):
+    """Maps ``d'`` seen on a width-``W2`` object to the equivalent ``d'`` of width ``W1``.
+
+    ``d'_1 = (b - W1) d'_2 / (b - W2)`` (eq. 5), rounded to the nearest integer
+    (ties to even) so that the result is again a physical state of the integer
+    grid a map and policy were learnt on. ``x_left`` is unchanged (the paper:
+    it does not depend on the width). Writes ``pseudo_disparity`` and
+    ``physical_state``.
+
+    ``W2`` is either given, or estimated online per robot from the real
+    disparity and ``d'`` of every observation of the episode so far (eq. 6):
+    ``W2 = b * sum(d - d') / sum(d)``, the ``d``-weighted mean of the
+    single-observation estimates ``b (d - d') / d`` (whose error, one pixel of
+    ``d'``, is ``b / d``: near views count more). The estimate restarts at each
+    reset; it is written to ``width_estimate``.
+
+    Args:
+        reference_width: ``W1``, the width the map and policy were learnt with (metres).
+
+    Keyword Args:
+        width: ``W2`` in metres; ``None`` estimates it online.
+        baseline: stereo baseline ``b`` in metres (paper: 0.08).
+        min_gap: smallest allowed ``|b - W|``; at ``W = b`` ``d'`` carries no distance (eq. 4).
+
+    Raises:
+        ValueError: if a given or estimated width is within ``min_gap`` of the baseline.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_stereonav import StereoNavEnv
+        >>> start = TensorDict({"pose": torch.tensor([1.5, 2.0, 0.0], dtype=torch.float64)}, [])
+        >>> narrow = StereoNavEnv(target_width=0.03)              # a 3-cm target, 0.5 m ahead
+        >>> narrow.reset(start.clone(), set_state=True)["pseudo_disparity"].item()
+        27
+        >>> env = TransformedEnv(narrow, WidthEquivalence(0.06, width=0.03))
+        >>> env.reset(start.clone(), set_state=True)["pseudo_disparity"].item()  # 27 * 0.4 = 10.8
+        11
+        >>> StereoNavEnv().reset(start.clone(), set_state=True)["pseudo_disparity"].item()  # 6 cm
+        11
+    """
+
+    def __init__(
+        self,
+        reference_width: float,
+        *,
+        width: float | None = None,
+        baseline: float = 0.08,
+        min_gap: float = 1e-3,
+    ) -> None:
+        if not baseline > 0:
+            raise ValueError(f"baseline must be > 0, got {baseline!r}")
+        if not reference_width > 0:
+            raise ValueError(f"reference_width must be > 0, got {reference_width!r}")
+        if abs(baseline - reference_width) < min_gap:
+            raise ValueError(
+                f"reference_width {reference_width} is within {min_gap} m of the baseline "
+                f"{baseline}: pseudo-disparity carries no distance there (eq. 4)"
+            )
+        if width is not None and (not width > 0 or abs(baseline - width) < min_gap):
+            raise ValueError(
+                f"width must be > 0 and differ from the baseline {baseline} by at least "
+                f"{min_gap} m, got {width!r}"
+            )
+        in_keys = ["pseudo_disparity", "x_left"] + ([] if width is not None else ["disparity"])
+        out_keys = ["pseudo_disparity", "physical_state"] + ([] if width is not None else ["width_estimate"])
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        self.reference_width, self.width = reference_width, width
+        self.baseline, self.min_gap = baseline, min_gap
+        self._sums: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def _width(
+        self, tensordict: TensorDictBase, pseudo_disparity: torch.Tensor, rows: torch.Tensor | None
+    ) -> torch.Tensor | float:
+        if self.width is not None:
+            return self.width
+        disparity = tensordict.get("disparity").double()
+        gap, total = disparity - pseudo_disparity.double(), disparity
+        if self._sums is None or self._sums[0].shape != gap.shape:
+            self._sums = (torch.zeros_like(gap), torch.zeros_like(gap))
+        if rows is not None:  # a partial reset: only the restarted robots observe anew
+            gap, total = gap * rows, total * rows
+        self._sums = (self._sums[0] + gap, self._sums[1] + total)
+        estimate = self.baseline * self._sums[0] / self._sums[1]
+        tensordict.set("width_estimate", estimate.float())
+        return estimate
+
+    def _call(self, next_tensordict: TensorDictBase, rows: torch.Tensor | None = None) -> TensorDictBase:
+        pseudo_disparity = next_tensordict.get("pseudo_disparity")
+        width = self._width(next_tensordict, pseudo_disparity, rows)
+        try:
+            mapped = equivalent_pseudo_disparity(
+                pseudo_disparity.double(),
+                width=width,
+                reference_width=self.reference_width,
+                baseline=self.baseline,
+                min_gap=self.min_gap,
+            )
+        except ValueError as error:
+            raise ValueError(f"WidthEquivalence: {error}") from None
+        mapped = torch.round(mapped).long()
+        next_tensordict.set("pseudo_disparity", mapped)
+        next_tensordict.set(
+            "physical_state", torch.stack((next_tensordict.get("x_left"), mapped), dim=-1)
+        )
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        rows = None
+        if self._sums is not None:
+            if reset is None:
+                self._sums = None
+            else:
+                rows = reset.reshape(self._sums[0].shape)
+                self._sums = (self._sums[0] * ~rows, self._sums[1] * ~rows)
+        return self._call(tensordict_reset, rows)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        spec = observation_spec["pseudo_disparity"]
+        shape, device = spec.shape, spec.device
+        gap = self.min_gap if self.width is None else abs(self.baseline - self.width)
+        scale = abs(self.baseline - self.reference_width) / gap
+        largest = max(abs(int(spec.space.low.min())), abs(int(spec.space.high.max())))
+        bound = int(min(2**31, largest * scale + 1))
+        observation_spec["pseudo_disparity"] = Bounded(-bound, bound, shape=shape, dtype=torch.int64,
+                                                       device=device)  # fmt: skip
+        x_spec = observation_spec["x_left"]
+        observation_spec["physical_state"] = Bounded(
+            torch.tensor([int(x_spec.space.low.min()), -bound], device=device).expand(*shape, 2),
+            torch.tensor([int(x_spec.space.high.max()), bound], device=device).expand(*shape, 2),
+            shape=(*shape, 2),
+            dtype=torch.int64,
+            device=device,
+        )
+        if self.width is None:
+            observation_spec["width_estimate"] = Unbounded(shape=shape, dtype=torch.float32, device=device)
+        return observation_spec
