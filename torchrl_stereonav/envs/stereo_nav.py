@@ -676,6 +676,49 @@ class StereoNavEnv(EnvBase):
             return torch.tensor(values, dtype=torch.float64).reshape(*self.batch_size, len(values))
         return torch.stack(values, dim=-1)
 
+    def sim_state(self) -> dict[str, torch.Tensor]:
+        """Everything that decides the env's future: state, target, step counts, RNG.
+
+        Tensors only (safe for ``torch.load(weights_only=True)``); restoring it with
+        :meth:`load_sim_state` continues bit-for-bit as if never interrupted.
+        """
+        if self._sim.state is None:
+            raise RuntimeError("the env has no state before its first reset")
+        components = [torch.as_tensor(c, dtype=torch.float64, device=self.device) for c in self._sim.state]
+        return {
+            "state": torch.stack(components).reshape(len(components), *self.batch_size).cpu(),
+            "target": self._sim.target_tensor.cpu().clone(),
+            "steps": torch.as_tensor(self._sim.steps, dtype=torch.int64).reshape(self.batch_size).cpu(),
+            "generator": self._generator.get_state(),
+        }
+
+    def load_sim_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restores :meth:`sim_state` (same config, batch size and device)."""
+        expected = {
+            "state": (8, *self.batch_size),
+            "target": (*self.batch_size, 2),
+            "steps": tuple(self.batch_size),
+        }
+        for key, shape in expected.items():
+            value = state.get(key) if isinstance(state, dict) else None
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape:
+                raise ValueError(
+                    f"env sim_state entry {key!r} must be a tensor of shape {shape}, got "
+                    f"{getattr(value, 'shape', value)!r} (a checkpoint of another env?)"
+                )
+        components = state["state"].to(self.device, torch.float64)
+        target = state["target"].to(self.device, torch.float64)
+        self._sim.target_tensor = target.clone()
+        if self._ops is geometry.FLOAT_OPS:
+            self._sim.state = tuple(float(c) for c in components.reshape(8))
+            self._sim.target = tuple(target.flatten().tolist())
+            self._sim.steps = int(state["steps"])
+        else:
+            self._sim.state = tuple(components.unbind(0))
+            self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
+            self._sim.steps = state["steps"].to(self.device).clone()
+        self._generator.set_state(state["generator"])
+
     @property
     def pose(self) -> torch.Tensor:
         """Current robot poses ``[*batch_size, 3]`` (privileged; a copy)."""

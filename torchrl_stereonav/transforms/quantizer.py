@@ -335,8 +335,11 @@ class HybridStateQuantizer(Transform):
         if action.numel() and (int(action.min()) < 0 or int(action.max()) >= self.num_actions):
             raise ValueError(f"action must lie in [0, {self.num_actions - 1}]")
         x, d = x.reshape(-1).to(self.fail.device), d.reshape(-1).to(self.fail.device)
-        self.fail[action[failed], x[failed], d[failed]] = True
-        self.succeed[action[~failed], x[~failed], d[~failed]] = True
+        # OR the flags in with a max-scatter on the grids' bytes: deterministic when
+        # several robots record the same state, and no boolean-mask indexing (a sync).
+        flat = (action * self.fail.shape[1] + x) * self.fail.shape[2] + d
+        for grid, flags in ((self.fail, failed), (self.succeed, ~failed)):
+            grid.view(-1).view(torch.uint8).scatter_reduce_(0, flat, flags.to(torch.uint8), "amax")
 
     def _box(self, cell: int) -> tuple[int, int, int, int]:
         return tuple(self.boxes[cell].tolist())

@@ -1,0 +1,265 @@
+"""Watkins Q(lambda) by hand, convergence, the exploration rule, split triggers."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from torchrl_stereonav.tabular import PaperExploration, SplitTrigger, TabularQ, WatkinsQLambda
+from torchrl_stereonav.transforms import HybridStateQuantizer
+
+
+def transition(s, a, r, s2, a2, terminated=False, done=None) -> TensorDict:
+    done = terminated if done is None else done
+    b = len(s) if isinstance(s, list) else 1
+    as_list = lambda v: v if isinstance(v, list) else [v] * b  # noqa: E731
+    return TensorDict(
+        {
+            "state_index": torch.tensor(as_list(s)),
+            "action": torch.tensor(as_list(a)),
+            "next": {
+                "state_index": torch.tensor(as_list(s2)),
+                "action": torch.tensor(as_list(a2)),
+                "reward": torch.tensor(as_list(r), dtype=torch.float32).reshape(b, 1),
+                "terminated": torch.tensor(as_list(terminated)).reshape(b, 1),
+                "done": torch.tensor(as_list(done)).reshape(b, 1),
+            },
+        },
+        [b],
+    )
+
+
+def make(num_cells=3, trace="accumulating"):
+    q = TabularQ(num_cells, 2)
+    return q, WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8, trace=trace)
+
+
+# ----------------------------------------------------------------------------- by hand
+def test_figure2_by_hand_greedy_path():
+    q, learner = make()
+    q.table[2, 0] = 10.0
+    assert learner.update(transition(0, 0, 0.0, 1, 0)).tolist() == [0.0]
+    # delta = 0 + 0.9 * 10 - 0 = 9; e(0,0) = 0.72, e(1,1) = 1
+    assert learner.update(transition(1, 1, 0.0, 2, 0)).tolist() == pytest.approx([9.0])
+    assert q.table[0, 0].item() == pytest.approx(0.5 * 9 * 0.72)
+    assert q.table[1, 1].item() == pytest.approx(4.5)
+    # Terminal step: delta = 1 - 10 = -9, no bootstrap; e(0,0) = 0.5184, e(1,1) = 0.72, e(2,0) = 1
+    assert learner.update(transition(2, 0, 1.0, 0, 0, terminated=True)).tolist() == pytest.approx([-9.0])
+    assert q.table[2, 0].item() == pytest.approx(5.5)
+    assert q.table[1, 1].item() == pytest.approx(4.5 - 4.5 * 0.72)
+    assert q.table[0, 0].item() == pytest.approx(3.24 - 4.5 * 0.5184)
+    assert learner.live_traces == 0  # cleared at the episode's end
+
+
+def test_exploratory_next_action_cuts_the_traces():
+    q, learner = make()
+    q.table[2, 0] = 10.0
+    learner.update(transition(0, 0, 0.0, 1, 0))
+    learner.update(transition(1, 1, 0.0, 2, 1))  # a' = 1 is not greedy at s'=2 (Q = [10, 0])
+    assert learner.live_traces == 0
+    before = q.table.clone()
+    learner.update(transition(2, 1, 1.0, 0, 0, terminated=True))
+    # Only Q(2, 1) moves: delta = 1 - 0, trace 1. (Peng's/naive Q(lambda) would move Q(0,0), Q(1,1).)
+    changed = (q.table != before).nonzero().tolist()
+    assert changed == [[2, 1]] and q.table[2, 1].item() == pytest.approx(0.5)
+
+
+def test_a_tied_next_action_counts_as_greedy():
+    q, learner = make()
+    q.table[1] = torch.tensor([3.0, 3.0], dtype=torch.float64)
+    learner.update(transition(0, 0, 0.0, 1, 1))
+    assert learner.live_traces == 1
+
+
+def test_accumulating_versus_replacing():
+    for trace, expected in (("accumulating", 0.5 * 1.72), ("replacing", 0.5)):
+        q, learner = make(1, trace)
+        learner.update(transition(0, 0, 0.0, 0, 0))
+        learner.update(transition(0, 0, 1.0, 0, 0))
+        assert q.table[0, 0].item() == pytest.approx(expected), trace
+
+
+def test_termination_versus_truncation():
+    q, learner = make()
+    q.table[1] = torch.tensor([100.0, 100.0], dtype=torch.float64)
+    assert learner.update(transition(0, 0, 5.0, 1, 0, terminated=True)).tolist() == [5.0]
+    q.table[0, 0] = 0.0
+    # Truncated (done, not terminated): bootstrap from s', then clear traces.
+    assert learner.update(transition(0, 0, 5.0, 1, 0, done=True)).tolist() == pytest.approx([95.0])
+    assert learner.live_traces == 0
+
+
+def test_batched_robots_share_the_table_with_own_traces():
+    q, learner = make()
+    q.table[2, 0] = 10.0
+    # Two robots: updates from the same pre-step table are summed.
+    learner.update(transition([0, 1], [0, 0], [0.0, 0.0], [2, 2], [0, 1]))
+    assert q.table[0, 0].item() == pytest.approx(4.5) and q.table[1, 0].item() == pytest.approx(4.5)
+    assert learner.live_traces == 1  # robot 1 explored: its trace is cut, robot 0's kept
+
+
+def test_bad_hyperparameters():
+    q = TabularQ(2, 2)
+    for kwargs, match in ((dict(alpha=0.0), "alpha"), (dict(gamma=1.5), "gamma"),
+                          (dict(lam=-0.1), "lam"), (dict(trace="dutch"), "trace")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            WatkinsQLambda(q, **kwargs)
+
+
+# ----------------------------------------------------------------------------- convergence
+def chain_q_star(n=4, gamma=0.9, reward=1.0) -> torch.Tensor:
+    """Value iteration on a deterministic chain: action 1 moves right, 0 left; the right end pays."""
+    q = torch.zeros(n, 2, dtype=torch.float64)
+    for _ in range(500):
+        v = q.amax(1)
+        new = torch.zeros_like(q)
+        for s in range(n):
+            for a in (0, 1):
+                s2 = max(s - 1, 0) if a == 0 else s + 1
+                new[s, a] = reward if s2 == n else gamma * v[s2]
+        q = new
+    return q
+
+
+def test_converges_to_q_star_on_a_deterministic_chain():
+    n = 4
+    q, learner = make(n)
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(600):
+        s = int(torch.randint(0, n, (), generator=generator))
+        a = int(torch.randint(0, 2, (), generator=generator))
+        for _ in range(50):
+            s2 = max(s - 1, 0) if a == 0 else s + 1
+            terminal = s2 == n
+            a2 = int(torch.randint(0, 2, (), generator=generator))
+            learner.update(transition(s, a, 1.0 if terminal else 0.0, min(s2, n - 1), a2, terminal))
+            if terminal:
+                break
+            s, a = s2, a2
+    torch.testing.assert_close(q.table, chain_q_star(n), atol=1e-6, rtol=0)
+
+
+# ----------------------------------------------------------------------------- exploration
+def draw(values, n=40_000, **kwargs):
+    rule = PaperExploration(generator=torch.Generator().manual_seed(1), **kwargs)
+    td = TensorDict({"action_value": torch.tensor(values, dtype=torch.float64).expand(n, -1)}, [n])
+    out = rule(td)
+    return torch.bincount(out["action"], minlength=len(values)).double() / n, out["ambiguous"]
+
+
+def test_exploration_probabilities():
+    # Allowed: 0, 1, 3, 4 (2 is negative); best: 1 and 4 tied.
+    freq, ambiguous = draw([1.0, 2.0, -1.0, 0.5, 2.0], greedy_prob=0.8)
+    expected = [0.2 / 3, 0.5 * 0.8 + 0.5 * 0.2 / 3, 0.0, 0.2 / 3, 0.5 * 0.8 + 0.5 * 0.2 / 3]
+    assert freq.tolist() == pytest.approx(expected, abs=0.01)
+    assert not ambiguous.any()
+
+
+def test_all_negative_is_ambiguous_and_random():
+    freq, ambiguous = draw([-1.0, -2.0, -0.5, -3.0, -1.0], greedy_prob=0.8)
+    assert freq.tolist() == pytest.approx([0.2] * 5, abs=0.01) and ambiguous.all()
+    freq, ambiguous = draw([-1.0, -2.0, -0.5, -3.0, -1.0], greedy_prob=1.0, ambiguous="greedy")
+    assert freq.tolist() == [0.0, 0.0, 1.0, 0.0, 0.0] and ambiguous.all()
+
+
+def test_greedy_only_and_single_allowed_action():
+    freq, _ = draw([0.0, 0.0, -1.0, -1.0, -1.0], greedy_prob=1.0)
+    assert freq.tolist() == pytest.approx([0.5, 0.5, 0.0, 0.0, 0.0], abs=0.01)
+    freq, _ = draw([-1.0, 3.0, -1.0, -1.0, -1.0], greedy_prob=0.8)
+    assert freq.tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="greedy_prob"):
+        PaperExploration(greedy_prob=1.2)
+
+
+# ----------------------------------------------------------------------------- triggers
+def separable_cell(quantizer: HybridStateQuantizer, cell: int) -> None:
+    x0, x1, d0, d1 = quantizer.boxes[cell].tolist()
+    d = d0 + quantizer.d_low
+    phys = torch.tensor([[x0, d], [x1 - 1, d]])
+    quantizer.record(phys, torch.tensor([2, 2]), torch.tensor([True, False]))
+
+
+def step_at(quantizer, cell, action, ambiguous=False, reward=0.0):
+    x0, _, d0, _ = quantizer.boxes[cell].tolist()
+    return TensorDict(
+        {
+            "physical_state": torch.tensor([[x0, d0 + quantizer.d_low]]),
+            "state_index": torch.tensor([cell]),
+            "action": torch.tensor([action]),
+            "ambiguous": torch.tensor([ambiguous]),
+            "next": {"reward": torch.tensor([[reward]]), "done": torch.tensor([[False]])},
+        },
+        [1],
+    )
+
+
+def test_ambiguous_state_triggers_a_split_and_the_table_grows():
+    quantizer = HybridStateQuantizer()
+    q = TabularQ(70, 5)
+    learner = WatkinsQLambda(q)
+    trigger = SplitTrigger(quantizer, q, learner)
+    separable_cell(quantizer, 9)
+    q.table[9] = -torch.arange(1.0, 6.0, dtype=torch.float64)  # all negative: ambiguous
+    assert trigger.observe(step_at(quantizer, 12, 0)).tolist() == []
+    cells = trigger.observe(step_at(quantizer, 9, 3, ambiguous=True, reward=-1000.0))
+    assert cells.tolist() == [9]
+    results = trigger.split(cells)
+    assert len(results) == 1 and quantizer.num_cells == q.num_cells == 71
+    # Children inherit the row; action 2 only succeeded in the new part: forgiven to 0 there.
+    assert q.table[9].tolist() == [-1.0, -2.0, -3.0, -4.0, -5.0]
+    assert q.table[70].tolist() == [-1.0, -2.0, 0.0, -4.0, -5.0]
+    assert trigger.splits == 1
+
+
+def test_left_right_loop_triggers_a_split():
+    quantizer = HybridStateQuantizer()
+    q = TabularQ(70, 5)
+    trigger = SplitTrigger(quantizer, q, loop_window=4)
+    separable_cell(quantizer, 20)
+    seen = [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (0, 1, 0, 1)]
+    assert seen == [[], [], [], [20]]
+    # The history restarts after a trigger.
+    assert trigger.observe(step_at(quantizer, 20, 0)).tolist() == []
+    assert [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (2, 0, 1, 0)][-1] == []
+
+
+def test_trigger_records_fail_and_succeed():
+    quantizer = HybridStateQuantizer()
+    trigger = SplitTrigger(quantizer, TabularQ(70, 5), loop_window=None)
+    trigger.observe(step_at(quantizer, 5, 4, reward=-1000.0))
+    trigger.observe(step_at(quantizer, 5, 3, reward=0.0))
+    fail, succeed = quantizer.experience(5)
+    assert fail.flatten(1).any(1).tolist() == [False, False, False, False, True]
+    assert succeed.flatten(1).any(1).tolist() == [False, False, False, True, False]
+
+
+# ----------------------------------------------------------------------------- networks
+def test_the_same_learner_drives_a_network_along_delta():
+    net = nn.Sequential(nn.Linear(2, 8), nn.Tanh(), nn.Linear(8, 2)).double()
+    torch.manual_seed(0)
+    from tensordict.nn import TensorDictModule
+
+    q = TensorDictModule(net, in_keys=["features"], out_keys=["action_value"])
+    learner = WatkinsQLambda(q, alpha=0.05, gamma=0.9, lam=0.8)
+    td = TensorDict(
+        {
+            "features": torch.tensor([[0.2, -0.4]], dtype=torch.float64),
+            "action": torch.tensor([1]),
+            "next": {
+                "features": torch.tensor([[0.5, 0.1]], dtype=torch.float64),
+                "action": torch.tensor([0]),
+                "reward": torch.tensor([[1.0]]),
+                "terminated": torch.tensor([[True]]),
+                "done": torch.tensor([[True]]),
+            },
+        },
+        [1],
+    )
+    before = float(net(td["features"])[0, 1])
+    delta = float(learner.update(td)[0])
+    after = float(net(td["features"])[0, 1])
+    assert delta == pytest.approx(1.0 - before)
+    assert (after - before) * delta > 0  # moved towards the target
+    assert abs(1.0 - after) < abs(1.0 - before)

@@ -1,0 +1,122 @@
+"""The online loop: determinism, exact resume, checkpoint safety, learning, logging."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.record.loggers.csv import CSVLogger
+
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.tabular import TabularQ
+from torchrl_stereonav.training import (
+    AgentConfig,
+    OnlineTrainer,
+    evaluate,
+    evaluation_starts,
+    load_checkpoint,
+    save_checkpoint,
+)
+
+
+def trainer(batch=(), seed=0, **agent) -> OnlineTrainer:
+    return OnlineTrainer(StereoNavEnv(batch_size=batch, seed=seed), AgentConfig(**agent))
+
+
+def same_learning(a: OnlineTrainer, b: OnlineTrainer) -> None:
+    assert torch.equal(a.q.table, b.q.table)
+    assert torch.equal(a.quantizer.table, b.quantizer.table)
+    assert torch.equal(a.quantizer.boxes, b.quantizer.boxes)
+    assert torch.equal(a.quantizer.fail, b.quantizer.fail)
+    assert torch.equal(a.quantizer.succeed, b.quantizer.succeed)
+
+
+@pytest.mark.parametrize("batch", [(), (8,)])
+def test_same_seed_identical_q_and_map(batch):
+    first, second = trainer(batch), trainer(batch)
+    first.run(frames=1200)
+    second.run(frames=1200)
+    same_learning(first, second)
+    assert first.quantizer.num_cells > 70  # the run did split
+    other = trainer(batch, seed=1)
+    other.run(frames=1200)
+    assert not torch.equal(other.q.table[:70], first.q.table[:70])
+
+
+@pytest.mark.parametrize("batch", [(), (4,)])
+def test_resume_equals_uninterrupted(tmp_path, batch):
+    straight = trainer(batch)
+    straight.run(frames=1600)
+    interrupted = trainer(batch)
+    interrupted.run(frames=800)
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(interrupted, path)
+    resumed = trainer(batch, seed=123)  # its own seed is overwritten by the checkpoint
+    load_checkpoint(resumed, path)
+    resumed.run(frames=800)
+    same_learning(straight, resumed)
+    assert resumed.frames == straight.frames and resumed.episodes == straight.episodes
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    t = trainer()
+    t.run(frames=100)
+    good = tmp_path / "good.pt"
+    save_checkpoint(t, good)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        load_checkpoint(trainer(), garbage)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        load_checkpoint(trainer(), truncated)
+    with pytest.raises(ValueError, match="agent"):
+        load_checkpoint(trainer(alpha=0.3), good)
+    with pytest.raises(ValueError, match="sim_state|checkpoint"):
+        load_checkpoint(trainer((2,)), good)
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("code ran",))
+
+    evil = tmp_path / "evil.pt"
+    evil.write_bytes(pickle.dumps({"format": Evil()}))
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        load_checkpoint(trainer(), evil)
+
+
+def test_a_short_run_clearly_beats_the_untrained_policy():
+    t = trainer()
+    starts = evaluation_starts(t.base_env.config, n=50, seed=7)
+    untrained = evaluate(t.base_env.config, t.quantizer, TabularQ(70, 5), starts)
+    t.run(episodes=50)
+    oracle = torch.full((50,), untrained["oracle_mean_steps"])  # the same starts: reuse it
+    learned = evaluate(t.base_env.config, t.quantizer, t.q, starts, oracle_steps=oracle)
+    assert learned["mean_steps"] < 0.5 * untrained["mean_steps"]
+    assert learned["success_rate"] >= untrained["success_rate"]
+    assert untrained["oracle_mean_steps"] > 4  # the oracle on these starts
+
+
+def test_logger_and_replay_buffer(tmp_path):
+    logger = CSVLogger(exp_name="t", log_dir=str(tmp_path))
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000))
+    t = OnlineTrainer(StereoNavEnv(batch_size=[2], seed=0), logger=logger, replay_buffer=buffer)
+    records = t.run(episodes=4)
+    assert len(records) == 4 and len(buffer) == t.frames
+    sample = buffer.sample(16)
+    assert set(sample["next", "reward"].unique().tolist()) <= {-1000.0, 0.0, 1000.0}
+    steps_file = next(tmp_path.rglob("train/episode_steps.csv"))
+    logged = [float(line.split(",")[1]) for line in steps_file.read_text().splitlines() if line]
+    assert logged == [float(r["steps"]) for r in records]
+    assert all(r["steps"] >= 1 for r in records)
+
+
+def test_run_arguments():
+    t = trainer()
+    with pytest.raises(ValueError, match="exactly one"):
+        t.run()
+    with pytest.raises(ValueError, match="exactly one"):
+        t.run(episodes=1, frames=1)

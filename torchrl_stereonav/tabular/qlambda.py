@@ -1,0 +1,253 @@
+"""Watkins' Q(lambda), exactly the paper's Figure 2, for a table or a network."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from torchrl_stereonav.tabular.q_table import TabularQ
+
+__all__ = ["WatkinsQLambda"]
+
+_TRACES = ("accumulating", "replacing")
+
+
+class WatkinsQLambda:
+    """Online Watkins Q(lambda) over TorchRL transition tensordicts.
+
+    One call of :meth:`update` is one pass of the inner loop of the paper's
+    Figure 2 for every robot of the batch::
+
+        a* = argmax_a Q(s', a)
+        delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
+        e(s, a) += 1                                  (accumulating; replacing: e(s, a) = 1)
+        Q += alpha delta e                            (every live trace)
+        e = gamma lambda e  if a' is greedy, else e = 0   (a' tied for the max counts as greedy)
+        traces cleared when the episode ends (done)
+
+    ``a'`` is the action the behaviour policy already chose at ``s'``: Watkins'
+    variant cuts the traces after an exploratory action, which is what makes it
+    Q(lambda) and not Peng's or "naive" Q(lambda) (TorchRL's ``DQNLoss`` with a
+    TD(lambda) estimator is the latter).
+
+    Input keys (TorchRL's, plus the next action): ``state_index`` (or the Q
+    network's inputs), ``action``, and under ``"next"``: ``reward``,
+    ``terminated``, ``done``, the next state, and ``action`` = ``a'``.
+
+    Why a learner and not a :class:`~torchrl.objectives.LossModule`: a tabular
+    Q(lambda) step is not the gradient of a loss (the traces are per-step state
+    that scale each update), and TorchRL's optimiser loop would add nothing.
+    The learner still consumes plain transition tensordicts, so it learns online
+    from env rollouts and replays recorded ones from a replay buffer.
+
+    Batches: ``B`` robots share one table, each with its own traces. All ``B``
+    TD errors of a step are computed from the table as it was before the step
+    and their updates are summed (applied together); with ``B = 1`` this is the
+    paper's algorithm.
+
+    Tables: traces are kept sparse, as (cell, action) entries per robot, so an
+    update costs time proportional to the live traces, not to
+    ``|cells| x |actions|``. Networks (any module writing ``action_value``):
+    semi-gradient Watkins Q(lambda) with one trace per parameter and robot,
+    ``e = gamma lambda e + grad Q(s, a)``, ``theta += alpha delta e``.
+
+    Args:
+        q_module: a :class:`TabularQ` or a network module with the same out key.
+
+    Keyword Args:
+        alpha: step size in ``(0, 1]`` (paper: 0.6).
+        gamma: discount in ``[0, 1]`` (paper: 0.9).
+        lam: trace decay lambda in ``[0, 1]`` (paper: 0.8).
+        trace: ``"accumulating"`` (the paper) or ``"replacing"``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> q = TabularQ(2, 2)
+        >>> learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8)
+        >>> step = TensorDict({"state_index": torch.tensor([0]), "action": torch.tensor([1]),
+        ...     "next": {"state_index": torch.tensor([1]), "action": torch.tensor([0]),
+        ...              "reward": torch.tensor([[10.0]]), "terminated": torch.tensor([[True]]),
+        ...              "done": torch.tensor([[True]])}}, [1])
+        >>> learner.update(step).tolist()                   # delta = 10 - 0
+        [10.0]
+        >>> q.table.tolist()                                # Q(0, 1) += 0.5 * 10
+        [[0.0, 5.0], [0.0, 0.0]]
+    """
+
+    def __init__(
+        self,
+        q_module: nn.Module,
+        *,
+        alpha: float = 0.6,
+        gamma: float = 0.9,
+        lam: float = 0.8,
+        trace: str = "accumulating",
+        state_key: str = "state_index",
+        value_key: str = "action_value",
+    ) -> None:
+        if not isinstance(alpha, (int, float)) or not 0.0 < alpha <= 1.0:
+            raise ValueError(f"alpha must lie in (0, 1], got {alpha!r}")
+        if not isinstance(gamma, (int, float)) or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"gamma must lie in [0, 1], got {gamma!r}")
+        if not isinstance(lam, (int, float)) or not 0.0 <= lam <= 1.0:
+            raise ValueError(f"lam must lie in [0, 1], got {lam!r}")
+        if trace not in _TRACES:
+            raise ValueError(f"trace must be one of {_TRACES}, got {trace!r}")
+        self.q = q_module
+        self.alpha, self.gamma, self.lam, self.trace = float(alpha), float(gamma), float(lam), trace
+        self.state_key, self.value_key = state_key, value_key
+        self.tabular = isinstance(q_module, TabularQ)
+        self._robots = 0
+        self._index = self._value = self._length = None  # sparse table traces
+        self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
+
+    # ------------------------------------------------------------------ traces
+    def _ensure(self, robots: int, device: torch.device) -> None:
+        if robots == self._robots:
+            return
+        self._robots = robots
+        if self.tabular:
+            dtype = self.q.table.dtype
+            self._index = torch.zeros(robots, 16, dtype=torch.int64, device=device)
+            self._value = torch.zeros(robots, 16, dtype=dtype, device=device)
+            self._length = torch.zeros(robots, dtype=torch.int64, device=device)
+        else:
+            self._param_traces = [
+                [torch.zeros_like(p) for p in self.q.parameters()] for _ in range(robots)
+            ]
+
+    def reset_traces(self, robots: torch.Tensor | None = None) -> None:
+        """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
+        if self._robots == 0:
+            return
+        if self.tabular:
+            self._length = torch.zeros_like(self._length) if robots is None else torch.where(
+                robots.to(self._length.device), 0, self._length
+            )
+        else:
+            for b, traces in enumerate(self._param_traces):
+                if robots is None or bool(robots[b]):
+                    for t in traces:
+                        t.zero_()
+
+    def reset_cell_traces(self, cells: torch.Tensor | list[int]) -> None:
+        """Zeroes every trace on the rows of ``cells`` (after those cells were split)."""
+        if not self.tabular or self._robots == 0:
+            return
+        cells = torch.as_tensor(cells, dtype=torch.int64, device=self._index.device)
+        on_cells = torch.isin(self._index // self.q.num_actions, cells)
+        self._value = torch.where(on_cells, torch.zeros_like(self._value), self._value)
+
+    @property
+    def live_traces(self) -> int:
+        """Number of live (state, action) trace entries over all robots (tables)."""
+        return 0 if self._length is None else int(self._length.sum())
+
+    # ------------------------------------------------------------------ update
+    def update(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Applies one Figure-2 step per robot; returns the TD errors ``delta`` ``[B]``."""
+        robots = tensordict.batch_size.numel()
+        if tensordict.batch_dims > 1:
+            raise ValueError(
+                f"update takes one step of B robots (batch_size [B]), got {tuple(tensordict.batch_size)}"
+            )
+        device = self.q.table.device if self.tabular else next(self.q.parameters()).device
+        self._ensure(robots, device)
+        nxt = tensordict.get("next")
+        action = tensordict.get("action").reshape(-1).long()
+        next_action = nxt.get("action").reshape(-1).long()
+        reward = nxt.get("reward").reshape(-1)
+        terminated = nxt.get("terminated").reshape(-1)
+        done = nxt.get("done").reshape(-1)
+        if self.tabular:
+            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done)
+        return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)
+
+    def _update_table(self, td, nxt, action, next_action, reward, terminated, done):
+        table = self.q.table
+        num_actions = table.shape[1]
+        state = td.get(self.state_key).reshape(-1)
+        next_state = nxt.get(self.state_key).reshape(-1)
+        flat_table = table.view(-1)
+        next_values = table[next_state]
+        best = next_values.amax(dim=-1)
+        greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
+        target = reward.to(table.dtype) + self.gamma * best * ~terminated
+        visited = state * num_actions + action
+        delta = target - flat_table[visited]
+        self._append(visited)
+        n = int(self._length.max())
+        index, value = self._index[:, :n], self._value[:, :n]
+        live = torch.arange(n, device=index.device) < self._length.unsqueeze(-1)
+        step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
+        flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
+        self._value[:, :n] = value * (self.gamma * self.lam)
+        self._length = torch.where(greedy & ~done, self._length, 0)
+        return delta
+
+    def _append(self, visited: torch.Tensor) -> None:
+        robots, capacity = self._index.shape
+        if int(self._length.max()) >= capacity:  # traces live within an episode: grow
+            self._index = torch.cat((self._index, torch.zeros_like(self._index)), dim=1)
+            self._value = torch.cat((self._value, torch.zeros_like(self._value)), dim=1)
+        rows = torch.arange(robots, device=visited.device)
+        if self.trace == "replacing":
+            n = self._index.shape[1]
+            live = torch.arange(n, device=visited.device) < self._length.unsqueeze(-1)
+            same = live & (self._index == visited.unsqueeze(-1))
+            self._value = torch.where(same, torch.zeros_like(self._value), self._value)
+        self._index[rows, self._length] = visited
+        self._value[rows, self._length] = 1.0
+        self._length = self._length + 1
+
+    def _update_network(self, td, nxt, action, next_action, reward, terminated, done):
+        params = [p for p in self.q.parameters() if p.requires_grad]
+        with torch.no_grad():
+            next_values = self.q(nxt.clone(False)).get(self.value_key)
+            next_values = next_values.reshape(-1, next_values.shape[-1])
+            best = next_values.amax(dim=-1)
+            greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
+            target = reward.to(best.dtype) + self.gamma * best * ~terminated
+        deltas = []
+        for b in range(td.batch_size.numel()):
+            value = self.q(td[b : b + 1].clone(False)).get(self.value_key).reshape(-1)[action[b]]
+            grads = torch.autograd.grad(value, params)
+            deltas.append((target[b] - value).detach())
+            for trace, grad in zip(self._param_traces[b], grads):
+                trace.add_(grad)
+        delta = torch.stack(deltas)
+        with torch.no_grad():
+            for b, traces in enumerate(self._param_traces):
+                for p, trace in zip(params, traces):
+                    p.add_(trace, alpha=self.alpha * float(delta[b]))
+            for b, traces in enumerate(self._param_traces):
+                keep = bool(greedy[b]) and not bool(done[b])
+                for trace in traces:
+                    trace.mul_(self.gamma * self.lam) if keep else trace.zero_()
+        return delta
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Traces and settings (tensors and plain numbers only)."""
+        state = {"alpha": self.alpha, "gamma": self.gamma, "lam": self.lam, "trace": self.trace,
+                 "robots": self._robots}  # fmt: skip
+        if self.tabular and self._robots:
+            state.update(index=self._index.clone(), value=self._value.clone(), length=self._length.clone())
+        elif self._robots:
+            state["param_traces"] = [[t.clone() for t in traces] for traces in self._param_traces]
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`; settings must match this learner's."""
+        for name in ("alpha", "gamma", "lam", "trace"):
+            if state.get(name) != getattr(self, name):
+                raise ValueError(
+                    f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
+                )
+        self._robots = int(state["robots"])
+        if self.tabular and self._robots:
+            self._index, self._value = state["index"].clone(), state["value"].clone()
+            self._length = state["length"].clone()
+        elif self._robots:
+            self._param_traces = [[t.clone() for t in traces] for traces in state["param_traces"]]
