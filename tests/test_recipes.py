@@ -34,3 +34,24 @@ def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert results["wall_seconds"] > 0
     assert any(out.rglob("*.csv")), "the TorchRL CSV logger wrote no metrics"
     assert "config:" in capsys.readouterr().out
+
+
+def test_state_map_recipe(tmp_path: Path):
+    out = tmp_path / "state_map"
+    run_recipe("state_map.py", "--out", str(out), "--episodes", "3", "--eval_starts", "5",
+               "--max_episode_steps", "40", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    for key in ("initial_cells", "final_cells", "new_cells", "train_episodes", "eval_mean_steps",
+                "eval_success_rate", "oracle_mean_steps", "steps_ratio_to_oracle", "wall_seconds",
+                "seed"):  # fmt: skip
+        assert key in results, key
+    assert results["initial_cells"] == 70 and results["train_episodes"] == 3
+    assert results["final_cells"] == 70 + results["new_cells"]
+    assert 0.0 <= results["eval_success_rate"] <= 1.0
+    assert results["steps_ratio_to_oracle"] == pytest.approx(
+        results["eval_mean_steps"] / results["oracle_mean_steps"]
+    )
+    for figure in ("state_map.png", "learning_curve.png"):
+        assert (out / figure).stat().st_size > 5000, figure
+    assert (out / "checkpoint.pt").exists()
+    assert any(out.rglob("episode_steps.csv"))

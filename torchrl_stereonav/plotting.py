@@ -34,6 +34,8 @@ def plot_state_map(
     splitting with dashed lines, as in the paper's Figure 6. With
     ``greedy_action`` (``[num_cells]`` ints) cells are filled by colour.
 
+    A negative ``greedy_action`` leaves that cell unfilled (e.g. never visited).
+
     ``d'`` runs on a symmetric-log axis (linear below 1 px, logarithmic above),
     since it can be 0 or slightly negative. Cell edges are drawn at the grid's
     half-integers: a cell covering ``d' = 4 .. 7`` spans ``3.5 .. 7.5``.
@@ -69,7 +71,7 @@ def plot_state_map(
         bottom = max(d0 + quantizer.d_low - 0.5, low)
         top = min(d1 + quantizer.d_low - 0.5, high)
         face = "none"
-        if greedy_action is not None:
+        if greedy_action is not None and int(greedy_action[cell]) >= 0:
             face = _ACTION_COLOURS[int(greedy_action[cell]) % len(_ACTION_COLOURS)]
         ax.add_patch(
             Rectangle(

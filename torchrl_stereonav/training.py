@@ -2,7 +2,7 @@
 
 Data flow of one loop step (``B`` robots, TorchRL all the way)::
 
-    td = env.step_and_maybe_reset(td)    StereoNavEnv + HybridStateQuantizer ("state_index")
+    td = env.step_and_maybe_reset(td)    StereoNavEnv, then HybridStateQuantizer.lookup ("state_index")
     policy(td_next)                      TabularQ -> PaperExploration: a' at s' (or a fresh start)
     learner.update(transition)           Watkins Q(lambda), a' under ("next", "action")
     trigger.observe / split              fail/succeed lists; ambiguous states, action loops
@@ -115,6 +115,11 @@ class OnlineTrainer:
             agent.n_x, agent.n_d, image_width=cfg.image_width, num_actions=cfg.num_actions,
             max_cells=agent.max_cells,
         )  # fmt: skip
+        # The quantizer is applied by its lookup on the base env's outputs rather than
+        # as a TransformedEnv transform: the same state_index (tested), without the
+        # transform machinery's per-step clone and passes, which cost about as much
+        # as the env step itself for one robot. ``self.env`` offers the transformed
+        # env for anything else (rollouts, collectors, check_env_specs).
         self.env = TransformedEnv(env, self.quantizer)
         self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device)
         self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=env.generator)
@@ -138,8 +143,12 @@ class OnlineTrainer:
         # costs ~30 us a call on one robot).
         return self.exploration(self.q(td))
 
+    def _index(self, td: TensorDictBase) -> TensorDictBase:
+        td.set("state_index", self.quantizer.lookup(td.get("physical_state")))
+        return td
+
     def _start(self) -> None:
-        self._td = self._act(self.env.reset())
+        self._td = self._act(self._index(self.base_env.reset()))
 
     def run(self, *, episodes: int | None = None, frames: int | None = None,
             progress: bool = False) -> list[dict]:  # fmt: skip
@@ -160,13 +169,14 @@ class OnlineTrainer:
         bar = tqdm(total=goal, disable=not progress, desc="episodes" if episodes is not None else "frames")
         start_frames = self.frames
         while (len(records) if episodes is not None else self.frames - start_frames) < goal:
-            transition, td_next = self.env.step_and_maybe_reset(self._td)
-            self._act(td_next)
+            transition, td_next = self.base_env.step_and_maybe_reset(self._td)
+            self._index(transition.get("next"))
+            self._act(self._index(td_next))
             transition.set(("next", "action"), td_next.get("action"))
             self.learner.update(transition)
             cells = self.trigger.observe(transition)
             if cells.numel() and self.trigger.split(cells):
-                td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
+                self._index(td_next)
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(transition.reshape(-1))
             self.frames += rows
