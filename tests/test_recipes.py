@@ -55,3 +55,41 @@ def test_state_map_recipe(tmp_path: Path):
         assert (out / figure).stat().st_size > 5000, figure
     assert (out / "checkpoint.pt").exists()
     assert any(out.rglob("episode_steps.csv"))
+
+
+def test_scene_recipe(tmp_path: Path):
+    out = tmp_path / "scene"
+    run_recipe("scene.py", "--out", str(out))
+    results = json.loads((out / "results.json").read_text())
+    assert results["pseudo_disparity"] == results["x_left"] - results["x_right"]
+    assert abs(results["pseudo_disparity"] - results["pseudo_disparity_eq4"]) <= 1.0
+    assert abs(results["width_estimate_eq6_m"] - results["target_width_m"]) < 0.01
+    assert (out / "scene.png").stat().st_size > 5000
+
+
+def test_initial_resolution_recipe(tmp_path: Path):
+    out = tmp_path / "fig7"
+    run_recipe("initial_resolution.py", "--out", str(out), "--segments", "10", "3", "--seeds", "0", "1",
+               "--episodes", "1", "2", "--eval_starts", "4", "--workers", "1", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["curves"]) == {"10", "3"} and results["episodes"] == [1, 2]
+    for curve in results["curves"].values():
+        assert len(curve["mean_steps"]) == 2 and len(curve["per_seed"]) == 2
+        mean = [sum(col) / 2 for col in zip(*curve["per_seed"])]
+        assert curve["mean_steps"] == pytest.approx(mean)
+    assert len(results["runs"]) == 4 and results["oracle_mean_steps"] > 1
+    assert (out / "initial_resolution.png").stat().st_size > 5000
+
+
+def test_width_transfer_recipe(tmp_path: Path):
+    out = tmp_path / "width"
+    run_recipe("width_transfer.py", "--out", str(out), "--episodes", "2", "--eval_starts", "4",
+               "--widths", "0.03", "0.06", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    table = results["table"]
+    assert set(table) == {"0.03", "0.06"}
+    for row in table.values():
+        assert set(row) == {"raw", "given_width", "estimated_width"}
+    # On the training width the given-width mapping is the identity.
+    assert table["0.06"]["raw"]["mean_steps"] == table["0.06"]["given_width"]["mean_steps"]
+    assert (out / "width_transfer.png").stat().st_size > 5000

@@ -18,7 +18,7 @@ import os
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -306,12 +306,15 @@ def evaluate(
     *,
     max_steps: int | None = None,
     oracle_steps: torch.Tensor | None = None,
+    observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
 ) -> dict:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
     Runs every start of ``starts`` once, batched, until the catch or ``max_steps``
     (default: the env's step cap). In an ambiguous state the least bad action is
-    taken. Mean steps count a failed test at ``max_steps``.
+    taken. Mean steps count a failed test at ``max_steps``. ``observation_transform``
+    (e.g. a fresh :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is
+    applied to every observation before the map lookup.
 
     Returns:
         ``mean_steps``, ``success_rate``, ``mean_steps_success``, ``oracle_mean_steps``,
@@ -321,6 +324,12 @@ def evaluate(
     max_steps = max_steps if max_steps is not None else config.max_episode_steps
     env = StereoNavEnv(config.replace(max_episode_steps=max_steps), batch_size=[n], seed=0)
     td = env.reset(starts.clone(), set_state=True)
+    transform = observation_transform if observation_transform is not None else (lambda t: t)
+    if observation_transform is not None and hasattr(observation_transform, "_reset"):
+        td = observation_transform._reset(None, td)  # a stateful transform starts afresh
+        transform = observation_transform.forward
+    else:
+        td = transform(td)
     policy = PaperExploration(greedy_prob=1.0, ambiguous="greedy", generator=torch.Generator().manual_seed(0))
     steps = torch.full((n,), -1, dtype=torch.int64)
     for t in range(max_steps):
@@ -331,7 +340,7 @@ def evaluate(
         steps[caught] = t + 1
         if bool((steps >= 0).all()):
             break
-        td = out.exclude("reward", "done", "terminated", "truncated")
+        td = transform(out.exclude("reward", "done", "terminated", "truncated"))
     if oracle_steps is None:
         oracle_steps = plan(config, starts.get("pose"), starts.get("target_position")).steps
     success = steps >= 0

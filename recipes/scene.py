@@ -1,0 +1,118 @@
+"""Figure 5: the scene from above and the stereo images the robot sees.
+
+Draws the arena with the robot, its field of view, the catch zone and the
+target (a), and the simulated left (b) and right (c) images from the env's
+pixels, with the measured x_left / x_right marked. Writes config.json,
+results.json (the physical state and the width recovered by eq. 6), the TorchRL
+CSV logs and scene.png to ``--out``.
+
+    python recipes/scene.py --out runs/scene
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+from torchrl.record.loggers.csv import CSVLogger  # noqa: E402
+
+from torchrl_stereonav import StereoNavEnv  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
+from torchrl_stereonav.geometry import estimate_width, pseudo_disparity_model  # noqa: E402
+
+
+@dataclass
+class Config:
+    """Figure 5 settings (each field is a command-line option)."""
+
+    out: Path = field(default=Path("runs/scene"), metadata={"help": "output directory"})
+    pose: tuple[float, ...] = field(default=(1.1, 1.4, 0.45), metadata={"help": "robot x y heading"})
+    seed: int = field(default=0, metadata={"help": "env seed (unused with a given pose)"})
+
+
+def main(argv: list[str] | None = None) -> dict:
+    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    print(f"config: {config_to_dict(config)}")
+    started = time.perf_counter()
+    config.out.mkdir(parents=True, exist_ok=True)
+    write_json(config.out / "config.json", config_to_dict(config))
+    logger = CSVLogger(exp_name="scene", log_dir=str(config.out))
+
+    env = StereoNavEnv(seed=config.seed, from_pixels=True)
+    pose = torch.tensor(config.pose, dtype=torch.float64)
+    td = env.reset(TensorDict({"pose": pose}, []), set_state=True)
+    cfg, rig = env.config, env.rig
+
+    fig = plt.figure(figsize=(12, 4.2))
+    ax = fig.add_subplot(1, 3, 1)
+    ax.add_patch(Rectangle((0, 0), cfg.arena_size, cfg.arena_size, fill=False, linewidth=1.5))
+    x, y, heading = pose.tolist()
+    half_fov = math.radians(cfg.hfov_deg) / 2
+    reach = 1.2 * cfg.arena_size
+    wedge = [(x, y)] + [(x + reach * math.cos(heading + s * half_fov), y + reach * math.sin(heading + s * half_fov))
+                        for s in (1, -1)]  # fmt: skip
+    ax.add_patch(Polygon(wedge, closed=True, alpha=0.12, color="tab:blue", label="field of view"))
+    forward, right = (math.cos(heading), math.sin(heading)), (math.sin(heading), -math.cos(heading))
+    corners = [
+        (x + d * forward[0] + s * right[0], y + d * forward[1] + s * right[1])
+        for d, s in ((cfg.catch_min_distance, -cfg.catch_half_width), (cfg.catch_max_distance, -cfg.catch_half_width),
+                     (cfg.catch_max_distance, cfg.catch_half_width), (cfg.catch_min_distance, cfg.catch_half_width))
+    ]  # fmt: skip
+    ax.add_patch(Polygon(corners, closed=True, color="tab:green", alpha=0.5, label="catch zone"))
+    ax.add_patch(Circle((x, y), 0.08, color="tab:gray", label="robot"))
+    ax.arrow(x, y, 0.25 * forward[0], 0.25 * forward[1], width=0.015, color="k")
+    tx, ty = td["target_position"].tolist()
+    ax.plot([tx], [ty], "ko", markersize=6, label="target")
+    ax.set_xlim(-0.1, cfg.arena_size + 0.1)
+    ax.set_ylim(-0.1, cfg.arena_size + 0.1)
+    ax.set_aspect("equal")
+    ax.set_title("(a) arena, 4 x 4 m")
+    ax.legend(loc="upper left", fontsize="small")
+    for i, (key, column, title) in enumerate(
+        (("pixels_left", "x_left", "(b) left image"), ("pixels_right", "x_right", "(c) right image"))
+    ):
+        axi = fig.add_subplot(1, 3, i + 2)
+        axi.imshow(td[key].numpy(), vmin=0, vmax=255)
+        axi.axvline(int(td[column]), color="tab:red", linewidth=0.8)
+        axi.set_title(f"{title}: {column} = {int(td[column])}")
+        axi.set_xlabel("column (px)")
+    fig.tight_layout()
+    fig.savefig(config.out / "scene.png", dpi=120)
+    plt.close(fig)
+
+    depth = rig.focal * rig.baseline / float(td["disparity"])
+    results = {
+        "pose": config.pose,
+        "target_position": [tx, ty],
+        "x_left": int(td["x_left"]),
+        "x_right": int(td["x_right"]),
+        "pseudo_disparity": int(td["pseudo_disparity"]),
+        "pseudo_disparity_eq4": pseudo_disparity_model(rig, cfg.target_width, depth),
+        "disparity": float(td["disparity"]),
+        "target_distance_m": depth,
+        "width_estimate_eq6_m": float(
+            estimate_width(rig.baseline, td["disparity"].double(), td["pseudo_disparity"].double())
+        ),
+        "target_width_m": cfg.target_width,
+        "focal_px": rig.focal,
+        "wall_seconds": time.perf_counter() - started,
+    }
+    for key in ("x_left", "x_right", "pseudo_disparity", "disparity"):
+        logger.log_scalar(f"scene/{key}", float(results[key]), step=0)
+    write_json(config.out / "results.json", results)
+    print(f"results: {results}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
