@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> dict:
         table = torch.tensor([[p["mean_steps"] for p in r["points"]] for r in runs if r["segments"] == segments])
         mean = table.mean(0)
         half = 1.96 * table.std(0) / math.sqrt(table.shape[0]) if table.shape[0] > 1 else torch.zeros_like(mean)
-        step = round(env_config.image_width / segments)
+        widths = {env_config.image_width * (i + 1) // segments - env_config.image_width * i // segments
+                  for i in range(segments)}  # fmt: skip
+        step = f"{min(widths)}" if len(widths) == 1 else f"{min(widths)}-{max(widths)}"
         label = f"x step {step} px ({segments} x 7 = {7 * segments} cells)"
         ax.plot(config.episodes, mean.tolist(), marker="o", label=label)
         ax.fill_between(config.episodes, (mean - half).tolist(), (mean + half).tolist(), alpha=0.2)

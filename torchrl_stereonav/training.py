@@ -307,6 +307,7 @@ def evaluate(
     max_steps: int | None = None,
     oracle_steps: torch.Tensor | None = None,
     observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+    greedy_prob: float = 1.0,
 ) -> dict:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
@@ -314,7 +315,8 @@ def evaluate(
     (default: the env's step cap). In an ambiguous state the least bad action is
     taken. Mean steps count a failed test at ``max_steps``. ``observation_transform``
     (e.g. a fresh :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is
-    applied to every observation before the map lookup.
+    applied to every observation before the map lookup. ``greedy_prob`` below 1
+    (a diagnostic, not the paper's test) adds the training rule's exploration.
 
     Returns:
         ``mean_steps``, ``success_rate``, ``mean_steps_success``, ``oracle_mean_steps``,
@@ -330,7 +332,8 @@ def evaluate(
         transform = observation_transform.forward
     else:
         td = transform(td)
-    policy = PaperExploration(greedy_prob=1.0, ambiguous="greedy", generator=torch.Generator().manual_seed(0))
+    policy = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
+                              generator=torch.Generator().manual_seed(0))  # fmt: skip
     steps = torch.full((n,), -1, dtype=torch.int64)
     for t in range(max_steps):
         td.set("state_index", quantizer.lookup(td.get("physical_state")))
