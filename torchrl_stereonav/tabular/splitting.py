@@ -105,15 +105,16 @@ class SplitTrigger:
 
     def split(self, cells: torch.Tensor) -> list[SplitResult]:
         """Splits each cell, grows the Q table and clears the split cells' traces."""
-        results = []
+        results, touched = [], []
         for cell in cells.tolist():
             result = self.quantizer.split(cell)
             if result.new_cells:
                 self.q.grow(result, forgive_clean=self.forgive_clean)
-                if self.learner is not None:
-                    self.learner.reset_cell_traces(list(result.children))
+                touched.extend(result.children)
                 self.splits += 1
                 results.append(result)
+        if touched and self.learner is not None:  # one pass over the traces for all splits
+            self.learner.reset_cell_traces(touched)
         return results
 
     def state_dict(self) -> dict:

@@ -259,6 +259,11 @@ class HybridStateQuantizer(Transform):
         self.register_buffer("parents", torch.full((initial,), -1, dtype=torch.int64))
         self.register_buffer("fail", torch.zeros(num_actions, image_width, rows, dtype=torch.bool))
         self.register_buffer("succeed", torch.zeros(num_actions, image_width, rows, dtype=torch.bool))
+        # Speed only (not saved): a split attempt on a cell whose experience has not
+        # changed since an attempt that found nothing to cut is skipped. Such an attempt
+        # is a deterministic no-op, so results are the same with or without the memo.
+        self.register_buffer("_experience_version", torch.zeros(initial, dtype=torch.int64), persistent=False)
+        self._futile: dict[int, int] = {}
         self.initial_cells = initial
 
     # ------------------------------------------------------------------ lookup
@@ -338,6 +343,9 @@ class HybridStateQuantizer(Transform):
         # OR the flags in with a max-scatter on the grids' bytes: deterministic when
         # several robots record the same state, and no boolean-mask indexing (a sync).
         flat = (action * self.fail.shape[1] + x) * self.fail.shape[2] + d
+        fresh = torch.where(failed, ~self.fail.view(-1)[flat], ~self.succeed.view(-1)[flat])
+        cells = self.table.view(-1)[x * self.table.shape[1] + d]
+        self._experience_version.index_add_(0, cells, fresh.long())
         for grid, flags in ((self.fail, failed), (self.succeed, ~failed)):
             grid.view(-1).view(torch.uint8).scatter_reduce_(0, flat, flags.to(torch.uint8), "amax")
 
@@ -368,7 +376,13 @@ class HybridStateQuantizer(Transform):
             cell = int(cell)
         if not isinstance(cell, int) or not 0 <= cell < self.num_cells:
             raise ValueError(f"cell must be an id in [0, {self.num_cells - 1}], got {cell!r}")
-        parts = self._cut(self._box(cell))
+        version = int(self._experience_version[cell])
+        if self._futile.get(cell) == version:
+            parts = [self._box(cell)]
+        else:
+            parts = self._cut(self._box(cell))
+        if len(parts) == 1:
+            self._futile[cell] = version
         if len(parts) > 1 and self.num_cells + len(parts) - 1 > self.max_cells:
             raise ValueError(
                 f"splitting cell {cell} into {len(parts)} parts would exceed max_cells="
@@ -380,6 +394,9 @@ class HybridStateQuantizer(Transform):
         for child, (x0, x1, d0, d1) in zip(children, parts):
             self.table[x0:x1, d0:d1] = child
         if len(parts) > 1:
+            self._futile.pop(cell, None)
+            self._experience_version = torch.cat((self._experience_version, torch.zeros(len(parts) - 1, dtype=torch.int64,
+                                                                  device=self._experience_version.device)))  # fmt: skip
             self.boxes[cell] = boxes[0]
             self.boxes = torch.cat((self.boxes, boxes[1:].to(self.boxes.device)))
             self.parents = torch.cat(
@@ -450,6 +467,8 @@ class HybridStateQuantizer(Transform):
         self._check_loaded(loaded)
         for name in ("boxes", "parents"):
             setattr(self, name, loaded[name].clone().to(getattr(self, name).device))
+        self._experience_version = torch.zeros(loaded["boxes"].shape[0], dtype=torch.int64, device=self.boxes.device)
+        self._futile = {}
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)  # fmt: skip
 
