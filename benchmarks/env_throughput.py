@@ -19,7 +19,6 @@ Each figure is the median of ``--repeats`` timed windows of at least
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -38,6 +37,7 @@ from torchrl.envs.utils import step_mdp
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.numpy_reference import NumpyStereoNav  # noqa: E402
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 
 
@@ -160,8 +160,7 @@ def main(argv: list[str] | None = None) -> dict:
         },
         "settings": {"seconds": args.seconds, "repeats": args.repeats},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     return result
 
 

@@ -11,7 +11,6 @@ iterations per second) at each batch size, for the 70-cell map (10 x 7) and the
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.env_throughput import TrivialEnv, env_loop, timed  # noqa: E402
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.training import AgentConfig, OnlineTrainer  # noqa: E402
 
@@ -69,8 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
         "targets": {"b1_fraction_of_floor_at_least": 1 / 3, "cost_ratio_320_over_70_at_most": 1.5},
         "torch_threads": torch.get_num_threads(),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     return result
 
 

@@ -10,7 +10,6 @@ A diagnostic for the reproduction work, not a paper figure.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -18,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import AgentConfig, OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
@@ -63,8 +63,7 @@ def main(argv: list[str] | None = None) -> dict:
         }
     result = {"benchmark": "learner_variants", "episodes": args.episodes,
               "oracle_mean_steps": float(oracle.double().mean()), "variants": rows}  # fmt: skip
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     return result
 
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import statistics
 import sys
 import time
@@ -28,6 +27,7 @@ from torchrl.envs import TransformedEnv
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.env_throughput import env_loop, timed  # noqa: E402
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.transforms import HybridStateQuantizer  # noqa: E402
 
@@ -101,8 +101,7 @@ def main(argv: list[str] | None = None) -> dict:
         "targets": {"lookup_fraction_of_env_step_below": 0.10},
         "torch_threads": torch.get_num_threads(),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     return result
 
 

@@ -10,7 +10,6 @@ Peak resident memory (``ru_maxrss``) is read at 10^5 and at 10^6 learning steps.
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 import sys
 import time
@@ -20,6 +19,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
     growth = readings[-1]["peak_rss_mib"] / readings[0]["peak_rss_mib"] - 1
     result = {"benchmark": "soak", "batch_size": args.batch, "readings": readings,
               "peak_growth_fraction": growth, "target_growth_at_most": 0.10}  # fmt: skip
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    write_json(args.out, result)
     return result
 
 

@@ -15,11 +15,10 @@ from pathlib import Path
 
 import torch
 from torchrl.envs.utils import step_mdp
-from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
 from torchrl_stereonav import StereoNavEnv
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
+from torchrl_stereonav.cli import config_to_dict, start_run, write_json
 from torchrl_stereonav.oracle import plan
 
 
@@ -35,12 +34,11 @@ class Config:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    config, logger = start_run(
+        Config, argv, description=__doc__.splitlines()[0], exp_name="demo"
+    )
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    logger = CSVLogger(exp_name="demo", log_dir=str(config.out))
 
     env = StereoNavEnv(batch_size=[config.starts], seed=config.seed,
                        max_episode_steps=config.max_episode_steps)  # fmt: skip

@@ -26,11 +26,11 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from torchrl.record.loggers.csv import CSVLogger  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import AgentConfig, OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
 
@@ -69,12 +69,11 @@ def one_run(args: tuple) -> dict:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    config, logger = start_run(
+        Config, argv, description=__doc__.splitlines()[0], exp_name="initial_resolution"
+    )
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    logger = CSVLogger(exp_name="initial_resolution", log_dir=str(config.out))
 
     env_config = StereoNavEnv(max_episode_steps=config.max_episode_steps).config
     starts = evaluation_starts(env_config, config.eval_starts, config.eval_seed)
@@ -115,9 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
     ax.set_ylabel(f"mean steps of {config.eval_starts} greedy tests")
     ax.set_title(f"initial resolution, {len(config.seeds)} seeds, 95% bands")
     ax.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(config.out / "initial_resolution.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, config.out / "initial_resolution.png")
 
     results = {
         "episodes": list(config.episodes),

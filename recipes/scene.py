@@ -24,10 +24,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from torchrl.record.loggers.csv import CSVLogger  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.geometry import estimate_width, pseudo_disparity_model  # noqa: E402
 
 
@@ -41,12 +41,11 @@ class Config:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    config, logger = start_run(
+        Config, argv, description=__doc__.splitlines()[0], exp_name="scene"
+    )
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    logger = CSVLogger(exp_name="scene", log_dir=str(config.out))
 
     env = StereoNavEnv(seed=config.seed, from_pixels=True)
     pose = torch.tensor(config.pose, dtype=torch.float64)
@@ -86,9 +85,7 @@ def main(argv: list[str] | None = None) -> dict:
         axi.axvline(int(td[column]), color="tab:red", linewidth=0.8)
         axi.set_title(f"{title}: {column} = {int(td[column])}")
         axi.set_xlabel("column (px)")
-    fig.tight_layout()
-    fig.savefig(config.out / "scene.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, config.out / "scene.png")
 
     depth = rig.focal * rig.baseline / float(td["disparity"])
     results = {

@@ -23,11 +23,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer  # noqa: E402
-from torchrl.record.loggers.csv import CSVLogger  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
-from torchrl_stereonav.plotting import plot_state_map  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.plotting import plot_state_map, save_figure  # noqa: E402
 from torchrl_stereonav.training import (  # noqa: E402
     AgentConfig,
     OnlineTrainer,
@@ -68,18 +67,15 @@ def learning_curve(records: list[dict], path: Path) -> None:
     ax.set_ylabel("steps to catch (cap = truncated)")
     ax.set_yscale("log")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    config, logger = start_run(
+        Config, argv, description=__doc__.splitlines()[0], exp_name="state_map"
+    )
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    logger = CSVLogger(exp_name="state_map", log_dir=str(config.out))
 
     env = StereoNavEnv(seed=config.seed, max_episode_steps=config.max_episode_steps)
     agent = AgentConfig(n_x=config.n_x, n_d=config.n_d, alpha=config.alpha, gamma=config.gamma,
@@ -98,9 +94,7 @@ def main(argv: list[str] | None = None) -> dict:
     table = trainer.q.table
     greedy = torch.where((table == 0).all(dim=1), -1, table.argmax(dim=1))
     ax = plot_state_map(trainer.quantizer, greedy_action=greedy, action_names=ACTION_NAMES)
-    ax.figure.tight_layout()
-    ax.figure.savefig(config.out / "state_map.png", dpi=120)
-    plt.close(ax.figure)
+    save_figure(ax.figure, config.out / "state_map.png")
     learning_curve(records, config.out / "learning_curve.png")
     save_checkpoint(trainer, config.out / "checkpoint.pt")
 

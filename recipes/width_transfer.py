@@ -22,10 +22,10 @@ import matplotlib
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
-from torchrl.record.loggers.csv import CSVLogger  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import AgentConfig, OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
@@ -50,12 +50,11 @@ MODES = ("raw", "given_width", "estimated_width")
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    config, logger = start_run(
+        Config, argv, description=__doc__.splitlines()[0], exp_name="width_transfer"
+    )
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    logger = CSVLogger(exp_name="width_transfer", log_dir=str(config.out))
 
     env = StereoNavEnv(seed=config.seed, max_episode_steps=config.max_episode_steps,
                        target_width=config.train_width)  # fmt: skip
@@ -93,9 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
     ax.set_ylabel(f"mean steps of {config.eval_starts} greedy tests")
     ax.set_title(f"policy learnt on {config.train_width * 100:g} cm, tested on other widths")
     ax.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(config.out / "width_transfer.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, config.out / "width_transfer.png")
 
     results = {
         "train_width": config.train_width,

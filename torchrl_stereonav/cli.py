@@ -15,7 +15,7 @@ import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-__all__ = ["config_to_dict", "parse_config", "write_json"]
+__all__ = ["config_to_dict", "parse_config", "start_run", "write_json"]
 
 T = TypeVar("T")
 
@@ -84,3 +84,18 @@ def write_json(path: Path, payload: dict) -> None:
     """Writes ``payload`` as indented JSON, creating the parent folder."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+
+
+def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str):
+    """The start every recipe shares: parse the config, create ``config.out``, write
+    ``config.json`` there and open a TorchRL CSV logger in it.
+
+    Returns:
+        ``(config, logger)``. (Printing the config is the recipe's job.)
+    """
+    from torchrl.record.loggers.csv import CSVLogger
+
+    config = parse_config(cls, argv, description=description)
+    config.out.mkdir(parents=True, exist_ok=True)
+    write_json(config.out / "config.json", config_to_dict(config))
+    return config, CSVLogger(exp_name=exp_name, log_dir=str(config.out))

@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
-__all__ = ["plot_state_map"]
+__all__ = ["plot_state_map", "save_figure"]
 
 _ACTION_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
@@ -97,3 +97,12 @@ def plot_state_map(
         handles = [Patch(facecolor=c, alpha=0.45, label=n) for c, n in zip(_ACTION_COLOURS, names)]
         ax.legend(handles=handles, loc="upper right", fontsize="small")
     return ax
+
+
+def save_figure(figure, path) -> None:
+    """Lays out, writes (PNG, 120 dpi) and closes a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
