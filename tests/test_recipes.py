@@ -93,3 +93,16 @@ def test_width_transfer_recipe(tmp_path: Path):
     # On the training width the given-width mapping is the identity.
     assert table["0.06"]["raw"]["mean_steps"] == table["0.06"]["given_width"]["mean_steps"]
     assert (out / "width_transfer.png").stat().st_size > 5000
+
+
+def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
+    out = tmp_path / "dqn"
+    run_recipe("dqn_features.py", "--out", str(out), "--frames", "512", "--envs", "4", "--batch_size", "32",
+               "--eval_starts", "4", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    for key in ("train_frames", "eval_mean_steps", "eval_success_rate", "oracle_mean_steps",
+                "steps_ratio_to_oracle", "wall_seconds", "seed"):  # fmt: skip
+        assert key in results, key
+    assert results["train_frames"] == 512
+    assert (out / "learning_curve.png").stat().st_size > 5000
+    assert any(out.rglob("loss.csv")), "DQNLoss values were not logged"

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import math
 import os
 import pickle
 from dataclasses import dataclass
@@ -300,7 +299,7 @@ def evaluation_starts(config: StereoNavConfig, n: int = 100, seed: int = 2024) -
 @torch.no_grad()
 def evaluate(
     config: StereoNavConfig,
-    quantizer: HybridStateQuantizer,
+    quantizer: HybridStateQuantizer | None,
     q_module: torch.nn.Module,
     starts: TensorDict,
     *,
@@ -313,7 +312,9 @@ def evaluate(
 
     Runs every start of ``starts`` once, batched, until the catch or ``max_steps``
     (default: the env's step cap). In an ambiguous state the least bad action is
-    taken. Mean steps count a failed test at ``max_steps``. ``observation_transform``
+    taken. Mean steps count a failed test at ``max_steps``. With ``quantizer=None``
+    the Q module reads the observation itself (a network on the features).
+    ``observation_transform``
     (e.g. a fresh :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is
     applied to every observation before the map lookup. ``greedy_prob`` below 1
     (a diagnostic, not the paper's test) adds the training rule's exploration.
@@ -336,7 +337,8 @@ def evaluate(
                               generator=torch.Generator().manual_seed(0))  # fmt: skip
     steps = torch.full((n,), -1, dtype=torch.int64)
     for t in range(max_steps):
-        td.set("state_index", quantizer.lookup(td.get("physical_state")))
+        if quantizer is not None:
+            td.set("state_index", quantizer.lookup(td.get("physical_state")))
         policy(q_module(td))
         out = env.step(td).get("next")
         caught = out.get("terminated").reshape(-1).cpu() & (steps < 0)
@@ -352,7 +354,7 @@ def evaluate(
     return {
         "mean_steps": float(counted.mean()),
         "success_rate": float(success.double().mean()),
-        "mean_steps_success": float(steps[success].double().mean()) if bool(success.any()) else math.nan,
+        "mean_steps_success": float(steps[success].double().mean()) if bool(success.any()) else None,
         "oracle_mean_steps": oracle_mean,
         "steps_ratio_to_oracle": float(counted.mean()) / oracle_mean,
         "steps": steps.tolist(),
