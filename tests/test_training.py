@@ -114,6 +114,18 @@ def test_logger_and_replay_buffer(tmp_path):
     assert all(r["steps"] >= 1 for r in records)
 
 
+def test_learning_from_pixels_equals_learning_from_analytic_features():
+    from torchrl_stereonav.transforms import TargetDetector
+
+    analytic = OnlineTrainer(StereoNavEnv(batch_size=[2], seed=5))
+    vision = OnlineTrainer(StereoNavEnv(batch_size=[2], seed=5, from_pixels=True),
+                           observation_transform=TargetDetector())  # fmt: skip
+    analytic.run(frames=400)
+    vision.run(frames=400)
+    same_learning(analytic, vision)
+    assert analytic.quantizer.num_cells > 70 and analytic.episodes == vision.episodes
+
+
 def test_run_arguments():
     t = trainer()
     with pytest.raises(ValueError, match="exactly one"):

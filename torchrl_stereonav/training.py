@@ -91,6 +91,9 @@ class OnlineTrainer:
             ``train/episode_return``, ``train/lost``, ``map/num_cells`` and
             ``map/splits`` against the frame count.
         replay_buffer: a TensorDict replay buffer that receives every transition.
+        observation_transform: applied to every observation before the map lookup,
+            e.g. a :class:`~torchrl_stereonav.transforms.TargetDetector` to learn from
+            the stereo images (with ``from_pixels=True``) instead of the analytic columns.
 
     Examples:
         >>> trainer = OnlineTrainer(StereoNavEnv(seed=0))
@@ -106,8 +109,10 @@ class OnlineTrainer:
         *,
         logger: Any | None = None,
         replay_buffer: Any | None = None,
+        observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
     ) -> None:
         agent = agent if agent is not None else AgentConfig()
+        self.observation_transform = observation_transform
         cfg = env.config
         self.agent, self.base_env, self.logger, self.replay_buffer = agent, env, logger, replay_buffer
         self.quantizer = HybridStateQuantizer(
@@ -143,6 +148,8 @@ class OnlineTrainer:
         return self.exploration(self.q(td))
 
     def _index(self, td: TensorDictBase) -> TensorDictBase:
+        if self.observation_transform is not None:
+            td = self.observation_transform(td)
         td.set("state_index", self.quantizer.lookup(td.get("physical_state")))
         return td
 
@@ -175,7 +182,7 @@ class OnlineTrainer:
             self.learner.update(transition)
             cells = self.trigger.observe(transition)
             if cells.numel() and self.trigger.split(cells):
-                self._index(td_next)
+                td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(transition.reshape(-1))
             self.frames += rows
