@@ -106,3 +106,12 @@ def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
     assert results["train_frames"] == 512
     assert (out / "learning_curve.png").stat().st_size > 5000
     assert any(out.rglob("loss.csv")), "DQNLoss values were not logged"
+
+
+def test_dqn_pixels_recipe(tmp_path: Path):
+    out = tmp_path / "dqn_pixels"
+    run_recipe("dqn_pixels.py", "--out", str(out), "--frames", "256", "--envs", "4", "--batch_size", "16",
+               "--eval_starts", "2", "--max_episode_steps", "20", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    assert results["train_frames"] == 256 and "eval_success_rate" in results
+    assert any(out.rglob("loss.csv"))

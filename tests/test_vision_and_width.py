@@ -135,3 +135,28 @@ def test_estimate_restarts_only_for_reset_rows():
     assert eq._sums[1][1] == sums[1]  # robot 1 keeps its four observations
     # robot 0 restarted: its sum holds only the new start's disparity
     assert float(eq._sums[1][0]) == pytest.approx(float(out["disparity"][0]))
+
+
+# ----------------------------------------------------------------------------- downsampling
+def test_downsample_image_block_means_and_specs():
+    from torchrl.envs import CatTensors, GrayScale, ToTensorImage
+
+    from torchrl_stereonav.transforms import DownsampleImage
+
+    keys = ["pixels_left", "pixels_right"]
+    env = TransformedEnv(
+        StereoNavEnv(batch_size=[2], seed=0, from_pixels=True),
+        Compose(ToTensorImage(in_keys=keys), GrayScale(in_keys=keys), DownsampleImage(4, in_keys=keys),
+                CatTensors(in_keys=keys, out_key="pixels", dim=-3)),  # fmt: skip
+    )
+    check_env_specs(env)
+    td = env.reset()
+    assert td["pixels"].shape == (2, 2, 60, 80)
+    raw = env.base_env.reset(td.select("pose").clone(), set_state=True)
+    grey = raw["pixels_left"][0, ..., 0].double() / 255  # the renders are grey: R = G = B
+    block = grey.reshape(60, 4, 80, 4).mean(dim=(1, 3))
+    torch.testing.assert_close(td["pixels"][0, 0].double(), block, atol=1e-3, rtol=0)
+    with pytest.raises(ValueError, match="multiple of factor"):
+        DownsampleImage(7, in_keys=["a"])(TensorDict({"a": torch.zeros(1, 10, 10)}, []))
+    with pytest.raises(TypeError, match="float images"):
+        DownsampleImage(2, in_keys=["a"])(TensorDict({"a": torch.zeros(1, 4, 4, dtype=torch.uint8)}, []))

@@ -2,6 +2,7 @@
 
 from torchrl_stereonav.transforms.detector import TargetDetector
 from torchrl_stereonav.transforms.equivalence import WidthEquivalence
+from torchrl_stereonav.transforms.images import DownsampleImage
 from torchrl_stereonav.transforms.quantizer import (
     HybridStateQuantizer,
     SplitResult,
@@ -11,6 +12,7 @@ from torchrl_stereonav.transforms.quantizer import (
 )
 
 __all__ = [
+    "DownsampleImage",
     "HybridStateQuantizer",
     "SplitResult",
     "TargetDetector",

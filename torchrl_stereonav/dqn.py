@@ -1,0 +1,109 @@
+"""TorchRL's DQN, as its sota-implementations run it, on a StereoNavEnv pipeline.
+
+A ``Collector`` with an epsilon-greedy ``QValueActor``, a replay buffer,
+``DQNLoss`` (unmodified) with a delayed target network, ``SoftUpdate`` and Adam.
+Shared by ``recipes/dqn_features.py`` and ``recipes/dqn_pixels.py``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, SoftUpdate
+from tqdm import tqdm
+
+__all__ = ["DQNSettings", "learning_curve_figure", "train_dqn"]
+
+
+@dataclass(frozen=True)
+class DQNSettings:
+    """Attributes:
+    frames: environment steps. frames_per_batch: collector batch.
+    updates_per_batch: gradient steps per batch. batch_size: replay sample.
+    buffer_size: replay capacity. lr: Adam. gamma: discount.
+    target_eps: SoftUpdate decay. eps_init / eps_end: exploration, annealed over half the frames.
+    """
+
+    frames: int = 20_000
+    frames_per_batch: int = 64
+    updates_per_batch: int = 4
+    batch_size: int = 128
+    buffer_size: int = 50_000
+    lr: float = 1e-3
+    gamma: float = 0.9
+    target_eps: float = 0.99
+    eps_init: float = 1.0
+    eps_end: float = 0.05
+
+
+def train_dqn(
+    env: EnvBase,
+    value_net: nn.Module,
+    in_keys: Sequence[str],
+    settings: DQNSettings,
+    *,
+    logger: Any | None = None,
+    progress: bool = False,
+) -> tuple[TensorDictModule, list[tuple[int, float]]]:
+    """Trains ``value_net`` (observation -> action values) with TorchRL's DQN on ``env``.
+
+    Returns:
+        ``(q_module, curve)``: a module writing ``action_value`` from ``in_keys``, and
+        ``(frames, catches in that batch)`` pairs. Logs ``train/loss`` and
+        ``train/catches_per_batch`` to ``logger``.
+    """
+    spec = env.action_spec_unbatched  # one robot's action spec
+    actor = QValueActor(value_net, in_keys=list(in_keys), spec=spec)
+    greedy = EGreedyModule(spec, eps_init=settings.eps_init, eps_end=settings.eps_end,
+                           annealing_num_steps=max(1, settings.frames // 2))  # fmt: skip
+    collector = Collector(env, TensorDictSequential(actor, greedy), frames_per_batch=settings.frames_per_batch,
+                          total_frames=settings.frames, device=env.device)  # fmt: skip
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size, device=env.device),
+                                    batch_size=settings.batch_size)  # fmt: skip
+    loss = DQNLoss(actor, action_space=spec, delay_value=True)
+    loss.make_value_estimator(gamma=settings.gamma)
+    target = SoftUpdate(loss, eps=settings.target_eps)
+    optimiser = torch.optim.Adam(loss.parameters(), lr=settings.lr)
+    frames, curve = 0, []
+    bar = tqdm(total=settings.frames, disable=not progress, desc="frames")
+    for data in collector:
+        buffer.extend(data.reshape(-1))
+        frames += data.numel()
+        bar.update(data.numel())
+        greedy.step(data.numel())
+        if len(buffer) >= settings.batch_size:
+            for _ in range(settings.updates_per_batch):
+                values = loss(buffer.sample())
+                optimiser.zero_grad()
+                values["loss"].backward()
+                optimiser.step()
+                target.step()
+            if logger is not None:
+                logger.log_scalar("train/loss", values["loss"].item(), step=frames)
+        caught = float(data["next", "terminated"].float().sum())
+        curve.append((frames, caught))
+        if logger is not None:
+            logger.log_scalar("train/catches_per_batch", caught, step=frames)
+    bar.close()
+    collector.shutdown()
+    return TensorDictModule(value_net, in_keys=list(in_keys), out_keys=["action_value"]), curve
+
+
+def learning_curve_figure(curve: list[tuple[int, float]], title: str):
+    """Cumulative training catches against environment steps (a matplotlib figure)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist())
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("catches so far (training)")
+    ax.set_title(title)
+    return fig
