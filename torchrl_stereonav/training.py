@@ -91,6 +91,10 @@ class OnlineTrainer:
             ``train/episode_return``, ``train/lost``, ``map/num_cells`` and
             ``map/splits`` against the frame count.
         replay_buffer: a TensorDict replay buffer that receives every transition.
+        q_module: a network writing ``action_value`` (e.g. an MLP on ``physical_state``)
+            to use instead of the table; the exploration rule, the loop and the
+            learner stay the same (semi-gradient Watkins Q(lambda)), and nothing is
+            split (a network has no cells). Choose ``agent.alpha`` for it.
         observation_transform: applied to every observation before the map lookup,
             e.g. a :class:`~torchrl_stereonav.transforms.TargetDetector` to learn from
             the stereo images (with ``from_pixels=True``) instead of the analytic columns.
@@ -110,6 +114,7 @@ class OnlineTrainer:
         logger: Any | None = None,
         replay_buffer: Any | None = None,
         observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        q_module: torch.nn.Module | None = None,
     ) -> None:
         agent = agent if agent is not None else AgentConfig()
         self.observation_transform = observation_transform
@@ -125,7 +130,8 @@ class OnlineTrainer:
         # as the env step itself for one robot. ``self.env`` offers the transformed
         # env for anything else (rollouts, collectors, check_env_specs).
         self.env = TransformedEnv(env, self.quantizer)
-        self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device)
+        self.tabular = q_module is None
+        self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device) if self.tabular else q_module
         self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=env.generator)
         self.policy = TensorDictSequential(self.q, self.exploration)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
@@ -133,7 +139,7 @@ class OnlineTrainer:
         self.trigger = SplitTrigger(
             self.quantizer, self.q, self.learner, loop_window=agent.loop_window,
             split_ambiguous=agent.split, forgive_clean=agent.forgive_clean,
-        )  # fmt: skip
+        ) if self.tabular else None  # fmt: skip
         self.frames = 0
         self.episodes = 0
         self._td: TensorDictBase | None = None
@@ -180,8 +186,8 @@ class OnlineTrainer:
             self._act(self._index(td_next))
             transition.set(("next", "action"), td_next.get("action"))
             self.learner.update(transition)
-            cells = self.trigger.observe(transition)
-            if cells.numel() and self.trigger.split(cells):
+            cells = self.trigger.observe(transition) if self.trigger is not None else None
+            if cells is not None and cells.numel() and self.trigger.split(cells):
                 td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
             if self.replay_buffer is not None:
                 self.replay_buffer.extend(transition.reshape(-1))
@@ -213,7 +219,7 @@ class OnlineTrainer:
             "lost": int(self._episode_lost[row]),
             "caught": caught,
             "num_cells": self.quantizer.num_cells,
-            "splits": self.trigger.splits,
+            "splits": self.trigger.splits if self.trigger is not None else 0,
         }
         self._episode_steps[row] = 0
         self._episode_return[row] = 0.0
@@ -236,7 +242,7 @@ class OnlineTrainer:
             "quantizer": self.quantizer.state_dict(),
             "q": self.q.state_dict(),
             "learner": self.learner.state_dict(),
-            "trigger": self.trigger.state_dict(),
+            "trigger": self.trigger.state_dict() if self.trigger is not None else {},
             "env": self.base_env.sim_state(),
             "td": self._td.cpu().to_dict(),
             "counters": {"frames": self.frames, "episodes": self.episodes},
@@ -257,12 +263,13 @@ class OnlineTrainer:
             raise ValueError(f"checkpoint agent {state['agent']} differs from this trainer's {self.agent}")
         self.quantizer.load_state_dict(state["quantizer"])
         self.q.load_state_dict(state["q"])
-        if self.q.num_cells != self.quantizer.num_cells:
+        if self.tabular and self.q.num_cells != self.quantizer.num_cells:
             raise ValueError(
                 f"checkpoint table has {self.q.num_cells} rows but its map {self.quantizer.num_cells} cells"
             )
         self.learner.load_state_dict(state["learner"])
-        self.trigger.load_state_dict(state["trigger"])
+        if self.trigger is not None:
+            self.trigger.load_state_dict(state["trigger"])
         self.base_env.load_sim_state(state["env"])
         self._td = TensorDict(state["td"], batch_size=self.base_env.batch_size).to(self.base_env.device)
         self.frames, self.episodes = int(state["counters"]["frames"]), int(state["counters"]["episodes"])

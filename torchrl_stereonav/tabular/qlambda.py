@@ -147,6 +147,8 @@ class WatkinsQLambda:
     # ------------------------------------------------------------------ update
     def update(self, tensordict: TensorDictBase) -> torch.Tensor:
         """Applies one Figure-2 step per robot; returns the TD errors ``delta`` ``[B]``."""
+        if tensordict.batch_dims == 0:  # one robot without a batch dimension
+            tensordict = tensordict.unsqueeze(0)
         robots = tensordict.batch_size.numel()
         if tensordict.batch_dims > 1:
             raise ValueError(
