@@ -29,7 +29,7 @@ from torchrl.modules import MLP  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.dqn import DQNSettings, learning_curve_figure, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNSettings, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 
@@ -90,20 +90,15 @@ def main(argv: list[str] | None = None) -> dict:
     with torch.no_grad():
         result = evaluate(base.config, None, q_module.cpu(), starts)
     save_figure(learning_curve_figure(curve, "DQN on (x_left, d') features"), config.out / "learning_curve.png")
-    results = {
-        "method": "torchrl DQNLoss + QValueActor, MLP on (x_left, d')",
-        "train_frames": curve[-1][0],
-        "train_catches": int(sum(c for _, c in curve)),
-        "eval_mean_steps": result["mean_steps"],
-        "eval_success_rate": result["success_rate"],
-        "eval_mean_steps_success": result["mean_steps_success"],
-        "oracle_mean_steps": result["oracle_mean_steps"],
-        "steps_ratio_to_oracle": result["steps_ratio_to_oracle"],
-        "train_seconds": train_seconds,
-        "wall_seconds": time.perf_counter() - started,
-        "seed": config.seed,
-        "device": str(device),
-    }
+    results = dqn_results(
+        "torchrl DQNLoss + QValueActor, MLP on (x_left, d')",
+        curve,
+        result,
+        train_seconds=train_seconds,
+        wall_seconds=time.perf_counter() - started,
+        seed=config.seed,
+        device=str(device),
+    )
     for key in ("eval_mean_steps", "eval_success_rate", "steps_ratio_to_oracle"):
         logger.log_scalar(f"eval/{key[5:] if key.startswith('eval_') else key}", results[key],
                           step=results["train_frames"])  # fmt: skip

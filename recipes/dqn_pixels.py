@@ -28,7 +28,7 @@ from torchrl.modules import MLP, ConvNet  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.dqn import DQNSettings, learning_curve_figure, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNSettings, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
@@ -93,20 +93,15 @@ def main(argv: list[str] | None = None) -> dict:
         result = evaluate(pixel_config, None, q_module.cpu(), starts,
                           observation_transform=lambda td: pipeline(td))  # fmt: skip
     save_figure(learning_curve_figure(curve, "DQN on stereo pixels"), config.out / "learning_curve.png")
-    results = {
-        "method": "torchrl DQNLoss + QValueActor, CNN on both images (2 x 60 x 80)",
-        "train_frames": curve[-1][0],
-        "train_catches": int(sum(c for _, c in curve)),
-        "eval_mean_steps": result["mean_steps"],
-        "eval_success_rate": result["success_rate"],
-        "eval_mean_steps_success": result["mean_steps_success"],
-        "oracle_mean_steps": result["oracle_mean_steps"],
-        "steps_ratio_to_oracle": result["steps_ratio_to_oracle"],
-        "train_seconds": train_seconds,
-        "wall_seconds": time.perf_counter() - started,
-        "seed": config.seed,
-        "device": str(device),
-    }
+    results = dqn_results(
+        "torchrl DQNLoss + QValueActor, CNN on both images (2 x 60 x 80)",
+        curve,
+        result,
+        train_seconds=train_seconds,
+        wall_seconds=time.perf_counter() - started,
+        seed=config.seed,
+        device=str(device),
+    )
     write_json(config.out / "results.json", results)
     print(f"results: {results}")
     return results

@@ -20,7 +20,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 from tqdm import tqdm
 
-__all__ = ["DQNSettings", "learning_curve_figure", "train_dqn"]
+__all__ = ["DQNSettings", "dqn_results", "learning_curve_figure", "train_dqn"]
 
 
 @dataclass(frozen=True)
@@ -107,3 +107,25 @@ def learning_curve_figure(curve: list[tuple[int, float]], title: str):
     ax.set_ylabel("catches so far (training)")
     ax.set_title(title)
     return fig
+
+
+def dqn_results(method: str, curve: list[tuple[int, float]], evaluation: dict, **extra) -> dict:
+    """The results.json of a DQN recipe, in the paper recipes' format.
+
+    Args:
+        method: a description of the learner.
+        curve: from :func:`train_dqn`.
+        evaluation: from :func:`~torchrl_stereonav.training.evaluate`.
+        **extra: further entries (timings, seed, device).
+    """
+    return {
+        "method": method,
+        "train_frames": curve[-1][0] if curve else 0,
+        "train_catches": int(sum(c for _, c in curve)),
+        "eval_mean_steps": evaluation["mean_steps"],
+        "eval_success_rate": evaluation["success_rate"],
+        "eval_mean_steps_success": evaluation["mean_steps_success"],
+        "oracle_mean_steps": evaluation["oracle_mean_steps"],
+        "steps_ratio_to_oracle": evaluation["steps_ratio_to_oracle"],
+        **extra,
+    }
