@@ -30,6 +30,7 @@ VARIANTS = {
     "no_loop_trigger": {"loop_window": None},
     "no_forgive_clean": {"forgive_clean": False},
     "lambda_0": {"lam": 0.0},
+    "loop_as_failure": {"loop_as_failure": True},
 }
 
 

@@ -225,6 +225,22 @@ def test_left_right_loop_triggers_a_split():
     assert [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (2, 0, 1, 0)][-1] == []
 
 
+def test_loop_as_failure_enters_the_loop_into_the_fail_lists():
+    quantizer = HybridStateQuantizer()
+    trigger = SplitTrigger(quantizer, TabularQ(70, 5), loop_window=4, loop_as_failure=True)
+    for a in (0, 1, 0):
+        trigger.observe(step_at(quantizer, 20, a))
+    assert not quantizer.fail.any()
+    assert trigger.observe(step_at(quantizer, 20, 1)).tolist() == [20]
+    fail, _ = quantizer.experience(20)
+    assert fail.flatten(1).any(1).tolist() == [True, True, False, False, False]
+    plain = HybridStateQuantizer()
+    plain_trigger = SplitTrigger(plain, TabularQ(70, 5), loop_window=4)
+    for a in (0, 1, 0, 1):
+        plain_trigger.observe(step_at(plain, 20, a))
+    assert not plain.fail.any()  # the paper's trigger only splits
+
+
 def test_trigger_records_fail_and_succeed():
     quantizer = HybridStateQuantizer()
     trigger = SplitTrigger(quantizer, TabularQ(70, 5), loop_window=None)

@@ -59,6 +59,7 @@ class AgentConfig:
         split: split cells at all (False gives the static map only).
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
         max_cells: capacity of the map.
+        loop_as_failure: experiment, not the paper (see :class:`SplitTrigger`).
     """
 
     n_x: int = 10
@@ -72,6 +73,7 @@ class AgentConfig:
     split: bool = True
     forgive_clean: bool = True
     max_cells: int = 4096
+    loop_as_failure: bool = False
 
 
 class OnlineTrainer:
@@ -139,6 +141,7 @@ class OnlineTrainer:
         self.trigger = SplitTrigger(
             self.quantizer, self.q, self.learner, loop_window=agent.loop_window,
             split_ambiguous=agent.split, forgive_clean=agent.forgive_clean,
+            loop_as_failure=agent.loop_as_failure,
         ) if self.tabular else None  # fmt: skip
         self.frames = 0
         self.episodes = 0

@@ -46,6 +46,10 @@ class SplitTrigger:
             (>= 2); ``None`` disables loop triggers.
         split_ambiguous: split ambiguous states.
         forgive_clean: passed to :meth:`TabularQ.grow`.
+        loop_as_failure: an experiment, off by default (not the paper): also enter
+            the physical states and actions of a detected loop into the fail lists,
+            so that a split can separate the states where the turns loop from those
+            where the same turns make progress.
     """
 
     def __init__(
@@ -57,6 +61,7 @@ class SplitTrigger:
         loop_window: int | None = 4,
         split_ambiguous: bool = True,
         forgive_clean: bool = True,
+        loop_as_failure: bool = False,
     ) -> None:
         if loop_window is not None and (isinstance(loop_window, bool) or not isinstance(loop_window, int)
                                         or loop_window < 2):  # fmt: skip
@@ -68,7 +73,9 @@ class SplitTrigger:
             )
         self.quantizer, self.q, self.learner = quantizer, q, learner
         self.loop_window, self.split_ambiguous, self.forgive_clean = loop_window, split_ambiguous, forgive_clean
+        self.loop_as_failure = loop_as_failure
         self.history: torch.Tensor | None = None  # [B, loop_window] last actions, -1 = none
+        self._states: torch.Tensor | None = None  # [B, loop_window, 2] their physical states
         self.splits = 0  # split events that created cells
         self.ambiguous_triggers = 0
         self.loop_triggers = 0
@@ -95,6 +102,14 @@ class SplitTrigger:
                 self.history = torch.full((robots, self.loop_window), -1, dtype=torch.int64)
             self.history = torch.cat((self.history[:, 1:], action.cpu().long().unsqueeze(-1)), dim=1)
             looping = (self.history.unsqueeze(1) == self._patterns).all(-1).any(-1).to(done.device)
+            if self.loop_as_failure:
+                if self._states is None or self._states.shape[0] != robots:
+                    self._states = torch.zeros(robots, self.loop_window, 2, dtype=torch.int64)
+                self._states = torch.cat((self._states[:, 1:], physical.cpu().long().unsqueeze(1)), dim=1)
+                if bool(looping.any()):
+                    rows = looping.cpu()
+                    self.quantizer.record(self._states[rows].reshape(-1, 2), self.history[rows].reshape(-1),
+                                          torch.ones(int(rows.sum()) * self.loop_window, dtype=torch.bool))  # fmt: skip
             self.loop_triggers += int(looping.sum())
             trigger = trigger | looping
             restart = (looping | done).cpu()
