@@ -80,9 +80,12 @@ class OnlineTrainer:
     """Online tabular Watkins Q(lambda) with the hybrid map on a StereoNavEnv.
 
     Builds the map, table, exploration rule, learner and split trigger from an
-    :class:`AgentConfig`, puts the quantizer on the (outer) env as a transform,
-    and runs :meth:`run`. One seed fixes everything: the env's generator draws
-    the starts and every exploration choice.
+    :class:`AgentConfig` and runs :meth:`run`. The loop steps the base env and
+    looks cells up with the quantizer (the same ids as the quantizer as a
+    transform, without the transform machinery's per-step cost); ``trainer.env``
+    is the base env with the quantizer as a TorchRL transform, for rollouts,
+    collectors and spec checks. One seed fixes everything: the env's generator
+    draws the starts and every exploration choice.
 
     Args:
         env: the simulator (``batch_size`` ``()`` or ``[B]``; B robots share the table).
