@@ -66,6 +66,7 @@ __all__ = [
     "covered_columns",
     "equivalent_pseudo_disparity",
     "estimate_width",
+    "heading_direction",
     "image_edges",
     "in_catch_zone",
     "pseudo_disparity_model",
@@ -205,8 +206,8 @@ def advance_pose(x, y, heading, turn, distance, *, arena_size: float, ops=TENSOR
         >>> advance_pose(3.5, 1.0, 0.0, 0.0, 1.0, arena_size=4.0, ops=FLOAT_OPS)[:3]
         (4.0, 1.0, 0.0)
     """
-    heading = (heading + turn + math.pi) % _TWO_PI - math.pi
-    cos, sin = ops.cos(heading), ops.cos(heading - _HALF_PI)
+    heading = wrap_angle(heading + turn)
+    cos, sin = heading_direction(heading, ops=ops)
     # Distance to the wall ahead along each axis: (L - p) / d where d > 0 and
     # -p / d where d < 0, i.e. (L/2 - p) / d + (L/2) / |d|.
     half = arena_size / 2
@@ -268,21 +269,23 @@ def columns(u_lo_left, u_hi_right, *, image_width: int, ops=TENSOR_OPS):
     step); elsewhere the columns are already inside.
     """
     last = image_width - 1
-    x_left = ops.clip(ops.floor_int(u_lo_left), 0, last)
-    x_right = ops.clip(ops.ceil_int(u_hi_right) - 1, 0, last)
-    return x_left, x_right
+    x_left, _ = covered_columns(u_lo_left, u_lo_left, ops=ops)
+    _, x_right = covered_columns(u_hi_right, u_hi_right, ops=ops)
+    return ops.clip(x_left, 0, last), ops.clip(x_right, 0, last)
 
 
 # ----------------------------------------------------------------------------- tensor API
 
 
-def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wraps angles (radians) to ``[-pi, pi)``."""
-    return torch.remainder(angle + math.pi, _TWO_PI) - math.pi
+def wrap_angle(angle):
+    """Wraps angles (radians, floats or tensors) to ``[-pi, pi)``."""
+    return (angle + math.pi) % _TWO_PI - math.pi
 
 
-def _direction(heading: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    return torch.cos(heading), torch.cos(heading - _HALF_PI)
+def heading_direction(heading, *, ops=TENSOR_OPS):
+    """``(cos, sin)`` of a heading, ``sin`` as ``cos(heading - pi/2)``: never exactly 0
+    (no float is an odd multiple of ``pi/2``), which the wall test relies on."""
+    return ops.cos(heading), ops.cos(heading - _HALF_PI)
 
 
 def relative_target_position(pose: torch.Tensor, target_position: torch.Tensor) -> torch.Tensor:
@@ -300,7 +303,7 @@ def relative_target_position(pose: torch.Tensor, target_position: torch.Tensor) 
         >>> relative_target_position(pose, torch.tensor([3.0, 1.5]))
         tensor([0.5000, 2.0000])
     """
-    cos, sin = _direction(pose[..., 2])
+    cos, sin = heading_direction(pose[..., 2])
     lateral, forward = rig_frame(
         pose[..., 0], pose[..., 1], cos, sin, target_position[..., 0], target_position[..., 1]
     )
@@ -378,16 +381,16 @@ def step_pose(
     return torch.stack((x, y, heading), dim=-1)
 
 
-def covered_columns(u_lo: torch.Tensor, u_hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def covered_columns(u_lo, u_hi, *, ops=TENSOR_OPS):
     """First and last pixel column covered by the interval ``[u_lo, u_hi]``.
 
     A pixel ``j`` covers ``[j, j + 1)`` and shows the target when the target
     covers any part of it, hence ``floor(u_lo)`` and ``ceil(u_hi) - 1``.
-    Returned as int64. The measured pseudo-disparity
+    Returned as int64 (ints on floats). The measured pseudo-disparity
     ``floor(u_lo_left) - ceil(u_hi_right) + 1`` is then within 1 px of the
     continuous ``f (b - W) / Z``.
     """
-    return torch.floor(u_lo).long(), torch.ceil(u_hi).long() - 1
+    return ops.floor_int(u_lo), ops.ceil_int(u_hi) - 1
 
 
 def target_rows(

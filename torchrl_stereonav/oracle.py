@@ -22,7 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_stereonav import geometry
-from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table, project
 
 __all__ = ["OraclePlan", "OraclePolicy", "plan"]
 
@@ -92,21 +92,6 @@ def plan(
     )
 
 
-def _flags(config: StereoNavConfig, x, y, cos, sin, target_x, target_y):
-    rig = config.rig
-    lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
-    edges = geometry.image_edges(lateral, forward, rig=rig, width=config.target_width)
-    visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
-    caught = geometry.catch_test(
-        lateral,
-        forward,
-        min_distance=config.catch_min_distance,
-        max_distance=config.catch_max_distance,
-        half_width=config.catch_half_width,
-    )
-    return visible, caught
-
-
 def _merge_keys(owner, turns, x, y, turn_span: int) -> torch.Tensor:
     qx = torch.round(x / _POSITION_QUANTUM).long()
     qy = torch.round(y / _POSITION_QUANTUM).long()
@@ -123,7 +108,8 @@ def _search(config, pose, target, max_steps):
     first_action = torch.full((n,), -1, dtype=torch.int64, device=device)
     x, y, heading = pose[:, 0], pose[:, 1], pose[:, 2]
     tx, ty = target[:, 0], target[:, 1]
-    _, caught = _flags(config, x, y, torch.cos(heading), torch.cos(heading - math.pi / 2), tx, ty)
+    cos, sin = geometry.heading_direction(heading)
+    _, _, caught = project(config, x, y, heading, cos, sin, tx, ty)
     steps[caught] = 0
     owner = torch.arange(n, device=device)
     live = ~caught
@@ -147,7 +133,7 @@ def _search(config, pose, target, max_steps):
             rep(x), rep(y), rep(heading), table[act, 0], table[act, 1],
             arena_size=config.arena_size,
         )  # fmt: skip
-        visible, caught = _flags(config, nx, ny, cos, sin, tx[owner_e], ty[owner_e])
+        _, visible, caught = project(config, nx, ny, nh, cos, sin, tx[owner_e], ty[owner_e])
         if bool(caught.any()):
             best = torch.full((n,), num_actions, dtype=torch.int64, device=device)
             best.scatter_reduce_(0, owner_e[caught], first_e[caught], reduce="amin")

@@ -21,7 +21,6 @@ from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictSequential
 from torchrl.envs import TransformedEnv
 from tqdm import tqdm
 
@@ -138,7 +137,6 @@ class OnlineTrainer:
         self.tabular = q_module is None
         self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device) if self.tabular else q_module
         self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=env.generator)
-        self.policy = TensorDictSequential(self.q, self.exploration)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
                                       trace=agent.trace)  # fmt: skip
         self.trigger = SplitTrigger(
@@ -155,8 +153,8 @@ class OnlineTrainer:
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
 
     def _act(self, td: TensorDictBase) -> TensorDictBase:
-        # The two modules of self.policy, called directly (a TensorDictSequential
-        # costs ~30 us a call on one robot).
+        # The table (or network), then the exploration rule, called directly rather
+        # than through a TensorDictSequential (~30 us a call on one robot).
         return self.exploration(self.q(td))
 
     def _index(self, td: TensorDictBase) -> TensorDictBase:

@@ -16,7 +16,7 @@ from torchrl.envs import EnvBase
 from torchrl_stereonav import geometry
 from torchrl_stereonav.envs.render import StereoRenderer
 
-__all__ = ["ACTION_NAMES", "StereoNavConfig", "StereoNavEnv", "motion_table"]
+__all__ = ["ACTION_NAMES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
 
 ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forward_24in")
 """Names of the default actions, by index."""
@@ -190,6 +190,27 @@ def motion_table(config: StereoNavConfig) -> torch.Tensor:
     turn = math.radians(config.turn_deg)
     rows = [(turn, 0.0), (-turn, 0.0)] + [(0.0, v * geometry.INCH) for v in config.forward_inches]
     return torch.tensor(rows, dtype=torch.float64)
+
+
+def project(config: StereoNavConfig, x, y, heading, cos, sin, target_x, target_y, *, ops=geometry.TENSOR_OPS):
+    """What the robot sees from a pose: ``(state, visible, caught)``.
+
+    ``state`` is ``(x, y, heading, Z, u_lo_left, u_hi_left, u_lo_right, u_hi_right)``
+    (floats or tensors, as ``ops``); ``visible``: the target is wholly inside both
+    images; ``caught``: it is in the catch zone. The env and the oracle share it.
+    """
+    rig = config.rig
+    lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
+    edges = geometry.image_edges(lateral, forward, rig=rig, width=config.target_width, ops=ops)
+    visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
+    caught = geometry.catch_test(
+        lateral,
+        forward,
+        min_distance=config.catch_min_distance,
+        max_distance=config.catch_max_distance,
+        half_width=config.catch_half_width,
+    )
+    return (x, y, heading, forward, *edges), visible, caught
 
 
 class StereoNavEnv(EnvBase):
@@ -408,26 +429,14 @@ class StereoNavEnv(EnvBase):
     # episode, is kept apart (self._sim.target and its stacked self._sim.target_tensor).
     def _project(self, x, y, heading, cos, sin, target_x, target_y, ops):
         """The state of a pose, with its ``(visible, caught)`` flags."""
-        cfg, rig = self.config, self.rig
-        lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
-        edges = geometry.image_edges(lateral, forward, rig=rig, width=cfg.target_width, ops=ops)
-        visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
-        caught = geometry.catch_test(
-            lateral,
-            forward,
-            min_distance=cfg.catch_min_distance,
-            max_distance=cfg.catch_max_distance,
-            half_width=cfg.catch_half_width,
-        )
-        return (x, y, heading, forward, *edges), visible, caught
+        return project(self.config, x, y, heading, cos, sin, target_x, target_y, ops=ops)
 
     def _state_of(self, pose: torch.Tensor, target: torch.Tensor):
         """Tensor state and flags for ``[..., 3]`` poses and ``[..., 2]`` targets."""
         heading = pose[..., 2]
-        return self._project(
-            pose[..., 0], pose[..., 1], heading, torch.cos(heading),
-            torch.cos(heading - math.pi / 2), target[..., 0], target[..., 1], geometry.TENSOR_OPS,
-        )  # fmt: skip
+        cos, sin = geometry.heading_direction(heading)
+        return self._project(pose[..., 0], pose[..., 1], heading, cos, sin,
+                             target[..., 0], target[..., 1], geometry.TENSOR_OPS)  # fmt: skip
 
     def _observation(self, state, lost, done_flags=None) -> dict[str, torch.Tensor]:
         """Observation entries (and, given ``(reward, terminated, truncated)``, the step's
