@@ -30,6 +30,7 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     learner.main(["--out", str(out), "--batch-sizes", "1", "8", "--frames-b1", "60", "--calls", "3",
                   "--repeats", "1"])  # fmt: skip
     result = json.loads(out.read_text())
-    assert [r["batch_size"] for r in result["rows"]] == [1, 8]
-    assert result["rows"][0]["fraction_of_floor_70_cells"] > 0
+    assert [(r["batch_size"], r["column_features"]) for r in result["rows"]] == [(1, True), (1, False), (8, True)]
+    assert all(r["fraction_of_floor_70_cells"] > 0 for r in result["rows"][:2])
+    assert result["rows"][2]["fraction_of_floor_70_cells"] is None
     assert result["trivial_env_floor_steps_per_s"] > 0

@@ -12,7 +12,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from torchrl_stereonav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv, geometry
+from torchrl_stereonav.envs.stereo_nav import COLUMN_FEATURES
 from torchrl_stereonav.geometry import pseudo_disparity_model
 
 
@@ -164,6 +165,32 @@ def test_float_path_and_tensor_path_agree():
         torch.testing.assert_close(td_batch["next", "pose"][1], td_single["next", "pose"],
                                    rtol=0, atol=1e-12)  # fmt: skip
         td_single, td_batch = step_mdp(td_single), step_mdp(td_batch)
+
+
+def test_without_column_features():
+    for batch in ((), (3,)):
+        check_env_specs(make_env(batch, column_features=False))
+        env, full = make_env(batch, column_features=False), make_env(batch)
+        for _ in range(3):
+            td = env.step(env.reset().set("action", torch.full(batch, 2)))
+            full_td = full.step(full.reset().set("action", torch.full(batch, 2)))
+            assert set(td["next"].keys()) == {"physical_state", "lost", "pose", "target_position",
+                                              "reward", "done", "terminated", "truncated"}  # fmt: skip
+            for key in td["next"].keys():
+                assert torch.equal(td["next", key], full_td["next", key]), key
+    assert not any(key in env.observation_spec.keys() for key in COLUMN_FEATURES)
+
+
+@pytest.mark.parametrize("random_target", [False, True])
+def test_one_robot_float_reset_equals_the_tensor_reset(random_target):
+    """One CPU robot draws its starts on floats: the same draws and starts as on tensors."""
+    floats, tensors = make_env(random_target=random_target), make_env(random_target=random_target)
+    tensors._ops = geometry.TENSOR_OPS  # the batched code path, for one robot
+    for _ in range(100):
+        a, b = floats.reset(), tensors.reset()
+        assert a.keys() == b.keys()
+        for key in a.keys():
+            assert torch.equal(a[key], b[key]), key
 
 
 # ----------------------------------------------------------------------------- resets
@@ -368,6 +395,7 @@ def test_step_before_reset_is_an_error():
         (dict(target_position=(5.0, 1.0)), ValueError, "target_position"),
         (dict(background=0, foreground=0), ValueError, "must differ"),
         (dict(turn_deg=200.0), ValueError, "turn_deg"),
+        (dict(column_features=1), ValueError, "column_features must be a bool"),
         (dict(no_such_field=1), TypeError, "unknown StereoNavConfig field"),
     ],
 )

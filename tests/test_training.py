@@ -9,7 +9,7 @@ import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav import StereoNavEnv, _single_robot
 from torchrl_stereonav.tabular import TabularQ
 from torchrl_stereonav.training import (
     AgentConfig,
@@ -31,6 +31,62 @@ def same_learning(a: OnlineTrainer, b: OnlineTrainer) -> None:
     assert torch.equal(a.quantizer.boxes, b.quantizer.boxes)
     assert torch.equal(a.quantizer.fail, b.quantizer.fail)
     assert torch.equal(a.quantizer.succeed, b.quantizer.succeed)
+
+
+def assert_same_state(a, b, path="state"):
+    """Recursive exact equality of two (nested) state dicts."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            assert_same_state(a[key], b[key], f"{path}/{key}")
+    elif isinstance(a, torch.Tensor):
+        assert a.dtype == b.dtype and torch.equal(a, b), path
+    else:
+        assert a == b, path
+
+
+@pytest.mark.parametrize(
+    "batch, agent",
+    [((), {}), ((), {"trace": "replacing"}), ((), {"loop_as_failure": True}), ((), {"greedy_prob": 1.0}),
+     ((1,), {})],
+)  # fmt: skip
+def test_one_robot_fast_path_equals_the_tensor_path(monkeypatch, batch, agent):
+    """One CPU robot runs the loop on Python numbers: bit for bit the tensor loop's results."""
+    fast = trainer(batch, **agent)
+    assert _single_robot.eligible(fast)
+    fast_records = fast.run(frames=1500)
+    monkeypatch.setattr(_single_robot, "eligible", lambda trainer: False)
+    slow = trainer(batch, **agent)
+    slow_records = slow.run(frames=1500)
+    assert fast.quantizer.num_cells > 70 and fast.trigger.loop_triggers > 0 and fast.learner.live_traces > 0
+    assert fast_records == slow_records
+    same_learning(fast, slow)
+    # Everything else too: traces (with their capacity), loop history, counters, env and RNG.
+    assert_same_state(fast.state_dict(), slow.state_dict())
+
+
+def test_fast_path_fills_the_replay_buffer_like_the_tensor_path(monkeypatch):
+    buffers = []
+    for fast in (True, False):
+        if not fast:
+            monkeypatch.setattr(_single_robot, "eligible", lambda trainer: False)
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000))
+        t = OnlineTrainer(StereoNavEnv(seed=2), replay_buffer=buffer)
+        t.run(frames=300)
+        buffers.append(buffer[:])
+    fast_data, slow_data = buffers
+    assert len(fast_data) == 300
+    assert set(fast_data.keys(True, True)) == set(slow_data.keys(True, True))
+    for key in slow_data.keys(True, True):
+        assert torch.equal(fast_data[key], slow_data[key]), key
+
+
+def test_learning_needs_no_column_features():
+    """The learner reads physical_state only: the lean env learns exactly the same."""
+    full = OnlineTrainer(StereoNavEnv(seed=4))
+    lean = OnlineTrainer(StereoNavEnv(seed=4, column_features=False))
+    assert full.run(frames=1000) == lean.run(frames=1000)
+    same_learning(full, lean)
 
 
 @pytest.mark.parametrize("batch", [(), (8,)])

@@ -24,6 +24,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import TransformedEnv
 from tqdm import tqdm
 
+from torchrl_stereonav import _single_robot
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.tabular.exploration import PaperExploration
@@ -86,6 +87,13 @@ class OnlineTrainer:
     collectors and spec checks. One seed fixes everything: the env's generator
     draws the starts and every exploration choice.
 
+    One robot on the CPU (the paper's setting) runs the loop's own arithmetic on
+    Python numbers (``torchrl_stereonav._single_robot``), as the env does its
+    geometry: the env is still stepped with ``step_and_maybe_reset``, and the
+    results (tables, map, traces, records, replay-buffer contents) are bit for bit
+    those of the tensor loop used for batches, other devices, networks and
+    observation transforms (tested).
+
     Args:
         env: the simulator (``batch_size`` ``()`` or ``[B]``; B robots share the table).
         agent: the agent's settings.
@@ -147,6 +155,7 @@ class OnlineTrainer:
         self.frames = 0
         self.episodes = 0
         self._td: TensorDictBase | None = None
+        self._single: _single_robot.SingleRobotLoop | None = None  # the one-robot fast path
         rows = env.batch_size.numel()
         self._episode_steps = torch.zeros(rows, dtype=torch.int64)
         self._episode_return = torch.zeros(rows, dtype=torch.float64)
@@ -180,11 +189,39 @@ class OnlineTrainer:
             raise ValueError(f"episodes / frames must be an int >= 0, got {goal!r}")
         if self._td is None:
             self._start()
+        bar = tqdm(total=goal, disable=not progress, desc="episodes" if episodes is not None else "frames")
+        if _single_robot.eligible(self):
+            if self._single is None:
+                self._single = _single_robot.SingleRobotLoop(self)
+            self._single.pull()
+            try:
+                records = self._run_single(goal, episodes is not None, bar)
+            finally:
+                self._single.push()
+        else:
+            records = self._run_batched(goal, episodes is not None, bar)
+        bar.close()
+        return records
+
+    def _run_single(self, goal: int, count_episodes: bool, bar: tqdm) -> list[dict]:
+        """The loop of :meth:`run` for one CPU robot (``_single_robot``: the same results)."""
+        single, records, start_frames = self._single, [], self.frames
+        while (len(records) if count_episodes else self.frames - start_frames) < goal:
+            caught = single.step()
+            if caught is not None:
+                records.append(self._finish_episode(caught, *single.finish_episode()))
+                if count_episodes:
+                    bar.update(1)
+            if not count_episodes:
+                bar.update(1)
+        return records
+
+    def _run_batched(self, goal: int, count_episodes: bool, bar: tqdm) -> list[dict]:
+        """The loop of :meth:`run` on tensors (any batch size, device and Q module)."""
         rows = self.base_env.batch_size.numel()
         records: list[dict] = []
-        bar = tqdm(total=goal, disable=not progress, desc="episodes" if episodes is not None else "frames")
         start_frames = self.frames
-        while (len(records) if episodes is not None else self.frames - start_frames) < goal:
+        while (len(records) if count_episodes else self.frames - start_frames) < goal:
             transition, td_next = self.base_env.step_and_maybe_reset(self._td)
             self._index(transition.get("next"))
             self._act(self._index(td_next))
@@ -202,32 +239,31 @@ class OnlineTrainer:
             self._episode_lost += nxt.get("lost").reshape(-1).long().cpu()
             done = nxt.get("done").reshape(-1).cpu()
             for row in done.nonzero().flatten().tolist():
-                records.append(self._finish_episode(row, bool(nxt.get("terminated").reshape(-1)[row])))
-                if episodes is not None:
+                caught = bool(nxt.get("terminated").reshape(-1)[row])
+                episode = int(self._episode_steps[row]), float(self._episode_return[row]), int(self._episode_lost[row])
+                self._episode_steps[row], self._episode_return[row], self._episode_lost[row] = 0, 0.0, 0
+                records.append(self._finish_episode(caught, *episode))
+                if count_episodes:
                     bar.update(1)
                     if len(records) >= goal:
                         break
-            if frames is not None:
+            if not count_episodes:
                 bar.update(rows)
             self._td = td_next
-        bar.close()
         return records
 
-    def _finish_episode(self, row: int, caught: bool) -> dict:
+    def _finish_episode(self, caught: bool, steps: int, ret: float, lost: int) -> dict:
         self.episodes += 1
         record = {
             "episode": self.episodes,
             "frame": self.frames,
-            "steps": int(self._episode_steps[row]),
-            "return": float(self._episode_return[row]),
-            "lost": int(self._episode_lost[row]),
+            "steps": steps,
+            "return": ret,
+            "lost": lost,
             "caught": caught,
             "num_cells": self.quantizer.num_cells,
             "splits": self.trigger.splits if self.trigger is not None else 0,
         }
-        self._episode_steps[row] = 0
-        self._episode_return[row] = 0.0
-        self._episode_lost[row] = 0
         if self.logger is not None:
             for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
                               ("lost", "train/lost"), ("num_cells", "map/num_cells"),

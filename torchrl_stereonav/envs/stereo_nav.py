@@ -16,7 +16,7 @@ from torchrl.envs import EnvBase
 from torchrl_stereonav import geometry
 from torchrl_stereonav.envs.render import StereoRenderer
 
-__all__ = ["ACTION_NAMES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
+__all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
 
 ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forward_24in")
 """Names of the default actions, by index."""
@@ -24,6 +24,8 @@ ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forwa
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
 # Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
 _START_CANDIDATES = 16
+COLUMN_FEATURES = ("x_left", "x_right", "pseudo_disparity", "disparity")
+"""The observation entries that ``StereoNavConfig(column_features=False)`` leaves out."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,13 @@ class StereoNavConfig:
             away from the walls.
         target_margin: wall clearance of random targets, metres.
         from_pixels: also emit ``pixels_left`` / ``pixels_right``.
+        column_features: emit ``x_left``, ``x_right``, ``pseudo_disparity`` and
+            ``disparity`` besides ``physical_state`` (default). False leaves
+            ``physical_state``, ``lost``, ``pose`` and ``target_position``: what the
+            tabular learner reads. TorchRL's ``step`` and ``step_mdp`` pay per entry,
+            so this makes a one-robot step cheaper (``benchmarks/learner.py`` measures
+            the learning loop both ways). :class:`~torchrl_stereonav.transforms.WidthEquivalence`
+            needs the columns.
         background, foreground: grey levels (0-255) of the background and target.
     """
 
@@ -88,6 +97,7 @@ class StereoNavConfig:
     random_target: bool = False
     target_margin: float = 0.5
     from_pixels: bool = False
+    column_features: bool = True
     background: int = 200
     foreground: int = 0
     _rig: geometry.StereoRig = field(init=False, repr=False, compare=False)
@@ -151,6 +161,9 @@ class StereoNavConfig:
                 f"target_position must be (x, y) inside [0, {self.arena_size}]^2, "
                 f"got {self.target_position!r}"
             )
+        for name in ("from_pixels", "random_target", "column_features"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("background", "foreground"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 255:
@@ -386,6 +399,9 @@ class StereoNavEnv(EnvBase):
             "pose": Unbounded(shape=(*shape, 3), dtype=torch.float64, device=device),
             "target_position": Unbounded(shape=(*shape, 2), dtype=torch.float64, device=device),
         }
+        if not cfg.column_features:
+            for key in COLUMN_FEATURES:
+                del observation[key]
         if cfg.from_pixels:
             image = Bounded(
                 0, 255, shape=(*shape, cfg.image_height, width, 3), dtype=torch.uint8, device=device
@@ -457,15 +473,14 @@ class StereoNavEnv(EnvBase):
         else:
             edges = torch.stack(edges, dim=-1)
             obs = {
-                "x_left": x_left,
-                "x_right": x_right,
-                "pseudo_disparity": pseudo_disparity,
-                "disparity": disparity.float(),
                 "physical_state": torch.stack((x_left, pseudo_disparity), dim=-1),
                 "lost": lost,
                 "pose": torch.stack((x, y, heading), dim=-1),
                 "target_position": self._sim.target_tensor.clone(),
             }
+            if self.config.column_features:
+                obs.update(x_left=x_left, x_right=x_right, pseudo_disparity=pseudo_disparity,
+                           disparity=disparity.float())  # fmt: skip
             if done_flags is not None:
                 reward, terminated, truncated = done_flags
                 obs["reward"] = reward.to(torch.float32).unsqueeze(-1)
@@ -483,15 +498,16 @@ class StereoNavEnv(EnvBase):
         shape = self.batch_size
         wrap = (lambda v: [v]) if shape else (lambda v: v)
         out = {
-            "x_left": ints.new_full(shape, x_left),
-            "x_right": ints.new_full(shape, x_right),
-            "pseudo_disparity": ints.new_full(shape, pseudo_disparity),
-            "disparity": singles.new_full(shape, disparity),
             "physical_state": ints.new_tensor(wrap((x_left, pseudo_disparity))),
             "lost": flags.new_full(shape, lost),
             "pose": floats.new_tensor(wrap(pose)),
             "target_position": floats.new_tensor(wrap(self._sim.target)),
         }
+        if self.config.column_features:
+            out["x_left"] = ints.new_full(shape, x_left)
+            out["x_right"] = ints.new_full(shape, x_right)
+            out["pseudo_disparity"] = ints.new_full(shape, pseudo_disparity)
+            out["disparity"] = singles.new_full(shape, disparity)
         if done_flags is not None:
             reward, terminated, truncated = done_flags
             shape = (*shape, 1)
@@ -555,7 +571,10 @@ class StereoNavEnv(EnvBase):
                 stepping = bool(stepping)
             caught, lost = caught & stepping, lost & stepping
             keep, steps = lost | ops.logical_not(stepping), self._sim.steps + stepping
-        state = tuple(ops.where(keep, o, n) for o, n in zip(old, new))
+        if ops is geometry.FLOAT_OPS:
+            state = old if keep else new
+        else:
+            state = tuple(ops.where(keep, o, n) for o, n in zip(old, new))
         self._sim.state, self._sim.steps = state, steps
         truncated = (steps >= cfg.max_episode_steps) & ops.logical_not(caught)
         if ops is geometry.FLOAT_OPS:
@@ -640,6 +659,8 @@ class StereoNavEnv(EnvBase):
         else:
             rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
         given = self._given_starts(tensordict, rows) if set_state and tensordict is not None else None
+        if given is None and self._ops is geometry.FLOAT_OPS:
+            return self._reset_one()
         if given is None:
             target = self._sample_targets(rows.numel())
             pose = self._sample_starts(target)
@@ -670,6 +691,34 @@ class StereoNavEnv(EnvBase):
         )
         out = self._observation(self._sim.state, lost)
         flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
+        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+
+    def _reset_one(self) -> TensorDictBase:
+        """A random start for one CPU robot on Python floats.
+
+        The same draws and the same choice (the first valid candidate of each
+        block) as :meth:`_sample_starts`, without ~100 tensor ops per reset.
+        """
+        cfg = self.config
+        target = self._sample_targets(1)
+        target_x, target_y = target[0].tolist()
+        ops, arena, turn, shift = geometry.FLOAT_OPS, cfg.arena_size, 2 * math.pi, -math.pi
+        state = None
+        while state is None:
+            draw = torch.rand(1, _START_CANDIDATES, 3, generator=self._generator, device=self.device,
+                              dtype=torch.float64).tolist()[0]  # fmt: skip
+            for a, b, c in draw:
+                x, y, heading = a * arena + 0.0, b * arena + 0.0, c * turn + shift
+                cos, sin = geometry.heading_direction(heading, ops=ops)
+                candidate, visible, caught = self._project(x, y, heading, cos, sin, target_x, target_y, ops)
+                if visible and not caught:
+                    state = candidate
+                    break
+        self._sim.state, self._sim.steps = state, 0
+        self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
+        out = self._observation(state, False, None)
+        flag = self._templates[3].new_zeros((*self.batch_size, 1))
         out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 

@@ -72,7 +72,10 @@ class TabularQ(TensorDictModuleBase):
                 f"{self.in_keys[0]} must lie in [0, {self.num_cells - 1}] (grow the table after "
                 f"each split), got values in [{int(index.min())}, {int(index.max())}]"
             )
-        tensordict.set(self.out_keys[0], self.table[index.to(self.table.device)])
+        # index_select copies for any index shape (table[i] with a 0-dim i would be a
+        # view of the row, and the learner's next update would change a stored value).
+        values = self.table.index_select(0, index.reshape(-1).to(self.table.device))
+        tensordict.set(self.out_keys[0], values.reshape(*index.shape, self.num_actions))
         return tensordict
 
     def grow(self, result: SplitResult, *, forgive_clean: bool = True) -> None:

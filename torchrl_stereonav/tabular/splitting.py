@@ -118,9 +118,16 @@ class SplitTrigger:
             return cells[:0]
         return torch.unique(cells[trigger])
 
-    def split(self, cells: torch.Tensor) -> list[SplitResult]:
-        """Splits each cell, grows the Q table and clears the split cells' traces."""
+    def split(self, cells: torch.Tensor, *, clear_traces: bool = True) -> list[SplitResult]:
+        """Splits each cell, grows the Q table and clears the split cells' traces.
+
+        Returns the results of the splits that created cells. ``clear_traces=False``
+        leaves the learner's traces to the caller (the trainer's one-robot fast path
+        keeps them itself).
+        """
         results, touched = [], []
+        cells = cells.reshape(-1)
+        cells = cells[self.quantizer.may_split(cells.to(self.quantizer.boxes.device)).to(cells.device)]
         for cell in cells.tolist():
             result = self.quantizer.split(cell)
             if result.new_cells:
@@ -128,7 +135,7 @@ class SplitTrigger:
                 touched.extend(result.children)
                 self.splits += 1
                 results.append(result)
-        if touched and self.learner is not None:  # one pass over the traces for all splits
+        if touched and clear_traces and self.learner is not None:  # one pass over the traces for all splits
             self.learner.reset_cell_traces(touched)
         return results
 

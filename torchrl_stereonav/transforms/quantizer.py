@@ -259,11 +259,13 @@ class HybridStateQuantizer(Transform):
         self.register_buffer("parents", torch.full((initial,), -1, dtype=torch.int64))
         self.register_buffer("fail", torch.zeros(num_actions, image_width, rows, dtype=torch.bool))
         self.register_buffer("succeed", torch.zeros(num_actions, image_width, rows, dtype=torch.bool))
-        # Speed only (not saved): a split attempt on a cell whose experience has not
-        # changed since an attempt that found nothing to cut is skipped. Such an attempt
-        # is a deterministic no-op, so results are the same with or without the memo.
-        self.register_buffer("_experience_version", torch.zeros(initial, dtype=torch.int64), persistent=False)
-        self._futile: dict[int, int] = {}
+        # Speed only (not saved; rebuilt from the grids on load): per cell and action,
+        # the number of fail points, succeed points and distinct points, so that a split
+        # attempt on a cell with nothing to cut (the common case of a loop trigger) is
+        # answered without looking at the grids. A batched record that enters the same
+        # new point twice counts it twice: the counts are upper bounds whose zeros are
+        # exact, so they never hide a possible cut (the grids decide when they pass).
+        self.register_buffer("_counts", torch.zeros(max_cells, num_actions, 3, dtype=torch.int64), persistent=False)
         self.initial_cells = initial
 
     # ------------------------------------------------------------------ lookup
@@ -302,7 +304,10 @@ class HybridStateQuantizer(Transform):
         """Cell ids (int64, shape ``[...]``) of ``[..., 2]`` physical states."""
         x, d = self.grid_index(physical_state)
         table = self.table
-        return table.view(-1)[(x * table.shape[1] + d).to(table.device)]
+        flat = (x * table.shape[1] + d).to(table.device)
+        # index_select copies for any shape (table.view(-1)[i] with a 0-dim i would be a
+        # view into the map, and a later split would change the returned id).
+        return table.view(-1).index_select(0, flat.reshape(-1)).reshape(flat.shape)
 
     def _apply_transform(self, physical_state: torch.Tensor) -> torch.Tensor:
         return self.lookup(physical_state).to(physical_state.device)
@@ -343,9 +348,11 @@ class HybridStateQuantizer(Transform):
         # OR the flags in with a max-scatter on the grids' bytes: deterministic when
         # several robots record the same state, and no boolean-mask indexing (a sync).
         flat = (action * self.fail.shape[1] + x) * self.fail.shape[2] + d
-        fresh = torch.where(failed, ~self.fail.view(-1)[flat], ~self.succeed.view(-1)[flat])
+        had_fail, had_succeed = self.fail.view(-1)[flat], self.succeed.view(-1)[flat]
+        fresh = torch.stack((failed & ~had_fail, ~failed & ~had_succeed, ~(had_fail | had_succeed)), dim=-1)
         cells = self.table.view(-1)[x * self.table.shape[1] + d]
-        self._experience_version.index_add_(0, cells, fresh.long())
+        slots = (cells * self.num_actions + action).unsqueeze(-1) * 3 + torch.arange(3, device=flat.device)
+        self._counts.view(-1).index_add_(0, slots.reshape(-1), fresh.reshape(-1).long())
         for grid, flags in ((self.fail, failed), (self.succeed, ~failed)):
             grid.view(-1).view(torch.uint8).scatter_reduce_(0, flat, flags.to(torch.uint8), "amax")
 
@@ -376,13 +383,7 @@ class HybridStateQuantizer(Transform):
             cell = int(cell)
         if not isinstance(cell, int) or not 0 <= cell < self.num_cells:
             raise ValueError(f"cell must be an id in [0, {self.num_cells - 1}], got {cell!r}")
-        version = int(self._experience_version[cell])
-        if self._futile.get(cell) == version:
-            parts = [self._box(cell)]
-        else:
-            parts = self._cut(self._box(cell))
-        if len(parts) == 1:
-            self._futile[cell] = version
+        parts = self._cut(self._box(cell)) if self.may_split(cell) else [self._box(cell)]
         if len(parts) > 1 and self.num_cells + len(parts) - 1 > self.max_cells:
             raise ValueError(
                 f"splitting cell {cell} into {len(parts)} parts would exceed max_cells="
@@ -391,24 +392,40 @@ class HybridStateQuantizer(Transform):
         parts.sort(key=lambda box: (box[0], box[2]))
         children = [cell] + list(range(self.num_cells, self.num_cells + len(parts) - 1))
         boxes = torch.tensor(parts, dtype=torch.int64).reshape(-1, 4)
-        for child, (x0, x1, d0, d1) in zip(children, parts):
-            self.table[x0:x1, d0:d1] = child
         if len(parts) > 1:
-            self._futile.pop(cell, None)
-            self._experience_version = torch.cat((self._experience_version, torch.zeros(len(parts) - 1, dtype=torch.int64,
-                                                                  device=self._experience_version.device)))  # fmt: skip
+            for child, (x0, x1, d0, d1) in zip(children, parts):
+                self.table[x0:x1, d0:d1] = child
             self.boxes[cell] = boxes[0]
             self.boxes = torch.cat((self.boxes, boxes[1:].to(self.boxes.device)))
             self.parents = torch.cat(
                 (self.parents, torch.full((len(parts) - 1,), cell, dtype=torch.int64,
                                           device=self.parents.device))  # fmt: skip
             )
-        clean = []
-        for x0, x1, d0, d1 in parts:
-            fail = self.fail[:, x0:x1, d0:d1].flatten(1).any(1)
-            succeed = self.succeed[:, x0:x1, d0:d1].flatten(1).any(1)
-            clean.append(succeed & ~fail)
-        return SplitResult(cell, tuple(children), boxes, torch.stack(clean).cpu())
+        if len(parts) > 1:
+            self._count_cells(children)
+        counts = self._counts[torch.tensor(children, device=self._counts.device)]
+        clean = (counts[..., 1] > 0) & (counts[..., 0] == 0)
+        return SplitResult(cell, tuple(children), boxes, clean.cpu())
+
+    def may_split(self, cells: int | torch.Tensor) -> bool | torch.Tensor:
+        """False where :meth:`split` certainly finds nothing to cut.
+
+        That is, no action of the cell is ambiguous with its fail and succeed points
+        at two or more distinct physical states (read from per-cell counts, without
+        touching the grids). ``cells``: one id (gives a bool) or an int64 tensor of
+        ids (gives a bool tensor of the same shape).
+        """
+        f, s, u = self._counts[cells].unbind(-1)
+        verdict = ((f > 0) & (s > 0) & (u >= 2)).any(-1)
+        return bool(verdict) if verdict.dim() == 0 else verdict
+
+    def _count_cells(self, cells) -> None:
+        """Recounts the experience points of ``cells`` from the grids (exact)."""
+        for cell in cells:
+            x0, x1, d0, d1 = self._box(cell)
+            fail = self.fail[:, x0:x1, d0:d1].flatten(1)
+            succeed = self.succeed[:, x0:x1, d0:d1].flatten(1)
+            self._counts[cell] = torch.stack((fail.sum(1), succeed.sum(1), (fail | succeed).sum(1)), dim=-1)
 
     def _cut(self, box: tuple[int, int, int, int]) -> list[tuple[int, int, int, int]]:
         x0, x1, d0, d1 = box
@@ -467,10 +484,10 @@ class HybridStateQuantizer(Transform):
         self._check_loaded(loaded)
         for name in ("boxes", "parents"):
             setattr(self, name, loaded[name].clone().to(getattr(self, name).device))
-        self._experience_version = torch.zeros(loaded["boxes"].shape[0], dtype=torch.int64, device=self.boxes.device)
-        self._futile = {}
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)  # fmt: skip
+        self._counts.zero_()
+        self._count_cells(range(self.num_cells))
 
     def _check_loaded(self, loaded: dict[str, torch.Tensor]) -> None:
         def fail(reason: str) -> None:
