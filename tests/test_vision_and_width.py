@@ -123,6 +123,12 @@ def test_singular_widths_are_refused():
         WidthEquivalence(0.06)(td)
 
 
+def test_width_equivalence_needs_the_column_features():
+    env = TransformedEnv(StereoNavEnv(column_features=False), WidthEquivalence(0.06, width=0.03))
+    with pytest.raises(KeyError, match="column_features=True"):
+        env.observation_spec
+
+
 def test_estimate_restarts_only_for_reset_rows():
     eq = WidthEquivalence(0.06)
     env = TransformedEnv(StereoNavEnv(batch_size=[2], seed=0, target_width=0.03), eq)

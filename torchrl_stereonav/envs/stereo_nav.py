@@ -253,6 +253,7 @@ class StereoNavEnv(EnvBase):
         ``pixels_left``/``_right``  uint8  ``[H,W,3]``  0-255           images, only with ``from_pixels``
         ========================  =======  ========  =================  ==========================================
 
+        The first four are left out with ``column_features=False``.
         ``pose`` and ``target_position`` are the simulator's ground truth, for the
         oracle, evaluation and plots; a learner must not read them. On the
         catching step the target may be too close to image wholly; the columns

@@ -134,6 +134,12 @@ class WidthEquivalence(Transform):
         return self._call(tensordict_reset, rows)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        missing = [key for key in self.in_keys if key not in observation_spec.keys()]
+        if missing:
+            raise KeyError(
+                f"WidthEquivalence reads {missing}, which the env does not emit; use "
+                "StereoNavConfig(column_features=True) (the default)"
+            )
         spec = observation_spec["pseudo_disparity"]
         shape, device = spec.shape, spec.device
         gap = self.min_gap if self.width is None else abs(self.baseline - self.width)
