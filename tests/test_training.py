@@ -48,7 +48,7 @@ def assert_same_state(a, b, path="state"):
 @pytest.mark.parametrize(
     "batch, agent",
     [((), {}), ((), {"trace": "replacing"}), ((), {"loop_as_failure": True}), ((), {"greedy_prob": 1.0}),
-     ((1,), {})],
+     ((1,), {}), ((), {"n_x": 320}), ((), {"split": False, "loop_window": None})],
 )  # fmt: skip
 def test_one_robot_fast_path_equals_the_tensor_path(monkeypatch, batch, agent):
     """One CPU robot runs the loop on Python numbers: bit for bit the tensor loop's results."""
@@ -58,7 +58,9 @@ def test_one_robot_fast_path_equals_the_tensor_path(monkeypatch, batch, agent):
     monkeypatch.setattr(_single_robot, "eligible", lambda trainer: False)
     slow = trainer(batch, **agent)
     slow_records = slow.run(frames=1500)
-    assert fast.quantizer.num_cells > 70 and fast.trigger.loop_triggers > 0 and fast.learner.live_traces > 0
+    splits = agent.get("split", True)
+    assert (fast.quantizer.num_cells > fast.quantizer.initial_cells) == splits
+    assert (fast.trigger.loop_triggers > 0) == splits
     assert fast_records == slow_records
     same_learning(fast, slow)
     # Everything else too: traces (with their capacity), loop history, counters, env and RNG.
