@@ -62,10 +62,7 @@ class SingleRobotLoop:
         # The tensor rule compares float32 draws with greedy_prob in float32.
         self.greedy32 = float(torch.tensor(rule.greedy_prob, dtype=torch.float32))
         trigger = trainer.trigger
-        window = trigger.loop_window
-        self.patterns = (
-            None if window is None else ([i % 2 for i in range(window)], [1 - i % 2 for i in range(window)])
-        )
+        self.patterns = None if trigger.loop_window is None else trigger._patterns.tolist()
 
     # ------------------------------------------------------------------ views
     def _views(self) -> None:
