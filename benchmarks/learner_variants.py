@@ -38,6 +38,10 @@ VARIANTS = {
     "n_x_20_lambda_0": {"n_x": 20, "lam": 0.0},
     "n_x_20_replacing_traces": {"n_x": 20, "trace": "replacing"},
     "n_x_16_lambda_0": {"n_x": 16, "lam": 0.0},
+    "alpha_visits_10": {"alpha_visits": 10},
+    "lambda_0_alpha_visits_10": {"lam": 0.0, "alpha_visits": 10},
+    "lambda_0_alpha_visits_10_no_loop_trigger": {"lam": 0.0, "alpha_visits": 10, "loop_window": None},
+    "n_x_20_lambda_0_alpha_visits_10": {"n_x": 20, "lam": 0.0, "alpha_visits": 10},
 }
 
 

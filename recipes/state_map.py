@@ -49,6 +49,8 @@ class Config:
     gamma: float = field(default=0.9, metadata={"help": "discount (paper: 0.9)"})
     lam: float = field(default=0.8, metadata={"help": "trace decay (paper: 0.8)"})
     greedy_prob: float = field(default=0.8, metadata={"help": "the paper's epsilon (0.8)"})
+    alpha_visits: int | None = field(default=None, metadata={
+        "help": "not the paper: step size alpha*k/(k+n) after n updates of a (cell, action); default constant"})
     max_episode_steps: int = field(default=200, metadata={"help": "episode step cap"})
     eval_starts: int = field(default=100, metadata={"help": "greedy tests (paper: 100)"})
     eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     env = StereoNavEnv(seed=config.seed, max_episode_steps=config.max_episode_steps)
     agent = AgentConfig(n_x=config.n_x, n_d=config.n_d, alpha=config.alpha, gamma=config.gamma,
-                        lam=config.lam, greedy_prob=config.greedy_prob)  # fmt: skip
+                        lam=config.lam, greedy_prob=config.greedy_prob, alpha_visits=config.alpha_visits)  # fmt: skip
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(config.buffer_size))
     trainer = OnlineTrainer(env, agent, logger=logger, replay_buffer=buffer)
     records = trainer.run(episodes=config.episodes, progress=config.progress)

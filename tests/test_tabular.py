@@ -103,9 +103,36 @@ def test_batched_robots_share_the_table_with_own_traces():
 def test_bad_hyperparameters():
     q = TabularQ(2, 2)
     for kwargs, match in ((dict(alpha=0.0), "alpha"), (dict(gamma=1.5), "gamma"),
-                          (dict(lam=-0.1), "lam"), (dict(trace="dutch"), "trace")):  # fmt: skip
+                          (dict(lam=-0.1), "lam"), (dict(trace="dutch"), "trace"),
+                          (dict(alpha_visits=0), "alpha_visits"), (dict(alpha_visits=True), "alpha_visits")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             WatkinsQLambda(q, **kwargs)
+    with pytest.raises(ValueError, match="needs a TabularQ"):
+        WatkinsQLambda(nn.Linear(2, 2), alpha_visits=5)
+
+
+def test_visit_count_step_size_averages_the_targets():
+    """alpha * k / (k + n) with alpha = k = 1 is 1 / (n + 1): Q becomes the running mean."""
+    q = TabularQ(2, 2)
+    learner = WatkinsQLambda(q, alpha=1.0, gamma=0.9, lam=0.0, alpha_visits=1)
+    for reward, mean in ((10.0, 10.0), (0.0, 5.0), (6.0, 16.0 / 3)):
+        learner.update(transition(0, 1, reward, 1, 0, terminated=True))
+        assert q.table[0, 1].item() == pytest.approx(mean)
+    assert learner.visit_counts().tolist() == [0.0, 3.0, 0.0, 0.0]
+    # With k = 2 the third update steps by 1 * 2 / (2 + 2) = 0.5.
+    q2 = TabularQ(2, 2)
+    halves = WatkinsQLambda(q2, alpha=1.0, gamma=0.9, lam=0.0, alpha_visits=2)
+    for reward in (10.0, 0.0):
+        halves.update(transition(0, 1, reward, 1, 0, terminated=True))
+    before = q2.table[0, 1].item()  # 10, then 10 + 2/3 * (0 - 10)
+    assert before == pytest.approx(10.0 / 3)
+    halves.update(transition(0, 1, 6.0, 1, 0, terminated=True))
+    assert q2.table[0, 1].item() == pytest.approx(before + 0.5 * (6.0 - before))
+    # Cells added by a split start uncounted.
+    q2.table = torch.cat((q2.table, q2.table[:1]))
+    halves.update(transition(2, 0, 1.0, 1, 0, terminated=True))
+    assert halves.visit_counts().tolist() == [0.0, 3.0, 0.0, 0.0, 1.0, 0.0]
+    assert q2.table[2, 0].item() == pytest.approx(q2.table[0, 0].item() + 1.0)  # alpha = 1 on a fresh pair
 
 
 # ----------------------------------------------------------------------------- convergence

@@ -48,7 +48,7 @@ def assert_same_state(a, b, path="state"):
 @pytest.mark.parametrize(
     "batch, agent",
     [((), {}), ((), {"trace": "replacing"}), ((), {"loop_as_failure": True}), ((), {"greedy_prob": 1.0}),
-     ((1,), {}), ((), {"n_x": 320}), ((), {"split": False, "loop_window": None})],
+     ((1,), {}), ((), {"n_x": 320}), ((), {"split": False, "loop_window": None}), ((), {"alpha_visits": 10})],
 )  # fmt: skip
 def test_one_robot_fast_path_equals_the_tensor_path(monkeypatch, batch, agent):
     """One CPU robot runs the loop on Python numbers: bit for bit the tensor loop's results."""

@@ -89,6 +89,7 @@ class SingleRobotLoop:
         learner._ensure(1, torch.device("cpu"))
         self.trace_length = int(learner._length[0])
         self._trace_views()
+        self.visits = None  # alpha_visits counts, fetched on first use
         window = trigger.loop_window
         if window is not None:
             h = trigger.history
@@ -189,7 +190,16 @@ class SingleRobotLoop:
         value[n] = 1.0
         n += 1
         # np.add.at adds repeated entries one after the other, in order, as index_add_ does.
-        np.add.at(flat, index[:n], value[:n] * (learner.alpha * delta))
+        if learner.alpha_visits is None:
+            np.add.at(flat, index[:n], value[:n] * (learner.alpha * delta))
+        else:
+            visits = self.visits
+            if visits is None or visits.shape[0] != flat.shape[0]:
+                visits = self.visits = learner.visit_counts().numpy()  # grown after a split
+            k = learner.alpha_visits
+            alphas = (learner.alpha * k) / (k + visits[index[:n]])
+            np.add.at(flat, index[:n], value[:n] * (alphas * delta))
+            visits[visited] += 1.0
         value[:n] *= learner.gamma * learner.lam
         self.trace_length = n if greedy and not done else 0
 

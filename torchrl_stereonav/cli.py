@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import types
 import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
@@ -25,7 +26,7 @@ def _option_type(annotation: Any) -> tuple[type, dict]:
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     if origin in (list, tuple, Sequence) and args:
         return args[0], {"nargs": "+"}
-    if origin is typing.Union and args:
+    if origin in (typing.Union, types.UnionType) and args:  # Optional[X] and X | None
         return _option_type(args[0])
     if annotation is bool:
         return bool, {"action": argparse.BooleanOptionalAction}
@@ -42,8 +43,9 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         ...     episodes: int = 400
         ...     seeds: tuple[int, ...] = (0,)
         ...     plot: bool = True
-        >>> parse_config(Config, ["--episodes", "20", "--seeds", "1", "2", "--no-plot"])
-        Config(episodes=20, seeds=(1, 2), plot=False)
+        ...     limit: int | None = None
+        >>> parse_config(Config, ["--episodes", "20", "--seeds", "1", "2", "--no-plot", "--limit", "3"])
+        Config(episodes=20, seeds=(1, 2), plot=False, limit=3)
     """
     hints = typing.get_type_hints(cls)
     parser = argparse.ArgumentParser(description=description)

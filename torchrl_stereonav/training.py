@@ -60,6 +60,8 @@ class AgentConfig:
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
         max_cells: capacity of the map.
         loop_as_failure: experiment, not the paper (see :class:`SplitTrigger`).
+        alpha_visits: experiment, not the paper: a step size decaying with the visits
+            of each (cell, action) (see :class:`WatkinsQLambda`); None keeps alpha constant.
     """
 
     n_x: int = 10
@@ -74,6 +76,7 @@ class AgentConfig:
     forgive_clean: bool = True
     max_cells: int = 4096
     loop_as_failure: bool = False
+    alpha_visits: int | None = None
 
 
 class OnlineTrainer:
@@ -146,7 +149,7 @@ class OnlineTrainer:
         self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device) if self.tabular else q_module
         self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=env.generator)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
-                                      trace=agent.trace)  # fmt: skip
+                                      trace=agent.trace, alpha_visits=agent.alpha_visits)  # fmt: skip
         self.trigger = SplitTrigger(
             self.quantizer, self.q, self.learner, loop_window=agent.loop_window,
             split_ambiguous=agent.split, forgive_clean=agent.forgive_clean,

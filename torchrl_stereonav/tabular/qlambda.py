@@ -60,6 +60,12 @@ class WatkinsQLambda:
         gamma: discount in ``[0, 1]`` (paper: 0.9).
         lam: trace decay lambda in ``[0, 1]`` (paper: 0.8).
         trace: ``"accumulating"`` (the paper) or ``"replacing"``.
+        alpha_visits: ``None`` (the paper: a constant step size) or an int ``k >= 1``
+            (tables only; an experiment, not the paper): the step size of a pair
+            ``(s, a)`` is ``alpha * k / (k + n(s, a))``, ``n`` the number of earlier
+            updates in which it was the visited pair. A constant step size never
+            lets the values of aliased cells settle; this one does (the
+            Robbins-Monro conditions). Cells created by a split start at ``n = 0``.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -83,6 +89,7 @@ class WatkinsQLambda:
         gamma: float = 0.9,
         lam: float = 0.8,
         trace: str = "accumulating",
+        alpha_visits: int | None = None,
         state_key: str = "state_index",
         value_key: str = "action_value",
     ) -> None:
@@ -94,6 +101,13 @@ class WatkinsQLambda:
             raise ValueError(f"lam must lie in [0, 1], got {lam!r}")
         if trace not in _TRACES:
             raise ValueError(f"trace must be one of {_TRACES}, got {trace!r}")
+        if alpha_visits is not None and (isinstance(alpha_visits, bool) or not isinstance(alpha_visits, int)
+                                         or alpha_visits < 1):  # fmt: skip
+            raise ValueError(f"alpha_visits must be None or an int >= 1, got {alpha_visits!r}")
+        if alpha_visits is not None and not isinstance(q_module, TabularQ):
+            raise ValueError("alpha_visits counts visits of table entries; it needs a TabularQ")
+        self.alpha_visits = alpha_visits
+        self._visits: torch.Tensor | None = None  # [num_cells * A] update counts
         self.q = q_module
         self.alpha, self.gamma, self.lam, self.trace = float(alpha), float(gamma), float(lam), trace
         self.state_key, self.value_key = state_key, value_key
@@ -139,6 +153,17 @@ class WatkinsQLambda:
         on_cells = torch.isin(self._index // self.q.num_actions, cells)
         self._value = torch.where(on_cells, torch.zeros_like(self._value), self._value)
 
+    def visit_counts(self) -> torch.Tensor:
+        """``[num_cells * num_actions]`` update counts in the table's dtype (``alpha_visits``
+        only), grown with zeros for cells created since the last call."""
+        table = self.q.table
+        if self._visits is None:
+            self._visits = torch.zeros(table.numel(), dtype=table.dtype, device=table.device)
+        elif self._visits.numel() < table.numel():
+            fresh = torch.zeros(table.numel() - self._visits.numel(), dtype=table.dtype, device=table.device)
+            self._visits = torch.cat((self._visits, fresh))
+        return self._visits
+
     @property
     def live_traces(self) -> int:
         """Number of live (state, action) trace entries over all robots (tables)."""
@@ -182,7 +207,16 @@ class WatkinsQLambda:
         n = int(self._length.max())
         index, value = self._index[:, :n], self._value[:, :n]
         live = torch.arange(n, device=index.device) < self._length.unsqueeze(-1)
-        step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
+        if self.alpha_visits is None:
+            step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
+        else:
+            visits = self.visit_counts()
+            denominator = self.alpha_visits + visits[index]
+            # A tensor-by-tensor division (scalar / tensor is computed as a reciprocal times
+            # the scalar, which rounds differently from the division the docstring states).
+            alphas = torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
+            step = torch.where(live, value * (alphas * delta.unsqueeze(-1)), 0.0)
+            visits.index_add_(0, visited, torch.ones_like(delta, dtype=visits.dtype))
         flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
         self._value[:, :n] = value * (self.gamma * self.lam)
         self._length = torch.where(greedy & ~done, self._length, 0)
@@ -233,7 +267,9 @@ class WatkinsQLambda:
     def state_dict(self) -> dict:
         """Traces and settings (tensors and plain numbers only)."""
         state = {"alpha": self.alpha, "gamma": self.gamma, "lam": self.lam, "trace": self.trace,
-                 "robots": self._robots}  # fmt: skip
+                 "alpha_visits": self.alpha_visits, "robots": self._robots}  # fmt: skip
+        if self._visits is not None:
+            state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
             state.update(index=self._index.clone(), value=self._value.clone(), length=self._length.clone())
         elif self._robots:
@@ -242,11 +278,12 @@ class WatkinsQLambda:
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; settings must match this learner's."""
-        for name in ("alpha", "gamma", "lam", "trace"):
+        for name in ("alpha", "gamma", "lam", "trace", "alpha_visits"):
             if state.get(name) != getattr(self, name):
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )
+        self._visits = state["visits"].clone() if "visits" in state else None
         self._robots = int(state["robots"])
         if self.tabular and self._robots:
             self._index, self._value = state["index"].clone(), state["value"].clone()
