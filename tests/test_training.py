@@ -133,6 +133,15 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
         load_checkpoint(trainer(), truncated)
     with pytest.raises(ValueError, match="agent"):
         load_checkpoint(trainer(alpha=0.3), good)
+    with pytest.raises(ValueError, match="agent"):
+        load_checkpoint(trainer(alpha_visits=10), good)
+    # A checkpoint written before alpha_visits existed (no such entries) loads as the default.
+    old = torch.load(good, weights_only=True)
+    del old["agent"]["alpha_visits"], old["learner"]["alpha_visits"]
+    torch.save(old, tmp_path / "old.pt")
+    resumed = trainer()
+    load_checkpoint(resumed, tmp_path / "old.pt")
+    assert torch.equal(resumed.q.table, t.q.table) and resumed.frames == t.frames
     with pytest.raises(ValueError, match="sim_state|checkpoint"):
         load_checkpoint(trainer((2,)), good)
 

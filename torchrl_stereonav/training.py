@@ -302,7 +302,9 @@ class OnlineTrainer:
             raise ValueError(
                 f"not a {_CHECKPOINT_FORMAT} checkpoint (format={getattr(state, 'get', lambda k: None)('format')!r})"
             )
-        if state["agent"] != dataclasses.asdict(self.agent):
+        # Fields added to AgentConfig after a checkpoint was written take their defaults.
+        saved_agent = {**dataclasses.asdict(AgentConfig()), **state["agent"]}
+        if saved_agent != dataclasses.asdict(self.agent):
             raise ValueError(f"checkpoint agent {state['agent']} differs from this trainer's {self.agent}")
         self.quantizer.load_state_dict(state["quantizer"])
         self.q.load_state_dict(state["q"])
