@@ -252,14 +252,14 @@ class SingleRobotLoop:
             return
         results = self.t.trigger.split(torch.tensor([cell]), clear_traces=False)
         if results:
-            self._views()  # the Q table and the version counters were reallocated
+            self._views()  # the grown Q table is a new tensor
             touched = [c for result in results for c in result.children]
             on_cells = np.isin(self.trace_index // self.q.shape[1], touched)
             self.trace_value[on_cells] = 0.0
 
     # ------------------------------------------------------------------ the step
-    def step(self) -> tuple[bool, bool] | None:
-        """One learning step; ``(caught, True)`` when the episode ended, else None."""
+    def step(self) -> bool | None:
+        """One learning step: None while the episode goes on, else whether it ended caught."""
         t = self.t
         td = t._td
         td.set("action", self.action_tensors[self.action])
