@@ -39,43 +39,40 @@ from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_start
 from torchrl_stereonav.transforms import HybridStateQuantizer  # noqa: E402
 
 
-def oracle_visits(robots: int, seed: int, max_steps: int = 60) -> tuple[torch.Tensor, ...]:
-    """``(physical_state [N, 2], oracle action [N], pose [N, 3], target [N, 2])`` along
-    oracle episodes from random starts."""
+def visits(robots: int, seed: int, choose, max_steps: int = 60) -> dict[str, torch.Tensor]:
+    """``physical_state``, ``action``, ``pose`` and ``target_position`` of every step that
+    robots take from random starts until their episodes end; ``choose(td)`` writes the action."""
     env = StereoNavEnv(batch_size=[robots], seed=seed)
-    policy = OraclePolicy(env.config)
     td = env.reset()
-    states, actions, poses, targets = [], [], [], []
+    keys = ("physical_state", "action", "pose", "target_position")
+    seen = {key: [] for key in keys}
     active = torch.ones(robots, dtype=torch.bool)
     for _ in range(max_steps):
-        policy(td)
-        states.append(td["physical_state"][active])
-        actions.append(td["action"][active])
-        poses.append(td["pose"][active])
-        targets.append(td["target_position"][active])
+        choose(td)
+        for key in keys:
+            seen[key].append(td[key][active])
         out = env.step(td)["next"]
         active = active & ~out["done"].reshape(-1)
         if not bool(active.any()):
             break
         td = out.exclude("reward", "done", "terminated", "truncated")
-    return torch.cat(states), torch.cat(actions), torch.cat(poses), torch.cat(targets)
+    return {key: torch.cat(values) for key, values in seen.items()}
 
 
-def random_visits(robots: int, seed: int, steps: int = 60) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(pose [N, 3], target [N, 2])`` visited by uniformly random actions from random starts."""
-    env = StereoNavEnv(batch_size=[robots], seed=seed)
+def oracle_visits(robots: int, seed: int) -> dict[str, torch.Tensor]:
+    """:func:`visits` along oracle episodes."""
+    return visits(robots, seed, OraclePolicy(StereoNavEnv().config))
+
+
+def random_visits(robots: int, seed: int) -> dict[str, torch.Tensor]:
+    """:func:`visits` of uniformly random actions."""
     generator = torch.Generator().manual_seed(seed)
-    td = env.reset()
-    poses, targets = [], []
-    active = torch.ones(robots, dtype=torch.bool)
-    for _ in range(steps):
-        poses.append(td["pose"][active])
-        targets.append(td["target_position"][active])
-        td["action"] = torch.randint(0, env.config.num_actions, (robots,), generator=generator)
-        out = env.step(td)["next"]
-        active = active & ~out["done"].reshape(-1)
-        td = out.exclude("reward", "done", "terminated", "truncated")
-    return torch.cat(poses), torch.cat(targets)
+    num_actions = StereoNavEnv().config.num_actions
+
+    def choose(td):
+        td["action"] = torch.randint(0, num_actions, td.batch_size, generator=generator)
+
+    return visits(robots, seed, choose)
 
 
 def every_action(poses: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -149,9 +146,10 @@ def main(argv: list[str] | None = None) -> dict:
     config = StereoNavEnv().config
     starts = evaluation_starts(config, 100, 2024)
     oracle = plan(config, starts["pose"], starts["target_position"]).steps
-    states, actions, poses, targets = oracle_visits(args.robots, seed=7)
-    random_poses, random_targets = random_visits(args.robots // 4, seed=8)
-    samples = every_action(torch.cat((poses, random_poses)), torch.cat((targets, random_targets)))
+    led, wandered = oracle_visits(args.robots, seed=7), random_visits(args.robots // 4, seed=8)
+    states, actions = led["physical_state"], led["action"]
+    samples = every_action(torch.cat((led["pose"], wandered["pose"])),
+                           torch.cat((led["target_position"], wandered["target_position"])))  # fmt: skip
     learner = OnlineTrainer(StereoNavEnv(seed=0))
     learner.run(episodes=args.episodes)
     maps = {

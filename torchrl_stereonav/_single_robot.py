@@ -135,12 +135,16 @@ class SingleRobotLoop:
         return phys[0] if self.batched else phys
 
     # ------------------------------------------------------------------ pieces
-    def lookup(self, x: int, d: int) -> int:
+    def _grid_row(self, d: int) -> int:
+        """:meth:`HybridStateQuantizer.grid_index`'s row of a ``d'`` (clamped to the grid)."""
         quantizer = self.t.quantizer
-        if not 0 <= x < quantizer.image_width:
-            raise ValueError(f"x_left must lie in [0, {quantizer.image_width - 1}], got {x}")
-        d = min(max(d - quantizer.d_low, 0), quantizer.d_high - quantizer.d_low)
-        return int(self.cells[x, d])
+        return min(max(d - quantizer.d_low, 0), quantizer.d_high - quantizer.d_low)
+
+    def lookup(self, x: int, d: int) -> int:
+        width = self.t.quantizer.image_width
+        if not 0 <= x < width:
+            raise ValueError(f"x_left must lie in [0, {width - 1}], got {x}")
+        return int(self.cells[x, self._grid_row(d)])
 
     def choose(self, row: list[float]) -> tuple[int, bool]:
         """:meth:`PaperExploration.forward` for one row of action values."""
@@ -230,9 +234,7 @@ class SingleRobotLoop:
         return split
 
     def _record(self, phys, action, failed) -> None:
-        quantizer = self.t.quantizer
-        x, d = phys
-        d = min(max(d - quantizer.d_low, 0), quantizer.d_high - quantizer.d_low)
+        x, d = phys[0], self._grid_row(phys[1])
         fail, succeed = self.fail, self.succeed
         had_fail, had_succeed = fail[action, x, d], succeed[action, x, d]
         if failed and not had_fail:

@@ -690,10 +690,7 @@ class StereoNavEnv(EnvBase):
         lost = False if self._ops is geometry.FLOAT_OPS else torch.zeros(
             self.batch_size, dtype=torch.bool, device=self.device
         )
-        out = self._observation(self._sim.state, lost)
-        flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
-        return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
+        return self._reset_output(self._observation(self._sim.state, lost))
 
     def _reset_one(self) -> TensorDictBase:
         """A random start for one CPU robot on Python floats.
@@ -718,7 +715,10 @@ class StereoNavEnv(EnvBase):
                     break
         self._sim.state, self._sim.steps = state, 0
         self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
-        out = self._observation(state, False, None)
+        return self._reset_output(self._observation(state, False, None))
+
+    def _reset_output(self, out: dict[str, torch.Tensor]) -> TensorDictBase:
+        """A reset's observation entries with the (all False) done entries."""
         flag = self._templates[3].new_zeros((*self.batch_size, 1))
         out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
