@@ -1,15 +1,22 @@
-"""Whole learning loop throughput: env + quantizer + policy + Q(lambda) update + splits.
+"""Learning-loop throughput with runs as a batch dimension (issue: one learner, many runs).
 
-Measures ``OnlineTrainer.run`` in learning steps per second (robots x loop
-iterations per second) at each batch size, for the 70-cell map (10 x 7) and the
-1-px map (320 x 7), beside the trivial-env framework floor (``env.step`` +
-``step_mdp`` of a constant ``EnvBase``) measured in the same run. One robot is
-measured twice: with the env's default observation, and with
-``StereoNavConfig(column_features=False)`` (only the entries the tabular learner
-reads; TorchRL's step and step_mdp pay per entry). The loop and its results are
-the same in both (tested); only the env's outputs differ.
+Measures ``OnlineTrainer.run`` in learning steps per second (robot-steps of all
+runs per second), side by side in one run:
 
-    python benchmarks/learner.py --out results/learner.json
+* one run, B = 1 (the paper's setting), with the default observation and with
+  ``StereoNavConfig(column_features=False)``;
+* R runs of B = 1 (seeds 0..R-1, the Figure 6 settings) as one batch: the
+  aggregate rate and its ratio to the single-run rate (target >= 8);
+* one run, B = 4096, against the env alone (``step_and_maybe_reset`` with
+  random actions, no learner) at B = 4096 (target: loop >= 1/3 of it);
+* the 320-segment / 70-cell cost ratio at B = 1 and B = 4096 (target <= 1.5);
+* optionally (``--figure6``) the Figure 6 recipe with ``--seeds 0-63`` end to
+  end: 400 episodes and 100 greedy tests per seed (target < 90 s).
+
+Each rate is the median of ``--repeats`` windows after a warm-up (the first
+episodes and splits). Writes JSON.
+
+    python benchmarks/learner.py --out results/learner.json --figure6
 """
 
 from __future__ import annotations
@@ -24,70 +31,89 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.env_throughput import TrivialEnv, env_loop, timed  # noqa: E402
-from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
+from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav.training import AgentConfig, OnlineTrainer  # noqa: E402
 
 
-def loop_rate(batch: int, n_x: int, frames: int, repeats: int, column_features: bool = True) -> float:
-    """Median learning steps per second over ``repeats`` windows of ``frames`` robot-steps."""
-    env = StereoNavEnv(batch_size=(batch,) if batch > 1 else (), seed=0, column_features=column_features)
+def loop_rate(batch_size: tuple, n_x: int, steps: int, repeats: int, column_features: bool = True) -> float:
+    """Median learning steps per second (robot-steps) over ``repeats`` windows of ``steps`` loop steps."""
+    runs = batch_size[0] if len(batch_size) == 2 else None
+    env = StereoNavEnv(batch_size=batch_size, seed=list(range(runs)) if runs else 0, column_features=column_features)
     trainer = OnlineTrainer(env, AgentConfig(n_x=n_x))
-    trainer.run(frames=max(frames // 10, batch))  # warm-up: first episodes, first splits
+    robots = trainer.robots
+    trainer.run(frames=max(steps // 10, 1) * robots)  # warm-up: first episodes, first splits
     rates = []
     for _ in range(repeats):
         start = time.perf_counter()
-        trainer.run(frames=frames)
-        rates.append(frames / (time.perf_counter() - start))
+        trainer.run(frames=steps * robots)
+        rates.append(steps * env.batch_size.numel() / (time.perf_counter() - start))
     rates.sort()
     return rates[len(rates) // 2]
 
 
-def env_alone(env: StereoNavEnv, actions: list[torch.Tensor]):
-    """One robot's ``step_and_maybe_reset`` with no learner: the env's share of a loop step."""
-    state = {"td": env.reset()}
-
-    def call(i: int) -> None:
-        td = state["td"]
-        td["action"] = actions[i % len(actions)]
-        state["td"] = env.step_and_maybe_reset(td)[1]
-
-    return call
+def env_alone_rate(batch: int, calls: int, repeats: int) -> float:
+    """The env's ``step_and_maybe_reset`` with random actions and no learner, robot-steps per second."""
+    env = StereoNavEnv(batch_size=[batch], seed=0)
+    generator = torch.Generator().manual_seed(0)
+    actions = [torch.randint(0, 5, (batch,), generator=generator) for _ in range(16)]
+    td = env.reset()
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for i in range(calls):
+            td["action"] = actions[i % len(actions)]
+            td = env.step_and_maybe_reset(td)[1]
+        rates.append(calls * batch / (time.perf_counter() - start))
+    rates.sort()
+    return rates[len(rates) // 2]
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 4096])
-    parser.add_argument("--frames-b1", type=int, default=4000, help="robot-steps per window at B=1")
-    parser.add_argument("--calls", type=int, default=40, help="loop iterations per window at B>1")
+    parser.add_argument("--runs", type=int, default=64, help="R of the runs-as-a-batch row")
+    parser.add_argument("--big-batch", type=int, default=4096, help="B of the one-run big-batch row")
+    parser.add_argument("--steps-b1", type=int, default=3000, help="loop steps per window at B=1")
+    parser.add_argument("--steps-runs", type=int, default=600, help="loop steps per window for the R runs")
+    parser.add_argument("--steps-big", type=int, default=40, help="loop steps per window at the big batch")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--figure6", action="store_true", help="also time the Figure 6 recipe on seeds 0-63")
     args = parser.parse_args(argv)
+
     actions = [torch.tensor(i % 5) for i in range(64)]
-    floor_s = timed(env_loop(TrivialEnv(), actions), seconds=1.0, repeats=5)
-    env_s = timed(env_alone(StereoNavEnv(seed=0), actions), seconds=1.0, repeats=5)
-    rows = []
-    for batch in args.batch_sizes:
-        frames = args.frames_b1 if batch == 1 else args.calls * batch
-        for column_features in (True, False) if batch == 1 else (True,):
-            rate = {n_x: loop_rate(batch, n_x, frames, args.repeats, column_features) for n_x in (10, 320)}
-            rows.append({
-                "batch_size": batch,
-                "column_features": column_features,
-                "steps_per_s_70_cells": rate[10],
-                "steps_per_s_320_segments": rate[320],
-                "cost_ratio_320_over_70": rate[10] / rate[320],
-                "fraction_of_floor_70_cells": rate[10] / (1.0 / floor_s) if batch == 1 else None,
-            })  # fmt: skip
+    floor = 1.0 / timed(env_loop(TrivialEnv(), actions), seconds=1.0, repeats=5)
+    single = {n_x: loop_rate((), n_x, args.steps_b1, args.repeats) for n_x in (10, 320)}
+    single_lean = loop_rate((), 10, args.steps_b1, args.repeats, column_features=False)
+    runs = loop_rate((args.runs, 1), 10, args.steps_runs, args.repeats)
+    big = {n_x: loop_rate((args.big_batch,), n_x, args.steps_big, args.repeats) for n_x in (10, 320)}
+    env_big = env_alone_rate(args.big_batch, args.steps_big, args.repeats)
     result = {
         "benchmark": "learner",
-        "unit": "learning steps per second (robots x loop iterations)",
-        "trivial_env_floor_steps_per_s": 1.0 / floor_s,
-        "stereo_nav_step_and_maybe_reset_steps_per_s": 1.0 / env_s,
-        "rows": rows,
-        "targets": {"b1_fraction_of_floor_at_least": 1 / 3, "cost_ratio_320_over_70_at_most": 1.5},
+        "unit": "learning steps per second (robot-steps of all runs)",
+        "trivial_env_floor_steps_per_s": floor,
+        "one_run_b1": {"steps_per_s": single[10], "steps_per_s_lean_observation": single_lean,
+                       "steps_per_s_320_segments": single[320], "cost_ratio_320_over_70": single[10] / single[320],
+                       "target_steps_per_s_at_least": 3000},  # fmt: skip
+        "runs_b1": {"runs": args.runs, "aggregate_steps_per_s": runs, "ratio_to_one_run": runs / single[10],
+                    "target_ratio_at_least": 8},  # fmt: skip
+        "one_run_big_batch": {"batch_size": args.big_batch, "steps_per_s": big[10],
+                              "env_alone_steps_per_s": env_big, "fraction_of_env_alone": big[10] / env_big,
+                              "steps_per_s_320_segments": big[320], "cost_ratio_320_over_70": big[10] / big[320],
+                              "target_fraction_at_least": 1 / 3, "target_cost_ratio_at_most": 1.5},  # fmt: skip
         "torch_threads": torch.get_num_threads(),
     }
+    if args.figure6:
+        from recipes import state_map
+
+        out = args.out.parent / "figure6_seeds_0_63"
+        started = time.perf_counter()
+        recipe = state_map.main(["--out", str(out), "--seeds", "0-63", "--no-progress"])
+        result["figure6_seeds_0_63"] = {
+            "process_seconds": time.perf_counter() - started,
+            "recipe_wall_seconds": recipe["wall_seconds"],
+            "target_seconds_below": 90,
+        }
     write_json(args.out, result)
     return result
 

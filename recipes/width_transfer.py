@@ -1,18 +1,21 @@
-"""Width transfer (section 2.2, eqs. 5-6): a policy learnt on one width serves others.
+"""Width transfer (section 2.2, eqs. 5-6): a policy learnt on one width serves others, over seeds.
 
-Learns on the 6-cm target (the Figure 6 run), then runs greedy tests with targets
-of other widths from one fixed start set (valid for the widest target, hence for
-all), three ways: the raw d' of the new object fed to the learnt map; d' mapped
-to the physically equivalent d' of the 6-cm target with the width given
-(WidthEquivalence, eq. 5); and with the width estimated online from the real and
-pseudo disparities (eq. 6). Writes config.json, results.json (the table), the
-TorchRL CSV logs and width_transfer.png to ``--out``.
+Every seed learns on the 6-cm target (the Figure 6 run; all seeds as one batch),
+then runs greedy tests with targets of other widths from one fixed start set
+(valid for the widest target, hence for all), three ways: the raw d' of the new
+object fed to the learnt map; d' mapped to the physically equivalent d' of the
+6-cm target with the width given (WidthEquivalence, eq. 5); and with the width
+estimated online from the real and pseudo disparities (eq. 6). Writes
+config.json, results.json (``runs``: every seed's table; ``summary``: mean and
+95% interval over seeds per width and mode; ``wall_seconds``), the TorchRL CSV
+logs and width_transfer.png to ``--out``.
 
     python recipes/width_transfer.py --out runs/width_transfer
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,89 +26,91 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
+from torchrl_stereonav.experiment import build_trainer, test_runs  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
-from torchrl_stereonav.training import AgentConfig, OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.training import evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
 
 @dataclass
-class Config:
-    """Width-transfer settings (each field is a command-line option)."""
+class Config(ExperimentConfig):
+    """Width-transfer settings (the learnt width is env.target_width; each field is an option)."""
 
+    seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-7"})
     out: Path = field(default=Path("runs/width_transfer"), metadata={"help": "output directory"})
-    train_width: float = field(default=0.06, metadata={"help": "width learnt on (paper: 0.06 m)"})
     widths: tuple[float, ...] = field(default=(0.03, 0.045, 0.06, 0.07), metadata={"help": "test widths, m"})
-    episodes: int = field(default=400, metadata={"help": "learning episodes"})
-    seed: int = field(default=0, metadata={"help": "learning seed"})
-    eval_starts: int = field(default=100, metadata={"help": "greedy tests per width"})
-    eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
-    max_episode_steps: int = field(default=200, metadata={"help": "episode / test step cap"})
+    episodes: int = field(default=400, metadata={"help": "learning episodes per seed"})
     progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
 
 
 MODES = ("raw", "given_width", "estimated_width")
+FIGURES = ("mean_steps", "success_rate", "steps_ratio_to_oracle", "spl")
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(
-        Config, argv, description=__doc__.splitlines()[0], exp_name="width_transfer"
-    )
+    config, logger = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="width_transfer")
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
 
-    env = StereoNavEnv(seed=config.seed, max_episode_steps=config.max_episode_steps,
-                       target_width=config.train_width)  # fmt: skip
-    trainer = OnlineTrainer(env, AgentConfig(), logger=logger)
+    trainer = build_trainer(config, logger=logger)
     trainer.run(episodes=config.episodes, progress=config.progress)
-    widest = env.config.replace(target_width=max(config.widths))
-    starts = evaluation_starts(widest, config.eval_starts, config.eval_seed)
+    train_width = config.env.target_width
+    widest = config.env.replace(target_width=max(config.widths))
+    starts = evaluation_starts(widest, config.eval.starts, config.eval.seed)
 
-    table = {}
+    per_seed = [{} for _ in config.seeds]
+    summary = {}
     for width in config.widths:
-        test_config = env.config.replace(target_width=width)
+        test_config = config.env.replace(target_width=width)
         transforms = {
             "raw": None,
-            "given_width": WidthEquivalence(config.train_width, width=width, baseline=test_config.baseline),
-            "estimated_width": WidthEquivalence(config.train_width, baseline=test_config.baseline),
+            "given_width": WidthEquivalence(train_width, width=width, baseline=test_config.baseline),
+            "estimated_width": WidthEquivalence(train_width, baseline=test_config.baseline),
         }
         oracle = plan(test_config, starts["pose"], starts["target_position"]).steps
-        row = {}
+        summary[f"{width:g}"] = {}
         for mode in MODES:
-            result = evaluate(test_config, trainer.quantizer, trainer.q, starts,
-                              observation_transform=transforms[mode], oracle_steps=oracle)  # fmt: skip
-            result.pop("steps")
-            row[mode] = result
-            logger.log_scalar(f"eval/{mode}_mean_steps_w{width}", result["mean_steps"], step=0)
-        table[f"{width:g}"] = row
+            tests = test_runs(trainer, dataclasses.replace(config, env=test_config), starts, oracle,
+                              observation_transform=transforms[mode])  # fmt: skip
+            for row, test in zip(per_seed, tests):
+                row.setdefault(f"{width:g}", {})[mode] = {k: test[k] for k in FIGURES}
+            summary[f"{width:g}"][mode] = {k: mean_ci(t[k] for t in tests) for k in FIGURES}
+            logger.log_scalar(f"eval/{mode}_mean_steps_w{width}", summary[f"{width:g}"][mode]["mean_steps"]["mean"],
+                              step=0)  # fmt: skip
+        summary[f"{width:g}"]["oracle_mean_steps"] = float(oracle.double().mean())
 
     fig, ax = plt.subplots(figsize=(7, 4))
     offsets = {"raw": -0.25, "given_width": 0.0, "estimated_width": 0.25}
     for mode in MODES:
-        ax.bar([i + offsets[mode] for i in range(len(config.widths))],
-               [table[f"{w:g}"][mode]["mean_steps"] for w in config.widths], width=0.25, label=mode)  # fmt: skip
-    ax.plot(range(len(config.widths)), [table[f"{w:g}"]["raw"]["oracle_mean_steps"] for w in config.widths],
+        stats = [summary[f"{w:g}"][mode]["mean_steps"] for w in config.widths]
+        errors = [[s["mean"] - (s["ci95_low"] or s["mean"]) for s in stats],
+                  [(s["ci95_high"] or s["mean"]) - s["mean"] for s in stats]]  # fmt: skip
+        ax.bar([i + offsets[mode] for i in range(len(config.widths))], [s["mean"] for s in stats], width=0.25,
+               yerr=errors, capsize=2, label=mode)  # fmt: skip
+    ax.plot(range(len(config.widths)), [summary[f"{w:g}"]["oracle_mean_steps"] for w in config.widths],
             "k:", marker="x", label="oracle")  # fmt: skip
     ax.set_xticks(range(len(config.widths)), [f"{w * 100:g} cm" for w in config.widths])
-    ax.set_ylabel(f"mean steps of {config.eval_starts} greedy tests")
-    ax.set_title(f"policy learnt on {config.train_width * 100:g} cm, tested on other widths")
+    ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
+    ax.set_title(f"learnt on {train_width * 100:g} cm, tested on other widths ({len(config.seeds)} seeds, 95%)")
     ax.legend(fontsize="small")
     save_figure(fig, config.out / "width_transfer.png")
 
     results = {
-        "train_width": config.train_width,
+        "train_width": train_width,
         "widths": list(config.widths),
-        "table": table,
+        "runs": [{"seed": seed, "num_cells": trainer.quantizer.map.run_cells(run), "table": row}
+                 for run, (seed, row) in enumerate(zip(config.seeds, per_seed))],  # fmt: skip
+        "summary": summary,
         "train_episodes": config.episodes,
-        "num_cells": trainer.quantizer.num_cells,
-        "seed": config.seed,
         "wall_seconds": time.perf_counter() - started,
     }
     write_json(config.out / "results.json", results)
-    summary = {w: {m: round(r[m]["mean_steps"], 1) for m in MODES} for w, r in table.items()}
-    print(f"results: {summary}")
+    brief = {w: {m: round(r[m]["mean_steps"]["mean"], 1) for m in MODES} for w, r in summary.items()}
+    print(f"mean steps over seeds: {brief}")
     return results
 
 

@@ -29,13 +29,16 @@ def test_env_throughput_writes_its_table(tmp_path: Path):
 
 def test_learner_benchmark_writes_its_table(tmp_path: Path):
     out = tmp_path / "learner.json"
-    learner.main(["--out", str(out), "--batch-sizes", "1", "8", "--frames-b1", "60", "--calls", "3",
-                  "--repeats", "1"])  # fmt: skip
+    learner.main(["--out", str(out), "--runs", "3", "--big-batch", "8", "--steps-b1", "30", "--steps-runs", "10",
+                  "--steps-big", "3", "--repeats", "1"])  # fmt: skip
     result = json.loads(out.read_text())
-    assert [(r["batch_size"], r["column_features"]) for r in result["rows"]] == [(1, True), (1, False), (8, True)]
-    assert all(r["fraction_of_floor_70_cells"] > 0 for r in result["rows"][:2])
-    assert result["rows"][2]["fraction_of_floor_70_cells"] is None
-    assert result["trivial_env_floor_steps_per_s"] > 0
+    one, runs, big = result["one_run_b1"], result["runs_b1"], result["one_run_big_batch"]
+    assert one["steps_per_s"] > 0 and one["steps_per_s_lean_observation"] > 0
+    assert one["cost_ratio_320_over_70"] == pytest.approx(one["steps_per_s"] / one["steps_per_s_320_segments"])
+    assert runs["runs"] == 3 and runs["ratio_to_one_run"] == pytest.approx(runs["aggregate_steps_per_s"] / one["steps_per_s"])
+    assert big["batch_size"] == 8
+    assert big["fraction_of_env_alone"] == pytest.approx(big["steps_per_s"] / big["env_alone_steps_per_s"])
+    assert "figure6_seeds_0_63" not in result
 
 
 def test_cell_policy_bound_writes_its_table(tmp_path: Path):
@@ -76,11 +79,13 @@ def test_q_iteration_on_hand_made_transitions():
 
 def test_learner_variants_writes_its_table(tmp_path: Path):
     out = tmp_path / "variants.json"
-    learner_variants.main(["--out", str(out), "--seeds", "0", "--variants", "paper", "lambda_0",
+    learner_variants.main(["--out", str(out), "--seeds", "0-1", "--variants", "paper", "lambda_0",
                            "--checkpoints", "1", "2"])  # fmt: skip
     result = json.loads(out.read_text())
-    assert list(result["variants"]) == ["paper", "lambda_0"]
-    run = result["variants"]["lambda_0"]["runs"][0]
-    assert run["after_1"]["new_cells"] <= run["after_2"]["new_cells"]
-    assert run["ambiguous_triggers"] >= 0 and run["loop_triggers"] >= 0
-    assert result["variants"]["lambda_0"]["after_2"]["mean_success_rate"] == run["after_2"]["success_rate"]
+    assert list(result["variants"]) == ["paper", "lambda_0"] and result["seeds"] == [0, 1]
+    runs = result["variants"]["lambda_0"]["runs"]
+    assert [r["seed"] for r in runs] == [0, 1]
+    assert all(r["after_1"]["new_cells"] <= r["after_2"]["new_cells"] for r in runs)
+    assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 for r in runs)
+    summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
+    assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)

@@ -162,8 +162,8 @@ def test_float_path_and_tensor_path_agree():
         td_batch = act(batch, td_batch, a, a, a)
         for key in ("x_left", "x_right", "pseudo_disparity", "lost", "reward", "done"):
             assert (td_batch["next", key] == td_single["next", key]).all(), key
-        torch.testing.assert_close(td_batch["next", "pose"][1], td_single["next", "pose"],
-                                   rtol=0, atol=1e-12)  # fmt: skip
+        # Bit for bit: the float path takes its cosines from torch's kernel.
+        assert torch.equal(td_batch["next", "pose"][1], td_single["next", "pose"])
         td_single, td_batch = step_mdp(td_single), step_mdp(td_batch)
 
 
@@ -415,7 +415,9 @@ def test_bad_reset_requests():
     with pytest.raises(TypeError, match="floating-point"):
         env.reset(TensorDict({"pose": torch.zeros(2, 3, dtype=torch.int64)}, [2]), set_state=True)
     with pytest.raises(ValueError, match="batch_size"):
-        StereoNavEnv(batch_size=(2, 2))
+        StereoNavEnv(batch_size=(2, 2, 2))
+    with pytest.raises(ValueError, match="one per run"):
+        StereoNavEnv(batch_size=(2, 2), seed=[1, 2, 3])
     with pytest.raises(TypeError, match="StereoNavConfig"):
         StereoNavEnv(config={"arena_size": 4.0})
 
@@ -428,3 +430,28 @@ def test_config_replace_and_defaults_are_the_paper():
     assert (cfg.catch_reward, cfg.lost_reward) == (1000.0, -1000.0)
     assert cfg.catch_max_distance <= 0.35 and cfg.catch_half_width <= 0.10
     assert cfg.replace(from_pixels=True).from_pixels and not cfg.from_pixels
+
+
+@pytest.mark.parametrize("random_target", [False, True])
+@pytest.mark.parametrize("robots", [1, 3])
+def test_run_of_a_batch_equals_the_same_seed_alone(random_target, robots):
+    """Run r of an [R, B] env draws its starts from its own generator: its rows see
+    exactly what a [B] env with that seed sees (resets, auto-resets, partial resets)."""
+    seeds = [5, 9, 2]
+    runs = StereoNavEnv(batch_size=[3, robots], seed=seeds, random_target=random_target)
+    alone = [StereoNavEnv(batch_size=[robots], seed=s, random_target=random_target) for s in seeds]
+    assert runs.seeds == tuple(seeds) and runs.num_runs == 3
+    generator = torch.Generator().manual_seed(0)
+    td = runs.reset()
+    tds = [env.reset() for env in alone]
+    for _ in range(120):
+        action = torch.randint(0, 5, (3, robots), generator=generator)
+        td.set("action", action)
+        for r, env_td in enumerate(tds):
+            env_td.set("action", action[r].clone())
+        out, td = runs.step_and_maybe_reset(td)
+        for r, env in enumerate(alone):
+            env_out, tds[r] = env.step_and_maybe_reset(tds[r])
+            for key in ("physical_state", "pose", "target_position", "reward", "done"):
+                assert torch.equal(out["next", key][r], env_out["next", key]), key
+            assert torch.equal(td["pose"][r], tds[r]["pose"])

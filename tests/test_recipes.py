@@ -38,19 +38,26 @@ def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
 
 def test_state_map_recipe(tmp_path: Path):
     out = tmp_path / "state_map"
-    run_recipe("state_map.py", "--out", str(out), "--episodes", "3", "--eval_starts", "5",
-               "--max_episode_steps", "40", "--no-progress")  # fmt: skip
+    run_recipe("state_map.py", "--out", str(out), "--seeds", "3", "5-6", "--episodes", "3", "--eval.starts", "5",
+               "--env.max_episode_steps", "40", "--agent.lam", "0.5", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    for key in ("initial_cells", "final_cells", "new_cells", "train_episodes", "eval_mean_steps",
-                "eval_success_rate", "oracle_mean_steps", "steps_ratio_to_oracle", "wall_seconds",
-                "seed"):  # fmt: skip
-        assert key in results, key
-    assert results["initial_cells"] == 70 and results["train_episodes"] == 3
-    assert results["final_cells"] == 70 + results["new_cells"]
-    assert 0.0 <= results["eval_success_rate"] <= 1.0
-    assert results["steps_ratio_to_oracle"] == pytest.approx(
-        results["eval_mean_steps"] / results["oracle_mean_steps"]
-    )
+    config = json.loads((out / "config.json").read_text())
+    assert config["seeds"] == [3, 5, 6] and config["agent"]["lam"] == 0.5 and config["agent"]["alpha"] == 0.6
+    assert config["env"]["max_episode_steps"] == 40 and config["eval"]["starts"] == 5
+    runs = results["runs"]
+    assert [r["seed"] for r in runs] == [3, 5, 6]
+    for run in runs:
+        for key in ("initial_cells", "final_cells", "new_cells", "train_episodes", "eval_mean_steps",
+                    "eval_success_rate", "oracle_mean_steps", "steps_ratio_to_oracle", "spl"):  # fmt: skip
+            assert key in run, key
+        assert run["initial_cells"] == 70 and run["train_episodes"] == 3
+        assert run["final_cells"] == 70 + run["new_cells"]
+        assert 0.0 <= run["eval_success_rate"] <= 1.0 and 0.0 <= run["spl"] <= 1.0
+        assert run["steps_ratio_to_oracle"] == pytest.approx(run["eval_mean_steps"] / run["oracle_mean_steps"])
+    mean = results["summary"]["eval_mean_steps"]
+    assert mean["n"] == 3 and mean["mean"] == pytest.approx(sum(r["eval_mean_steps"] for r in runs) / 3)
+    assert mean["ci95_low"] <= mean["mean"] <= mean["ci95_high"]
+    assert results["wall_seconds"] > 0
     for figure in ("state_map.png", "learning_curve.png"):
         assert (out / figure).stat().st_size > 5000, figure
     assert (out / "checkpoint.pt").exists()
@@ -69,29 +76,34 @@ def test_scene_recipe(tmp_path: Path):
 
 def test_initial_resolution_recipe(tmp_path: Path):
     out = tmp_path / "fig7"
-    run_recipe("initial_resolution.py", "--out", str(out), "--segments", "10", "3", "--seeds", "0", "1",
-               "--episodes", "1", "2", "--eval_starts", "4", "--workers", "1", "--no-progress")  # fmt: skip
+    run_recipe("initial_resolution.py", "--out", str(out), "--segments", "10", "3", "--seeds", "0-1",
+               "--episodes", "1", "2", "--eval.starts", "4", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    assert set(results["curves"]) == {"10", "3"} and results["episodes"] == [1, 2]
-    for curve in results["curves"].values():
-        assert len(curve["mean_steps"]) == 2 and len(curve["per_seed"]) == 2
-        mean = [sum(col) / 2 for col in zip(*curve["per_seed"])]
-        assert curve["mean_steps"] == pytest.approx(mean)
+    assert set(results["summary"]) == {"10", "3"} and results["episodes"] == [1, 2]
+    for segments, curve in results["summary"].items():
+        assert [p["episodes"] for p in curve] == [1, 2]
+        seeds = [r for r in results["runs"] if r["segments"] == int(segments)]
+        assert [r["seed"] for r in seeds] == [0, 1]
+        for i, point in enumerate(curve):
+            mean = sum(r["points"][i]["mean_steps"] for r in seeds) / 2
+            assert point["mean_steps"]["mean"] == pytest.approx(mean) and point["mean_steps"]["n"] == 2
     assert len(results["runs"]) == 4 and results["oracle_mean_steps"] > 1
     assert (out / "initial_resolution.png").stat().st_size > 5000
 
 
 def test_width_transfer_recipe(tmp_path: Path):
     out = tmp_path / "width"
-    run_recipe("width_transfer.py", "--out", str(out), "--episodes", "2", "--eval_starts", "4",
+    run_recipe("width_transfer.py", "--out", str(out), "--seeds", "0-1", "--episodes", "2", "--eval.starts", "4",
                "--widths", "0.03", "0.06", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    table = results["table"]
-    assert set(table) == {"0.03", "0.06"}
-    for row in table.values():
-        assert set(row) == {"raw", "given_width", "estimated_width"}
-    # On the training width the given-width mapping is the identity.
-    assert table["0.06"]["raw"]["mean_steps"] == table["0.06"]["given_width"]["mean_steps"]
+    summary = results["summary"]
+    assert set(summary) == {"0.03", "0.06"}
+    for row in summary.values():
+        assert set(row) == {"raw", "given_width", "estimated_width", "oracle_mean_steps"}
+    # On the training width the given-width mapping is the identity, seed by seed.
+    for run in results["runs"]:
+        assert run["table"]["0.06"]["raw"] == run["table"]["0.06"]["given_width"]
+    assert [r["seed"] for r in results["runs"]] == [0, 1]
     assert (out / "width_transfer.png").stat().st_size > 5000
 
 

@@ -7,8 +7,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_stereonav.tabular import PaperExploration, SplitTrigger, TabularQ, WatkinsQLambda
-from torchrl_stereonav.transforms import HybridStateQuantizer
+from torchrl_stereonav.statemap import HybridStateMap, SplitResult, SplitTrigger
+from torchrl_stereonav.tabular import PaperExploration, TabularQ, WatkinsQLambda
 
 
 def transition(s, a, r, s2, a2, terminated=False, done=None) -> TensorDict:
@@ -128,11 +128,16 @@ def test_visit_count_step_size_averages_the_targets():
     assert before == pytest.approx(10.0 / 3)
     halves.update(transition(0, 1, 6.0, 1, 0, terminated=True))
     assert q2.table[0, 1].item() == pytest.approx(before + 0.5 * (6.0 - before))
-    # Cells added by a split start uncounted.
-    q2.table = torch.cat((q2.table, q2.table[:1]))
-    halves.update(transition(2, 0, 1.0, 1, 0, terminated=True))
-    assert halves.visit_counts().tolist() == [0.0, 3.0, 0.0, 0.0, 1.0, 0.0]
-    assert q2.table[2, 0].item() == pytest.approx(q2.table[0, 0].item() + 1.0)  # alpha = 1 on a fresh pair
+    # Cells added by a split start uncounted (a split gives them rows never visited).
+    q3 = TabularQ(3, 2)
+    thirds = WatkinsQLambda(q3, alpha=1.0, gamma=0.9, lam=0.0, alpha_visits=2)
+    thirds.update(transition(0, 0, 4.0, 1, 0, terminated=True))
+    q3.follow_split([SplitResult(0, 0, (0, 2), torch.zeros(2, 4, dtype=torch.long),
+                                 torch.zeros(2, 2, dtype=torch.bool))])  # fmt: skip
+    assert q3.table[2].tolist() == q3.table[0].tolist() == [4.0, 0.0]
+    thirds.update(transition(2, 0, 1.0, 1, 0, terminated=True))
+    assert thirds.visit_counts().tolist() == [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    assert q3.table[2, 0].item() == pytest.approx(1.0)  # alpha = 1 on a fresh pair
 
 
 # ----------------------------------------------------------------------------- convergence
@@ -201,15 +206,15 @@ def test_greedy_only_and_single_allowed_action():
 
 
 # ----------------------------------------------------------------------------- triggers
-def separable_cell(quantizer: HybridStateQuantizer, cell: int) -> None:
-    x0, x1, d0, d1 = quantizer.boxes[cell].tolist()
+def separable_cell(quantizer: HybridStateMap, cell: int) -> None:
+    x0, x1, d0, d1 = quantizer.run_boxes()[cell].tolist()
     d = d0 + quantizer.d_low
     phys = torch.tensor([[x0, d], [x1 - 1, d]])
     quantizer.record(phys, torch.tensor([2, 2]), torch.tensor([True, False]))
 
 
 def step_at(quantizer, cell, action, ambiguous=False, reward=0.0):
-    x0, _, d0, _ = quantizer.boxes[cell].tolist()
+    x0, _, d0, _ = quantizer.run_boxes()[cell].tolist()
     return TensorDict(
         {
             "physical_state": torch.tensor([[x0, d0 + quantizer.d_low]]),
@@ -222,55 +227,84 @@ def step_at(quantizer, cell, action, ambiguous=False, reward=0.0):
     )
 
 
-def test_ambiguous_state_triggers_a_split_and_the_table_grows():
-    quantizer = HybridStateQuantizer()
-    q = TabularQ(70, 5)
+def test_ambiguous_state_triggers_a_split_and_the_table_follows():
+    quantizer = HybridStateMap()
+    q = TabularQ(4096, 5)
     learner = WatkinsQLambda(q)
-    trigger = SplitTrigger(quantizer, q, learner)
+    trigger = SplitTrigger(quantizer, [q, learner])
     separable_cell(quantizer, 9)
     q.table[9] = -torch.arange(1.0, 6.0, dtype=torch.float64)  # all negative: ambiguous
     assert trigger.observe(step_at(quantizer, 12, 0)).tolist() == []
     cells = trigger.observe(step_at(quantizer, 9, 3, ambiguous=True, reward=-1000.0))
-    assert cells.tolist() == [9]
+    assert cells.tolist() == [[0, 9]]  # (run, cell)
     results = trigger.split(cells)
-    assert len(results) == 1 and quantizer.num_cells == q.num_cells == 71
+    assert len(results) == 1 and quantizer.num_cells == 71
     # Children inherit the row; action 2 only succeeded in the new part: forgiven to 0 there.
     assert q.table[9].tolist() == [-1.0, -2.0, -3.0, -4.0, -5.0]
     assert q.table[70].tolist() == [-1.0, -2.0, 0.0, -4.0, -5.0]
-    assert trigger.splits == 1
+    assert (q.table[71:] == 0).all()
+    assert trigger.splits.tolist() == [1]
+
+
+def test_split_false_never_splits():
+    quantizer = HybridStateMap()
+    trigger = SplitTrigger(quantizer, loop_window=4, split=False)
+    separable_cell(quantizer, 20)
+    seen = [trigger.observe(step_at(quantizer, 20, a, ambiguous=True)).tolist() for a in (0, 1, 0, 1)]
+    assert seen == [[], [], [], []] and quantizer.num_cells == 70
+    assert trigger.loop_triggers.tolist() == [1] and trigger.ambiguous_triggers.tolist() == [4]
+
+
+def test_split_clears_the_traces_of_the_split_cells_of_that_run_only():
+    quantizer = HybridStateMap(runs=2)
+    q = TabularQ(4096, 5, runs=2)
+    learner = WatkinsQLambda(q, lam=1.0, gamma=1.0)
+    trigger = SplitTrigger(quantizer, [q, learner])
+    x0, x1, d0, _ = quantizer.run_boxes(1)[9].tolist()
+    d = d0 + quantizer.d_low
+    quantizer.record(torch.tensor([[[0, 0], [0, 0]], [[x0, d], [x1 - 1, d]]]), torch.full((2, 2), 2),
+                     torch.tensor([[False, False], [True, False]]))  # fmt: skip
+    step = TensorDict({"state_index": torch.tensor([[9], [9]]), "action": torch.tensor([[2], [2]]),
+                       "next": {"state_index": torch.tensor([[9], [9]]), "action": torch.tensor([[2], [2]]),
+                                "reward": torch.zeros(2, 1, 1), "terminated": torch.zeros(2, 1, 1, dtype=torch.bool),
+                                "done": torch.zeros(2, 1, 1, dtype=torch.bool)}}, [2, 1])  # fmt: skip
+    learner.update(step)
+    assert learner.live_traces == 2
+    results = trigger.split(torch.tensor([[1, 9]]))
+    assert [r.run for r in results] == [1] and quantizer.num_cells == [70, 71]
+    assert learner._value[0, 0].item() == 1.0 and learner._value[1, 0].item() == 0.0
 
 
 def test_left_right_loop_triggers_a_split():
-    quantizer = HybridStateQuantizer()
-    q = TabularQ(70, 5)
-    trigger = SplitTrigger(quantizer, q, loop_window=4)
+    quantizer = HybridStateMap()
+    trigger = SplitTrigger(quantizer, loop_window=4)
     separable_cell(quantizer, 20)
     seen = [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (0, 1, 0, 1)]
-    assert seen == [[], [], [], [20]]
+    assert seen == [[], [], [], [[0, 20]]]
     # The history restarts after a trigger.
     assert trigger.observe(step_at(quantizer, 20, 0)).tolist() == []
     assert [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (2, 0, 1, 0)][-1] == []
 
 
 def test_loop_as_failure_enters_the_loop_into_the_fail_lists():
-    quantizer = HybridStateQuantizer()
-    trigger = SplitTrigger(quantizer, TabularQ(70, 5), loop_window=4, loop_as_failure=True)
+    quantizer = HybridStateMap()
+    trigger = SplitTrigger(quantizer, loop_window=4, loop_as_failure=True)
     for a in (0, 1, 0):
         trigger.observe(step_at(quantizer, 20, a))
     assert not quantizer.fail.any()
-    assert trigger.observe(step_at(quantizer, 20, 1)).tolist() == [20]
+    assert trigger.observe(step_at(quantizer, 20, 1)).tolist() == [[0, 20]]
     fail, _ = quantizer.experience(20)
     assert fail.flatten(1).any(1).tolist() == [True, True, False, False, False]
-    plain = HybridStateQuantizer()
-    plain_trigger = SplitTrigger(plain, TabularQ(70, 5), loop_window=4)
+    plain = HybridStateMap()
+    plain_trigger = SplitTrigger(plain, loop_window=4)
     for a in (0, 1, 0, 1):
         plain_trigger.observe(step_at(plain, 20, a))
     assert not plain.fail.any()  # the paper's trigger only splits
 
 
 def test_trigger_records_fail_and_succeed():
-    quantizer = HybridStateQuantizer()
-    trigger = SplitTrigger(quantizer, TabularQ(70, 5), loop_window=None)
+    quantizer = HybridStateMap()
+    trigger = SplitTrigger(quantizer, loop_window=None)
     trigger.observe(step_at(quantizer, 5, 4, reward=-1000.0))
     trigger.observe(step_at(quantizer, 5, 3, reward=0.0))
     fail, succeed = quantizer.experience(5)
@@ -306,3 +340,34 @@ def test_the_same_learner_drives_a_network_along_delta():
     assert delta == pytest.approx(1.0 - before)
     assert (after - before) * delta > 0  # moved towards the target
     assert abs(1.0 - after) < abs(1.0 - before)
+
+
+# ----------------------------------------------------------------------------- runs
+def test_runs_update_only_their_own_table_and_skip_rows_that_stand_still():
+    q = TabularQ(3, 2, runs=2)
+    learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8)
+    q.table[:, 2, 0] = 10.0
+    step = TensorDict({"state_index": torch.tensor([[1], [1]]), "action": torch.tensor([[1], [1]]),
+                       "next": {"state_index": torch.tensor([[2], [2]]), "action": torch.tensor([[0], [0]]),
+                                "reward": torch.zeros(2, 1, 1), "terminated": torch.zeros(2, 1, 1, dtype=torch.bool),
+                                "done": torch.zeros(2, 1, 1, dtype=torch.bool)}}, [2, 1])  # fmt: skip
+    assert learner.update(step).tolist() == pytest.approx([9.0, 9.0])
+    assert q.table[:, 1, 1].tolist() == pytest.approx([4.5, 4.5])
+    step.set("_step", torch.tensor([[True], [False]]))
+    assert learner.update(step).tolist() == pytest.approx([9.0 - 4.5, 0.0])
+    assert q.table[:, 1, 1].tolist() == pytest.approx([4.5 + 0.5 * 4.5 * 1.72, 4.5])
+    assert learner._length.tolist() == [2, 1]  # the row that stood still kept its trace
+    with pytest.raises(ValueError, match="runs"):
+        learner.update(transition(0, 0, 0.0, 1, 0))
+
+
+def test_a_run_of_an_exploration_batch_draws_what_it_draws_alone():
+    values = torch.tensor([[0.0, 0.0, -1.0, 0.5, 0.5]], dtype=torch.float64).expand(3, 7, -1)
+    batch = PaperExploration(seeds=[4, 5, 6])
+    alone = PaperExploration(seeds=[5])
+    for step in range(30):
+        stepping = torch.tensor([True, step % 3 == 0, True]).view(3, 1).expand(3, 7)
+        out = batch(TensorDict({"action_value": values.clone(), "_step": stepping}, [3, 7]))
+        if step % 3 == 0:
+            single = alone(TensorDict({"action_value": values[1:2].clone()}, [1, 7]))
+            assert torch.equal(out["action"][1], single["action"][0])

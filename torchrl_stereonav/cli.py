@@ -1,9 +1,12 @@
-"""Command-line overrides for recipe config dataclasses.
+"""Command-line options for recipe configs: every field, nested ones as dotted names.
 
-Every field of a recipe's config dataclass becomes a ``--field_name`` option
-(dashes also accepted) with the field's type, so ``--episodes 20`` or
-``--seeds 0 1 2`` override the defaults. Library code never prints; recipes
-print the resolved config themselves.
+A recipe's config is a dataclass whose fields may themselves be config
+dataclasses (``env: StereoNavConfig``, ``agent: AgentConfig``, ``eval:
+EvalConfig``). Every leaf field becomes an option: ``--episodes 20``,
+``--agent.lam 0``, ``--env.max_episode_steps 100`` (dashes also accepted:
+``--agent.alpha-visits 10``). Integer tuples accept ranges: ``--seeds 0-31``,
+``--seeds 0 3 5-7``. Library code never prints; recipes print the resolved
+config themselves.
 """
 
 from __future__ import annotations
@@ -11,17 +14,48 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
+import tempfile
 import types
 import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-__all__ = ["config_to_dict", "parse_config", "start_run", "write_json"]
+__all__ = ["config_to_dict", "parse_config", "parse_seeds", "start_run", "write_json"]
 
 T = TypeVar("T")
 
 
-def _option_type(annotation: Any) -> tuple[type, dict]:
+def parse_seeds(tokens: Sequence[str] | str) -> tuple[int, ...]:
+    """Integers from tokens that are ints or inclusive ranges ``a-b`` (also comma-separated).
+
+    Examples:
+        >>> parse_seeds(["0-3", "7"])
+        (0, 1, 2, 3, 7)
+        >>> parse_seeds("5,9")
+        (5, 9)
+    """
+    if isinstance(tokens, str):
+        tokens = [tokens]
+    values: list[int] = []
+    for token in (part for item in tokens for part in str(item).split(",") if part):
+        low, sep, high = token.partition("-")
+        try:
+            if sep and low:
+                first, last = int(low), int(high)
+                if last < first:
+                    raise ValueError
+                values.extend(range(first, last + 1))
+            else:
+                values.append(int(token))
+        except ValueError:
+            raise ValueError(f"expected ints or ranges like 0-31, got {token!r}") from None
+    if not values:
+        raise ValueError("expected at least one int")
+    return tuple(values)
+
+
+def _option_type(annotation: Any) -> tuple[Any, dict]:
     origin = typing.get_origin(annotation)
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     if origin in (list, tuple, Sequence) and args:
@@ -33,44 +67,86 @@ def _option_type(annotation: Any) -> tuple[type, dict]:
     return annotation, {}
 
 
+def _leaves(cls: type, prefix: str = ""):
+    """``(dotted name, field, type hint)`` of every init field, nested dataclasses expanded."""
+    hints = typing.get_type_hints(cls)
+    for field in dataclasses.fields(cls):
+        if not field.init:
+            continue
+        hint = hints[field.name]
+        if dataclasses.is_dataclass(hint):
+            yield from _leaves(hint, f"{prefix}{field.name}.")
+        else:
+            yield f"{prefix}{field.name}", field, hint
+
+
 def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: str = "") -> T:
-    """Builds ``cls`` (a dataclass) from its defaults and command-line overrides.
+    """Builds ``cls`` (a dataclass, nested ones allowed) from its defaults and options.
 
     Examples:
-        >>> from dataclasses import dataclass
-        >>> @dataclass
-        ... class Config:
-        ...     episodes: int = 400
-        ...     seeds: tuple[int, ...] = (0,)
-        ...     plot: bool = True
-        ...     limit: int | None = None
-        >>> parse_config(Config, ["--episodes", "20", "--seeds", "1", "2", "--no-plot", "--limit", "3"])
-        Config(episodes=20, seeds=(1, 2), plot=False, limit=3)
+        >>> from torchrl_stereonav.config import ExperimentConfig
+        >>> config = parse_config(ExperimentConfig, ["--seeds", "0-2", "5", "--agent.lam", "0",
+        ...                                          "--env.max-episode-steps", "100"])
+        >>> config.seeds, config.agent.lam, config.env.max_episode_steps, config.agent.alpha
+        ((0, 1, 2, 5), 0.0, 100, 0.6)
     """
-    hints = typing.get_type_hints(cls)
     parser = argparse.ArgumentParser(description=description)
-    for field in dataclasses.fields(cls):
-        kind, extra = _option_type(hints[field.name])
-        names = [f"--{field.name}"]
-        if "_" in field.name:
-            names.append(f"--{field.name.replace('_', '-')}")
+    leaves = list(_leaves(cls))
+    for name, field, hint in leaves:
+        kind, extra = _option_type(hint)
+        names = [f"--{name}"]
+        if "_" in name:
+            names.append(f"--{name.replace('_', '-')}")
         help_text = field.metadata.get("help", "")
         if "action" in extra:
-            parser.add_argument(*names, dest=field.name, default=None, help=help_text, **extra)
+            parser.add_argument(*names, dest=name, default=None, help=help_text, **extra)
+        elif kind is int and extra.get("nargs") == "+":  # int tuples take ranges
+            parser.add_argument(*names, dest=name, default=None, help=help_text, nargs="+")
         else:
-            parser.add_argument(*names, dest=field.name, type=kind, default=None, help=help_text,
-                                **extra)  # fmt: skip
-    values = {k: v for k, v in vars(parser.parse_args(argv)).items() if v is not None}
+            parser.add_argument(*names, dest=name, type=kind, default=None, help=help_text, **extra)
+    given = {k: v for k, v in vars(parser.parse_args(argv)).items() if v is not None}
+    for name, _, hint in leaves:
+        kind, extra = _option_type(hint)
+        if name in given and extra.get("nargs") == "+":
+            try:
+                given[name] = parse_seeds(given[name]) if kind is int else tuple(given[name])
+            except ValueError as error:
+                parser.error(f"--{name}: {error}")
+    try:
+        return _build(cls, given)
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
+
+
+def _build(cls: type, given: dict, prefix: str = "", default: Any = None):
+    hints = typing.get_type_hints(cls)
+    values = {}
     for field in dataclasses.fields(cls):
-        if field.name in values and typing.get_origin(hints[field.name]) is tuple:
-            values[field.name] = tuple(values[field.name])
+        if not field.init:
+            continue
+        name = f"{prefix}{field.name}"
+        if dataclasses.is_dataclass(hints[field.name]):
+            if any(k.startswith(name + ".") for k in given):
+                if default is not None:
+                    base = getattr(default, field.name)
+                elif field.default_factory is not dataclasses.MISSING:
+                    base = field.default_factory()
+                else:
+                    base = None if field.default is dataclasses.MISSING else field.default
+                values[field.name] = _build(hints[field.name], given, name + ".", base)
+        elif name in given:
+            values[field.name] = given[name]
+    if default is not None:
+        return dataclasses.replace(default, **values)
     return cls(**values)
 
 
 def config_to_dict(config: Any) -> dict:
-    """A JSON-ready dict of a (possibly nested) config dataclass."""
+    """A JSON-ready dict of a (possibly nested) config dataclass (init fields only)."""
 
     def convert(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value) if f.init}
         if isinstance(value, Path):
             return str(value)
         if isinstance(value, (list, tuple)):
@@ -79,13 +155,17 @@ def config_to_dict(config: Any) -> dict:
             return {k: convert(v) for k, v in value.items()}
         return value
 
-    return {k: convert(v) for k, v in dataclasses.asdict(config).items()}
+    return convert(config)
 
 
 def write_json(path: Path, payload: dict) -> None:
-    """Writes ``payload`` as indented JSON, creating the parent folder."""
+    """Writes ``payload`` as indented JSON atomically (a temporary file, then a rename)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    with os.fdopen(handle, "w") as file:
+        file.write(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    os.replace(temporary, path)
 
 
 def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str):

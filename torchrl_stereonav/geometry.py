@@ -96,6 +96,13 @@ def _float_div(numerator: float, denominator: float) -> float:
         return math.nan if numerator == 0 else math.copysign(math.inf, numerator)
 
 
+def _torch_cos(value: float) -> float:
+    # torch's kernel, not libm's: ``math.cos`` differs from ``torch.cos`` in the last bit
+    # for ~0.2% of angles, and one robot on floats must follow exactly the trajectory it
+    # would follow as a row of a batch (runs are bit-identical alone and batched).
+    return torch.tensor(value, dtype=torch.float64).cos().item()
+
+
 TENSOR_OPS = SimpleNamespace(
     cos=torch.cos,
     minimum=torch.minimum,
@@ -109,7 +116,7 @@ TENSOR_OPS = SimpleNamespace(
 """Core operations on tensors (any shape, any device)."""
 
 FLOAT_OPS = SimpleNamespace(
-    cos=math.cos,
+    cos=_torch_cos,
     minimum=min,
     clip=lambda value, low, high: min(max(value, low), high),
     where=lambda condition, if_true, if_false: if_true if condition else if_false,

@@ -27,6 +27,7 @@ def plot_state_map(
     greedy_action: torch.Tensor | None = None,
     action_names: Sequence[str] | None = None,
     d_limits: tuple[float, float] | None = None,
+    run: int = 0,
 ) -> Axes:
     """Draws the cells: ``x_left`` horizontal, ``d'`` vertical on a log axis.
 
@@ -41,11 +42,12 @@ def plot_state_map(
     half-integers: a cell covering ``d' = 4 .. 7`` spans ``3.5 .. 7.5``.
 
     Args:
-        quantizer: the map.
+        quantizer: the map (a quantizer or a :class:`~torchrl_stereonav.statemap.HybridStateMap`).
         ax: axes to draw on (a new figure's if None).
         greedy_action: optional per-cell action to colour the cells by.
         action_names: legend labels of the actions.
         d_limits: ``d'`` range shown; default: ``-1`` to the largest finite edge x 2.
+        run: which run's map, for a map of runs.
 
     Examples:
         >>> import matplotlib
@@ -60,16 +62,17 @@ def plot_state_map(
 
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 5))
-    low, high = d_limits if d_limits is not None else (-1.0, 2.0 * max(quantizer.d_edges or [8]))
-    boxes = quantizer.boxes.cpu().tolist()
-    parents = quantizer.parents.cpu()
+    cells = getattr(quantizer, "map", quantizer)
+    low, high = d_limits if d_limits is not None else (-1.0, 2.0 * max(cells.d_edges or [8]))
+    boxes = cells.run_boxes(run).cpu().tolist()
+    parents = cells.run_parents(run).cpu()
     split_family = set()
-    for cell in range(quantizer.num_cells):
+    for cell in range(len(boxes)):
         if int(parents[cell]) >= 0:
             split_family.update((cell, int(parents[cell])))
     for cell, (x0, x1, d0, d1) in enumerate(boxes):
-        bottom = max(d0 + quantizer.d_low - 0.5, low)
-        top = min(d1 + quantizer.d_low - 0.5, high)
+        bottom = max(d0 + cells.d_low - 0.5, low)
+        top = min(d1 + cells.d_low - 0.5, high)
         face = "none"
         if greedy_action is not None and int(greedy_action[cell]) >= 0:
             face = _ACTION_COLOURS[int(greedy_action[cell]) % len(_ACTION_COLOURS)]
@@ -85,13 +88,13 @@ def plot_state_map(
                 linewidth=0.8 if cell in split_family else 1.2,
             )
         )
-    ax.set_xlim(-0.5, quantizer.image_width - 0.5)
+    ax.set_xlim(-0.5, cells.image_width - 0.5)
     ax.set_yscale("symlog", linthresh=1.0)
     ax.set_ylim(low, high)
     ax.set_xlabel("x_left (px)")
     ax.set_ylabel("pseudo-disparity d' (px, log)")
-    created = quantizer.num_cells - quantizer.initial_cells
-    ax.set_title(f"state map: {quantizer.initial_cells} initial cells, {created} created by splits")
+    created = len(boxes) - cells.initial_cells
+    ax.set_title(f"state map: {cells.initial_cells} initial cells, {created} created by splits")
     if greedy_action is not None:
         names = action_names or [f"action {a}" for a in range(len(_ACTION_COLOURS))]
         handles = [Patch(facecolor=c, alpha=0.45, label=n) for c, n in zip(_ACTION_COLOURS, names)]

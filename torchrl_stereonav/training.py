@@ -1,12 +1,21 @@
 """The online learning loop, greedy evaluation and checkpoints shared by the recipes.
 
-Data flow of one loop step (``B`` robots, TorchRL all the way)::
+Runs are a batch dimension. A trainer on a ``StereoNavEnv`` of batch ``[R, B]``
+trains R independent runs of B robots each as one tensor program: every run has
+its own map, table, traces, visit counts, trigger counters, episode counters,
+exploration stream and start draws, and its results depend only on its seed.
 
-    td = env.step_and_maybe_reset(td)    StereoNavEnv, then HybridStateQuantizer.lookup ("state_index")
-    policy(td_next)                      TabularQ -> PaperExploration: a' at s' (or a fresh start)
+One loop step, TorchRL all the way (``R x B`` robots)::
+
+    env = TransformedEnv(StereoNavEnv, HybridStateQuantizer)     "state_index"
+    policy = TensorDictSequential(TabularQ, PaperExploration)     a' at s' (or a fresh start)
+    transition, td = env.step_and_maybe_reset(td); policy(td)
     learner.update(transition)           Watkins Q(lambda), a' under ("next", "action")
     trigger.observe / split              fail/succeed lists; ambiguous states, action loops
     logger / replay buffer               per-episode scalars; every transition, bounded storage
+
+Greedy tests (:func:`evaluate`) are ``env.rollout`` calls of the same pipeline
+from given starts.
 """
 
 from __future__ import annotations
@@ -15,26 +24,29 @@ import dataclasses
 import io
 import os
 import pickle
-from dataclasses import dataclass
+import tempfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.envs import TransformedEnv
+from tensordict.nn import TensorDictSequential
+from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from tqdm import tqdm
 
-from torchrl_stereonav import _single_robot
+from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
+from torchrl_stereonav.streams import derive_seed
+from torchrl_stereonav.statemap import SplitTrigger
 from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
-from torchrl_stereonav.tabular.splitting import SplitTrigger
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
 __all__ = [
     "AgentConfig",
+    "EvalConfig",
     "OnlineTrainer",
     "evaluate",
     "evaluation_starts",
@@ -42,83 +54,57 @@ __all__ = [
     "save_checkpoint",
 ]
 
-_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/1"
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """The learning agent. Defaults: the paper's Figure 6 run.
-
-    Attributes:
-        n_x: uniform ``x_left`` segments of the static map (paper: 10).
-        n_d: logarithmic ``d'`` regions (paper: 7).
-        alpha, gamma, lam: Q(lambda) step size, discount, trace decay (paper: 0.6, 0.9, 0.8).
-        greedy_prob: probability of the greedy action (the paper's epsilon, 0.8).
-        trace: ``"accumulating"`` (paper) or ``"replacing"``.
-        loop_window: alternating-turn length that triggers a split (None: never).
-        split: split cells at all (False gives the static map only).
-        forgive_clean: reset inherited negative values of succeed-only actions after a split.
-        max_cells: capacity of the map.
-        loop_as_failure: experiment, not the paper (see :class:`SplitTrigger`).
-        alpha_visits: experiment, not the paper: a step size decaying with the visits
-            of each (cell, action) (see :class:`WatkinsQLambda`); None keeps alpha constant.
-    """
-
-    n_x: int = 10
-    n_d: int = 7
-    alpha: float = 0.6
-    gamma: float = 0.9
-    lam: float = 0.8
-    greedy_prob: float = 0.8
-    trace: str = "accumulating"
-    loop_window: int | None = 4
-    split: bool = True
-    forgive_clean: bool = True
-    max_cells: int = 4096
-    loop_as_failure: bool = False
-    alpha_visits: int | None = None
+_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/2"
+EXPLORATION_STREAM = 1  # derive_seed purpose of a run's exploration stream
 
 
 class OnlineTrainer:
-    """Online tabular Watkins Q(lambda) with the hybrid map on a StereoNavEnv.
+    """Online tabular Watkins Q(lambda) with the hybrid map, for R runs of B robots.
 
     Builds the map, table, exploration rule, learner and split trigger from an
-    :class:`AgentConfig` and runs :meth:`run`. The loop steps the base env and
-    looks cells up with the quantizer (the same ids as the quantizer as a
-    transform, without the transform machinery's per-step cost); ``trainer.env``
-    is the base env with the quantizer as a TorchRL transform, for rollouts,
-    collectors and spec checks. One seed fixes everything: the env's generator
-    draws the starts and every exploration choice.
+    :class:`~torchrl_stereonav.config.AgentConfig` and runs :meth:`run`. The env
+    defines the runs: batch ``()`` or ``[B]`` is one run (``runs`` is None and
+    counters are ints), ``[R, B]`` is R runs (``runs == R``; counters are per run),
+    seeded with ``env.seeds``. Run ``r``'s starts come from its env generator and
+    its exploration from a stream seeded ``derive_seed(env.seeds[r], 1)``, so run
+    ``r`` of a batch is bit-identical to the same seed trained alone (table, map,
+    records, tests), whatever the other runs.
 
-    One robot on the CPU (the paper's setting) runs the loop's own arithmetic on
-    Python numbers (``torchrl_stereonav._single_robot``), as the env does its
-    geometry: the env is still stepped with ``step_and_maybe_reset``, and the
-    results (tables, map, traces, records, replay-buffer contents) are bit for bit
-    those of the tensor loop used for batches, other devices, networks and
-    observation transforms (tested).
+    The loop steps ``trainer.env`` (``TransformedEnv(env, quantizer)``) with
+    TorchRL's ``step_and_maybe_reset`` and acts with ``trainer.policy``
+    (``TensorDictSequential(TabularQ, PaperExploration)``). :meth:`run` stops each
+    run when it reaches its goal: runs that are done stand still (TorchRL's
+    ``"_step"`` partial steps: no env step, no update, no random draw) while the
+    others go on. Episode goals add up over calls, and every robot whose episode
+    ended in the step that reached the goal is finished and recorded, so
+    ``run(episodes=118); run(episodes=182)`` equals ``run(episodes=300)`` at any B.
 
     Args:
-        env: the simulator (``batch_size`` ``()`` or ``[B]``; B robots share the table).
+        env: the simulator (``batch_size`` ``()``, ``[B]`` or ``[R, B]``).
         agent: the agent's settings.
 
     Keyword Args:
         logger: any TorchRL logger; per finished episode it gets ``train/episode_steps``,
             ``train/episode_return``, ``train/lost``, ``map/num_cells`` and
-            ``map/splits`` against the frame count.
+            ``map/splits`` against the run's frame count (prefixed ``seed{s}/`` with runs).
         replay_buffer: a TensorDict replay buffer that receives every transition.
         q_module: a network writing ``action_value`` (e.g. an MLP on ``physical_state``)
-            to use instead of the table; the exploration rule, the loop and the
-            learner stay the same (semi-gradient Watkins Q(lambda)), and nothing is
-            split (a network has no cells). Choose ``agent.alpha`` for it.
-        observation_transform: applied to every observation before the map lookup,
-            e.g. a :class:`~torchrl_stereonav.transforms.TargetDetector` to learn from
-            the stereo images (with ``from_pixels=True``) instead of the analytic columns.
+            to use instead of the table (one run only); the exploration rule, the loop
+            and the learner stay the same (semi-gradient Watkins Q(lambda)), and nothing
+            is split (a network has no cells). Choose ``agent.alpha`` for it.
+        observation_transform: a TorchRL transform applied before the map lookup, e.g.
+            a :class:`~torchrl_stereonav.transforms.TargetDetector` to learn from the
+            stereo images (with ``from_pixels=True``) instead of the analytic columns.
 
     Examples:
         >>> trainer = OnlineTrainer(StereoNavEnv(seed=0))
         >>> episodes = trainer.run(episodes=3)
         >>> len(episodes), trainer.quantizer.num_cells >= 70
         (3, True)
+        >>> runs = OnlineTrainer(StereoNavEnv(batch_size=[4, 1], seed=[0, 1, 2, 3]))
+        >>> records = runs.run(episodes=2)
+        >>> runs.episodes
+        [2, 2, 2, 2]
     """
 
     def __init__(
@@ -128,62 +114,97 @@ class OnlineTrainer:
         *,
         logger: Any | None = None,
         replay_buffer: Any | None = None,
-        observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+        observation_transform: Transform | None = None,
         q_module: torch.nn.Module | None = None,
     ) -> None:
+        if not isinstance(env, StereoNavEnv):
+            raise TypeError(
+                f"env must be a StereoNavEnv (batch (), [B] or [R, B]), got {type(env).__name__}; "
+                "runs and robots are the env's batch dimensions, not a batched TorchRL env"
+            )
         agent = agent if agent is not None else AgentConfig()
-        self.observation_transform = observation_transform
-        cfg = env.config
+        if not isinstance(agent, AgentConfig):
+            raise TypeError(f"agent must be an AgentConfig, got {type(agent).__name__}")
+        if observation_transform is not None and not isinstance(observation_transform, Transform):
+            raise TypeError(f"observation_transform must be a TorchRL Transform, got {observation_transform!r}")
         self.agent, self.base_env, self.logger, self.replay_buffer = agent, env, logger, replay_buffer
-        self.quantizer = HybridStateQuantizer(
-            agent.n_x, agent.n_d, image_width=cfg.image_width, num_actions=cfg.num_actions,
-            max_cells=agent.max_cells,
-        )  # fmt: skip
-        # The quantizer is applied by its lookup on the base env's outputs rather than
-        # as a TransformedEnv transform: the same state_index (tested), without the
-        # transform machinery's per-step clone and passes, which cost about as much
-        # as the env step itself for one robot. ``self.env`` offers the transformed
-        # env for anything else (rollouts, collectors, check_env_specs).
-        self.env = TransformedEnv(env, self.quantizer)
+        self.runs = env.num_runs if env.batch_dims == 2 else None
+        self.num_runs = env.num_runs
+        self.robots = env.batch_size[-1] if env.batch_dims else 1
+        self.seeds = env.seeds
         self.tabular = q_module is None
-        self.q = TabularQ(self.quantizer.num_cells, cfg.num_actions).to(env.device) if self.tabular else q_module
-        self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=env.generator)
+        if not self.tabular and self.runs is not None:
+            raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
+        self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=self.runs, max_cells=agent.max_cells)
+        transform = self.quantizer if observation_transform is None else Compose(observation_transform, self.quantizer)
+        self.env = TransformedEnv(env, transform)
+        self.observation_transform = observation_transform
+        num_actions = env.config.num_actions
+        self.q = TabularQ(agent.max_cells, num_actions, runs=self.runs,
+                          forgive_clean=agent.forgive_clean).to(env.device) if self.tabular else q_module  # fmt: skip
+        self.quantizer.map.to(env.device)
+        seeds = [derive_seed(s, EXPLORATION_STREAM) for s in self.seeds]
+        if self.runs is None:
+            generator = torch.Generator(env.device).manual_seed(seeds[0])
+            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=generator)
+        else:
+            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seeds=seeds)
+        self.policy = TensorDictSequential(self.q, self.exploration)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
                                       trace=agent.trace, alpha_visits=agent.alpha_visits)  # fmt: skip
         self.trigger = SplitTrigger(
-            self.quantizer, self.q, self.learner, loop_window=agent.loop_window,
-            split_ambiguous=agent.split, forgive_clean=agent.forgive_clean,
+            self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
             loop_as_failure=agent.loop_as_failure,
         ) if self.tabular else None  # fmt: skip
-        self.frames = 0
-        self.episodes = 0
-        self._td: TensorDictBase | None = None
-        self._single: _single_robot.SingleRobotLoop | None = None  # the one-robot fast path
-        rows = env.batch_size.numel()
+        runs, rows = self.num_runs, env.batch_size.numel()
+        self._frames = torch.zeros(runs, dtype=torch.int64)
+        self._episodes = torch.zeros(runs, dtype=torch.int64)
+        self._episode_goal = torch.zeros(runs, dtype=torch.int64)  # episode goals add up over calls
         self._episode_steps = torch.zeros(rows, dtype=torch.int64)
         self._episode_return = torch.zeros(rows, dtype=torch.float64)
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
+        self._td: TensorDictBase | None = None
 
-    def _act(self, td: TensorDictBase) -> TensorDictBase:
-        # The table (or network), then the exploration rule, called directly rather
-        # than through a TensorDictSequential (~30 us a call on one robot).
-        return self.exploration(self.q(td))
+    # ------------------------------------------------------------------ counters
+    def _per_run(self, values: torch.Tensor) -> int | list[int]:
+        return int(values[0]) if self.runs is None else values.tolist()
 
-    def _index(self, td: TensorDictBase) -> TensorDictBase:
-        if self.observation_transform is not None:
-            td = self.observation_transform(td)
-        td.set("state_index", self.quantizer.lookup(td.get("physical_state")))
-        return td
+    @property
+    def frames(self) -> int | list[int]:
+        """Robot-steps taken (per run with runs)."""
+        return self._per_run(self._frames)
+
+    @property
+    def episodes(self) -> int | list[int]:
+        """Finished episodes (per run with runs)."""
+        return self._per_run(self._episodes)
+
+    @property
+    def run_frames(self) -> list[int]:
+        """Robot-steps taken by each run (a list of ``num_runs`` ints, also without runs)."""
+        return self._frames.tolist()
+
+    @property
+    def run_episodes(self) -> list[int]:
+        """Finished episodes of each run (a list of ``num_runs`` ints)."""
+        return self._episodes.tolist()
 
     def _start(self) -> None:
-        self._td = self._act(self._index(self.base_env.reset()))
+        self._td = self.policy(self.env.reset())
 
+    def _mask(self, runs: torch.Tensor) -> torch.Tensor:
+        """The robots' ``"_step"`` mask of a per-run bool ``[R]`` (the env's batch shape)."""
+        return runs.to(self.base_env.device).view(-1, 1).expand(self.num_runs, self.robots).reshape(
+            self.base_env.batch_size)  # fmt: skip
+
+    # ------------------------------------------------------------------ loop
     def run(self, *, episodes: int | None = None, frames: int | None = None,
             progress: bool = False) -> list[dict]:  # fmt: skip
-        """Learns until ``episodes`` more episodes have ended (or ``frames`` more steps).
+        """Learns until every run has finished ``episodes`` more episodes (or taken ``frames`` more steps).
 
-        Returns one record per finished episode: ``steps``, ``return``, ``lost``,
-        ``caught``, ``num_cells`` and ``frame``.
+        Returns one record per finished episode, in the order they ended: ``run``,
+        ``seed``, ``episode``, ``frame``, ``steps``, ``return``, ``lost``, ``caught``,
+        ``num_cells`` and ``splits`` (``frame``, ``num_cells`` and ``splits`` of that run).
         """
         if (episodes is None) == (frames is None):
             raise ValueError("give exactly one of episodes or frames")
@@ -192,103 +213,117 @@ class OnlineTrainer:
             raise ValueError(f"episodes / frames must be an int >= 0, got {goal!r}")
         if self._td is None:
             self._start()
-        bar = tqdm(total=goal, disable=not progress, desc="episodes" if episodes is not None else "frames")
-        if _single_robot.eligible(self):
-            if self._single is None:
-                self._single = _single_robot.SingleRobotLoop(self)
-            self._single.pull()
-            try:
-                records = self._run_single(goal, episodes is not None, bar)
-            finally:
-                self._single.push()
+        if episodes is not None:
+            self._episode_goal += episodes
+            target, counter = self._episode_goal, self._episodes
         else:
-            records = self._run_batched(goal, episodes is not None, bar)
+            target, counter = self._frames + frames, self._frames
+        total = int((target - counter).clamp_min(0).sum())
+        bar = tqdm(total=total, disable=not progress, desc="episodes" if episodes is not None else "frames")
+        records: list[dict] = []
+        while True:
+            before = counter.clone()
+            active = counter < target
+            if not bool(active.any()):
+                break
+            self._step(None if bool(active.all()) else active, records)
+            bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
+        if frames is not None:  # the next episode goal counts from here
+            self._episode_goal = self._episodes.clone()
         bar.close()
         return records
 
-    def _run_single(self, goal: int, count_episodes: bool, bar: tqdm) -> list[dict]:
-        """The loop of :meth:`run` for one CPU robot (``_single_robot``: the same results)."""
-        single, records, start_frames = self._single, [], self.frames
-        while (len(records) if count_episodes else self.frames - start_frames) < goal:
-            caught = single.step()
-            if caught is not None:
-                records.append(self._finish_episode(caught, *single.finish_episode()))
-                if count_episodes:
-                    bar.update(1)
-            if not count_episodes:
-                bar.update(1)
-        return records
-
-    def _run_batched(self, goal: int, count_episodes: bool, bar: tqdm) -> list[dict]:
-        """The loop of :meth:`run` on tensors (any batch size, device and Q module)."""
-        rows = self.base_env.batch_size.numel()
-        records: list[dict] = []
-        start_frames = self.frames
-        while (len(records) if count_episodes else self.frames - start_frames) < goal:
-            transition, td_next = self.base_env.step_and_maybe_reset(self._td)
-            self._index(transition.get("next"))
-            self._act(self._index(td_next))
-            transition.set(("next", "action"), td_next.get("action"))
-            self.learner.update(transition)
-            cells = self.trigger.observe(transition) if self.trigger is not None else None
-            if cells is not None and cells.numel() and self.trigger.split(cells):
+    def _step(self, active: torch.Tensor | None, records: list[dict]) -> None:
+        """One step of every run (of the ``active`` runs: the others stand still)."""
+        td = self._td
+        mask = None if active is None else self._mask(active)
+        if mask is not None:
+            td.set("_step", mask)
+        transition, td_next = self.env.step_and_maybe_reset(td)
+        if mask is not None:
+            td_next.set("_step", mask)  # runs that stand still draw no exploration numbers
+        self.policy(td_next)
+        if mask is not None:
+            # Runs that stand still keep their pending action (their observation, cell and
+            # values are unchanged: no step, no update, no split).
+            for key in ("action", "ambiguous"):
+                td_next.set(key, torch.where(mask, td_next.get(key), transition.get(key)))
+            del td_next["_step"]
+            transition.set("_step", mask)
+        transition.set(("next", "action"), td_next.get("action"))
+        self.learner.update(transition)
+        if self.trigger is not None:
+            pairs = self.trigger.observe(transition, mask)
+            if pairs.numel() and self.trigger.split(pairs):
                 td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
-            if self.replay_buffer is not None:
-                self.replay_buffer.extend(transition.reshape(-1))
-            self.frames += rows
-            nxt = transition.get("next")
-            self._episode_steps += 1
-            self._episode_return += nxt.get("reward").reshape(-1).double().cpu()
-            self._episode_lost += nxt.get("lost").reshape(-1).long().cpu()
-            done = nxt.get("done").reshape(-1).cpu()
-            for row in done.nonzero().flatten().tolist():
-                caught = bool(nxt.get("terminated").reshape(-1)[row])
-                episode = int(self._episode_steps[row]), float(self._episode_return[row]), int(self._episode_lost[row])
-                self._episode_steps[row], self._episode_return[row], self._episode_lost[row] = 0, 0.0, 0
-                records.append(self._finish_episode(caught, *episode))
-                if count_episodes:
-                    bar.update(1)
-                    if len(records) >= goal:
-                        break
-            if not count_episodes:
-                bar.update(rows)
-            self._td = td_next
-        return records
+        if self.replay_buffer is not None:
+            stored = transition.exclude("_step").reshape(-1)
+            self.replay_buffer.extend(stored if mask is None else stored[mask.reshape(-1)])
+        self._td = td_next
+        self._count(transition.get("next"), None if mask is None else mask.reshape(-1).cpu(), records)
 
-    def _finish_episode(self, caught: bool, steps: int, ret: float, lost: int) -> dict:
-        self.episodes += 1
-        record = {
-            "episode": self.episodes,
-            "frame": self.frames,
-            "steps": steps,
-            "return": ret,
-            "lost": lost,
-            "caught": caught,
-            "num_cells": self.quantizer.num_cells,
-            "splits": self.trigger.splits if self.trigger is not None else 0,
-        }
-        if self.logger is not None:
-            for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
-                              ("lost", "train/lost"), ("num_cells", "map/num_cells"),
-                              ("splits", "map/splits")):  # fmt: skip
-                self.logger.log_scalar(name, float(record[key]), step=self.frames)
-        return record
+    def _count(self, nxt: TensorDictBase, stepped: torch.Tensor | None, records: list[dict]) -> None:
+        """Episode bookkeeping of one step; appends a record per finished episode."""
+        stepped_runs = torch.ones(self.num_runs, dtype=torch.bool) if stepped is None else (
+            stepped.view(self.num_runs, -1).any(-1))  # fmt: skip
+        self._frames += stepped_runs.long() * self.robots
+        steps = 1 if stepped is None else stepped.long()
+        self._episode_steps += steps
+        self._episode_return += nxt.get("reward").reshape(-1).double().cpu()
+        self._episode_lost += nxt.get("lost").reshape(-1).long().cpu()
+        done = nxt.get("done").reshape(-1).cpu()
+        if not bool(done.any()):
+            return
+        terminated = nxt.get("terminated").reshape(-1).cpu()
+        cells = self.quantizer.map.cells.cpu()
+        splits = self.trigger.splits if self.trigger is not None else torch.zeros(self.num_runs, dtype=torch.int64)
+        for row in done.nonzero().flatten().tolist():
+            run = row // self.robots
+            self._episodes[run] += 1
+            record = {
+                "run": run,
+                "seed": self.seeds[run],
+                "episode": int(self._episodes[run]),
+                "frame": int(self._frames[run]),
+                "steps": int(self._episode_steps[row]),
+                "return": float(self._episode_return[row]),
+                "lost": int(self._episode_lost[row]),
+                "caught": bool(terminated[row]),
+                "num_cells": int(cells[run]),
+                "splits": int(splits[run]),
+            }
+            self._episode_steps[row], self._episode_return[row], self._episode_lost[row] = 0, 0.0, 0
+            records.append(record)
+            if self.logger is not None:
+                prefix = "" if self.runs is None else f"seed{record['seed']}/"
+                for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
+                                  ("lost", "train/lost"), ("num_cells", "map/num_cells"),
+                                  ("splits", "map/splits")):  # fmt: skip
+                    self.logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
-        """Everything needed to continue exactly: map, table, traces, env and RNG state."""
+        """Everything needed to continue exactly: map, table, traces, streams, env, loop state."""
         if self._td is None:
             self._start()
         return {
             "format": _CHECKPOINT_FORMAT,
             "agent": dataclasses.asdict(self.agent),
-            "quantizer": self.quantizer.state_dict(),
+            "env_config": _config_dict(self.base_env.config),
+            "batch_size": list(self.base_env.batch_size),
+            "seeds": list(self.seeds),
+            "transform": self.env.transform.state_dict(),
             "q": self.q.state_dict(),
             "learner": self.learner.state_dict(),
             "trigger": self.trigger.state_dict() if self.trigger is not None else {},
+            "exploration": self.exploration.streams.state_dict(),
             "env": self.base_env.sim_state(),
             "td": self._td.cpu().to_dict(),
-            "counters": {"frames": self.frames, "episodes": self.episodes},
+            "counters": {
+                "frames": self._frames.clone(),
+                "episodes": self._episodes.clone(),
+                "episode_goal": self._episode_goal.clone(),
+            },
             "episode": {
                 "steps": self._episode_steps.clone(),
                 "return": self._episode_return.clone(),
@@ -299,34 +334,55 @@ class OnlineTrainer:
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; raises ``ValueError`` on a mismatched checkpoint."""
         if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
-            raise ValueError(
-                f"not a {_CHECKPOINT_FORMAT} checkpoint (format={getattr(state, 'get', lambda k: None)('format')!r})"
-            )
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"not a {_CHECKPOINT_FORMAT} checkpoint (format={found!r})")
         # Fields added to AgentConfig after a checkpoint was written take their defaults.
         saved_agent = {**dataclasses.asdict(AgentConfig()), **state["agent"]}
         if saved_agent != dataclasses.asdict(self.agent):
             raise ValueError(f"checkpoint agent {state['agent']} differs from this trainer's {self.agent}")
-        self.quantizer.load_state_dict(state["quantizer"])
+        for key, mine in (("env_config", _config_dict(self.base_env.config)),
+                          ("batch_size", list(self.base_env.batch_size)), ("seeds", list(self.seeds))):  # fmt: skip
+            if state.get(key) != mine:
+                raise ValueError(f"checkpoint {key} {state.get(key)!r} differs from this trainer's {mine!r}")
+        self.env.transform.load_state_dict(state["transform"])
         self.q.load_state_dict(state["q"])
-        if self.tabular and self.q.num_cells != self.quantizer.num_cells:
-            raise ValueError(
-                f"checkpoint table has {self.q.num_cells} rows but its map {self.quantizer.num_cells} cells"
-            )
         self.learner.load_state_dict(state["learner"])
         if self.trigger is not None:
             self.trigger.load_state_dict(state["trigger"])
+        self.exploration.streams.load_state_dict(state["exploration"])
         self.base_env.load_sim_state(state["env"])
         self._td = TensorDict(state["td"], batch_size=self.base_env.batch_size).to(self.base_env.device)
-        self.frames, self.episodes = int(state["counters"]["frames"]), int(state["counters"]["episodes"])
-        self._episode_steps = state["episode"]["steps"].clone()
-        self._episode_return = state["episode"]["return"].clone()
-        self._episode_lost = state["episode"]["lost"].clone()
+        counters, episode = state["counters"], state["episode"]
+        self._frames, self._episodes = counters["frames"].clone(), counters["episodes"].clone()
+        self._episode_goal = counters["episode_goal"].clone()
+        self._episode_steps = episode["steps"].clone()
+        self._episode_return = episode["return"].clone()
+        self._episode_lost = episode["lost"].clone()
+
+
+def _config_dict(config: StereoNavConfig) -> dict:
+    return {f.name: getattr(config, f.name) if not isinstance(getattr(config, f.name), tuple)
+            else list(getattr(config, f.name)) for f in dataclasses.fields(config) if f.init}  # fmt: skip
 
 
 def save_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
-    """Writes the trainer's :meth:`~OnlineTrainer.state_dict` (tensors and plain data only)."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    torch.save(trainer.state_dict(), path)
+    """Writes the trainer's :meth:`~OnlineTrainer.state_dict` atomically.
+
+    The checkpoint goes to a temporary file in the same folder that then replaces
+    ``path``, so an interrupted save never destroys the previous checkpoint.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as file:
+            torch.save(trainer.state_dict(), file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
 
 
 def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
@@ -344,12 +400,12 @@ def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
         raise ValueError(f"cannot read checkpoint {str(path)!r}: {error}") from None
     try:
         trainer.load_state_dict(state)
-    except (KeyError, TypeError, RuntimeError) as error:
+    except (KeyError, TypeError, RuntimeError, IndexError) as error:
         raise ValueError(f"corrupted or mismatched checkpoint {str(path)!r}: {error!r}") from None
 
 
 # ----------------------------------------------------------------------------- evaluation
-def evaluation_starts(config: StereoNavConfig, n: int = 100, seed: int = 2024) -> TensorDict:
+def evaluation_starts(config: StereoNavConfig, n: int = EvalConfig.starts, seed: int = EvalConfig.seed) -> TensorDict:
     """A fixed, seeded set of ``n`` start poses (and targets): ``TensorDict`` of ``[n]``."""
     td = StereoNavEnv(config, batch_size=[n], seed=seed).reset()
     return td.select("pose", "target_position").clone()
@@ -364,57 +420,76 @@ def evaluate(
     *,
     max_steps: int | None = None,
     oracle_steps: torch.Tensor | None = None,
-    observation_transform: Callable[[TensorDictBase], TensorDictBase] | None = None,
+    observation_transform: Transform | None = None,
     greedy_prob: float = 1.0,
-) -> dict:
+    seed: int = 0,
+) -> dict | list[dict]:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
-    Runs every start of ``starts`` once, batched, until the catch or ``max_steps``
-    (default: the env's step cap). In an ambiguous state the least bad action is
-    taken. Mean steps count a failed test at ``max_steps``. With ``quantizer=None``
-    the Q module reads the observation itself (a network on the features).
-    ``observation_transform``
-    (e.g. a fresh :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is
-    applied to every observation before the map lookup. ``greedy_prob`` below 1
-    (a diagnostic, not the paper's test) adds the training rule's exploration.
+    One ``env.rollout`` of the training pipeline, ``TransformedEnv(StereoNavEnv,
+    quantizer)`` and ``TensorDictSequential(q_module, PaperExploration)``, from
+    every start of ``starts`` at once, until the catch or ``max_steps`` (default:
+    the env's step cap). The quantizer is a deep copy of the given one, so tests
+    never change the map. In an ambiguous state the least bad action is taken;
+    ties are broken by a stream seeded ``seed`` (the same for every run). Mean
+    steps count a failed test at ``max_steps``. With ``quantizer=None`` the Q
+    module reads the observation itself (a network on the features).
+    ``observation_transform`` (a fresh TorchRL transform, e.g. a
+    :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is applied before the
+    map lookup. ``greedy_prob`` below 1 (a diagnostic, not the paper's test) adds
+    the training rule's exploration.
+
+    With a quantizer (or table) of R runs every run is tested on every start and
+    the result is a list of R dicts.
 
     Returns:
         ``mean_steps``, ``success_rate``, ``mean_steps_success``, ``oracle_mean_steps``,
-        ``steps_ratio_to_oracle`` and the per-start ``steps`` (-1: not caught).
+        ``steps_ratio_to_oracle``, ``spl`` and the per-start ``steps`` (-1: not caught).
     """
+    runs = getattr(quantizer if quantizer is not None else q_module, "runs", None)
     n = starts.batch_size.numel()
     max_steps = max_steps if max_steps is not None else config.max_episode_steps
-    env = StereoNavEnv(config.replace(max_episode_steps=max_steps), batch_size=[n], seed=0)
-    td = env.reset(starts.clone(), set_state=True)
-    transform = observation_transform if observation_transform is not None else (lambda t: t)
-    if observation_transform is not None and hasattr(observation_transform, "_reset"):
-        td = observation_transform._reset(None, td)  # a stateful transform starts afresh
-        transform = observation_transform.forward
+    test_config = config.replace(max_episode_steps=max_steps)
+    device = quantizer.map.table.device if quantizer is not None else torch.device("cpu")
+    batch = [n] if runs is None else [runs, n]
+    transforms = [t for t in (observation_transform, None if quantizer is None else quantizer.clone()) if t]
+    if config.from_pixels:  # a rollout would keep every image of every step
+        transforms.append(ExcludeTransform("pixels_left", "pixels_right"))
+    base = StereoNavEnv(test_config, batch_size=batch, seed=0, device=device)
+    env = TransformedEnv(base, Compose(*transforms)) if transforms else base
+    if runs is None:
+        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
+                                generator=torch.Generator(device).manual_seed(seed))  # fmt: skip
     else:
-        td = transform(td)
-    policy = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
-                              generator=torch.Generator().manual_seed(0))  # fmt: skip
-    steps = torch.full((n,), -1, dtype=torch.int64)
-    for t in range(max_steps):
-        if quantizer is not None:
-            td.set("state_index", quantizer.lookup(td.get("physical_state")))
-        policy(q_module(td))
-        out = env.step(td).get("next")
-        caught = out.get("terminated").reshape(-1).cpu() & (steps < 0)
-        steps[caught] = t + 1
-        if bool((steps >= 0).all()):
-            break
-        td = transform(out.exclude("reward", "done", "terminated", "truncated"))
+        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
+                                seeds=[seed] * runs)  # fmt: skip
+    policy = TensorDictSequential(q_module, rule)
+    given = starts.to(device).expand(*batch) if runs is not None else starts.to(device)
+    start = env.reset(given.clone(), set_state=True)
+    rollout = env.rollout(max_steps, policy, tensordict=start, auto_reset=False, break_when_any_done=False)
+    terminated = rollout.get(("next", "terminated")).reshape(*batch, -1).cpu()
+    caught = terminated.any(-1)
+    steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
     if oracle_steps is None:
         oracle_steps = plan(config, starts.get("pose"), starts.get("target_position")).steps
+    results = [_test_figures(row, oracle_steps.cpu(), max_steps) for row in steps.reshape(-1, n)]
+    return results[0] if runs is None else results
+
+
+def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: int) -> dict:
+    """The figures of one run's greedy tests."""
     success = steps >= 0
     counted = torch.where(success, steps, max_steps).double()
-    oracle_mean = float(oracle_steps.double().mean())
+    oracle = oracle_steps.double()
+    # Success weighted by path length (Anderson et al. 2018): S * l / max(p, l).
+    spl = torch.where(success, oracle / torch.maximum(counted, oracle), 0.0)
+    oracle_mean = float(oracle.mean())
     return {
         "mean_steps": float(counted.mean()),
         "success_rate": float(success.double().mean()),
         "mean_steps_success": float(steps[success].double().mean()) if bool(success.any()) else None,
         "oracle_mean_steps": oracle_mean,
         "steps_ratio_to_oracle": float(counted.mean()) / oracle_mean,
+        "spl": float(spl.mean()),
         "steps": steps.tolist(),
     }

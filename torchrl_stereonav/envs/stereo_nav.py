@@ -235,8 +235,13 @@ class StereoNavEnv(EnvBase):
     column in the left image and the pseudo-disparity ``x_left - x_right``
     (eq. 2). All geometry is in :mod:`torchrl_stereonav.geometry`.
 
-    The env is stateful and batched: ``batch_size`` is ``()`` or ``[B]`` and every
-    row is an independent robot. It runs on any device.
+    The env is stateful and batched: ``batch_size`` is ``()``, ``[B]`` or
+    ``[R, B]`` and every row is an independent robot. With ``[R, B]`` the leading
+    dimension holds *runs*: run ``r`` draws its starts (and random targets) from
+    its own generator, seeded with ``seed[r]``, so its robots see exactly what a
+    ``[B]`` env seeded with ``seed[r]`` sees, whatever the other runs do (the
+    learner's runs-as-a-batch design, see :class:`~torchrl_stereonav.training.OnlineTrainer`).
+    It runs on any device.
 
     Observation:
         ========================  =======  ========  =================  ==========================================
@@ -298,9 +303,11 @@ class StereoNavEnv(EnvBase):
         config: a :class:`StereoNavConfig` (defaults: the paper).
 
     Keyword Args:
-        batch_size: ``()`` (one robot) or ``[B]``.
+        batch_size: ``()`` (one robot), ``[B]`` or ``[R, B]`` (R runs of B robots).
         device: where all tensors live.
-        seed: seeds the env's own ``torch.Generator`` (the global RNG is never used).
+        seed: seeds the env's own ``torch.Generator`` (the global RNG is never used):
+            an int, or for ``[R, B]`` a sequence of R ints (one generator per run; an
+            int ``s`` gives the runs ``s, s + 1, ...``). None draws a seed.
         **overrides: :class:`StereoNavConfig` fields to change, e.g. ``from_pixels=True``.
 
     Examples:
@@ -335,8 +342,11 @@ class StereoNavEnv(EnvBase):
         if isinstance(batch_size, int):
             batch_size = (batch_size,)
         batch_size = torch.Size(batch_size)
-        if len(batch_size) > 1 or any(b < 1 for b in batch_size):
-            raise ValueError(f"batch_size must be () or [B] with B >= 1, got {tuple(batch_size)}")
+        if len(batch_size) > 2 or any(b < 1 for b in batch_size):
+            raise ValueError(
+                f"batch_size must be (), [B] or [R, B] (R runs of B robots) with sizes >= 1, "
+                f"got {tuple(batch_size)}"
+            )
         super().__init__(device=device if device is not None else "cpu", batch_size=batch_size)
         self.config = config
         self.rig = config.rig
@@ -352,6 +362,10 @@ class StereoNavEnv(EnvBase):
         self._motion_list = [tuple(row) for row in table.tolist()]
         self._turn_table = table[:, 0].to(self.device)
         self._forward_table = table[:, 1].to(self.device)
+        self._start_scale = torch.tensor(
+            [config.arena_size, config.arena_size, 2 * math.pi], dtype=torch.float64, device=self.device
+        )
+        self._start_shift = torch.tensor([0.0, 0.0, -math.pi], dtype=torch.float64, device=self.device)
         self._default_target = torch.tensor(
             config.target_position, dtype=torch.float64, device=self.device
         )
@@ -370,7 +384,8 @@ class StereoNavEnv(EnvBase):
             torch.zeros((), dtype=dtype, device=self.device)
             for dtype in (torch.int64, torch.float64, torch.float32, torch.bool)
         )
-        self._generator = torch.Generator(device=self.device)
+        self._num_runs = batch_size[0] if len(batch_size) == 2 else 1
+        self._generators = [torch.Generator(device=self.device) for _ in range(self._num_runs)]
         self._set_seed(seed)
         # Mutable simulation state, on a plain object: EnvBase.__setattr__ costs ~1 us
         # per assignment on the one-robot hot path.
@@ -427,16 +442,36 @@ class StereoNavEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ seeding
-    def _set_seed(self, seed: int | None) -> None:
+    def _set_seed(self, seed: int | Sequence[int] | None) -> None:
+        runs = self._num_runs
         if seed is None:
-            self._generator.seed()
+            seeds = [int(g.seed()) for g in self._generators]
+        elif isinstance(seed, (list, tuple)):
+            if len(seed) != runs or any(isinstance(s, bool) or not isinstance(s, int) for s in seed):
+                raise ValueError(f"seed must be an int or a sequence of {runs} ints (one per run), got {seed!r}")
+            seeds = [int(s) for s in seed]
+        elif isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"seed must be an int, a sequence of ints or None, got {seed!r}")
         else:
-            self._generator.manual_seed(int(seed))
+            seeds = [int(seed) + r for r in range(runs)]
+        for generator, value in zip(self._generators, seeds):
+            generator.manual_seed(value)
+        self.seeds = tuple(seeds)
+
+    @property
+    def num_runs(self) -> int:
+        """R for a ``[R, B]`` env (runs with their own generators), else 1."""
+        return self._num_runs
 
     @property
     def generator(self) -> torch.Generator:
-        """The env's own random generator (start poses and random targets)."""
-        return self._generator
+        """The env's random generator (start poses and random targets); the first run's."""
+        return self._generators[0]
+
+    @property
+    def generators(self) -> tuple[torch.Generator, ...]:
+        """One generator per run (``num_runs`` of them)."""
+        return tuple(self._generators)
 
     # ------------------------------------------------------------------ physics
     # The state is a tuple of components, Python floats for one CPU robot and
@@ -586,26 +621,24 @@ class StereoNavEnv(EnvBase):
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ reset
-    def _sample_targets(self, n: int) -> torch.Tensor:
+    def _sample_targets(self, n: int, generator: torch.Generator) -> torch.Tensor:
         cfg = self.config
         if not cfg.random_target:
             return self._default_target.expand(n, 2)
         span = cfg.arena_size - 2 * cfg.target_margin
-        draw = torch.rand(n, 2, generator=self._generator, device=self.device, dtype=torch.float64)
+        draw = torch.rand(n, 2, generator=generator, device=self.device, dtype=torch.float64)
         return cfg.target_margin + span * draw
 
-    def _sample_starts(self, target: torch.Tensor) -> torch.Tensor:
+    def _sample_starts(self, target: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """Rejection-samples one valid start pose ``[n, 3]`` per row of ``target`` ``[n, 2]``."""
         n, cfg, device = target.shape[0], self.config, self.device
         pose = torch.empty(n, 3, dtype=torch.float64, device=device)
-        scale = torch.tensor([cfg.arena_size, cfg.arena_size, 2 * math.pi], dtype=torch.float64)
-        shift = torch.tensor([0.0, 0.0, -math.pi], dtype=torch.float64)
-        scale, shift = scale.to(device), shift.to(device)
+        scale, shift = self._start_scale, self._start_shift
         pending = torch.arange(n, device=device)
         while pending.numel():
             k = pending.numel()
             draw = torch.rand(
-                k, _START_CANDIDATES, 3, generator=self._generator, device=device,
+                k, _START_CANDIDATES, 3, generator=generator, device=device,
                 dtype=torch.float64,
             )  # fmt: skip
             candidates = draw * scale + shift
@@ -632,7 +665,7 @@ class StereoNavEnv(EnvBase):
         pose = pose.to(self.device, torch.float64).reshape(-1, 3)[rows]
         target = tensordict.get("target_position", None)
         if target is None:
-            target = self._sample_targets(rows.numel())
+            target = self._random_targets(rows)
         else:
             if not isinstance(target, torch.Tensor) or target.shape != (*self.batch_size, 2):
                 raise ValueError(
@@ -663,21 +696,19 @@ class StereoNavEnv(EnvBase):
         if given is None and self._ops is geometry.FLOAT_OPS:
             return self._reset_one()
         if given is None:
-            target = self._sample_targets(rows.numel())
-            pose = self._sample_starts(target)
+            pose, target = self._random_starts(rows)
         else:
             pose, target = given
         if rows.numel():
-            if self._sim.target_tensor is None:
-                all_pose, all_target = pose, target
-            else:
-                all_pose = self.pose.reshape(-1, 3).index_copy(0, rows, pose)
+            state = self._state_of(pose, target)[0]  # the restarted rows only
+            if self._sim.target_tensor is None or rows.numel() == self._num_rows:
+                all_target = target
+                steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
+            else:  # rows not reset keep their state exactly
+                state = tuple(torch.as_tensor(old, dtype=torch.float64, device=self.device).reshape(-1)
+                              .index_copy(0, rows, new) for old, new in zip(self._sim.state, state))  # fmt: skip
                 all_target = self._sim.target_tensor.reshape(-1, 2).index_copy(0, rows, target)
-            state = self._state_of(all_pose, all_target)[0]
-            steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
-            if self._sim.steps is not None:
-                keep = torch.ones(self._num_rows, dtype=torch.bool, device=self.device)
-                steps = torch.where(keep.index_fill(0, rows, False), self._steps_tensor(), steps)
+                steps = self._steps_tensor().index_fill(0, rows, 0)
             self._sim.target_tensor = all_target.reshape(*self.batch_size, 2)
             if self._ops is geometry.FLOAT_OPS:
                 self._sim.state = tuple(c.item() for c in state)
@@ -692,6 +723,38 @@ class StereoNavEnv(EnvBase):
         )
         return self._reset_output(self._observation(self._sim.state, lost))
 
+    def _run_groups(self, rows: torch.Tensor):
+        """``(slice, generator)`` for the entries of ``rows`` (flat, increasing row
+        indices) that belong to each run, in run order."""
+        if self._num_runs == 1:
+            yield slice(None), self._generators[0]
+            return
+        runs = (rows // self.batch_size[1]).tolist()
+        start = 0
+        while start < len(runs):
+            end = start
+            while end < len(runs) and runs[end] == runs[start]:
+                end += 1
+            yield slice(start, end), self._generators[runs[start]]
+            start = end
+
+    def _random_targets(self, rows: torch.Tensor) -> torch.Tensor:
+        """Targets ``[n, 2]`` for ``rows``, each run's from its own generator."""
+        target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
+        for part, generator in self._run_groups(rows):
+            target[part] = self._sample_targets(target[part].shape[0], generator)
+        return target
+
+    def _random_starts(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(pose [n, 3], target [n, 2])`` for ``rows``: each run draws its rows'
+        targets, then their poses, from its own generator."""
+        pose = torch.empty(rows.numel(), 3, dtype=torch.float64, device=self.device)
+        target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
+        for part, generator in self._run_groups(rows):
+            target[part] = self._sample_targets(target[part].shape[0], generator)
+            pose[part] = self._sample_starts(target[part], generator)
+        return pose, target
+
     def _reset_one(self) -> TensorDictBase:
         """A random start for one CPU robot on Python floats.
 
@@ -699,16 +762,20 @@ class StereoNavEnv(EnvBase):
         block) as :meth:`_sample_starts`, without ~100 tensor ops per reset.
         """
         cfg = self.config
-        target = self._sample_targets(1)
+        generator = self._generators[0]
+        target = self._sample_targets(1, generator)
         target_x, target_y = target[0].tolist()
         ops, arena, turn, shift = geometry.FLOAT_OPS, cfg.arena_size, 2 * math.pi, -math.pi
         state = None
         while state is None:
-            draw = torch.rand(1, _START_CANDIDATES, 3, generator=self._generator, device=self.device,
+            draw = torch.rand(1, _START_CANDIDATES, 3, generator=generator, device=self.device,
                               dtype=torch.float64).tolist()[0]  # fmt: skip
-            for a, b, c in draw:
-                x, y, heading = a * arena + 0.0, b * arena + 0.0, c * turn + shift
-                cos, sin = geometry.heading_direction(heading, ops=ops)
+            headings = [c * turn + shift for _, _, c in draw]
+            # heading_direction for all candidates in one torch call (the same values as
+            # FLOAT_OPS' per-number torch cosine, without 32 dispatches).
+            cos_sin = geometry.heading_direction(torch.tensor(headings, dtype=torch.float64))
+            for (a, b, _), heading, cos, sin in zip(draw, headings, *(v.tolist() for v in cos_sin)):
+                x, y = a * arena + 0.0, b * arena + 0.0
                 candidate, visible, caught = self._project(x, y, heading, cos, sin, target_x, target_y, ops)
                 if visible and not caught:
                     state = candidate
@@ -748,7 +815,7 @@ class StereoNavEnv(EnvBase):
             "state": torch.stack(components).reshape(len(components), *self.batch_size).cpu(),
             "target": self._sim.target_tensor.cpu().clone(),
             "steps": torch.as_tensor(self._sim.steps, dtype=torch.int64).reshape(self.batch_size).cpu(),
-            "generator": self._generator.get_state(),
+            "generators": torch.stack([g.get_state() for g in self._generators]),
         }
 
     def load_sim_state(self, state: dict[str, torch.Tensor]) -> None:
@@ -776,7 +843,16 @@ class StereoNavEnv(EnvBase):
             self._sim.state = tuple(components.unbind(0))
             self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
             self._sim.steps = state["steps"].to(self.device).clone()
-        self._generator.set_state(state["generator"])
+        generators = state.get("generators")
+        if not isinstance(generators, torch.Tensor) or generators.dtype != torch.uint8 or (
+            generators.dim() != 2 or generators.shape[0] != self._num_runs
+        ):
+            raise ValueError(
+                f"env sim_state entry 'generators' must be a uint8 tensor [{self._num_runs}, n] "
+                f"(one generator state per run), got {getattr(generators, 'shape', generators)!r}"
+            )
+        for generator, value in zip(self._generators, generators):
+            generator.set_state(value.clone())
 
     @property
     def pose(self) -> torch.Tensor:

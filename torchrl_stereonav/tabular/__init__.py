@@ -1,8 +1,10 @@
-"""Tabular learning: the Q table, the paper's exploration rule, Watkins' Q(lambda), splitting."""
+"""Tabular learning: the Q table, the paper's exploration rule, Watkins' Q(lambda).
+
+Splitting lives with the map, in :mod:`torchrl_stereonav.statemap`.
+"""
 
 from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
-from torchrl_stereonav.tabular.splitting import SplitTrigger
 
-__all__ = ["PaperExploration", "SplitTrigger", "TabularQ", "WatkinsQLambda"]
+__all__ = ["PaperExploration", "TabularQ", "WatkinsQLambda"]

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+
+from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.streams import RunStreams
 
 __all__ = ["PaperExploration"]
 
@@ -23,15 +28,25 @@ class PaperExploration(TensorDictModuleBase):
       with no exploration), and ``"ambiguous"`` is set so the state can be split.
     * Ties for the best value are broken uniformly at random.
 
-    All draws come from ``generator`` (pass the env's, ``env.generator``, for one
-    seed to fix a whole run). Works on any ``[..., num_actions]`` action values,
-    from a table or a network. Writes ``"action"`` (int64) and ``"ambiguous"`` (bool).
+    Randomness: one stream per run (:class:`~torchrl_stereonav.streams.RunStreams`).
+    Built from ``seeds`` (one per run), the input's leading dimension is the run
+    dimension (``[R, ..., num_actions]`` action values) and run ``r`` draws the
+    same numbers whatever the other runs are; built from one ``generator``, there
+    is one stream and the values may have any shape. Each call reads, per run,
+    ``2 n A + n`` numbers (``n A`` with ``greedy_prob == 1``), ``n`` the run's
+    rows: the tie-break scores, the scores among the other allowed actions, and
+    the explore draws. A run none of whose rows will step (TorchRL's ``"_step"``
+    entry all False for it) reads nothing, so runs that stand still keep their
+    streams. Works on action values from a table or a network. Writes
+    ``"action"`` (int64) and ``"ambiguous"`` (bool).
 
     Keyword Args:
         greedy_prob: probability of the best allowed action, in ``[0, 1]``; 1.0 is
             the paper's test setting (no exploration).
         ambiguous: ``"random"`` or ``"greedy"``.
-        generator: the random source.
+        generator: the random source of a single stream, or
+        seeds: one seed per run, or
+        streams: a ready :class:`RunStreams` (its runs are the leading dimension).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -46,46 +61,67 @@ class PaperExploration(TensorDictModuleBase):
     def __init__(
         self,
         *,
-        greedy_prob: float = 0.8,
+        greedy_prob: float = PAPER.greedy_prob,
         ambiguous: str = "random",
         generator: torch.Generator | None = None,
+        seeds: Sequence[int] | None = None,
+        streams: RunStreams | None = None,
         in_key: str = "action_value",
     ) -> None:
         super().__init__()
-        if not isinstance(greedy_prob, (int, float)) or not 0.0 <= greedy_prob <= 1.0:
+        if isinstance(greedy_prob, bool) or not isinstance(greedy_prob, (int, float)) or not 0.0 <= greedy_prob <= 1.0:
             raise ValueError(f"greedy_prob must lie in [0, 1], got {greedy_prob!r}")
         if ambiguous not in ("random", "greedy"):
             raise ValueError(f"ambiguous must be 'random' or 'greedy', got {ambiguous!r}")
+        if sum(x is not None for x in (generator, seeds, streams)) > 1:
+            raise ValueError("give at most one of generator, seeds and streams")
         self.greedy_prob, self.ambiguous = float(greedy_prob), ambiguous
-        self.generator = generator if generator is not None else torch.Generator()
+        if streams is not None:
+            self.runs = streams.runs
+        elif seeds is not None:
+            streams = RunStreams(seeds=seeds)
+            self.runs = streams.runs
+        else:
+            streams = RunStreams([generator if generator is not None else torch.Generator()])
+            self.runs = None
+        self.streams = streams
         self.in_keys, self.out_keys = [in_key], ["action", "ambiguous"]
-
-    def _uniform(self, shape: torch.Size, device: torch.device) -> torch.Tensor:
-        gen = self.generator
-        return torch.rand(shape, generator=gen, device=gen.device).to(device)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = tensordict.get(self.in_keys[0])
-        allowed = values >= 0
+        runs = self.runs if self.runs is not None else 1
+        batched = values.reshape(runs, -1, values.shape[-1])  # [R, n, A]
+        if self.runs is not None and values.shape[0] != self.runs:
+            raise ValueError(
+                f"a rule of {self.runs} runs takes {self.in_keys[0]} with a leading dimension of "
+                f"{self.runs}, got shape {tuple(values.shape)}"
+            )
+        n, num_actions = batched.shape[1:]
+        stepping = tensordict.get("_step", None)
+        active = None if stepping is None else stepping.reshape(runs, -1).any(-1)
+        explore = self.greedy_prob < 1.0
+        draws = self.streams.uniform(n * (2 * num_actions + 1) if explore else n * num_actions, active)
+        draws = draws.to(values.device)
+        allowed = batched >= 0
         ambiguous = ~allowed.any(dim=-1)
         allowed = allowed | ambiguous.unsqueeze(-1)
-        masked = torch.where(allowed, values, -torch.inf)
+        masked = torch.where(allowed, batched, -torch.inf)
         tied = masked == masked.amax(dim=-1, keepdim=True)
         # One draw per action: the largest score among the candidates picks it.
-        scores = self._uniform(values.shape, values.device)
+        scores = draws[:, : n * num_actions].view(runs, n, num_actions)
         greedy = torch.where(tied, scores, -1.0).argmax(dim=-1)
         action = greedy
-        if self.greedy_prob < 1.0:
+        if explore:
             others = allowed.clone()
             others.scatter_(-1, greedy.unsqueeze(-1), False)
             # Fresh scores: reusing the tie-break draws would bias this choice.
-            other_scores = self._uniform(values.shape, values.device)
+            other_scores = draws[:, n * num_actions : 2 * n * num_actions].view(runs, n, num_actions)
             other = torch.where(others, other_scores, -1.0).argmax(dim=-1)
-            explore = (self._uniform(values.shape[:-1], values.device) >= self.greedy_prob)
-            action = torch.where(explore & others.any(dim=-1), other, greedy)
+            chance = draws[:, 2 * n * num_actions :]
+            action = torch.where((chance >= self.greedy_prob) & others.any(dim=-1), other, greedy)
         if self.ambiguous == "random":
-            anything = torch.where(ambiguous, scores.argmax(dim=-1), action)
-            action = anything
-        tensordict.set("action", action)
-        tensordict.set("ambiguous", ambiguous)
+            action = torch.where(ambiguous, scores.argmax(dim=-1), action)
+        shape = values.shape[:-1]
+        tensordict.set("action", action.reshape(shape))
+        tensordict.set("ambiguous", ambiguous.reshape(shape))
         return tensordict

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_stereonav.transforms.quantizer import SplitResult, grow_rows
+from torchrl_stereonav.statemap import SplitResult
 
 __all__ = ["TabularQ"]
 
@@ -19,15 +21,27 @@ class TabularQ(TensorDictModuleBase):
     exploration module and :class:`~torchrl_stereonav.tabular.WatkinsQLambda`
     work on it unchanged, and a network can take its place.
 
-    Values start at zero (the paper gives no initial values). All actions of an
-    unvisited cell then tie; the exploration module breaks ties uniformly at
-    random, so no action index is favoured.
+    The table has a fixed capacity of ``max_cells`` rows (the map's capacity):
+    cells created by splits take rows that already exist, so the table's size
+    never changes while the map grows. Values start at zero (the paper gives no
+    initial values). All actions of an unvisited cell then tie; the exploration
+    module breaks ties uniformly at random, so no action index is favoured.
+
+    It follows the map's splits (:class:`~torchrl_stereonav.statemap.SplitFollower`):
+    new cells inherit their parent's row. With ``forgive_clean`` an inherited
+    negative value is reset to 0 in a part where that action only ever
+    succeeded (``SplitResult.clean_actions``): the negative value came from the
+    part it was split away from, and keeping it would leave the part as
+    "ambiguous" as its parent.
 
     Args:
-        num_cells: rows (the map's current number of cells).
+        max_cells: rows (the map's capacity).
         num_actions: columns.
 
     Keyword Args:
+        runs: ``None`` (one table; ``table`` is ``[max_cells, A]``, ids of any shape)
+            or R (``table`` is ``[R, max_cells, A]``, ids ``[R, ...]``, one table per run).
+        forgive_clean: see above.
         dtype: of the values (float64 keeps long tabular runs exactly reproducible).
         in_key, out_key: the entries read and written.
 
@@ -37,65 +51,90 @@ class TabularQ(TensorDictModuleBase):
         >>> q.table[3] = torch.tensor([1.0, -2.0, 0.5, 0.0, 0.0], dtype=torch.float64)
         >>> q(TensorDict({"state_index": torch.tensor([3, 0])}, [2]))["action_value"][0].tolist()
         [1.0, -2.0, 0.5, 0.0, 0.0]
+        >>> runs = TabularQ(70, 5, runs=2)
+        >>> runs.table[1, 3, 0] = 7.0
+        >>> runs(TensorDict({"state_index": torch.tensor([[3], [3]])}, [2, 1]))["action_value"][:, 0, 0].tolist()
+        [0.0, 7.0]
     """
 
     def __init__(
         self,
-        num_cells: int,
+        max_cells: int,
         num_actions: int,
         *,
+        runs: int | None = None,
+        forgive_clean: bool = True,
         dtype: torch.dtype = torch.float64,
         in_key: str = "state_index",
         out_key: str = "action_value",
     ) -> None:
         super().__init__()
-        for name, value in (("num_cells", num_cells), ("num_actions", num_actions)):
+        for name, value in (("max_cells", max_cells), ("num_actions", num_actions), ("runs", runs)):
+            if value is None and name == "runs":
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not isinstance(forgive_clean, bool):
+            raise ValueError(f"forgive_clean must be a bool, got {forgive_clean!r}")
+        self.runs, self.forgive_clean = runs, forgive_clean
         self.in_keys, self.out_keys = [in_key], [out_key]
-        self.register_buffer("table", torch.zeros(num_cells, num_actions, dtype=dtype))
+        shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
+        self.register_buffer("table", torch.zeros(shape, dtype=dtype))
+        self._offsets: dict = {}  # cached run offsets of flat_index
 
     @property
-    def num_cells(self) -> int:
-        return self.table.shape[0]
+    def values(self) -> torch.Tensor:
+        """The table as ``[runs, max_cells, A]`` (a view; one run without runs)."""
+        return self.table if self.runs is not None else self.table.unsqueeze(0)
+
+    @property
+    def max_cells(self) -> int:
+        return self.table.shape[-2]
 
     @property
     def num_actions(self) -> int:
-        return self.table.shape[1]
+        return self.table.shape[-1]
+
+    def flat_index(self, index: torch.Tensor) -> torch.Tensor:
+        """Row numbers of ``values.view(-1, A)`` for cell ids (``[R, ...]`` with runs)."""
+        if self.runs is None:
+            return index
+        if index.dim() == 0 or index.shape[0] != self.runs:
+            raise ValueError(
+                f"a table of {self.runs} runs takes {self.in_keys[0]} with a leading dimension of "
+                f"{self.runs}, got shape {tuple(index.shape)}"
+            )
+        key = (index.dim(), index.device)
+        offsets = self._offsets.get(key)
+        if offsets is None:  # one per index rank: build each once
+            runs = torch.arange(self.runs, device=index.device) * self.max_cells
+            offsets = self._offsets[key] = runs.view(self.runs, *([1] * (index.dim() - 1)))
+        return offsets + index
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         index = tensordict.get(self.in_keys[0])
         if index.dtype != torch.int64:
             raise TypeError(f"{self.in_keys[0]} must be int64 cell ids, got {index.dtype}")
-        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= self.num_cells):
-            raise IndexError(
-                f"{self.in_keys[0]} must lie in [0, {self.num_cells - 1}] (grow the table after "
-                f"each split), got values in [{int(index.min())}, {int(index.max())}]"
-            )
-        # index_select copies for any index shape (table[i] with a 0-dim i would be a
-        # view of the row, and the learner's next update would change a stored value).
-        values = self.table.index_select(0, index.reshape(-1).to(self.table.device))
+        if index.numel():
+            low, high = torch.aminmax(index)
+            if int(low) < 0 or int(high) >= self.max_cells:
+                raise IndexError(
+                    f"{self.in_keys[0]} must lie in [0, {self.max_cells - 1}], got values in [{int(low)}, {int(high)}]"
+                )
+        rows = self.flat_index(index)
+        # index_select copies for any index shape (a 0-dim index would give a view of
+        # the row, and the learner's next update would change a stored value).
+        values = self.values.view(-1, self.num_actions).index_select(0, rows.reshape(-1).to(self.table.device))
         tensordict.set(self.out_keys[0], values.reshape(*index.shape, self.num_actions))
         return tensordict
 
-    def grow(self, result: SplitResult, *, forgive_clean: bool = True) -> None:
-        """Adds rows for the cells a split created; they inherit the parent's row.
-
-        With ``forgive_clean`` an inherited negative value is reset to 0 in a part
-        where that action only ever succeeded (``result.clean_actions``): the
-        negative value came from the part it was split away from, and keeping it
-        would leave the part as "ambiguous" as its parent. Untouched rows never change.
-        """
-        self.table = grow_rows(self.table, result)
-        if forgive_clean:
-            children = torch.tensor(result.children, device=self.table.device)
-            rows = self.table[children]
-            clean = result.clean_actions.to(self.table.device)
-            self.table[children] = torch.where(clean & (rows < 0), torch.zeros_like(rows), rows)
-
-    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # noqa: D401
-        # The table grows with the map: adopt the saved number of rows.
-        saved = state_dict.get(prefix + "table")
-        if isinstance(saved, torch.Tensor) and saved.dim() == 2 and saved.shape[1] == self.num_actions:
-            self.table = torch.empty_like(saved, device=self.table.device)
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+    def follow_split(self, results: Sequence[SplitResult]) -> None:
+        """New cells take their parent's row (forgiving clean actions); other rows never change."""
+        values = self.values
+        for result in results:
+            children = torch.tensor(result.children, device=values.device)
+            rows = values[result.run, result.parent].expand(len(children), -1).clone()
+            if self.forgive_clean:
+                clean = result.clean_actions.to(values.device)
+                rows = torch.where(clean & (rows < 0), torch.zeros_like(rows), rows)
+            values[result.run, children] = rows

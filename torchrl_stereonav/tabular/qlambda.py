@@ -6,11 +6,12 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from torchrl_stereonav.config import PAPER, TRACES
 from torchrl_stereonav.tabular.q_table import TabularQ
 
 __all__ = ["WatkinsQLambda"]
 
-_TRACES = ("accumulating", "replacing")
+_TRACES = TRACES
 
 
 class WatkinsQLambda:
@@ -44,7 +45,14 @@ class WatkinsQLambda:
     Batches: ``B`` robots share one table, each with its own traces. All ``B``
     TD errors of a step are computed from the table as it was before the step
     and their updates are summed (applied together); with ``B = 1`` this is the
-    paper's algorithm.
+    paper's algorithm. Runs: with a table of R runs (``TabularQ(runs=R)``) the
+    transitions are ``[R, B]`` and run ``r``'s robots update only run ``r``'s
+    table, so a run learns exactly what it learns alone. A ``"_step"`` entry
+    (TorchRL's partial steps) leaves its False rows out: no update, traces kept.
+
+    Splits: the learner follows the map (:class:`~torchrl_stereonav.statemap.SplitFollower`):
+    every trace on a split cell's rows is cleared (the experience behind them is
+    now spread over several cells); visit counts of new cells start at 0.
 
     Tables: traces are kept sparse, as (cell, action) entries per robot, so an
     update costs time proportional to the live traces, not to
@@ -85,10 +93,10 @@ class WatkinsQLambda:
         self,
         q_module: nn.Module,
         *,
-        alpha: float = 0.6,
-        gamma: float = 0.9,
-        lam: float = 0.8,
-        trace: str = "accumulating",
+        alpha: float = PAPER.alpha,
+        gamma: float = PAPER.gamma,
+        lam: float = PAPER.lam,
+        trace: str = PAPER.trace,
         alpha_visits: int | None = None,
         state_key: str = "state_index",
         value_key: str = "action_value",
@@ -145,23 +153,24 @@ class WatkinsQLambda:
                     for t in traces:
                         t.zero_()
 
-    def reset_cell_traces(self, cells: torch.Tensor | list[int]) -> None:
-        """Zeroes every trace on the rows of ``cells`` (after those cells were split)."""
-        if not self.tabular or self._robots == 0:
+    def follow_split(self, results) -> None:
+        """Zeroes every trace on the rows of the split cells (all runs' splits of a step)."""
+        if not self.tabular or self._robots == 0 or not results:
             return
-        cells = torch.as_tensor(cells, dtype=torch.int64, device=self._index.device)
-        on_cells = torch.isin(self._index // self.q.num_actions, cells)
-        self._value = torch.where(on_cells, torch.zeros_like(self._value), self._value)
+        rows = [result.run * self.q.max_cells + cell for result in results for cell in result.children]
+        # A mask over every (cell, action) entry of the table, read at the live trace slots.
+        split = torch.zeros(self.q.table.numel(), dtype=torch.bool, device=self._index.device)
+        split.view(-1, self.q.num_actions)[torch.tensor(rows, device=split.device)] = True
+        n = int(self._length.max())
+        on_cells = split[self._index[:, :n]]
+        self._value[:, :n] = torch.where(on_cells, 0.0, self._value[:, :n])
 
     def visit_counts(self) -> torch.Tensor:
-        """``[num_cells * num_actions]`` update counts in the table's dtype (``alpha_visits``
-        only), grown with zeros for cells created since the last call."""
+        """``[runs * max_cells * num_actions]`` update counts in the table's dtype
+        (``alpha_visits`` only; cells never visited, new ones included, have 0)."""
         table = self.q.table
         if self._visits is None:
             self._visits = torch.zeros(table.numel(), dtype=table.dtype, device=table.device)
-        elif self._visits.numel() < table.numel():
-            fresh = torch.zeros(table.numel() - self._visits.numel(), dtype=table.dtype, device=table.device)
-            self._visits = torch.cat((self._visits, fresh))
         return self._visits
 
     @property
@@ -171,14 +180,23 @@ class WatkinsQLambda:
 
     # ------------------------------------------------------------------ update
     def update(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """Applies one Figure-2 step per robot; returns the TD errors ``delta`` ``[B]``."""
-        if tensordict.batch_dims == 0:  # one robot without a batch dimension
-            tensordict = tensordict.unsqueeze(0)
-        robots = tensordict.batch_size.numel()
-        if tensordict.batch_dims > 1:
+        """Applies one Figure-2 step per robot; returns the TD errors ``delta`` (flat, one per robot).
+
+        ``tensordict``: ``[B]`` or ``[]`` (``[R, B]`` for a table of R runs) transitions.
+        Rows whose ``"_step"`` entry is False are left out (their delta is 0).
+        """
+        runs = getattr(self.q, "runs", None)
+        if runs is not None and (tensordict.batch_dims != 2 or tensordict.batch_size[0] != runs):
+            raise ValueError(
+                f"a learner of {runs} runs takes [R={runs}, B] transitions, got {tuple(tensordict.batch_size)}"
+            )
+        if runs is None and tensordict.batch_dims > 1:
             raise ValueError(
                 f"update takes one step of B robots (batch_size [B]), got {tuple(tensordict.batch_size)}"
             )
+        if tensordict.batch_dims == 0:  # one robot without a batch dimension
+            tensordict = tensordict.unsqueeze(0)
+        robots = tensordict.batch_size.numel()
         device = self.q.table.device if self.tabular else next(self.q.parameters()).device
         self._ensure(robots, device)
         nxt = tensordict.get("next")
@@ -187,26 +205,35 @@ class WatkinsQLambda:
         reward = nxt.get("reward").reshape(-1)
         terminated = nxt.get("terminated").reshape(-1)
         done = nxt.get("done").reshape(-1)
+        stepping = tensordict.get("_step", None)
+        active = None if stepping is None else stepping.reshape(-1).to(device)
         if self.tabular:
-            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done)
+            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active)
+        if active is not None:
+            raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
         return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)
 
-    def _update_table(self, td, nxt, action, next_action, reward, terminated, done):
-        table = self.q.table
-        num_actions = table.shape[1]
-        state = td.get(self.state_key).reshape(-1)
-        next_state = nxt.get(self.state_key).reshape(-1)
-        flat_table = table.view(-1)
-        next_values = table[next_state]
+    def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active):
+        q = self.q
+        num_actions = q.num_actions
+        flat_rows = q.values.view(-1, num_actions)  # [R * max_cells, A]
+        state = q.flat_index(td.get(self.state_key)).reshape(-1)
+        next_state = q.flat_index(nxt.get(self.state_key)).reshape(-1)
+        flat_table = flat_rows.view(-1)
+        next_values = flat_rows[next_state]
         best = next_values.amax(dim=-1)
         greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
-        target = reward.to(table.dtype) + self.gamma * best * ~terminated
+        target = reward.to(flat_table.dtype) + self.gamma * best * ~terminated
         visited = state * num_actions + action
         delta = target - flat_table[visited]
-        self._append(visited)
+        if active is not None:
+            delta = torch.where(active, delta, 0.0)
+        self._append(visited, active)
         n = int(self._length.max())
         index, value = self._index[:, :n], self._value[:, :n]
         live = torch.arange(n, device=index.device) < self._length.unsqueeze(-1)
+        if active is not None:
+            live = live & active.unsqueeze(-1)
         if self.alpha_visits is None:
             step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
         else:
@@ -216,13 +243,19 @@ class WatkinsQLambda:
             # the scalar, which rounds differently from the division the docstring states).
             alphas = torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
             step = torch.where(live, value * (alphas * delta.unsqueeze(-1)), 0.0)
-            visits.index_add_(0, visited, torch.ones_like(delta, dtype=visits.dtype))
+            ones = torch.ones_like(delta) if active is None else active.to(delta.dtype)
+            visits.index_add_(0, visited, ones)
         flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
-        self._value[:, :n] = value * (self.gamma * self.lam)
-        self._length = torch.where(greedy & ~done, self._length, 0)
+        decayed = value * (self.gamma * self.lam)
+        length = torch.where(greedy & ~done, self._length, 0)
+        if active is not None:
+            decayed = torch.where(active.unsqueeze(-1), decayed, value)
+            length = torch.where(active, length, self._length)
+        self._value[:, :n] = decayed
+        self._length = length
         return delta
 
-    def _append(self, visited: torch.Tensor) -> None:
+    def _append(self, visited: torch.Tensor, active: torch.Tensor | None) -> None:
         robots, capacity = self._index.shape
         if int(self._length.max()) >= capacity:  # traces live within an episode: grow
             self._index = torch.cat((self._index, torch.zeros_like(self._index)), dim=1)
@@ -232,10 +265,18 @@ class WatkinsQLambda:
             n = self._index.shape[1]
             live = torch.arange(n, device=visited.device) < self._length.unsqueeze(-1)
             same = live & (self._index == visited.unsqueeze(-1))
+            if active is not None:
+                same = same & active.unsqueeze(-1)
             self._value = torch.where(same, torch.zeros_like(self._value), self._value)
-        self._index[rows, self._length] = visited
-        self._value[rows, self._length] = 1.0
-        self._length = self._length + 1
+        if active is None:
+            self._index[rows, self._length] = visited
+            self._value[rows, self._length] = 1.0
+            self._length = self._length + 1
+        else:  # rows left out keep every entry, dead slots included
+            slot = (rows, self._length)
+            self._index[slot] = torch.where(active, visited, self._index[slot])
+            self._value[slot] = torch.where(active, 1.0, self._value[slot])
+            self._length = self._length + active.long()
 
     def _update_network(self, td, nxt, action, next_action, reward, terminated, done):
         params = [p for p in self.q.parameters() if p.requires_grad]
@@ -271,7 +312,12 @@ class WatkinsQLambda:
         if self._visits is not None:
             state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
-            state.update(index=self._index.clone(), value=self._value.clone(), length=self._length.clone())
+            # Only the live entries: slots past a robot's length hold leftovers that no
+            # update reads, and the capacity depends on the batch's longest trace.
+            n = max(int(self._length.max()), 1)
+            live = torch.arange(n, device=self._index.device) < self._length.unsqueeze(-1)
+            state.update(index=torch.where(live, self._index[:, :n], 0), value=torch.where(live, self._value[:, :n], 0.0),
+                         length=self._length.clone())  # fmt: skip
         elif self._robots:
             state["param_traces"] = [[t.clone() for t in traces] for traces in self._param_traces]
         return state

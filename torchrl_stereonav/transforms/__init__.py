@@ -3,13 +3,7 @@
 from torchrl_stereonav.transforms.detector import TargetDetector
 from torchrl_stereonav.transforms.equivalence import WidthEquivalence
 from torchrl_stereonav.transforms.images import DownsampleImage
-from torchrl_stereonav.transforms.quantizer import (
-    HybridStateQuantizer,
-    SplitResult,
-    grow_rows,
-    log_edges,
-    uniform_edges,
-)
+from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer, SplitResult, log_edges, uniform_edges
 
 __all__ = [
     "DownsampleImage",
@@ -17,7 +11,6 @@ __all__ = [
     "SplitResult",
     "TargetDetector",
     "WidthEquivalence",
-    "grow_rows",
     "log_edges",
     "uniform_edges",
 ]

@@ -1,4 +1,5 @@
-"""HybridStateQuantizer: the static grid, splitting (property-based), TorchRL integration, state."""
+"""The state map (HybridStateMap) and its TorchRL adapter (HybridStateQuantizer): the static grid,
+splitting (property-based), runs, TorchRL integration, state."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from torchrl.envs import Compose, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_stereonav import StereoNavEnv
-from torchrl_stereonav.transforms import HybridStateQuantizer, grow_rows, log_edges, uniform_edges
+from torchrl_stereonav.statemap import HybridStateMap, MapFullError, SplitTrigger, log_edges, uniform_edges
+from torchrl_stereonav.tabular import TabularQ
+from torchrl_stereonav.transforms import HybridStateQuantizer
 
 
 def states(*pairs) -> torch.Tensor:
@@ -24,7 +27,7 @@ def states(*pairs) -> torch.Tensor:
 
 # ----------------------------------------------------------------------------- static grid
 def test_default_grid_is_10_by_7_with_power_of_two_d_edges():
-    q = HybridStateQuantizer()
+    q = HybridStateMap()
     assert q.num_cells == q.initial_cells == 70
     assert q.x_edges == [0, 32, 64, 96, 128, 160, 192, 224, 256, 288, 320]
     assert q.d_edges == [1, 2, 4, 8, 16, 32]
@@ -39,7 +42,7 @@ def test_default_grid_is_10_by_7_with_power_of_two_d_edges():
 
 @pytest.mark.parametrize("n_x, step", [(320, 1), (10, 32), (3, 106)])
 def test_figure7_resolutions(n_x, step):
-    q = HybridStateQuantizer(n_x, 7)
+    q = HybridStateMap(n_x, 7)
     assert q.num_cells == 7 * n_x
     widths = [b - a for a, b in zip(q.x_edges, q.x_edges[1:])]
     assert min(widths) == step and max(widths) - min(widths) <= 1
@@ -62,32 +65,33 @@ def test_edges_helpers():
 )
 @settings(max_examples=40, deadline=None)
 def test_batched_lookup_equals_scalar_lookup(points, shape):
-    q = HybridStateQuantizer(*shape)
+    q = HybridStateMap(*shape)
     batch = q.lookup(states(*points))
     single = [int(q.lookup(states(p))) for p in points]
     assert batch.tolist() == single
     # ... and the scalar lookup is the cell whose box contains the (row-clamped) point.
     for (x, d), cell in zip(points, single):
-        x0, x1, d0, d1 = q.boxes[cell].tolist()
+        x0, x1, d0, d1 = q.run_boxes()[cell].tolist()
         row = min(max(d - q.d_low, 0), q.d_high - q.d_low)
         assert x0 <= x < x1 and d0 <= row < d1
 
 
 # ----------------------------------------------------------------------------- splitting
-def small_quantizer(n_x=4, n_d=4, num_actions=3) -> HybridStateQuantizer:
-    return HybridStateQuantizer(n_x, n_d, image_width=24, d_range=(-2, 21), num_actions=num_actions,
-                                max_cells=10_000, d_edges=log_edges(n_d, 1, 16))  # fmt: skip
+def small_quantizer(n_x=4, n_d=4, num_actions=3, runs=None, max_cells=10_000) -> HybridStateMap:
+    return HybridStateMap(n_x, n_d, image_width=24, d_range=(-2, 21), num_actions=num_actions, runs=runs,
+                          max_cells=max_cells, d_edges=log_edges(n_d, 1, 16))  # fmt: skip
 
 
-def check_partition(q: HybridStateQuantizer) -> None:
-    count = torch.zeros_like(q.table)
-    owner = torch.full_like(q.table, -1)
-    for cell, (x0, x1, d0, d1) in enumerate(q.boxes.tolist()):
+def check_partition(q: HybridStateMap, run: int = 0) -> None:
+    table = q.table[run]
+    count = torch.zeros_like(table)
+    owner = torch.full_like(table, -1)
+    for cell, (x0, x1, d0, d1) in enumerate(q.run_boxes(run).tolist()):
         assert x0 < x1 and d0 < d1
         count[x0:x1, d0:d1] += 1
         owner[x0:x1, d0:d1] = cell
     assert (count == 1).all(), "cells must cover every physical state exactly once"
-    assert torch.equal(owner, q.table)
+    assert torch.equal(owner, table)
 
 
 record_batches = st.lists(
@@ -104,29 +108,32 @@ record_batches = st.lists(
 @settings(max_examples=60, deadline=None)
 def test_random_split_sequences_keep_every_invariant(rounds, shape):
     q = small_quantizer(*shape)
-    q_table = torch.randn(q.num_cells, q.num_actions, dtype=torch.float64)
+    table = TabularQ(q.max_cells, q.num_actions, forgive_clean=False)
+    table.table.copy_(torch.randn(q.max_cells, q.num_actions, dtype=torch.float64))
+    q_table = table.table
     created = 0
     for records, pick in rounds:
         phys = states(*[(x, d) for x, d, _, _ in records])
         q.record(phys, torch.tensor([a for *_, a, _ in records]), torch.tensor([f for *_, f in records]))
         cell = pick % q.num_cells
-        before_boxes, before_q = q.boxes.clone(), q_table.clone()
-        parent_box = q.boxes[cell].tolist()
+        before_boxes, before_q = q.run_boxes().clone(), q_table.clone()
+        parent_box = q.run_boxes()[cell].tolist()
         result = q.split(cell)
-        q_table = grow_rows(q_table, result)
+        table.follow_split([result])
         created += len(result.new_cells)
         check_partition(q)
-        assert q.num_cells == q.initial_cells + created == q_table.shape[0]
+        assert q.num_cells == q.initial_cells + created
         assert result.children[0] == cell
         assert list(result.new_cells) == list(range(q.num_cells - len(result.new_cells), q.num_cells))
         untouched = [c for c in range(before_boxes.shape[0]) if c != cell]
-        assert torch.equal(q.boxes[untouched], before_boxes[untouched])
-        assert torch.equal(q_table[untouched], before_q[untouched])
+        assert torch.equal(q.run_boxes()[untouched], before_boxes[untouched])
+        unchanged = [c for c in range(q.max_cells) if c not in result.children]
+        assert torch.equal(q_table[unchanged], before_q[unchanged])
         for child in result.children:
             assert torch.equal(q_table[child], before_q[cell])  # children inherit the parent row
         # The parts tile the parent's box.
         x0, x1, d0, d1 = parent_box
-        area = sum((b[1] - b[0]) * (b[3] - b[2]) for b in q.boxes[list(result.children)].tolist())
+        area = sum((b[1] - b[0]) * (b[3] - b[2]) for b in q.run_boxes()[list(result.children)].tolist())
         assert area == (x1 - x0) * (d1 - d0)
         # Every separable fail/succeed pair of an action ended in different cells: what
         # stays ambiguous in a part sits on a single physical state.
@@ -138,7 +145,7 @@ def test_random_split_sequences_keep_every_invariant(rounds, shape):
 
 
 def test_split_cuts_where_outcomes_change():
-    q = HybridStateQuantizer()
+    q = HybridStateMap()
     # In cell 9 (x 32..63, d' 2..3), action 2 failed at x >= 40 and succeeded below.
     phys = states(*[(x, 3) for x in range(32, 48)])
     q.record(phys, torch.full((16,), 2), torch.arange(16) >= 8)
@@ -178,10 +185,11 @@ def test_split_errors():
     q = small_quantizer()
     with pytest.raises(ValueError, match="cell must be an id"):
         q.split(q.num_cells)
-    tight = HybridStateQuantizer(1, 1, image_width=4, d_range=(0, 3), max_cells=1)
+    tight = HybridStateMap(1, 1, image_width=4, d_range=(0, 3), max_cells=1)
     tight.record(states((0, 0), (3, 3)), torch.tensor([0, 0]), torch.tensor([True, False]))
-    with pytest.raises(ValueError, match="max_cells"):
+    with pytest.raises(MapFullError, match="max_cells"):
         tight.split(0)
+    assert tight.num_cells == 1 and (tight.table == 0).all()  # a refused split changes nothing
 
 
 @pytest.mark.parametrize(
@@ -200,11 +208,13 @@ def test_split_errors():
 )
 def test_bad_construction(kwargs, match):
     with pytest.raises(ValueError, match=match):
+        HybridStateMap(**kwargs)
+    with pytest.raises(ValueError, match=match):
         HybridStateQuantizer(**kwargs)
 
 
 def test_bad_lookups_and_records():
-    q = HybridStateQuantizer()
+    q = HybridStateMap()
     with pytest.raises(TypeError, match="integer tensor"):
         q.lookup(torch.tensor([[1.5, 2.0]]))
     with pytest.raises(ValueError, match="last dimension of 2"):
@@ -218,7 +228,7 @@ def test_bad_lookups_and_records():
 
 
 # ----------------------------------------------------------------------------- TorchRL
-def split_some(q: HybridStateQuantizer, env_batch: TensorDict) -> int:
+def split_some(q, env_batch: TensorDict) -> int:
     """Records an arbitrary fail/succeed pattern on visited states and splits every cell."""
     phys = env_batch["physical_state"].reshape(-1, 2)
     failed = (phys[:, 0] % 2 == 0)
@@ -226,6 +236,65 @@ def split_some(q: HybridStateQuantizer, env_batch: TensorDict) -> int:
     for cell in range(q.num_cells):
         q.split(cell)
     return q.num_cells - q.initial_cells
+
+
+def test_the_quantizer_reads_width_and_actions_from_its_env():
+    q = HybridStateQuantizer()
+    env = TransformedEnv(StereoNavEnv(seed=0, image_width=160, forward_inches=(6.0, 12.0)), q)
+    assert (q.image_width, q.num_actions, q.map.x_edges[-1]) == (160, 4, 160)
+    check_env_specs(env)
+    with pytest.raises(ValueError, match="image_width is 320 but its env has 160"):
+        TransformedEnv(StereoNavEnv(seed=0, image_width=160), HybridStateQuantizer(image_width=320, num_actions=5))
+
+
+def test_a_cloned_quantizer_splits_independently():
+    q = HybridStateQuantizer()
+    data = StereoNavEnv(batch_size=[32], seed=2).rollout(20, break_when_any_done=False)
+    copy = q.clone()
+    assert split_some(copy, data) > 0
+    assert q.num_cells == 70 and not q.map.fail.any() and not q.map.succeed.any()
+    grid = every_physical_state(q)
+    assert torch.equal(q.lookup(grid), HybridStateMap().lookup(grid))
+    again = copy.clone()
+    assert torch.equal(again.lookup(grid), copy.lookup(grid)) and again.map.table.data_ptr() != copy.map.table.data_ptr()
+
+
+def test_run_r_of_a_map_of_runs_is_the_map_alone():
+    """Each run's cells, lists and splits are its own: run r fed some records equals a map fed
+    the same records alone."""
+    generator = torch.Generator().manual_seed(0)
+    runs = small_quantizer(runs=3)
+    alone = [small_quantizer() for _ in range(3)]
+    for _ in range(4):
+        phys = torch.stack((torch.randint(0, 24, (3, 30), generator=generator),
+                            torch.randint(-2, 22, (3, 30), generator=generator)), -1)  # fmt: skip
+        action = torch.randint(0, 3, (3, 30), generator=generator)
+        failed = torch.rand(3, 30, generator=generator) < 0.4
+        mask = torch.rand(3, 30, generator=generator) < 0.8
+        runs.record(phys, action, failed, mask)
+        for r, q in enumerate(alone):
+            q.record(phys[r][mask[r]], action[r][mask[r]], failed[r][mask[r]])
+        for r, q in enumerate(alone):
+            for cell in range(q.num_cells):
+                assert runs.split(cell, r).children == q.split(cell).children
+    grid = every_physical_state(alone[0])
+    for r, q in enumerate(alone):
+        assert runs.num_cells[r] == q.num_cells
+        assert torch.equal(runs.lookup(grid.expand(3, -1, -1))[r], q.lookup(grid))
+        assert torch.equal(runs.fail[r], q.fail[0]) and torch.equal(runs._counts[r], q._counts[0])
+    with pytest.raises(ValueError, match="leading dimension of 3"):
+        runs.lookup(states((1, 1)))
+
+
+def test_a_full_map_refuses_splits_and_the_trigger_counts_them(caplog):
+    q = small_quantizer(1, 1, max_cells=2)
+    trigger = SplitTrigger(q, loop_window=None)
+    q.record(states((0, 0), (5, 5), (10, 10), (20, 20)), torch.zeros(4, dtype=torch.long),
+             torch.tensor([True, False, True, False]))  # fmt: skip
+    with caplog.at_level("WARNING"):
+        assert trigger.split(torch.tensor([[0, 0]])) == [] and trigger.split(torch.tensor([[0, 0]])) == []
+    assert q.num_cells == 1 and trigger.refused.tolist() == [2]
+    assert sum("map is full" in r.message for r in caplog.records) == 1  # logged once
 
 
 def test_transformed_env_specs_before_and_after_splits():
@@ -262,7 +331,7 @@ def test_standalone_and_replay_buffer():
 
 
 # ----------------------------------------------------------------------------- state
-def every_physical_state(q: HybridStateQuantizer) -> torch.Tensor:
+def every_physical_state(q) -> torch.Tensor:
     xs, ds = torch.meshgrid(
         torch.arange(q.image_width), torch.arange(q.d_low - 3, q.d_high + 4), indexing="ij"
     )
@@ -281,24 +350,24 @@ def test_state_dict_round_trip_through_a_weights_only_file():
     grid = every_physical_state(q)
     assert torch.equal(fresh.lookup(grid), q.lookup(grid))
     assert fresh.num_cells == q.num_cells
-    assert torch.equal(fresh.parents, q.parents) and torch.equal(fresh.fail, q.fail)
-    assert torch.equal(fresh.succeed, q.succeed)
+    assert torch.equal(fresh.map.parents, q.map.parents) and torch.equal(fresh.map.fail, q.map.fail)
+    assert torch.equal(fresh.map.succeed, q.map.succeed)
     # The loaded map keeps splitting like the original.
     assert fresh.split(0).children == q.split(0).children
 
 
 def test_corrupted_or_mismatched_state_dicts_are_refused():
-    q = HybridStateQuantizer()
+    q = HybridStateMap()
     good = q.state_dict()
     bad = dict(good, table=good["table"].clone())
-    bad["table"][0, 0] = 5  # no longer what the boxes say
+    bad["table"][0, 0, 0] = 5  # no longer what the boxes say
     with pytest.raises(ValueError, match="do not partition"):
-        HybridStateQuantizer().load_state_dict(bad)
-    with pytest.raises(ValueError, match="table has shape"):
-        HybridStateQuantizer(image_width=200).load_state_dict(good)
+        HybridStateMap().load_state_dict(bad)
+    with pytest.raises(ValueError, match="table must be a torch.int64 tensor of shape"):
+        HybridStateMap(image_width=200).load_state_dict(good)
     overlapping = dict(good, boxes=good["boxes"].clone())
-    overlapping["boxes"][1] = overlapping["boxes"][0]
+    overlapping["boxes"][0, 1] = overlapping["boxes"][0, 0]
     with pytest.raises(ValueError, match="corrupted"):
-        HybridStateQuantizer().load_state_dict(overlapping)
-    with pytest.raises(RuntimeError, match="lacks"):
-        HybridStateQuantizer().load_state_dict({k: v for k, v in good.items() if k != "boxes"})
+        HybridStateMap().load_state_dict(overlapping)
+    with pytest.raises(ValueError, match="lacks"):
+        HybridStateMap().load_state_dict({k: v for k, v in good.items() if k != "boxes"})

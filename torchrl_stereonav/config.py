@@ -1,0 +1,141 @@
+"""The learning agent's and the greedy tests' settings: one source of truth.
+
+The paper's defaults are written here once. The env's settings are
+:class:`~torchrl_stereonav.envs.StereoNavConfig`. Recipes compose the three
+(``env``, ``agent``, ``eval``) and every field is a dotted command-line option
+(``--agent.lam 0``, ``--env.max_episode_steps 100``; see :mod:`torchrl_stereonav.cli`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
+
+__all__ = ["PAPER", "AgentConfig", "EvalConfig", "ExperimentConfig"]
+
+TRACES = ("accumulating", "replacing")
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+
+
+def _check_real(name: str, value, low: float, high: float, *, open_low: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (low < value if open_low else low <= value) and value <= high
+    if not ok:
+        raise ValueError(f"{name} must be a number in {'(' if open_low else '['}{low}, {high}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The learning agent. Defaults: the paper's Figure 6 run.
+
+    Attributes:
+        n_x: uniform ``x_left`` segments of the static map (paper: 10).
+        n_d: logarithmic ``d'`` regions (paper: 7).
+        alpha, gamma, lam: Q(lambda) step size, discount, trace decay (paper: 0.6, 0.9, 0.8).
+        greedy_prob: probability of the greedy action (the paper's epsilon, 0.8).
+        trace: ``"accumulating"`` (paper) or ``"replacing"``.
+        loop_window: alternating-turn length that triggers a split (None: never).
+        split: split cells at all (False keeps the static map: no trigger splits).
+        forgive_clean: reset inherited negative values of succeed-only actions after a split.
+        max_cells: capacity of each run's map (splits past it are refused, learning goes on).
+        loop_as_failure: experiment, not the paper (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
+        alpha_visits: experiment, not the paper: a step size decaying with the visits
+            of each (cell, action) (see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`);
+            None keeps alpha constant.
+    """
+
+    n_x: int = 10
+    n_d: int = 7
+    alpha: float = 0.6
+    gamma: float = 0.9
+    lam: float = 0.8
+    greedy_prob: float = 0.8
+    trace: str = "accumulating"
+    loop_window: int | None = 4
+    split: bool = True
+    forgive_clean: bool = True
+    max_cells: int = 4096
+    loop_as_failure: bool = False
+    alpha_visits: int | None = None
+
+    def __post_init__(self) -> None:
+        _check_int("n_x", self.n_x, 1)
+        _check_int("n_d", self.n_d, 1)
+        _check_real("alpha", self.alpha, 0.0, 1.0, open_low=True)
+        _check_real("gamma", self.gamma, 0.0, 1.0)
+        _check_real("lam", self.lam, 0.0, 1.0)
+        _check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
+        if self.trace not in TRACES:
+            raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
+        if self.loop_window is not None:
+            _check_int("loop_window", self.loop_window, 2)
+        for name in ("split", "forgive_clean", "loop_as_failure"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        _check_int("max_cells", self.max_cells, self.n_x * self.n_d)
+        if self.alpha_visits is not None:
+            _check_int("alpha_visits", self.alpha_visits, 1)
+
+    def replace(self, **changes) -> AgentConfig:
+        """A copy with some fields changed; unknown names raise ``TypeError``."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The greedy tests (the paper's epsilon = 1).
+
+    Attributes:
+        starts: test starts (paper: 100).
+        seed: seed of the fixed, seeded start set (not a training seed).
+        max_steps: step cap of a test (None: the env's ``max_episode_steps``).
+    """
+
+    starts: int = 100
+    seed: int = 2024
+    max_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        _check_int("starts", self.starts, 1)
+        _check_int("seed", self.seed, 0)
+        if self.max_steps is not None:
+            _check_int("max_steps", self.max_steps, 1)
+
+
+@dataclass
+class ExperimentConfig:
+    """What every learning recipe composes: seeds, then the env, agent and test settings.
+
+    Recipes subclass it with their own fields (output folder, episodes, ...); every
+    field is a command-line option, the nested ones dotted (``--agent.lam 0``).
+
+    Attributes:
+        seeds: the runs, trained together as one batch (``--seeds 0-31``).
+        env: the task (:class:`~torchrl_stereonav.envs.StereoNavConfig`).
+        agent: the learner (:class:`AgentConfig`).
+        eval: the greedy tests (:class:`EvalConfig`).
+    """
+
+    seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "run seeds, e.g. 0-31 (one batch)"})
+    env: StereoNavConfig = field(default_factory=StereoNavConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        seeds = tuple(self.seeds)
+        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            raise ValueError(f"seeds must be ints >= 0, at least one, got {self.seeds!r}")
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds must not repeat (a repeated seed is the same run), got {self.seeds!r}")
+        self.seeds = seeds
+
+
+PAPER = AgentConfig()
+"""The paper's settings (section 3, Figure 6)."""

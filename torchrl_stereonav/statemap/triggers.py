@@ -1,0 +1,214 @@
+"""When to split (section 2.3): experience lists, ambiguous states and action loops."""
+
+from __future__ import annotations
+
+import logging
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+
+from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.statemap.map import HybridStateMap
+from torchrl_stereonav.statemap.protocol import MapFullError, SplitFollower, SplitResult
+
+__all__ = ["SplitTrigger"]
+
+TURN_LEFT, TURN_RIGHT = 0, 1
+_log = logging.getLogger(__name__)
+
+
+class SplitTrigger:
+    """Feeds the experience lists and splits cells when the paper says so.
+
+    For every transition, the physical state where the action was taken goes
+    into the fail list of (cell, action) when the instant reward was negative,
+    else into the succeed list (:meth:`HybridStateMap.record`). A cell is then
+    split when
+
+    * it is *ambiguous*: all its Q values are negative (the exploration module
+      flags this as ``"ambiguous"`` when choosing the action), or
+    * the robot is caught in an *action loop*: its last ``loop_window`` actions
+      alternate turn-left / turn-right (``L R L R`` or ``R L R L`` for the
+      default window of 4), i.e. it swings back and forth over the same view
+      instead of acting. The loop's cell is the one of the state the last
+      action was taken in; the robot's history restarts after a trigger and at
+      every episode end.
+
+    Every split is passed to the ``followers`` (the Q table, the learner: see
+    :class:`~torchrl_stereonav.statemap.SplitFollower`). A map at its capacity
+    stops splitting: the refused splits are counted per run (``refused``) and
+    logged once per run through :mod:`logging`; learning goes on.
+
+    Transitions are ``[B]`` / ``[]`` for a map without runs, ``[R, B]`` for a map
+    of R runs; each run's loop history, counters and splits are its own.
+
+    Args:
+        state_map: the map (a :class:`HybridStateMap`, or a quantizer holding one as ``.map``).
+        followers: told about every split, in order.
+
+    Keyword Args:
+        loop_window: length of the alternating turn pattern that counts as a loop
+            (>= 2); ``None`` disables loop triggers.
+        split_ambiguous: ambiguous states trigger splits.
+        split: split at all. False keeps the static map (triggers are still counted).
+        loop_as_failure: an experiment, off by default (not the paper): also enter
+            the physical states and actions of a detected loop into the fail lists,
+            so that a split can separate the states where the turns loop from those
+            where the same turns make progress.
+    """
+
+    def __init__(
+        self,
+        state_map: HybridStateMap,
+        followers: Sequence[SplitFollower] = (),
+        *,
+        loop_window: int | None = PAPER.loop_window,
+        split_ambiguous: bool = True,
+        split: bool = True,
+        loop_as_failure: bool = False,
+    ) -> None:
+        state_map = getattr(state_map, "map", state_map)
+        if not isinstance(state_map, HybridStateMap):
+            raise TypeError(f"state_map must be a HybridStateMap (or a quantizer), got {type(state_map).__name__}")
+        if loop_window is not None and (isinstance(loop_window, bool) or not isinstance(loop_window, int)
+                                        or loop_window < 2):  # fmt: skip
+            raise ValueError(f"loop_window must be an int >= 2 or None, got {loop_window!r}")
+        for name, value in (("split_ambiguous", split_ambiguous), ("split", split),
+                            ("loop_as_failure", loop_as_failure)):  # fmt: skip
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} must be a bool, got {value!r}")
+        for follower in followers:
+            if not isinstance(follower, SplitFollower):
+                raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
+        self.map, self.followers = state_map, list(followers)
+        self.loop_window, self.split_ambiguous, self.split_enabled = loop_window, split_ambiguous, split
+        self.loop_as_failure = loop_as_failure
+        runs = state_map.num_runs
+        self.history: torch.Tensor | None = None  # [N, loop_window] last actions, -1 = none
+        self.states: torch.Tensor | None = None  # [N, loop_window, 2] their physical states
+        self.splits = torch.zeros(runs, dtype=torch.int64)  # split events that created cells
+        self.ambiguous_triggers = torch.zeros(runs, dtype=torch.int64)
+        self.loop_triggers = torch.zeros(runs, dtype=torch.int64)
+        self.refused = torch.zeros(runs, dtype=torch.int64)  # splits refused at capacity
+        if loop_window is not None:
+            pattern = torch.arange(loop_window) % 2
+            self._patterns = torch.stack((pattern, 1 - pattern))  # L R L R .. / R L R L ..
+
+    def _per_run(self, flags: torch.Tensor) -> torch.Tensor:
+        """Counts of True per run of ``[N]`` flags (rows run-major)."""
+        return flags.reshape(self.map.num_runs, -1).sum(1).cpu()
+
+    def observe(self, transition: TensorDictBase, active: torch.Tensor | None = None) -> torch.Tensor:
+        """Records one step; returns the ``(run, cell)`` pairs to split, ``[K, 2]`` int64, sorted.
+
+        ``active`` (bool, the transition's batch shape) leaves the other rows out
+        entirely (runs that stand still).
+        """
+        physical = transition.get("physical_state")
+        shape = physical.shape[:-1]
+        action = transition.get("action").reshape(shape)
+        reward = transition.get(("next", "reward")).reshape(shape)
+        done = transition.get(("next", "done")).reshape(-1)
+        cells = transition.get("state_index")
+        self.map.record(physical, action, reward < 0, active, cells)
+        rows = done.numel()
+        live = torch.ones(rows, dtype=torch.bool, device=done.device) if active is None else (
+            active.reshape(-1).to(done.device))  # fmt: skip
+        trigger = torch.zeros_like(done)
+        if self.split_ambiguous:
+            ambiguous = transition.get("ambiguous").reshape(-1) & live
+            trigger = trigger | ambiguous
+            self.ambiguous_triggers += self._per_run(ambiguous)
+        if self.loop_window is not None:
+            flat_action = action.reshape(-1).cpu().long()
+            if self.history is None or self.history.shape[0] != rows:
+                self.history = torch.full((rows, self.loop_window), -1, dtype=torch.int64)
+            keep = live.cpu().unsqueeze(-1)
+            history = torch.cat((self.history[:, 1:], flat_action.unsqueeze(-1)), dim=1)
+            self.history = torch.where(keep, history, self.history)
+            looping = (self.history.unsqueeze(1) == self._patterns).all(-1).any(-1) & keep.squeeze(-1)
+            if self.loop_as_failure:
+                if self.states is None or self.states.shape[0] != rows:
+                    self.states = torch.zeros(rows, self.loop_window, 2, dtype=torch.int64)
+                flat_physical = physical.reshape(-1, 2).cpu().long()
+                states = torch.cat((self.states[:, 1:], flat_physical.unsqueeze(1)), dim=1)
+                self.states = torch.where(keep.unsqueeze(-1), states, self.states)
+                if bool(looping.any()):
+                    # Every row's window, masked to the looping rows (the map's leading shape).
+                    window_shape = (*shape, self.loop_window)
+                    self.map.record(
+                        self.states.reshape(*window_shape, 2),
+                        self.history.clamp_min(0).reshape(window_shape),  # -1: unfilled, masked out
+                        torch.ones(window_shape, dtype=torch.bool),
+                        looping.reshape(*shape, 1).expand(window_shape),
+                    )
+            self.loop_triggers += self._per_run(looping)
+            trigger = trigger | looping.to(done.device)
+            restart = (looping | done.cpu()) & keep.squeeze(-1)
+            self.history = torch.where(restart.unsqueeze(-1), -1, self.history)
+        if not self.split_enabled or not bool(trigger.any()):
+            return torch.zeros(0, 2, dtype=torch.int64)
+        cells = cells.reshape(-1)
+        hit = trigger.nonzero().flatten()
+        runs = hit // (rows // self.map.num_runs)
+        keys = torch.unique((runs * self.map.max_cells + cells[hit]).cpu())  # sorted by (run, cell)
+        return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
+
+    def split(self, pairs: torch.Tensor) -> list[SplitResult]:
+        """Splits each ``(run, cell)`` of ``pairs`` and tells the followers.
+
+        Returns the results of the splits that created cells.
+        """
+        results = []
+        if pairs.numel():
+            device = self.map.cells.device
+            possible = self.map.may_split(pairs[:, 1].to(device), pairs[:, 0].to(device)).cpu()
+            for run, cell in pairs[possible].tolist():
+                try:
+                    result = self.map.split(cell, run)
+                except MapFullError as error:
+                    if int(self.refused[run]) == 0:
+                        _log.warning("run %d: the map is full, splits are refused from now on (%s)", run, error)
+                    self.refused[run] += 1
+                    continue
+                if result.new_cells:
+                    self.splits[run] += 1
+                    results.append(result)
+        if results:
+            for follower in self.followers:
+                follower.follow_split(results)
+        return results
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Loop windows and counters (tensors only)."""
+        return {
+            "history": None if self.history is None else self.history.clone(),
+            "states": None if self.states is None else self.states.clone(),
+            "splits": self.splits.clone(),
+            "ambiguous_triggers": self.ambiguous_triggers.clone(),
+            "loop_triggers": self.loop_triggers.clone(),
+            "refused": self.refused.clone(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict` (after validating every entry)."""
+        runs = self.map.num_runs
+        for name in ("splits", "ambiguous_triggers", "loop_triggers", "refused"):
+            value = state.get(name)
+            if not (isinstance(value, torch.Tensor) and value.dtype == torch.int64 and value.shape == (runs,)
+                    and bool((value >= 0).all())):  # fmt: skip
+                raise ValueError(f"SplitTrigger state {name!r} must be an int64 tensor [{runs}] >= 0")
+        window = self.loop_window
+        for name, tail in (("history", ()), ("states", (2,))):
+            value = state.get(name)
+            if value is not None and not (
+                isinstance(value, torch.Tensor) and value.dtype == torch.int64 and window is not None
+                and value.dim() == 2 + len(tail) and tuple(value.shape[1:]) == (window, *tail)
+            ):  # fmt: skip
+                raise ValueError(f"SplitTrigger state {name!r} must be None or int64 [N, {window}{', 2' * len(tail)}]")
+        self.history = None if state["history"] is None else state["history"].clone()
+        self.states = None if state.get("states") is None else state["states"].clone()
+        for name in ("splits", "ambiguous_triggers", "loop_triggers", "refused"):
+            setattr(self, name, state[name].clone())
