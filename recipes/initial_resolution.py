@@ -27,6 +27,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, test_starts  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
@@ -38,6 +39,9 @@ class Config(ExperimentConfig):
     """Figure 7 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
+    # The learner reads only physical_state: the env leaves out the column entries (x_left,
+    # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
+    env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
     out: Path = field(default=Path("runs/initial_resolution"), metadata={"help": "output directory"})
     segments: tuple[int, ...] = field(default=(320, 10, 3), metadata={"help": "x_left segments (agent.n_x)"})
     episodes: tuple[int, ...] = field(default=(1, 2, 5, 10, 20, 50, 100, 200, 400),

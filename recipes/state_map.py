@@ -9,7 +9,8 @@ from one fixed, seeded start set, compared with the oracle's fewest steps.
 Writes config.json, results.json (``runs``: one entry per seed; ``summary``:
 mean and 95% interval over seeds; ``wall_seconds``), the TorchRL CSV logs,
 state_map.png (the first seed's map), learning_curve.png (mean over seeds) and
-checkpoint.pt (every run) to ``--out``.
+checkpoints/seed{s}.pt (each run alone: it loads into a trainer of that seed,
+``StereoNavEnv(batch_size=[1, 1], seed=[s])``) to ``--out``.
 
     python recipes/state_map.py --out runs/state_map
     python recipes/state_map.py --seeds 0-63 --agent.lam 0 --agent.alpha-visits 10
@@ -28,7 +29,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
-from torchrl_stereonav import ACTION_NAMES  # noqa: E402
+from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
 from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
 from torchrl_stereonav.experiment import SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts  # noqa: E402
@@ -42,6 +43,9 @@ class Config(ExperimentConfig):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
+    # The learner reads only physical_state: the env leaves out the column entries (x_left,
+    # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
+    env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
     out: Path = field(default=Path("runs/state_map"), metadata={"help": "output directory"})
     episodes: int = field(default=400, metadata={"help": "learning episodes per seed (paper: 400)"})
     progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
@@ -88,7 +92,9 @@ def main(argv: list[str] | None = None) -> dict:
     ax.set_title(ax.get_title() + f" (seed {config.seeds[0]})")
     save_figure(ax.figure, config.out / "state_map.png")
     learning_curve(records, len(config.seeds), config.out / "learning_curve.png")
-    save_checkpoint(trainer, config.out / "checkpoint.pt")
+    state = trainer.state_dict()  # once; every seed's checkpoint is a slice of it
+    for run, seed in enumerate(config.seeds):
+        save_checkpoint(state, config.out / "checkpoints" / f"seed{seed}.pt", run=run)
 
     results = {
         "runs": runs,

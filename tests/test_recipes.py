@@ -60,7 +60,7 @@ def test_state_map_recipe(tmp_path: Path):
     assert results["wall_seconds"] > 0
     for figure in ("state_map.png", "learning_curve.png"):
         assert (out / figure).stat().st_size > 5000, figure
-    assert (out / "checkpoint.pt").exists()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["seed3.pt", "seed5.pt", "seed6.pt"]
     assert any(out.rglob("episode_steps.csv"))
 
 

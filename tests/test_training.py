@@ -125,6 +125,22 @@ def test_resume_equals_uninterrupted_for_every_option(tmp_path, agent):
         assert [r for r in first + second if r["run"] == run] == [r for r in straight_records if r["run"] == run]
 
 
+def test_a_run_checkpoint_continues_alone_as_in_the_batch(tmp_path):
+    batch = trainer((3, 2), [4, 8, 1], alpha_visits=5)
+    batch.run(episodes=4)
+    save_checkpoint(batch, tmp_path / "seed8.pt", run=1)
+    alone = trainer((1, 2), [8], alpha_visits=5)
+    load_checkpoint(alone, tmp_path / "seed8.pt")
+    same_learning(batch, alone, 1, 0)
+    later = batch.run(episodes=3)
+    alone_later = alone.run(episodes=3)
+    same_learning(batch, alone, 1, 0)
+    assert without_run([r for r in later if r["run"] == 1]) == without_run(alone_later)
+    assert_same_state(batch.run_state_dict(1), alone.state_dict())
+    with pytest.raises(ValueError, match="seeds"):
+        load_checkpoint(trainer((1, 2), [4], alpha_visits=5), tmp_path / "seed8.pt")
+
+
 def test_chunked_runs_equal_an_uninterrupted_one_at_b64():
     straight = trainer((64,), 0)
     straight_records = straight.run(episodes=300)

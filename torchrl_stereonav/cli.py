@@ -4,8 +4,9 @@ A recipe's config is a dataclass whose fields may themselves be config
 dataclasses (``env: StereoNavConfig``, ``agent: AgentConfig``, ``eval:
 EvalConfig``). Every leaf field becomes an option: ``--episodes 20``,
 ``--agent.lam 0``, ``--env.max_episode_steps 100`` (dashes also accepted:
-``--agent.alpha-visits 10``). Integer tuples accept ranges: ``--seeds 0-31``,
-``--seeds 0 3 5-7``. Library code never prints; recipes print the resolved
+``--agent.alpha-visits 10``). Booleans take ``--progress``, ``--no-progress``,
+``--env.no-column-features`` or ``--agent.split false``. Integer tuples accept
+ranges: ``--seeds 0-31``, ``--seeds 0 3 5-7``. Library code never prints; recipes print the resolved
 config themselves.
 """
 
@@ -55,6 +56,15 @@ def parse_seeds(tokens: Sequence[str] | str) -> tuple[int, ...]:
     return tuple(values)
 
 
+def _parse_bool(text: str) -> bool:
+    value = text.strip().lower()
+    if value in ("1", "true", "yes", "on"):
+        return True
+    if value in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def _option_type(annotation: Any) -> tuple[Any, dict]:
     origin = typing.get_origin(annotation)
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
@@ -89,6 +99,8 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         ...                                          "--env.max-episode-steps", "100"])
         >>> config.seeds, config.agent.lam, config.env.max_episode_steps, config.agent.alpha
         ((0, 1, 2, 5), 0.0, 100, 0.6)
+        >>> parse_config(ExperimentConfig, ["--env.no-column-features", "--agent.split", "false"]).agent.split
+        False
     """
     parser = argparse.ArgumentParser(description=description)
     leaves = list(_leaves(cls))
@@ -98,8 +110,13 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         if "_" in name:
             names.append(f"--{name.replace('_', '-')}")
         help_text = field.metadata.get("help", "")
-        if "action" in extra:
-            parser.add_argument(*names, dest=name, default=None, help=help_text, **extra)
+        if "action" in extra:  # --x, --x false, and --no-x (--env.no-x for a nested one)
+            parser.add_argument(*names, dest=name, default=None, help=help_text, nargs="?", const=True,
+                                type=_parse_bool)  # fmt: skip
+            head, _, leaf = name.rpartition(".")
+            negated = f"--{head + '.' if head else ''}no-{leaf}"
+            parser.add_argument(*{negated, negated.replace("_", "-")}, dest=name, action="store_const", const=False,
+                                help=argparse.SUPPRESS)  # fmt: skip
         elif kind is int and extra.get("nargs") == "+":  # int tuples take ranges
             parser.add_argument(*names, dest=name, default=None, help=help_text, nargs="+")
         else:

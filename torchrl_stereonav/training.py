@@ -52,6 +52,7 @@ __all__ = [
     "evaluation_starts",
     "load_checkpoint",
     "save_checkpoint",
+    "select_run",
 ]
 
 _CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/2"
@@ -331,6 +332,19 @@ class OnlineTrainer:
             },
         }
 
+    def run_state_dict(self, run: int) -> dict:
+        """Run ``run``'s state alone: the :meth:`state_dict` of a trainer of that seed only.
+
+        It loads into an ``OnlineTrainer(StereoNavEnv(config, batch_size=[1, B],
+        seed=[seed]), agent)``, which then continues exactly as the run would have
+        in the batch (tested). See :func:`select_run`.
+        """
+        if self.runs is None:
+            if run != 0:
+                raise ValueError(f"a trainer without runs has run 0 only, got {run!r}")
+            return self.state_dict()
+        return select_run(self.state_dict(), run)
+
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; raises ``ValueError`` on a mismatched checkpoint."""
         if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
@@ -360,23 +374,78 @@ class OnlineTrainer:
         self._episode_lost = episode["lost"].clone()
 
 
+def select_run(state: dict, run: int) -> dict:
+    """One run's checkpoint out of the :meth:`OnlineTrainer.state_dict` of R runs (batch ``[R, B]``).
+
+    Every per-run tensor is sliced to the run: ``[R, ...]`` ones to ``[1, ...]``,
+    per-robot rows to the run's B rows, and trace entries shifted to the run's
+    own table. The state of R runs is computed once and sliced as often as needed.
+    """
+    runs, b = state["batch_size"]
+    if isinstance(run, bool) or not isinstance(run, int) or not 0 <= run < runs:
+        raise ValueError(f"run must be an int in [0, {runs - 1}], got {run!r}")
+    one, rows = slice(run, run + 1), slice(run * b, (run + 1) * b)
+
+    def leading(value):  # the run's slice of every [R, ...] tensor of a nested dict
+        if isinstance(value, dict):
+            return {k: leading(v) for k, v in value.items()}
+        if isinstance(value, torch.Tensor) and value.dim() and value.shape[0] == runs:
+            return value[one].clone()
+        return value
+
+    learner = dict(state["learner"])
+    table_size = state["q"]["table"][0].numel()
+    if "length" in learner:
+        length = learner["length"][rows].clone()
+        n = max(int(length.max()), 1)
+        live = torch.arange(n) < length.unsqueeze(-1)
+        # Trace entries index the table of all runs: shift them to the run's own table.
+        index = learner["index"][rows, :n] - run * table_size
+        learner.update(index=torch.where(live, index, 0), value=learner["value"][rows, :n].clone(),
+                       length=length, robots=b)  # fmt: skip
+    if "visits" in learner:
+        learner["visits"] = learner["visits"][run * table_size : (run + 1) * table_size].clone()
+    trigger = {k: (v[rows].clone() if k in ("history", "states") and v is not None else leading(v))
+               for k, v in state["trigger"].items()}  # fmt: skip
+    return {
+        **state,
+        "batch_size": [1, b],
+        "seeds": [state["seeds"][run]],
+        "transform": leading(state["transform"]),
+        "q": leading(state["q"]),
+        "learner": learner,
+        "trigger": trigger,
+        "exploration": leading(state["exploration"]),
+        "env": {**leading(state["env"]), "state": state["env"]["state"][:, one].clone()},
+        "td": leading(state["td"]),
+        "counters": leading(state["counters"]),
+        "episode": {k: v[rows].clone() for k, v in state["episode"].items()},
+    }
+
+
 def _config_dict(config: StereoNavConfig) -> dict:
     return {f.name: getattr(config, f.name) if not isinstance(getattr(config, f.name), tuple)
             else list(getattr(config, f.name)) for f in dataclasses.fields(config) if f.init}  # fmt: skip
 
 
-def save_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
-    """Writes the trainer's :meth:`~OnlineTrainer.state_dict` atomically.
+def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, run: int | None = None) -> None:
+    """Writes the trainer's :meth:`~OnlineTrainer.state_dict` (or a state dict) atomically;
+    with ``run``, that run's alone (:func:`select_run`).
 
     The checkpoint goes to a temporary file in the same folder that then replaces
     ``path``, so an interrupted save never destroys the previous checkpoint.
     """
+    state = trainer if isinstance(trainer, dict) else trainer.state_dict()
+    if run is not None and len(state["batch_size"]) == 2:
+        state = select_run(state, run)
+    elif run not in (None, 0):
+        raise ValueError(f"a trainer without runs has run 0 only, got {run!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(handle, "wb") as file:
-            torch.save(trainer.state_dict(), file)
+            torch.save(state, file)
             file.flush()
             os.fsync(file.fileno())
         os.replace(temporary, path)
