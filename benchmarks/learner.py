@@ -79,6 +79,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--steps-big", type=int, default=40, help="loop steps per window at the big batch")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--figure6", action="store_true", help="also time the Figure 6 recipe on seeds 0-63")
+    parser.add_argument("--figure6-out", type=Path, default=Path("runs/figure6_seeds_0_63"),
+                        help="output directory of that recipe run")  # fmt: skip
     args = parser.parse_args(argv)
 
     actions = [torch.tensor(i % 5) for i in range(64)]
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.figure6:
         from recipes import state_map
 
-        out = args.out.parent / "figure6_seeds_0_63"
+        out = args.figure6_out
         started = time.perf_counter()
         recipe = state_map.main(["--out", str(out), "--seeds", "0-63", "--no-progress"])
         result["figure6_seeds_0_63"] = {

@@ -629,10 +629,12 @@ class StereoNavEnv(EnvBase):
         draw = torch.rand(n, 2, generator=generator, device=self.device, dtype=torch.float64)
         return cfg.target_margin + span * draw
 
-    def _sample_starts(self, target: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """Rejection-samples one valid start pose ``[n, 3]`` per row of ``target`` ``[n, 2]``."""
-        n, cfg, device = target.shape[0], self.config, self.device
+    def _sample_starts(self, target: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Rejection-samples one valid start per row of ``target`` ``[n, 2]``: its pose
+        ``[n, 3]`` and its state components ``[8, n]`` (as ``_state_of`` gives them)."""
+        n, device = target.shape[0], self.device
         pose = torch.empty(n, 3, dtype=torch.float64, device=device)
+        states = torch.empty(8, n, dtype=torch.float64, device=device)
         scale, shift = self._start_scale, self._start_shift
         pending = torch.arange(n, device=device)
         while pending.numel():
@@ -642,14 +644,15 @@ class StereoNavEnv(EnvBase):
                 dtype=torch.float64,
             )  # fmt: skip
             candidates = draw * scale + shift
-            _, visible, caught = self._state_of(candidates, target[pending].unsqueeze(1))
+            state, visible, caught = self._state_of(candidates, target[pending].unsqueeze(1))
             valid = visible & ~caught
             found = valid.any(dim=1)
             first = valid.to(torch.int8).argmax(dim=1)
-            chosen = candidates[torch.arange(k, device=device), first]
-            pose[pending[found]] = chosen[found]
+            pick = (torch.arange(k, device=device), first)
+            pose[pending[found]] = candidates[pick][found]
+            states[:, pending[found]] = torch.stack(state)[:, pick[0], pick[1]][:, found]
             pending = pending[~found]
-        return pose
+        return pose, states
 
     def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
         """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
@@ -696,17 +699,19 @@ class StereoNavEnv(EnvBase):
         if given is None and self._ops is geometry.FLOAT_OPS:
             return self._reset_one()
         if given is None:
-            pose, target = self._random_starts(rows)
+            pose, target, state = self._random_starts(rows)
         else:
             pose, target = given
-        if rows.numel():
-            state = self._state_of(pose, target)[0]  # the restarted rows only
+            state = torch.stack(self._state_of(pose, target)[0])
+        if rows.numel():  # ``state``: [8, n] components of the restarted rows
             if self._sim.target_tensor is None or rows.numel() == self._num_rows:
                 all_target = target
                 steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
+                state = state.unbind(0)
             else:  # rows not reset keep their state exactly
-                state = tuple(torch.as_tensor(old, dtype=torch.float64, device=self.device).reshape(-1)
-                              .index_copy(0, rows, new) for old, new in zip(self._sim.state, state))  # fmt: skip
+                stacked = torch.stack(self._sim.state).reshape(8, -1)
+                stacked[:, rows] = state
+                state = stacked.unbind(0)
                 all_target = self._sim.target_tensor.reshape(-1, 2).index_copy(0, rows, target)
                 steps = self._steps_tensor().index_fill(0, rows, 0)
             self._sim.target_tensor = all_target.reshape(*self.batch_size, 2)
@@ -745,15 +750,20 @@ class StereoNavEnv(EnvBase):
             target[part] = self._sample_targets(target[part].shape[0], generator)
         return target
 
-    def _random_starts(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(pose [n, 3], target [n, 2])`` for ``rows``: each run draws its rows'
-        targets, then their poses, from its own generator."""
+    def _random_starts(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(pose [n, 3], target [n, 2], state [8, n])`` for ``rows``: each run draws its
+        rows' targets, then their poses, from its own generator."""
+        if self._num_runs == 1:
+            target = self._sample_targets(rows.numel(), self._generators[0])
+            pose, state = self._sample_starts(target, self._generators[0])
+            return pose, target, state
         pose = torch.empty(rows.numel(), 3, dtype=torch.float64, device=self.device)
         target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
+        state = torch.empty(8, rows.numel(), dtype=torch.float64, device=self.device)
         for part, generator in self._run_groups(rows):
             target[part] = self._sample_targets(target[part].shape[0], generator)
-            pose[part] = self._sample_starts(target[part], generator)
-        return pose, target
+            pose[part], state[:, part] = self._sample_starts(target[part], generator)
+        return pose, target, state
 
     def _reset_one(self) -> TensorDictBase:
         """A random start for one CPU robot on Python floats.

@@ -112,41 +112,41 @@ class SplitTrigger:
         done = transition.get(("next", "done")).reshape(-1)
         cells = transition.get("state_index")
         self.map.record(physical, action, reward < 0, active, cells)
-        rows = done.numel()
-        live = torch.ones(rows, dtype=torch.bool, device=done.device) if active is None else (
-            active.reshape(-1).to(done.device))  # fmt: skip
+        rows, device = done.numel(), done.device
+        live = None if active is None else active.reshape(-1).to(device)
         trigger = torch.zeros_like(done)
         if self.split_ambiguous:
-            ambiguous = transition.get("ambiguous").reshape(-1) & live
-            trigger = trigger | ambiguous
+            ambiguous = transition.get("ambiguous").reshape(-1)
+            ambiguous = ambiguous if live is None else ambiguous & live
+            trigger = ambiguous
             self.ambiguous_triggers += self._per_run(ambiguous)
         if self.loop_window is not None:
-            flat_action = action.reshape(-1).cpu().long()
             if self.history is None or self.history.shape[0] != rows:
-                self.history = torch.full((rows, self.loop_window), -1, dtype=torch.int64)
-            keep = live.cpu().unsqueeze(-1)
-            history = torch.cat((self.history[:, 1:], flat_action.unsqueeze(-1)), dim=1)
-            self.history = torch.where(keep, history, self.history)
-            looping = (self.history.unsqueeze(1) == self._patterns).all(-1).any(-1) & keep.squeeze(-1)
+                self.history = torch.full((rows, self.loop_window), -1, dtype=torch.int64, device=device)
+                self._patterns = self._patterns.to(device)
+            history = torch.cat((self.history[:, 1:], action.reshape(-1, 1).long()), dim=1)
+            if live is not None:
+                history = torch.where(live.unsqueeze(-1), history, self.history)
+            looping = (history.unsqueeze(1) == self._patterns).all(-1).any(-1)
+            looping = looping if live is None else looping & live
             if self.loop_as_failure:
                 if self.states is None or self.states.shape[0] != rows:
-                    self.states = torch.zeros(rows, self.loop_window, 2, dtype=torch.int64)
-                flat_physical = physical.reshape(-1, 2).cpu().long()
-                states = torch.cat((self.states[:, 1:], flat_physical.unsqueeze(1)), dim=1)
-                self.states = torch.where(keep.unsqueeze(-1), states, self.states)
+                    self.states = torch.zeros(rows, self.loop_window, 2, dtype=torch.int64, device=device)
+                states = torch.cat((self.states[:, 1:], physical.reshape(-1, 1, 2).long()), dim=1)
+                self.states = states if live is None else torch.where(live.view(-1, 1, 1), states, self.states)
                 if bool(looping.any()):
                     # Every row's window, masked to the looping rows (the map's leading shape).
                     window_shape = (*shape, self.loop_window)
                     self.map.record(
                         self.states.reshape(*window_shape, 2),
-                        self.history.clamp_min(0).reshape(window_shape),  # -1: unfilled, masked out
+                        history.clamp_min(0).reshape(window_shape),  # -1: unfilled, masked out
                         torch.ones(window_shape, dtype=torch.bool),
                         looping.reshape(*shape, 1).expand(window_shape),
                     )
             self.loop_triggers += self._per_run(looping)
-            trigger = trigger | looping.to(done.device)
-            restart = (looping | done.cpu()) & keep.squeeze(-1)
-            self.history = torch.where(restart.unsqueeze(-1), -1, self.history)
+            trigger = trigger | looping
+            restart = looping | done if live is None else (looping | done) & live
+            self.history = torch.where(restart.unsqueeze(-1), -1, history)
         if not self.split_enabled or not bool(trigger.any()):
             return torch.zeros(0, 2, dtype=torch.int64)
         cells = cells.reshape(-1)
@@ -184,8 +184,8 @@ class SplitTrigger:
     def state_dict(self) -> dict:
         """Loop windows and counters (tensors only)."""
         return {
-            "history": None if self.history is None else self.history.clone(),
-            "states": None if self.states is None else self.states.clone(),
+            "history": None if self.history is None else self.history.cpu().clone(),
+            "states": None if self.states is None else self.states.cpu().clone(),
             "splits": self.splits.clone(),
             "ambiguous_triggers": self.ambiguous_triggers.clone(),
             "loop_triggers": self.loop_triggers.clone(),
@@ -208,7 +208,10 @@ class SplitTrigger:
                 and value.dim() == 2 + len(tail) and tuple(value.shape[1:]) == (window, *tail)
             ):  # fmt: skip
                 raise ValueError(f"SplitTrigger state {name!r} must be None or int64 [N, {window}{', 2' * len(tail)}]")
-        self.history = None if state["history"] is None else state["history"].clone()
-        self.states = None if state.get("states") is None else state["states"].clone()
+        device = self.map.cells.device
+        self.history = None if state["history"] is None else state["history"].clone().to(device)
+        self.states = None if state.get("states") is None else state["states"].clone().to(device)
+        if self.loop_window is not None:
+            self._patterns = self._patterns.to(device)
         for name in ("splits", "ambiguous_triggers", "loop_triggers", "refused"):
             setattr(self, name, state[name].clone())

@@ -160,6 +160,14 @@ class HybridStateQuantizer(Transform):
         """:meth:`HybridStateMap.split`."""
         return self.map.split(cell, run)
 
+    def experience(self, cell: int, run: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`HybridStateMap.experience`."""
+        return self.map.experience(cell, run)
+
+    def ambiguous_actions(self, cell: int, run: int = 0) -> torch.Tensor:
+        """:meth:`HybridStateMap.ambiguous_actions`."""
+        return self.map.ambiguous_actions(cell, run)
+
     # ------------------------------------------------------------------ transform
     def _apply_transform(self, physical_state: torch.Tensor) -> torch.Tensor:
         return self.map.lookup(physical_state).to(physical_state.device)
