@@ -4,7 +4,8 @@ Measures ``OnlineTrainer.run`` in learning steps per second (robot-steps of all
 runs per second), side by side in one run:
 
 * one run, B = 1 (the paper's setting), with the default observation and with
-  ``StereoNavConfig(column_features=False)``;
+  ``StereoNavConfig(column_features=False)``, beside the same pipeline without a
+  learner (env steps and policy calls only: the ceiling of any loop built on them);
 * R runs of B = 1 (seeds 0..R-1, the Figure 6 settings) as one batch: the
   aggregate rate and its ratio to the single-run rate (target >= 8);
 * one run, B = 4096, against the env alone (``step_and_maybe_reset`` with
@@ -52,6 +53,22 @@ def loop_rate(batch_size: tuple, n_x: int, steps: int, repeats: int, column_feat
     return rates[len(rates) // 2]
 
 
+def pipeline_rate(steps: int, repeats: int) -> float:
+    """One robot through the training pipeline without a learner: ``TransformedEnv(env,
+    quantizer).step_and_maybe_reset`` and the ``TensorDictSequential(TabularQ, PaperExploration)``
+    policy, steps per second. The ceiling of any learning loop built from them."""
+    trainer = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig())
+    td = trainer.policy(trainer.env.reset())
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            td = trainer.policy(trainer.env.step_and_maybe_reset(td)[1])
+        rates.append(steps / (time.perf_counter() - start))
+    rates.sort()
+    return rates[len(rates) // 2]
+
+
 def env_alone_rate(batch: int, calls: int, repeats: int) -> float:
     """The env's ``step_and_maybe_reset`` with random actions and no learner, robot-steps per second."""
     env = StereoNavEnv(batch_size=[batch], seed=0)
@@ -87,6 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
     floor = 1.0 / timed(env_loop(TrivialEnv(), actions), seconds=1.0, repeats=5)
     single = {n_x: loop_rate((), n_x, args.steps_b1, args.repeats) for n_x in (10, 320)}
     single_lean = loop_rate((), 10, args.steps_b1, args.repeats, column_features=False)
+    pipeline = pipeline_rate(args.steps_b1, args.repeats)
     runs = loop_rate((args.runs, 1), 10, args.steps_runs, args.repeats)
     big = {n_x: loop_rate((args.big_batch,), n_x, args.steps_big, args.repeats) for n_x in (10, 320)}
     env_big = env_alone_rate(args.big_batch, args.steps_big, args.repeats)
@@ -96,6 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
         "trivial_env_floor_steps_per_s": floor,
         "one_run_b1": {"steps_per_s": single[10], "steps_per_s_lean_observation": single_lean,
                        "steps_per_s_320_segments": single[320], "cost_ratio_320_over_70": single[10] / single[320],
+                       "pipeline_without_learner_steps_per_s": pipeline,
                        "target_steps_per_s_at_least": 3000},  # fmt: skip
         "runs_b1": {"runs": args.runs, "aggregate_steps_per_s": runs, "ratio_to_one_run": runs / single[10],
                     "target_ratio_at_least": 8},  # fmt: skip

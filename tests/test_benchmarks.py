@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import cell_policy_bound, env_throughput, learner, learner_variants
+from benchmarks import cell_policy_bound, env_throughput, learner, learner_variants, step_costs
 from torchrl_stereonav.transforms import HybridStateQuantizer
 
 
@@ -34,6 +34,7 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     result = json.loads(out.read_text())
     one, runs, big = result["one_run_b1"], result["runs_b1"], result["one_run_big_batch"]
     assert one["steps_per_s"] > 0 and one["steps_per_s_lean_observation"] > 0
+    assert one["pipeline_without_learner_steps_per_s"] > one["steps_per_s"]  # learning costs something
     assert one["cost_ratio_320_over_70"] == pytest.approx(one["steps_per_s"] / one["steps_per_s_320_segments"])
     assert runs["runs"] == 3 and runs["ratio_to_one_run"] == pytest.approx(runs["aggregate_steps_per_s"] / one["steps_per_s"])
     assert big["batch_size"] == 8
@@ -89,3 +90,13 @@ def test_learner_variants_writes_its_table(tmp_path: Path):
     assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 for r in runs)
     summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
     assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)
+
+
+def test_step_costs_writes_its_shares(tmp_path: Path):
+    out = tmp_path / "costs.json"
+    step_costs.main(["--out", str(out), "--runs", "3", "--warmup", "300", "--steps", "200"])
+    result = json.loads(out.read_text())
+    assert result["batch_size"] == [3, 1] and result["ms_per_step"] > 0
+    parts = result["parts"]
+    assert 0 < parts["  of which partial resets"]["share"] < parts["env step_and_maybe_reset"]["share"] < 1
+    assert 0.5 < sum(v["share"] for k, v in parts.items() if not k.startswith(" ")) <= 1.0

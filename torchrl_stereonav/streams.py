@@ -89,6 +89,7 @@ class RunStreams:
         self.device = generators[0].device
         self.buffer = torch.empty(len(generators), 0, dtype=torch.float32, device=self.device)
         self.cursor = torch.zeros(len(generators), dtype=torch.int64)
+        self._common: int | None = 0  # the read position while every run reads in step
 
     @property
     def runs(self) -> int:
@@ -102,13 +103,13 @@ class RunStreams:
         """
         width = self.buffer.shape[1]
         if active is None:
-            if width and bool((self.cursor + count <= width).all()):
-                # The common case: every run reads at the same place.
-                start = int(self.cursor[0])
-                if bool((self.cursor == start).all()):
-                    self.cursor += count
-                    return self.buffer[:, start : start + count]
+            # The common case: every run reads at the same place (``_common``), a slice.
+            if self._common is not None and self._common + count <= width:
+                start = self._common
+                self._common += count
+                return self.buffer[:, start : start + count]
             active = torch.ones(self.runs, dtype=torch.bool)
+        self._sync()
         active = active.reshape(self.runs).cpu()
         short = ((self.cursor + count > width) & active).nonzero().flatten().tolist()
         if count > width or short:
@@ -116,7 +117,14 @@ class RunStreams:
         index = self.cursor.unsqueeze(1) + torch.arange(count)
         values = self.buffer.gather(1, index.to(self.device))
         self.cursor += torch.where(active, count, 0)
+        first = int(self.cursor[0])
+        self._common = first if bool((self.cursor == first).all()) else None
         return values
+
+    def _sync(self) -> None:
+        """Writes the shared read position back to the per-run cursors."""
+        if self._common is not None:
+            self.cursor.fill_(self._common)
 
     def _refill(self, runs: list[int], width: int) -> None:
         """Rows of ``runs`` start over at 0 with their unread numbers, then fresh ones;
@@ -137,6 +145,7 @@ class RunStreams:
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
         """Generator states, blocks and cursors (tensors only)."""
+        self._sync()
         return {
             "generators": torch.stack([g.get_state() for g in self.generators]),
             "buffer": self.buffer.cpu().clone(),
@@ -159,3 +168,5 @@ class RunStreams:
             generator.set_state(value.clone())
         self.buffer = buffer.clone().to(self.device)
         self.cursor = cursor.clone()
+        first = int(cursor[0])
+        self._common = first if bool((cursor == first).all()) else None

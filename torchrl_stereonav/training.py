@@ -275,25 +275,29 @@ class OnlineTrainer:
         done = nxt.get("done").reshape(-1).cpu()
         if not bool(done.any()):
             return
-        terminated = nxt.get("terminated").reshape(-1).cpu()
-        cells = self.quantizer.map.cells.cpu()
-        splits = self.trigger.splits if self.trigger is not None else torch.zeros(self.num_runs, dtype=torch.int64)
-        for row in done.nonzero().flatten().tolist():
+        rows = done.nonzero().flatten()
+        terminated = nxt.get("terminated").reshape(-1).cpu()[rows].tolist()
+        steps, returns, lost = (t[rows].tolist() for t in (self._episode_steps, self._episode_return,
+                                                            self._episode_lost))  # fmt: skip
+        self._episode_steps[rows], self._episode_return[rows], self._episode_lost[rows] = 0, 0.0, 0
+        cells = self.quantizer.map.cells.tolist()
+        splits = self.trigger.splits.tolist() if self.trigger is not None else [0] * self.num_runs
+        frames, episodes = self._frames.tolist(), self._episodes.tolist()
+        for i, row in enumerate(rows.tolist()):
             run = row // self.robots
-            self._episodes[run] += 1
+            episodes[run] += 1
             record = {
                 "run": run,
                 "seed": self.seeds[run],
-                "episode": int(self._episodes[run]),
-                "frame": int(self._frames[run]),
-                "steps": int(self._episode_steps[row]),
-                "return": float(self._episode_return[row]),
-                "lost": int(self._episode_lost[row]),
-                "caught": bool(terminated[row]),
-                "num_cells": int(cells[run]),
-                "splits": int(splits[run]),
+                "episode": episodes[run],
+                "frame": frames[run],
+                "steps": steps[i],
+                "return": returns[i],
+                "lost": lost[i],
+                "caught": terminated[i],
+                "num_cells": cells[run],
+                "splits": splits[run],
             }
-            self._episode_steps[row], self._episode_return[row], self._episode_lost[row] = 0, 0.0, 0
             records.append(record)
             if self.logger is not None:
                 prefix = "" if self.runs is None else f"seed{record['seed']}/"
@@ -301,6 +305,7 @@ class OnlineTrainer:
                                   ("lost", "train/lost"), ("num_cells", "map/num_cells"),
                                   ("splits", "map/splits")):  # fmt: skip
                     self.logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
+        self._episodes.copy_(torch.tensor(episodes, dtype=torch.int64))  # in place: run() holds it
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:

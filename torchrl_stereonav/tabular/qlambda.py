@@ -122,6 +122,7 @@ class WatkinsQLambda:
         self.tabular = isinstance(q_module, TabularQ)
         self._robots = 0
         self._index = self._value = self._length = None  # sparse table traces
+        self._slots = self._rows = torch.zeros(0, dtype=torch.int64)  # cached aranges of _append
         self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
 
     # ------------------------------------------------------------------ traces
@@ -223,15 +224,14 @@ class WatkinsQLambda:
         next_values = flat_rows[next_state]
         best = next_values.amax(dim=-1)
         greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
-        target = reward.to(flat_table.dtype) + self.gamma * best * ~terminated
+        target = reward.to(flat_table.dtype) + self.gamma * torch.where(terminated, 0.0, best)
         visited = state * num_actions + action
         delta = target - flat_table[visited]
         if active is not None:
             delta = torch.where(active, delta, 0.0)
-        self._append(visited, active)
-        n = int(self._length.max())
+        n = self._append(visited, active)
         index, value = self._index[:, :n], self._value[:, :n]
-        live = torch.arange(n, device=index.device) < self._length.unsqueeze(-1)
+        live = self._slots[:n] < self._length.unsqueeze(-1)
         if active is not None:
             live = live & active.unsqueeze(-1)
         if self.alpha_visits is None:
@@ -246,28 +246,33 @@ class WatkinsQLambda:
             ones = torch.ones_like(delta) if active is None else active.to(delta.dtype)
             visits.index_add_(0, visited, ones)
         flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
-        decayed = value * (self.gamma * self.lam)
-        length = torch.where(greedy & ~done, self._length, 0)
-        if active is not None:
-            decayed = torch.where(active.unsqueeze(-1), decayed, value)
-            length = torch.where(active, length, self._length)
-        self._value[:, :n] = decayed
-        self._length = length
+        keep = greedy & ~done
+        if active is None:
+            value.mul_(self.gamma * self.lam)  # in place: ``value`` is a view of the traces
+            self._length = self._length * keep
+        else:
+            self._value[:, :n] = torch.where(active.unsqueeze(-1), value * (self.gamma * self.lam), value)
+            self._length = torch.where(active & ~keep, 0, self._length)
         return delta
 
-    def _append(self, visited: torch.Tensor, active: torch.Tensor | None) -> None:
+    def _append(self, visited: torch.Tensor, active: torch.Tensor | None) -> int:
+        """Adds the visited pairs' traces; returns the width that holds every live trace."""
         robots, capacity = self._index.shape
-        if int(self._length.max()) >= capacity:  # traces live within an episode: grow
+        longest = int(self._length.max())
+        if longest >= capacity:  # traces live within an episode: grow
             self._index = torch.cat((self._index, torch.zeros_like(self._index)), dim=1)
             self._value = torch.cat((self._value, torch.zeros_like(self._value)), dim=1)
-        rows = torch.arange(robots, device=visited.device)
+            capacity = self._index.shape[1]
+        if self._slots.numel() != capacity or self._rows.numel() != robots:
+            self._slots = torch.arange(capacity, device=visited.device)
+            self._rows = torch.arange(robots, device=visited.device)
+        rows = self._rows
         if self.trace == "replacing":
-            n = self._index.shape[1]
-            live = torch.arange(n, device=visited.device) < self._length.unsqueeze(-1)
-            same = live & (self._index == visited.unsqueeze(-1))
+            live = self._slots[:longest] < self._length.unsqueeze(-1)
+            same = live & (self._index[:, :longest] == visited.unsqueeze(-1))
             if active is not None:
                 same = same & active.unsqueeze(-1)
-            self._value = torch.where(same, torch.zeros_like(self._value), self._value)
+            self._value[:, :longest] = torch.where(same, 0.0, self._value[:, :longest])
         if active is None:
             self._index[rows, self._length] = visited
             self._value[rows, self._length] = 1.0
@@ -277,6 +282,7 @@ class WatkinsQLambda:
             self._index[slot] = torch.where(active, visited, self._index[slot])
             self._value[slot] = torch.where(active, 1.0, self._value[slot])
             self._length = self._length + active.long()
+        return longest + 1
 
     def _update_network(self, td, nxt, action, next_action, reward, terminated, done):
         params = [p for p in self.q.parameters() if p.requires_grad]
