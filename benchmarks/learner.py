@@ -22,9 +22,10 @@ episodes and splits). Writes JSON.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -33,15 +34,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks.env_throughput import TrivialEnv, env_loop, timed  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import write_json  # noqa: E402
-from torchrl_stereonav.training import AgentConfig, OnlineTrainer  # noqa: E402
+from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
+from torchrl_stereonav.config import AgentConfig, ExperimentConfig  # noqa: E402
+from torchrl_stereonav.envs import StereoNavConfig  # noqa: E402
+from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
 
-def loop_rate(batch_size: tuple, n_x: int, steps: int, repeats: int, column_features: bool = True) -> float:
+@dataclass
+class Config(ExperimentConfig):
+    """The loop benchmark (``--agent.x`` / ``--env.x`` change the measured settings; default the paper's)."""
+
+    out: Path = field(default=Path("results/learner.json"), metadata={"help": "JSON output"})
+    runs: int = field(default=64, metadata={"help": "R of the runs-as-a-batch row"})
+    big_batch: int = field(default=4096, metadata={"help": "B of the one-run big-batch row"})
+    steps_b1: int = field(default=3000, metadata={"help": "loop steps per window at B=1"})
+    steps_runs: int = field(default=600, metadata={"help": "loop steps per window for the R runs"})
+    steps_big: int = field(default=40, metadata={"help": "loop steps per window at the big batch"})
+    repeats: int = field(default=3, metadata={"help": "windows per rate (the median is reported)"})
+    figure6: bool = field(default=False, metadata={"help": "also time the Figure 6 recipe on seeds 0-63"})
+    figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
+
+
+def loop_rate(batch_size: tuple, env_config: StereoNavConfig, agent: AgentConfig, steps: int, repeats: int) -> float:
     """Median learning steps per second (robot-steps) over ``repeats`` windows of ``steps`` loop steps."""
     runs = batch_size[0] if len(batch_size) == 2 else None
-    env = StereoNavEnv(batch_size=batch_size, seed=list(range(runs)) if runs else 0, column_features=column_features)
-    trainer = OnlineTrainer(env, AgentConfig(n_x=n_x))
+    env = StereoNavEnv(env_config, batch_size=batch_size, seed=list(range(runs)) if runs else 0)
+    trainer = OnlineTrainer(env, agent)
     robots = trainer.robots
     trainer.run(frames=max(steps // 10, 1) * robots)  # warm-up: first episodes, first splits
     rates = []
@@ -53,11 +71,11 @@ def loop_rate(batch_size: tuple, n_x: int, steps: int, repeats: int, column_feat
     return rates[len(rates) // 2]
 
 
-def pipeline_rate(steps: int, repeats: int) -> float:
+def pipeline_rate(env_config: StereoNavConfig, agent: AgentConfig, steps: int, repeats: int) -> float:
     """One robot through the training pipeline without a learner: ``TransformedEnv(env,
     quantizer).step_and_maybe_reset`` and the ``TensorDictSequential(TabularQ, PaperExploration)``
     policy, steps per second. The ceiling of any learning loop built from them."""
-    trainer = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig())
+    trainer = OnlineTrainer(StereoNavEnv(env_config, seed=0), agent)
     td = trainer.policy(trainer.env.reset())
     rates = []
     for _ in range(repeats):
@@ -69,9 +87,9 @@ def pipeline_rate(steps: int, repeats: int) -> float:
     return rates[len(rates) // 2]
 
 
-def env_alone_rate(batch: int, calls: int, repeats: int) -> float:
+def env_alone_rate(env_config: StereoNavConfig, batch: int, calls: int, repeats: int) -> float:
     """The env's ``step_and_maybe_reset`` with random actions and no learner, robot-steps per second."""
-    env = StereoNavEnv(batch_size=[batch], seed=0)
+    env = StereoNavEnv(env_config, batch_size=[batch], seed=0)
     generator = torch.Generator().manual_seed(0)
     actions = [torch.randint(0, 5, (batch,), generator=generator) for _ in range(16)]
     td = env.reset()
@@ -87,27 +105,19 @@ def env_alone_rate(batch: int, calls: int, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--runs", type=int, default=64, help="R of the runs-as-a-batch row")
-    parser.add_argument("--big-batch", type=int, default=4096, help="B of the one-run big-batch row")
-    parser.add_argument("--steps-b1", type=int, default=3000, help="loop steps per window at B=1")
-    parser.add_argument("--steps-runs", type=int, default=600, help="loop steps per window for the R runs")
-    parser.add_argument("--steps-big", type=int, default=40, help="loop steps per window at the big batch")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--figure6", action="store_true", help="also time the Figure 6 recipe on seeds 0-63")
-    parser.add_argument("--figure6-out", type=Path, default=Path("runs/figure6_seeds_0_63"),
-                        help="output directory of that recipe run")  # fmt: skip
-    args = parser.parse_args(argv)
-
+    args = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    env, agent = args.env, args.agent
+    lean = env.replace(column_features=False)
+    fine = dataclasses.replace(agent, n_x=320)
     actions = [torch.tensor(i % 5) for i in range(64)]
     floor = 1.0 / timed(env_loop(TrivialEnv(), actions), seconds=1.0, repeats=5)
-    single = {n_x: loop_rate((), n_x, args.steps_b1, args.repeats) for n_x in (10, 320)}
-    single_lean = loop_rate((), 10, args.steps_b1, args.repeats, column_features=False)
-    pipeline = pipeline_rate(args.steps_b1, args.repeats)
-    runs = loop_rate((args.runs, 1), 10, args.steps_runs, args.repeats)
-    big = {n_x: loop_rate((args.big_batch,), n_x, args.steps_big, args.repeats) for n_x in (10, 320)}
-    env_big = env_alone_rate(args.big_batch, args.steps_big, args.repeats)
+    single = {n_x: loop_rate((), env, a, args.steps_b1, args.repeats) for n_x, a in ((10, agent), (320, fine))}
+    single_lean = loop_rate((), lean, agent, args.steps_b1, args.repeats)
+    pipeline = pipeline_rate(env, agent, args.steps_b1, args.repeats)
+    runs = loop_rate((args.runs, 1), env, agent, args.steps_runs, args.repeats)
+    big = {n_x: loop_rate((args.big_batch,), env, a, args.steps_big, args.repeats)
+           for n_x, a in ((10, agent), (320, fine))}  # fmt: skip
+    env_big = env_alone_rate(env, args.big_batch, args.steps_big, args.repeats)
     result = {
         "benchmark": "learner",
         "unit": "learning steps per second (robot-steps of all runs)",
@@ -123,6 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
                               "steps_per_s_320_segments": big[320], "cost_ratio_320_over_70": big[10] / big[320],
                               "target_fraction_at_least": 1 / 3, "target_cost_ratio_at_most": 1.5},  # fmt: skip
         "torch_threads": torch.get_num_threads(),
+        "agent": dataclasses.asdict(agent),
     }
     if args.figure6:
         from recipes import state_map

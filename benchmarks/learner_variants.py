@@ -13,15 +13,15 @@ reproduction work, not a paper figure: the ``n_x`` variants are not the paper's
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from torchrl_stereonav.cli import parse_seeds, write_json  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, test_starts  # noqa: E402
 from torchrl_stereonav.stats import mean_ci  # noqa: E402
@@ -52,21 +52,30 @@ VARIANTS = {
 FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "new_cells")
 
 
+@dataclass
+class Config(ExperimentConfig):
+    """The variants benchmark: every ExperimentConfig field (``--agent.x``, ``--env.x``, ``--eval.x``)
+    sets the base that each variant changes."""
+
+    seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
+    out: Path = field(default=Path("results/learner_variants.json"), metadata={"help": "JSON output"})
+    variants: tuple[str, ...] = field(default=tuple(VARIANTS), metadata={"help": "names of VARIANTS"})
+    checkpoints: tuple[int, ...] = field(default=(10, 400), metadata={
+        "help": "learning episodes after which the greedy tests run"})
+
+
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--seeds", nargs="+", default=["0-31"], help="run seeds, e.g. 0-31")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
-    parser.add_argument("--checkpoints", type=int, nargs="+", default=[10, 400],
-                        help="learning episodes after which the greedy tests run")  # fmt: skip
-    args = parser.parse_args(argv)
-    seeds = parse_seeds(args.seeds)
-    base = ExperimentConfig(seeds=seeds)
+    args = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    unknown = sorted(set(args.variants) - set(VARIANTS))
+    if unknown:
+        raise SystemExit(f"--variants: unknown {unknown}; choose from {sorted(VARIANTS)}")
+    seeds = args.seeds
+    base = args
     starts, oracle = test_starts(base)
     rows = {}
     for name in args.variants:
         changes = VARIANTS[name]
-        config = dataclasses.replace(base, agent=base.agent.replace(**changes))
+        config = dataclasses.replace(base, agent=base.agent.replace(**changes))  # a Config: its fields too
         started = time.perf_counter()
         trainer = build_trainer(config)
         runs = [{"seed": seed} for seed in seeds]
@@ -91,7 +100,8 @@ def main(argv: list[str] | None = None) -> dict:
                 "max_steps_ratio_to_oracle": max(a["steps_ratio_to_oracle"] for a in at),
                 "max_new_cells": max(a["new_cells"] for a in at),
             }  # fmt: skip
-    result = {"benchmark": "learner_variants", "checkpoints": args.checkpoints, "seeds": list(seeds),
+    result = {"benchmark": "learner_variants", "checkpoints": list(args.checkpoints), "seeds": list(seeds),
+              "base": config_to_dict(ExperimentConfig(seeds=seeds, env=base.env, agent=base.agent, eval=base.eval)),
               "oracle_mean_steps": float(oracle.double().mean()), "variants": rows}  # fmt: skip
     write_json(args.out, result)
     return result

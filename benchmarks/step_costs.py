@@ -12,18 +12,20 @@ absolute times; the shares and the unprofiled ms/step are what to read. Writes J
 
 from __future__ import annotations
 
-import argparse
 import cProfile
 import pstats
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import write_json  # noqa: E402
-from torchrl_stereonav.training import AgentConfig, OnlineTrainer  # noqa: E402
+from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
+from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
+from torchrl_stereonav.envs import StereoNavConfig  # noqa: E402
+from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
 # (part, file suffix, function name) of the loop's calls.
 PARTS = (
@@ -37,17 +39,23 @@ PARTS = (
 )
 
 
+@dataclass
+class Config(ExperimentConfig):
+    """Step costs (``--agent.x`` / ``--env.x`` change the measured settings; the seeds are 0..R-1)."""
+
+    env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
+    out: Path = field(default=Path("results/step_costs.json"), metadata={"help": "JSON output"})
+    runs: int = field(default=64, metadata={"help": "R (0: an env without a run dimension)"})
+    robots: int = field(default=1, metadata={"help": "B, robots per run"})
+    warmup: int = field(default=3000, metadata={"help": "loop steps before measuring"})
+    steps: int = field(default=500, metadata={"help": "loop steps measured"})
+
+
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--runs", type=int, default=64, help="R (0: an env without a run dimension)")
-    parser.add_argument("--robots", type=int, default=1)
-    parser.add_argument("--warmup", type=int, default=3000, help="loop steps before measuring")
-    parser.add_argument("--steps", type=int, default=500)
-    args = parser.parse_args(argv)
+    args = parse_config(Config, argv, description=__doc__.splitlines()[0])
     batch = [args.runs, args.robots] if args.runs else [args.robots]
-    env = StereoNavEnv(batch_size=batch, seed=list(range(args.runs)) if args.runs else 0, column_features=False)
-    trainer = OnlineTrainer(env, AgentConfig())
+    env = StereoNavEnv(args.env, batch_size=batch, seed=list(range(args.runs)) if args.runs else 0)
+    trainer = OnlineTrainer(env, args.agent)
     trainer.run(frames=args.warmup * args.robots)
     start = time.perf_counter()
     trainer.run(frames=args.steps * args.robots)
