@@ -90,12 +90,12 @@ class PaperExploration(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = tensordict.get(self.in_keys[0])
         runs = self.runs if self.runs is not None else 1
-        batched = values.reshape(runs, -1, values.shape[-1])  # [R, n, A]
-        if self.runs is not None and values.shape[0] != self.runs:
+        if self.runs is not None and (values.dim() < 2 or values.shape[0] != self.runs):
             raise ValueError(
                 f"a rule of {self.runs} runs takes {self.in_keys[0]} with a leading dimension of "
                 f"{self.runs}, got shape {tuple(values.shape)}"
             )
+        batched = values.reshape(runs, -1, values.shape[-1])  # [R, n, A]
         n, num_actions = batched.shape[1:]
         stepping = tensordict.get("_step", None)
         active = None if stepping is None else stepping.reshape(runs, -1).any(-1)
