@@ -223,12 +223,13 @@ class OnlineTrainer:
         bar = tqdm(total=total, disable=not progress, desc="episodes" if episodes is not None else "frames")
         records: list[dict] = []
         while True:
-            before = counter.clone()
+            before = counter.clone() if not bar.disable else counter
             active = counter < target
             if not bool(active.any()):
                 break
             self._step(None if bool(active.all()) else active, records)
-            bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
+            if not bar.disable:
+                bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
         if frames is not None:  # the next episode goal counts from here
             self._episode_goal = self._episodes.clone()
         bar.close()

@@ -56,6 +56,20 @@ class SplitTrigger:
             the physical states and actions of a detected loop into the fail lists,
             so that a split can separate the states where the turns loop from those
             where the same turns make progress.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> cells = HybridStateMap(10, 7)
+        >>> trigger = SplitTrigger(cells, loop_window=4)
+        >>> def step(action, x):  # one robot at cell 9 (x_left 32..63, d' 2..3)
+        ...     return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),
+        ...                        "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
+        ...                        "next": {"reward": torch.tensor([[-1000.0 if x >= 40 else 0.0]]),
+        ...                                 "done": torch.tensor([[False]])}}, [1])
+        >>> [trigger.observe(step(a, x)).tolist() for a, x in ((0, 32), (1, 32), (0, 45), (1, 45))]
+        [[], [], [], [[0, 9]]]
+        >>> [len(r.children) for r in trigger.split(torch.tensor([[0, 9]]))], cells.num_cells
+        ([2], 71)
     """
 
     def __init__(
