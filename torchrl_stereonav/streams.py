@@ -114,7 +114,9 @@ class RunStreams:
         short = ((self.cursor + count > width) & active).nonzero().flatten().tolist()
         if count > width or short:
             self._refill(short if count <= width else list(range(self.runs)), max(count, self.block))
-        index = self.cursor.unsqueeze(1) + torch.arange(count)
+        # Active runs read within their block; a run that does not read may be short of
+        # numbers (its block is refilled when it reads again): clamp, its values are unused.
+        index = (self.cursor.unsqueeze(1) + torch.arange(count)).clamp_max(self.buffer.shape[1] - 1)
         values = self.buffer.gather(1, index.to(self.device))
         self.cursor += torch.where(active, count, 0)
         first = int(self.cursor[0])

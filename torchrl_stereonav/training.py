@@ -404,7 +404,7 @@ def select_run(state: dict, run: int) -> dict:
     if "length" in learner:
         length = learner["length"][rows].clone()
         n = max(int(length.max()), 1)
-        live = torch.arange(n) < length.unsqueeze(-1)
+        live = torch.arange(n, device=length.device) < length.unsqueeze(-1)
         # Trace entries index the table of all runs: shift them to the run's own table.
         index = learner["index"][rows, :n] - run * table_size
         learner.update(index=torch.where(live, index, 0), value=learner["value"][rows, :n].clone(),

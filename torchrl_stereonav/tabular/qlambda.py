@@ -335,10 +335,11 @@ class WatkinsQLambda:
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )
-        self._visits = state["visits"].clone() if "visits" in state else None
+        device = self.q.table.device if self.tabular else next(self.q.parameters()).device
+        self._visits = state["visits"].clone().to(device) if "visits" in state else None
         self._robots = int(state["robots"])
         if self.tabular and self._robots:
-            self._index, self._value = state["index"].clone(), state["value"].clone()
-            self._length = state["length"].clone()
+            self._index, self._value = state["index"].clone().to(device), state["value"].clone().to(device)
+            self._length = state["length"].clone().to(device)
         elif self._robots:
-            self._param_traces = [[t.clone() for t in traces] for traces in state["param_traces"]]
+            self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
