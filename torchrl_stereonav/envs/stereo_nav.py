@@ -649,8 +649,12 @@ class StereoNavEnv(EnvBase):
             found = valid.any(dim=1)
             first = valid.to(torch.int8).argmax(dim=1)
             pick = (torch.arange(k, device=device), first)
-            pose[pending[found]] = candidates[pick][found]
-            states[:, pending[found]] = torch.stack(state)[:, pick[0], pick[1]][:, found]
+            chosen, chosen_state = candidates[pick], torch.stack(state)[:, pick[0], pick[1]]
+            if bool(found.all()):  # the common case (about 9 rounds in 10): no masks needed
+                pose[pending], states[:, pending] = chosen, chosen_state
+                break
+            pose[pending[found]] = chosen[found]
+            states[:, pending[found]] = chosen_state[:, found]
             pending = pending[~found]
         return pose, states
 
