@@ -63,6 +63,32 @@ def _positive_int(name: str, value) -> int:
     return value
 
 
+def check_settings(n_x, n_d, *, runs, d_edges, image_width, d_range, num_actions, max_cells):
+    """Validates a map's settings (without building it); returns ``(x_edges, d_edges)``."""
+    _positive_int("image_width", image_width)
+    _positive_int("num_actions", num_actions)
+    if runs is not None:
+        _positive_int("runs", runs)
+    d_low, d_high = d_range
+    if not (isinstance(d_low, int) and isinstance(d_high, int) and d_low < d_high):
+        raise ValueError(f"d_range must be two ints (d_low < d_high), got {d_range!r}")
+    x_edges = uniform_edges(image_width, n_x)
+    d_edges = list(log_edges(n_d) if d_edges is None else d_edges)
+    if len(d_edges) != n_d - 1 or any(not isinstance(e, int) for e in d_edges):
+        raise ValueError(f"d_edges must be {n_d - 1} ints for n_d={n_d}, got {d_edges!r}")
+    if any(b <= a for a, b in zip(d_edges, d_edges[1:])):
+        raise ValueError(f"d_edges must increase strictly, got {d_edges!r}")
+    if d_edges and not (d_low < d_edges[0] and d_edges[-1] <= d_high):
+        raise ValueError(
+            f"d_edges {d_edges} must lie inside d_range ({d_low}, {d_high}] so that every "
+            "region holds at least one grid row"
+        )
+    initial = n_x * n_d
+    if isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < initial:
+        raise ValueError(f"max_cells must be an int >= n_x * n_d = {initial}, got {max_cells!r}")
+    return x_edges, d_edges
+
+
 class HybridStateMap(nn.Module):
     """Cells over the physical grid ``(x_left, d')``, one map per run.
 
@@ -115,27 +141,10 @@ class HybridStateMap(nn.Module):
         max_cells: int = PAPER.max_cells,
     ) -> None:
         super().__init__()
-        _positive_int("image_width", image_width)
-        _positive_int("num_actions", num_actions)
-        if runs is not None:
-            _positive_int("runs", runs)
+        x_edges, d_edges = check_settings(n_x, n_d, runs=runs, d_edges=d_edges, image_width=image_width,
+                                          d_range=d_range, num_actions=num_actions, max_cells=max_cells)  # fmt: skip
         d_low, d_high = d_range
-        if not (isinstance(d_low, int) and isinstance(d_high, int) and d_low < d_high):
-            raise ValueError(f"d_range must be two ints (d_low < d_high), got {d_range!r}")
-        x_edges = uniform_edges(image_width, n_x)
-        d_edges = list(log_edges(n_d) if d_edges is None else d_edges)
-        if len(d_edges) != n_d - 1 or any(not isinstance(e, int) for e in d_edges):
-            raise ValueError(f"d_edges must be {n_d - 1} ints for n_d={n_d}, got {d_edges!r}")
-        if any(b <= a for a, b in zip(d_edges, d_edges[1:])):
-            raise ValueError(f"d_edges must increase strictly, got {d_edges!r}")
-        if d_edges and not (d_low < d_edges[0] and d_edges[-1] <= d_high):
-            raise ValueError(
-                f"d_edges {d_edges} must lie inside d_range ({d_low}, {d_high}] so that every "
-                "region holds at least one grid row"
-            )
         initial = n_x * n_d
-        if isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < initial:
-            raise ValueError(f"max_cells must be an int >= n_x * n_d = {initial}, got {max_cells!r}")
         self.runs = runs
         self.n_x, self.n_d = n_x, n_d
         self.image_width, self.d_low, self.d_high = image_width, d_low, d_high

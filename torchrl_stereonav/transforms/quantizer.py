@@ -22,6 +22,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.statemap import HybridStateMap, SplitResult, log_edges, uniform_edges
+from torchrl_stereonav.statemap.map import check_settings
 
 __all__ = ["HybridStateQuantizer", "SplitResult", "log_edges", "uniform_edges"]
 
@@ -84,7 +85,7 @@ class HybridStateQuantizer(Transform):
         if image_width is not None and num_actions is not None:
             self._build(image_width, num_actions)
         else:  # validate the other settings now, not at first use
-            HybridStateMap(**self._settings,
+            check_settings(**self._settings,
                            image_width=_PAPER_IMAGE_WIDTH if image_width is None else image_width,
                            num_actions=_PAPER_ACTIONS if num_actions is None else num_actions)  # fmt: skip
 
