@@ -34,6 +34,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from tqdm import tqdm
 
+from torchrl_stereonav.cli import config_to_dict
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
@@ -316,7 +317,7 @@ class OnlineTrainer:
         return {
             "format": _CHECKPOINT_FORMAT,
             "agent": dataclasses.asdict(self.agent),
-            "env_config": _config_dict(self.base_env.config),
+            "env_config": config_to_dict(self.base_env.config),
             "batch_size": list(self.base_env.batch_size),
             "seeds": list(self.seeds),
             "transform": self.env.transform.state_dict(),
@@ -345,10 +346,6 @@ class OnlineTrainer:
         seed=[seed]), agent)``, which then continues exactly as the run would have
         in the batch (tested). See :func:`select_run`.
         """
-        if self.runs is None:
-            if run != 0:
-                raise ValueError(f"a trainer without runs has run 0 only, got {run!r}")
-            return self.state_dict()
         return select_run(self.state_dict(), run)
 
     def load_state_dict(self, state: dict) -> None:
@@ -360,7 +357,7 @@ class OnlineTrainer:
         saved_agent = {**dataclasses.asdict(AgentConfig()), **state["agent"]}
         if saved_agent != dataclasses.asdict(self.agent):
             raise ValueError(f"checkpoint agent {state['agent']} differs from this trainer's {self.agent}")
-        for key, mine in (("env_config", _config_dict(self.base_env.config)),
+        for key, mine in (("env_config", config_to_dict(self.base_env.config)),
                           ("batch_size", list(self.base_env.batch_size)), ("seeds", list(self.seeds))):  # fmt: skip
             if state.get(key) != mine:
                 raise ValueError(f"checkpoint {key} {state.get(key)!r} differs from this trainer's {mine!r}")
@@ -386,10 +383,13 @@ def select_run(state: dict, run: int) -> dict:
     Every per-run tensor is sliced to the run: ``[R, ...]`` ones to ``[1, ...]``,
     per-robot rows to the run's B rows, and trace entries shifted to the run's
     own table. The state of R runs is computed once and sliced as often as needed.
+    A trainer without runs (batch ``()`` or ``[B]``) has run 0 only: its state itself.
     """
-    runs, b = state["batch_size"]
+    runs, b = state["batch_size"] if len(state["batch_size"]) == 2 else (1, None)
     if isinstance(run, bool) or not isinstance(run, int) or not 0 <= run < runs:
         raise ValueError(f"run must be an int in [0, {runs - 1}], got {run!r}")
+    if b is None:
+        return state
     one, rows = slice(run, run + 1), slice(run * b, (run + 1) * b)
 
     def leading(value):  # the run's slice of every [R, ...] tensor of a nested dict
@@ -429,11 +429,6 @@ def select_run(state: dict, run: int) -> dict:
     }
 
 
-def _config_dict(config: StereoNavConfig) -> dict:
-    return {f.name: getattr(config, f.name) if not isinstance(getattr(config, f.name), tuple)
-            else list(getattr(config, f.name)) for f in dataclasses.fields(config) if f.init}  # fmt: skip
-
-
 def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, run: int | None = None) -> None:
     """Writes the trainer's :meth:`~OnlineTrainer.state_dict` (or a state dict) atomically;
     with ``run``, that run's alone (:func:`select_run`).
@@ -442,10 +437,8 @@ def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, r
     ``path``, so an interrupted save never destroys the previous checkpoint.
     """
     state = trainer if isinstance(trainer, dict) else trainer.state_dict()
-    if run is not None and len(state["batch_size"]) == 2:
+    if run is not None:
         state = select_run(state, run)
-    elif run not in (None, 0):
-        raise ValueError(f"a trainer without runs has run 0 only, got {run!r}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
@@ -527,7 +520,7 @@ def evaluate(
     test_config = config.replace(max_episode_steps=max_steps)
     device = quantizer.map.table.device if quantizer is not None else torch.device("cpu")
     batch = [n] if runs is None else [runs, n]
-    transforms = [t for t in (observation_transform, None if quantizer is None else quantizer.clone()) if t]
+    transforms = [t for t in (observation_transform, None if quantizer is None else quantizer.clone()) if t is not None]
     if config.from_pixels:  # a rollout would keep every image of every step
         transforms.append(ExcludeTransform("pixels_left", "pixels_right"))
     base = StereoNavEnv(test_config, batch_size=batch, seed=0, device=device)
