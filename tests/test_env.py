@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import pytest
 import torch
@@ -253,9 +254,12 @@ def test_state_is_ignored_unless_asked_for():
     td = reset_at(env, *FACING)
     # set_state=False: a fresh random start even though the input holds a pose.
     assert env.reset(td.clone(), set_state=False)["pose"].tolist() != list(FACING)
-    # TorchRL 0.14's transitional default honours it, with a FutureWarning.
-    with pytest.warns(FutureWarning):
-        assert env.reset(td.clone())["pose"].tolist() == list(FACING)
+    # Unspecified: TorchRL 0.15's rule already (0.14 would honour it with a FutureWarning).
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert env.reset(td.clone())["pose"].tolist() != list(FACING)
+        through = TransformedEnv(make_env(), StepCounter())
+        assert through.reset(reset_at(through, *FACING).clone())["pose"].tolist() != list(FACING)
     # Auto-resets inside rollouts never pin a robot to where its episode ended.
     env = make_env((8,), max_episode_steps=2)
     rollout = env.rollout(6, break_when_any_done=False)
@@ -385,7 +389,7 @@ def test_step_before_reset_is_an_error():
     [
         (dict(arena_size=0.0), ValueError, "arena_size"),
         (dict(target_width=-0.01), ValueError, "target_width"),
-        (dict(target_width=0.08), ValueError, "must differ from baseline"),
+        (dict(target_width=0.08), ValueError, "must be smaller than baseline"),
         (dict(hfov_deg=180.0), ValueError, "hfov_deg"),
         (dict(hfov_deg=0.0), ValueError, "hfov_deg"),
         (dict(image_width=0), ValueError, "image_width"),

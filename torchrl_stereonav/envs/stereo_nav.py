@@ -24,6 +24,18 @@ ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forwa
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
 # Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
 _START_CANDIDATES = 16
+# Rounds of candidates before the sampler gives up (16,384 candidates a row): the
+# paper's set-up needs 1.2 rounds on average, so only a config without (or with
+# almost no) valid start ever gets there.
+_START_ROUNDS = 1024
+# Rewards beyond this are refused: they are float32 in the reward spec and sums of
+# discounted rewards over 10^4 steps must stay finite in float64.
+_MAX_REWARD = 1e30
+_REAL_FIELDS = (
+    "arena_size", "target_width", "target_height", "baseline", "hfov_deg", "camera_height", "turn_deg",
+    "catch_min_distance", "catch_max_distance", "catch_half_width", "catch_reward", "lost_reward",
+    "target_margin",
+)  # fmt: skip
 COLUMN_FEATURES = ("x_left", "x_right", "pseudo_disparity", "disparity")
 """The observation entries that ``StereoNavConfig(column_features=False)`` leaves out."""
 
@@ -103,18 +115,25 @@ class StereoNavConfig:
     _rig: geometry.StereoRig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "forward_inches", tuple(float(v) for v in self.forward_inches))
-        object.__setattr__(
-            self, "target_position", tuple(float(v) for v in self.target_position)
-        )
+        for name in ("forward_inches", "target_position"):
+            value = getattr(self, name)
+            try:
+                if isinstance(value, (str, bytes)) or any(isinstance(v, bool) for v in value):
+                    raise TypeError
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be a sequence of numbers, got {value!r}") from None
+        for name in _REAL_FIELDS:  # non-finite values (inf, NaN) are refused where read
+            value = getattr(self, name)
+            if not geometry._is_number(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
         positive = (
             "arena_size", "target_width", "target_height", "turn_deg",
             "catch_max_distance", "catch_half_width",
         )  # fmt: skip
         for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be a positive number, got {getattr(self, name)!r}")
         # StereoRig validates baseline, image sizes, hfov_deg and camera_height.
         rig = geometry.StereoRig(
             baseline=self.baseline,
@@ -124,14 +143,27 @@ class StereoNavConfig:
             camera_height=self.camera_height,
         )
         object.__setattr__(self, "_rig", rig)
-        if abs(self.target_width - self.baseline) < 1e-3:
+        if not self.target_width < self.baseline:
             raise ValueError(
-                f"target_width ({self.target_width}) must differ from baseline ({self.baseline}) "
-                "by at least 1 mm: with W = b the pseudo-disparity is 0 at every distance (eq. 4)"
+                f"target_width ({self.target_width}) must be smaller than baseline ({self.baseline}): "
+                "the pseudo-disparity d' = f (b - W) / Z (eq. 4) is then positive and shrinks with "
+                "distance; with W >= b it is never positive and the static map's logarithmic d' "
+                "regions collapse into one"
+            )
+        # d' of a centred target at the catch zone's far edge, where the policy must tell
+        # "close enough" from "not yet": below one pixel, d' cannot tell distances apart.
+        near = rig.focal * (self.baseline - self.target_width) / self.catch_max_distance
+        if near < 1.0:
+            raise ValueError(
+                f"the pseudo-disparity at catch_max_distance ({self.catch_max_distance} m) would be "
+                f"{near:.3g} px < 1 px (f = {rig.focal:.3g} px from image_width={self.image_width} and "
+                f"hfov_deg={self.hfov_deg}, b - W = {self.baseline - self.target_width:.3g} m): d' could not "
+                "tell distances apart; use a narrower hfov_deg, a wider image_width or a target_width "
+                "further below baseline"
             )
         if not self.turn_deg < 180:
             raise ValueError(f"turn_deg must lie in (0, 180), got {self.turn_deg!r}")
-        if not self.forward_inches or any(not v > 0 for v in self.forward_inches):
+        if not self.forward_inches or any(not (v > 0 and math.isfinite(v)) for v in self.forward_inches):
             raise ValueError(
                 f"forward_inches must be a non-empty tuple of positive distances, "
                 f"got {self.forward_inches!r}"
@@ -141,9 +173,10 @@ class StereoNavConfig:
                 "catch zone needs 0 <= catch_min_distance < catch_max_distance, got "
                 f"{self.catch_min_distance!r} and {self.catch_max_distance!r}"
             )
-        if not self.catch_reward > 0 or not self.lost_reward < 0:
+        if not 0 < self.catch_reward <= _MAX_REWARD or not -_MAX_REWARD <= self.lost_reward < 0:
             raise ValueError(
-                f"catch_reward must be > 0 and lost_reward < 0, got {self.catch_reward!r} "
+                f"catch_reward must lie in (0, {_MAX_REWARD:g}] and lost_reward in [-{_MAX_REWARD:g}, 0) "
+                f"(rewards are float32 and Q values float64 sums of them), got {self.catch_reward!r} "
                 f"and {self.lost_reward!r}"
             )
         if isinstance(self.max_episode_steps, bool) or not isinstance(self.max_episode_steps, int):
@@ -190,6 +223,23 @@ class StereoNavConfig:
                 f"unknown StereoNavConfig field(s) {unknown}; allowed: {sorted(allowed)}"
             )
         return dataclasses.replace(self, **changes)
+
+
+def _is_seed(value) -> bool:
+    """An int a ``torch.Generator`` takes: ``[0, 2**64 - 1]`` (what ``Generator.seed()`` draws)."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64
+
+
+def _checked_device(device) -> torch.device:
+    """``device`` as a ``torch.device`` that can hold tensors here, or a ValueError naming it."""
+    if device is None:
+        return torch.device("cpu")
+    try:
+        device = torch.device(device)
+        torch.empty(0, device=device)
+    except (RuntimeError, AssertionError, TypeError, ValueError) as error:
+        raise ValueError(f"device {device!r} is not usable on this machine ({error})") from None
+    return device
 
 
 def motion_table(config: StereoNavConfig) -> torch.Tensor:
@@ -289,15 +339,25 @@ class StereoNavEnv(EnvBase):
         instead with ``env.reset(TensorDict({"pose": ...}), set_state=True)``
         (optionally with ``"target_position"``), TorchRL's set-state reset, which
         also works through transforms and batched envs; it must satisfy the same
-        conditions. (TorchRL 0.14 still honours a ``"pose"`` passed without
-        ``set_state``, with a ``FutureWarning``; rollouts and collectors never
-        do, so auto-resets always draw fresh starts.) The target is at
-        ``config.target_position`` unless ``config.random_target``.
+        conditions (a target inside the arena, finite values). Without
+        ``set_state=True`` a ``"pose"`` in the input is ignored (TorchRL 0.15's
+        rule, adopted early: 0.14 would honour it with a ``FutureWarning``), so
+        ``env.reset(env.step_mdp(td).set("_reset", done))`` draws fresh starts.
+        The target is at ``config.target_position`` unless ``config.random_target``.
+        A config under which no valid start exists raises a ``ValueError`` naming
+        the fields to check after 16,384 candidates (the paper's set-up needs ~20).
 
     Episode end:
         *Terminated* on a catch. *Truncated* after ``config.max_episode_steps``
         steps (lost steps count). Partial resets follow TorchRL's ``"_reset"``
-        mask; rows not reset keep their state exactly.
+        mask; rows not reset keep their state exactly, and
+        ``env.reset(TensorDict({"_reset": mask}, batch))`` returns their current
+        observation. (Through a ``TransformedEnv``, TorchRL takes those rows from
+        the input tensordict: pass the current one, ``td.set("_reset", mask)``.)
+
+    Raises:
+        ValueError: for a ``device`` this machine cannot use, and from
+            :meth:`to` for a device other than the env's own.
 
     Args:
         config: a :class:`StereoNavConfig` (defaults: the paper).
@@ -325,6 +385,14 @@ class StereoNavEnv(EnvBase):
 
     _supports_set_state = True
 
+    def _input_td_has_state(self, tensordict: TensorDictBase | None) -> bool:
+        # TorchRL 0.15's rule, adopted now: a reset honours ``pose`` / ``target_position``
+        # only with an explicit ``set_state=True``. (0.14 honours state keys found in the
+        # input when ``set_state`` is left unspecified, so the classic
+        # ``env.reset(env.step_mdp(td).set("_reset", done))`` would restart a caught
+        # robot where it caught the target.) Through TransformedEnv too: it asks its base env.
+        return False
+
     def __init__(
         self,
         config: StereoNavConfig | None = None,
@@ -347,7 +415,7 @@ class StereoNavEnv(EnvBase):
                 f"batch_size must be (), [B] or [R, B] (R runs of B robots) with sizes >= 1, "
                 f"got {tuple(batch_size)}"
             )
-        super().__init__(device=device if device is not None else "cpu", batch_size=batch_size)
+        super().__init__(device=_checked_device(device), batch_size=batch_size)
         self.config = config
         self.rig = config.rig
         self._num_rows = batch_size.numel()
@@ -447,16 +515,33 @@ class StereoNavEnv(EnvBase):
         if seed is None:
             seeds = [int(g.seed()) for g in self._generators]
         elif isinstance(seed, (list, tuple)):
-            if len(seed) != runs or any(isinstance(s, bool) or not isinstance(s, int) for s in seed):
-                raise ValueError(f"seed must be an int or a sequence of {runs} ints (one per run), got {seed!r}")
+            if len(seed) != runs or not all(_is_seed(s) for s in seed):
+                raise ValueError(
+                    f"seed must be an int in [0, 2**64 - 1] or a sequence of {runs} such ints (one per run), "
+                    f"got {seed!r}"
+                )
             seeds = [int(s) for s in seed]
-        elif isinstance(seed, bool) or not isinstance(seed, int):
-            raise ValueError(f"seed must be an int, a sequence of ints or None, got {seed!r}")
+        elif not _is_seed(seed) or not _is_seed(seed + runs - 1):
+            raise ValueError(f"seed must be an int in [0, 2**64 - {runs}], a sequence of ints or None, got {seed!r}")
         else:
             seeds = [int(seed) + r for r in range(runs)]
         for generator, value in zip(self._generators, seeds):
             generator.manual_seed(value)
         self.seeds = tuple(seeds)
+
+    def to(self, device) -> StereoNavEnv:
+        """Returns ``self`` for its own device; refuses any other.
+
+        The env's generators, tables and simulation state are made on its device at
+        construction (a ``torch.Generator`` cannot change device); build
+        ``StereoNavEnv(..., device=...)`` instead.
+        """
+        if _checked_device(device) != self.device:
+            raise ValueError(
+                f"StereoNavEnv cannot move from {self.device} to {device!r}: its generators and state live "
+                f"on {self.device}; build StereoNavEnv(config, device={str(device)!r}, ...) instead"
+            )
+        return self
 
     @property
     def num_runs(self) -> int:
@@ -637,7 +722,10 @@ class StereoNavEnv(EnvBase):
         states = torch.empty(8, n, dtype=torch.float64, device=device)
         scale, shift = self._start_scale, self._start_shift
         pending = torch.arange(n, device=device)
-        while pending.numel():
+        seen = False  # any candidate with the target wholly visible (for the error only)
+        for _ in range(_START_ROUNDS):
+            if not pending.numel():
+                break
             k = pending.numel()
             draw = torch.rand(
                 k, _START_CANDIDATES, 3, generator=generator, device=device,
@@ -647,6 +735,8 @@ class StereoNavEnv(EnvBase):
             state, visible, caught = self._state_of(candidates, target[pending].unsqueeze(1))
             valid = visible & ~caught
             found = valid.any(dim=1)
+            if not seen and not bool(found.any()):
+                seen = bool(visible.any())
             first = valid.to(torch.int8).argmax(dim=1)
             pick = (torch.arange(k, device=device), first)
             chosen, chosen_state = candidates[pick], torch.stack(state)[:, pick[0], pick[1]]
@@ -656,7 +746,29 @@ class StereoNavEnv(EnvBase):
             pose[pending[found]] = chosen[found]
             states[:, pending[found]] = chosen_state[:, found]
             pending = pending[~found]
+        else:
+            if pending.numel():
+                raise self._no_start_error(seen or bool(found.any()))
         return pose, states
+
+    def _no_start_error(self, seen: bool) -> ValueError:
+        """The error of a config under which (almost) no valid start pose exists."""
+        cfg, tried = self.config, _START_ROUNDS * _START_CANDIDATES
+        if seen:
+            reason = (
+                "every pose that sees the target wholly is inside the catch zone: check catch_min_distance "
+                f"({cfg.catch_min_distance}), catch_max_distance ({cfg.catch_max_distance}) and "
+                f"catch_half_width ({cfg.catch_half_width}) against arena_size ({cfg.arena_size})"
+            )
+        else:
+            reason = (
+                "the target is never wholly inside both images: check target_width "
+                f"({cfg.target_width}), baseline ({cfg.baseline}), hfov_deg ({cfg.hfov_deg}) and "
+                f"arena_size ({cfg.arena_size})"
+                + (f", target_margin ({cfg.target_margin})" if cfg.random_target else
+                   f", target_position ({cfg.target_position})")
+            )
+        return ValueError(f"no valid start pose in {tried} random candidates: {reason}")
 
     def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
         """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
@@ -679,13 +791,23 @@ class StereoNavEnv(EnvBase):
                     f"reset 'target_position' must be a tensor of shape {(*self.batch_size, 2)}, "
                     f"got {getattr(target, 'shape', target)!r}"
                 )
+            if not target.is_floating_point():
+                raise TypeError(f"reset 'target_position' must be a floating-point tensor, got {target.dtype}")
             target = target.to(self.device, torch.float64).reshape(-1, 2)[rows]
+            arena = self.config.arena_size
+            off = ~((target >= 0) & (target <= arena)).all(-1)  # also NaN
+            if bool(off.any()):
+                raise ValueError(
+                    f"reset 'target_position' must lie inside the arena [0, {arena}]^2 (finite); invalid "
+                    f"rows: {rows[off].tolist()} with targets {target[off].tolist()}"
+                )
         _, visible, caught = self._state_of(pose, target)
+        finite = torch.isfinite(pose).all(-1)
         inside = ((pose[:, :2] >= 0) & (pose[:, :2] <= self.config.arena_size)).all(-1)
-        bad = ~(inside & visible & ~caught)
+        bad = ~(finite & inside & visible & ~caught)
         if bool(bad.any()):
             raise ValueError(
-                "reset 'pose' must be inside the arena, with the target wholly visible in "
+                "reset 'pose' must be finite and inside the arena, with the target wholly visible in "
                 "both images and outside the catch zone; invalid rows: "
                 f"{rows[bad].tolist()} with poses {pose[bad].tolist()}"
             )
@@ -730,7 +852,15 @@ class StereoNavEnv(EnvBase):
         lost = False if self._ops is geometry.FLOAT_OPS else torch.zeros(
             self.batch_size, dtype=torch.bool, device=self.device
         )
-        return self._reset_output(self._observation(self._sim.state, lost))
+        out = self._reset_output(self._observation(self._sim.state, lost))
+        if mask is not None and tensordict is not None:
+            # TorchRL fills the rows not reset from the input tensordict (zeros where it
+            # lacks an entry): give it the current observation, so that
+            # ``env.reset(TensorDict({"_reset": mask}, batch))`` leaves those rows as they are.
+            missing = [key for key in out.keys() if key not in tensordict.keys()]
+            if missing:
+                tensordict.update(out.select(*missing))
+        return out
 
     def _run_groups(self, rows: torch.Tensor):
         """``(slice, generator)`` for the entries of ``rows`` (flat, increasing row
@@ -780,8 +910,10 @@ class StereoNavEnv(EnvBase):
         target = self._sample_targets(1, generator)
         target_x, target_y = target[0].tolist()
         ops, arena, turn, shift = geometry.FLOAT_OPS, cfg.arena_size, 2 * math.pi, -math.pi
-        state = None
-        while state is None:
+        state, seen = None, False
+        for _ in range(_START_ROUNDS):
+            if state is not None:
+                break
             draw = torch.rand(1, _START_CANDIDATES, 3, generator=generator, device=self.device,
                               dtype=torch.float64).tolist()[0]  # fmt: skip
             headings = [c * turn + shift for _, _, c in draw]
@@ -794,6 +926,9 @@ class StereoNavEnv(EnvBase):
                 if visible and not caught:
                     state = candidate
                     break
+                seen = seen or visible
+        if state is None:
+            raise self._no_start_error(seen)
         self._sim.state, self._sim.steps = state, 0
         self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
         return self._reset_output(self._observation(state, False, None))

@@ -1,0 +1,133 @@
+"""Bad env inputs end in a clear error (naming what is wrong), never a hang or a silent result."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import StepCounter, TransformedEnv
+
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav.oracle import plan
+
+
+@pytest.mark.parametrize(
+    "overrides, names",
+    [
+        ({"arena_size": math.inf}, ["arena_size", "finite"]),
+        ({"baseline": math.nan}, ["baseline"]),
+        ({"catch_reward": math.inf}, ["catch_reward", "finite"]),
+        ({"lost_reward": -math.inf}, ["lost_reward", "finite"]),
+        ({"catch_reward": 1e308}, ["catch_reward", "1e+30"]),
+        ({"lost_reward": -1e308}, ["lost_reward", "1e+30"]),
+        ({"target_width": 0.08}, ["target_width", "baseline"]),
+        ({"target_width": 5.0}, ["target_width", "baseline"]),
+        ({"hfov_deg": 179.9}, ["hfov_deg", "1 px"]),
+        ({"image_width": 1}, ["image_width", "1 px"]),
+        ({"target_width": 0.0795}, ["target_width", "1 px"]),
+        ({"forward_inches": (6.0, math.inf)}, ["forward_inches"]),
+        ({"forward_inches": "abc"}, ["forward_inches"]),
+        ({"target_position": (2.0, math.nan)}, ["target_position"]),
+    ],
+)
+def test_config_refuses_values_that_break_the_task(overrides, names):
+    with pytest.raises(ValueError) as error:
+        StereoNavConfig(**overrides)
+    for name in names:
+        assert name in str(error.value)
+
+
+@pytest.mark.parametrize("batch_size", [(), (8,)])
+@pytest.mark.parametrize(
+    "overrides, names",
+    [
+        ({"hfov_deg": 0.5}, ["hfov_deg", "target_width", "never wholly inside"]),
+        ({"catch_max_distance": 5.0, "catch_half_width": 5.0}, ["catch_max_distance", "catch zone"]),
+        ({"arena_size": 0.05, "target_position": (0.02, 0.02), "target_margin": 0.0}, ["arena_size"]),
+    ],
+)
+def test_a_config_without_valid_starts_raises_instead_of_hanging(batch_size, overrides, names):
+    env = StereoNavEnv(batch_size=batch_size, seed=0, **overrides)
+    with pytest.raises(ValueError, match="no valid start pose") as error:
+        env.reset()
+    for name in names:
+        assert name in str(error.value)
+
+
+def test_wide_lenses_and_small_targets_stay_allowed():
+    # The 1-px rule only refuses degenerate rigs: 120 degrees and a 3-cm target are fine.
+    for overrides in ({"hfov_deg": 120.0}, {"target_width": 0.03}, {"image_width": 40}):
+        env = StereoNavEnv(batch_size=[4], seed=0, **overrides)
+        assert plan(env.config, *[t for t in (env.reset()["pose"], env.target_position)]).steps.min() > 0
+
+
+def test_given_target_outside_the_arena_or_nan_is_named():
+    env = StereoNavEnv(batch_size=[2], seed=0)
+    pose = torch.tensor([[1.0, 2.0, 0.0]] * 2, dtype=torch.float64)
+    for bad in (torch.tensor([[2.0, 2.0], [4.5, 2.0]]), torch.tensor([[2.0, 2.0], [math.nan, 2.0]])):
+        with pytest.raises(ValueError, match=r"'target_position' must lie inside the arena.*rows: \[1\]"):
+            env.reset(TensorDict({"pose": pose, "target_position": bad.double()}, [2]), set_state=True)
+    with pytest.raises(ValueError, match=r"'pose' must be finite.*rows: \[0\]"):
+        bad_pose = pose.clone()
+        bad_pose[0, 2] = math.nan
+        env.reset(TensorDict({"pose": bad_pose}, [2]), set_state=True)
+
+
+@pytest.mark.parametrize("batch_size", [(4,), (2, 2)])
+def test_reset_mask_alone_keeps_the_other_rows(batch_size):
+    env = StereoNavEnv(batch_size=batch_size, seed=0)
+    before = env.reset()
+    mask = torch.tensor([True, False, True, False]).reshape(*batch_size, 1)
+    after = env.reset(TensorDict({"_reset": mask}, batch_size))
+    keep = ~mask.squeeze(-1)
+    for key in ("pose", "target_position", "physical_state", "x_left", "pseudo_disparity"):
+        assert torch.equal(after[key][keep], before[key][keep]), key
+    assert not (after["pose"][~keep] == before["pose"][~keep]).all(-1).any()
+    assert torch.equal(after["pose"], env.pose)
+
+
+@pytest.mark.parametrize("transformed", [False, True])
+def test_classic_reset_after_a_catch_draws_fresh_starts(transformed):
+    base = StereoNavEnv(batch_size=[2], seed=0)
+    env = TransformedEnv(base, StepCounter()) if transformed else base
+    # Row 0 is 1 m in front of the target: 24 + 6 inches catch it (see oracle.plan's example).
+    pose = torch.tensor([[1.0, 2.0, 0.0], [3.0, 2.0, math.pi]], dtype=torch.float64)
+    td = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
+    for action in (4, 2):
+        td["action"] = torch.tensor([action, 0])
+        td = env.step(td)
+        done = td["next", "done"]
+        td = env.step_mdp(td)
+    assert done.squeeze(-1).tolist() == [True, False]
+    caught_pose = td["pose"][0].clone()
+    out = env.reset(td.set("_reset", done))
+    assert not torch.equal(out["pose"][0], caught_pose)
+    assert torch.equal(out["pose"], base.pose)
+    assert plan(base.config, out["pose"][:1], base.target_position[:1]).steps.item() > 0
+
+
+def test_unusable_devices_are_named():
+    with pytest.raises(ValueError, match="device 'no_such_device'"):
+        StereoNavEnv(device="no_such_device")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device .*cuda.* is not usable"):
+            StereoNavEnv(device="cuda")
+    env = StereoNavEnv(batch_size=[2], seed=0)
+    assert env.to("cpu") is env
+    assert TransformedEnv(env, StepCounter()).to("cpu").base_env is env
+    with pytest.raises(ValueError, match="cannot move from cpu to 'meta'"):
+        env.to("meta")
+
+
+@pytest.mark.parametrize("seed", [1.5, True, -1, 2**64, "3", [0, 2**70]])
+def test_bad_seeds_are_refused(seed):
+    with pytest.raises(ValueError, match="seed must be"):
+        StereoNavEnv(batch_size=[2, 1], seed=seed)
+
+
+def test_largest_seeds_work():
+    env = StereoNavEnv(batch_size=[2, 1], seed=[2**64 - 1, 0])
+    assert env.seeds == (2**64 - 1, 0)
+    assert env.reset()["pose"].shape == (2, 1, 3)
