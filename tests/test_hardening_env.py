@@ -131,3 +131,38 @@ def test_largest_seeds_work():
     env = StereoNavEnv(batch_size=[2, 1], seed=[2**64 - 1, 0])
     assert env.seeds == (2**64 - 1, 0)
     assert env.reset()["pose"].shape == (2, 1, 3)
+
+
+# ----------------------------------------------------------------------------- configs
+from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
+from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    "make, names",
+    [
+        (lambda: AgentConfig(split="no"), ["split", "bool"]),
+        (lambda: AgentConfig(alpha=True), ["alpha"]),
+        (lambda: AgentConfig(gamma=True), ["gamma"]),
+        (lambda: AgentConfig(lam=math.nan), ["lam"]),
+        (lambda: AgentConfig(greedy_prob=1.5), ["greedy_prob"]),
+        (lambda: AgentConfig(n_x=2.0), ["n_x"]),
+        (lambda: AgentConfig(max_cells=10), ["max_cells", "70"]),
+        (lambda: EvalConfig(seed=2**70), ["seed", "2**64"]),
+        (lambda: EvalConfig(starts=0), ["starts"]),
+        (lambda: ExperimentConfig(seeds=(1.5,)), ["seeds"]),
+        (lambda: ExperimentConfig(seeds=(2**70,)), ["seeds", "2**64"]),
+        (lambda: ExperimentConfig(seeds=5), ["seeds"]),
+        (lambda: ExperimentConfig(seeds=(0, 0)), ["seeds", "repeat"]),
+        (lambda: ExperimentConfig(env={"n_x": 10}), ["env", "StereoNavConfig"]),
+        (lambda: ExperimentConfig(agent=AgentConfig(n_x=400)), ["n_x", "320"]),
+        (lambda: ExperimentConfig(agent=AgentConfig(n_d=40)), ["n_d=40"]),
+        (lambda: OnlineTrainer("env"), ["env", "StereoNavEnv"]),
+        (lambda: OnlineTrainer(StereoNavEnv(), {"n_x": 10}), ["agent", "AgentConfig"]),
+    ],
+)
+def test_configs_and_constructors_name_what_is_wrong(make, names):
+    with pytest.raises((ValueError, TypeError)) as error:
+        make()
+    for name in names:
+        assert name in str(error.value), str(error.value)

@@ -194,11 +194,11 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     save_checkpoint(t, good)
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"not a checkpoint at all")
-    with pytest.raises(ValueError, match="cannot read checkpoint"):
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
         load_checkpoint(trainer(), garbage)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(good.read_bytes()[:1000])
-    with pytest.raises(ValueError, match="cannot read checkpoint"):
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
         load_checkpoint(trainer(), truncated)
     with pytest.raises(ValueError, match="agent"):
         load_checkpoint(trainer(alpha=0.3), good)
@@ -215,7 +215,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
 
     evil = tmp_path / "evil.pt"
     evil.write_bytes(pickle.dumps({"format": Evil()}))
-    with pytest.raises(ValueError, match="cannot read checkpoint"):
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
         load_checkpoint(trainer(), evil)
 
 

@@ -24,6 +24,12 @@ def _check_int(name: str, value, low: int) -> None:
         raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
 
 
+def _check_seed(name: str, value) -> None:
+    # What a torch.Generator takes (and Generator.seed() draws): [0, 2**64 - 1].
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**64:
+        raise ValueError(f"{name} must be an int in [0, 2**64 - 1], got {value!r}")
+
+
 def _check_real(name: str, value, low: float, high: float, *, open_low: bool = False) -> None:
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     ok = ok and (low < value if open_low else low <= value) and value <= high
@@ -104,7 +110,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         _check_int("starts", self.starts, 1)
-        _check_int("seed", self.seed, 0)
+        _check_seed("seed", self.seed)
         if self.max_steps is not None:
             _check_int("max_steps", self.max_steps, 1)
 
@@ -129,12 +135,26 @@ class ExperimentConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def __post_init__(self) -> None:
-        seeds = tuple(self.seeds)
-        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
-            raise ValueError(f"seeds must be ints >= 0, at least one, got {self.seeds!r}")
+        try:
+            seeds = tuple(self.seeds)
+        except TypeError:
+            seeds = ()
+        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**64 for s in seeds):
+            raise ValueError(f"seeds must be ints in [0, 2**64 - 1], at least one, got {self.seeds!r}")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must not repeat (a repeated seed is the same run), got {self.seeds!r}")
         self.seeds = seeds
+        for name, kind in (("env", StereoNavConfig), ("agent", AgentConfig), ("eval", EvalConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise TypeError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        # The map's settings against the env's image (n_x segments of >= 1 px, n_d
+        # distinct log edges), checked here so that a recipe refuses them before it
+        # writes or runs anything.
+        from torchrl_stereonav.statemap.map import D_RANGE, check_settings
+
+        check_settings(self.agent.n_x, self.agent.n_d, runs=len(seeds), d_edges=None,
+                       image_width=self.env.image_width, d_range=D_RANGE,
+                       num_actions=self.env.num_actions, max_cells=self.agent.max_cells)  # fmt: skip
 
 
 PAPER = AgentConfig()

@@ -20,10 +20,10 @@ from given starts.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import os
-import pickle
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from tqdm import tqdm
 
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.cli import config_to_dict
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
@@ -349,10 +350,31 @@ class OnlineTrainer:
         return select_run(self.state_dict(), run)
 
     def load_state_dict(self, state: dict) -> None:
-        """Restores :meth:`state_dict`; raises ``ValueError`` on a mismatched checkpoint."""
+        """Restores :meth:`state_dict`, atomically: ``ValueError`` on a mismatched or
+        corrupted checkpoint, and then nothing has changed.
+
+        The checkpoint must come from the same agent settings, env config, batch
+        size and seeds. Everything is validated before anything is applied: the
+        state is first loaded into a fresh twin of this trainer, where every part
+        checks its own entries (map partition, table dtype and finite values, trace
+        indices and lengths, streams, env state inside the arena, loop windows,
+        counters, the pending step's keys, shapes and cells).
+        """
+        self._check_header(state)
+        twin = self._twin()
+        reference = twin.policy(twin.env.reset())  # what a started trainer's pending step holds
+        try:
+            twin._apply(state, reference)
+        except (KeyError, TypeError, IndexError, RuntimeError, AttributeError) as error:
+            raise ValueError(f"corrupted or mismatched checkpoint: {error!r}") from None
+        self._apply(state, None)
+
+    def _check_header(self, state: dict) -> None:
         if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
             found = state.get("format") if isinstance(state, dict) else type(state).__name__
             raise ValueError(f"not a {_CHECKPOINT_FORMAT} checkpoint (format={found!r})")
+        if not isinstance(state.get("agent"), dict):
+            raise ValueError("corrupted checkpoint: 'agent' must be a dict of AgentConfig fields")
         # Fields added to AgentConfig after a checkpoint was written take their defaults.
         saved_agent = {**dataclasses.asdict(AgentConfig()), **state["agent"]}
         if saved_agent != dataclasses.asdict(self.agent):
@@ -361,20 +383,69 @@ class OnlineTrainer:
                           ("batch_size", list(self.base_env.batch_size)), ("seeds", list(self.seeds))):  # fmt: skip
             if state.get(key) != mine:
                 raise ValueError(f"checkpoint {key} {state.get(key)!r} differs from this trainer's {mine!r}")
+
+    def _twin(self) -> OnlineTrainer:
+        """A fresh trainer of the same env, agent, device and modules (no logger, no buffer)."""
+        env = self.base_env
+        twin_env = StereoNavEnv(env.config, batch_size=env.batch_size, seed=list(self.seeds), device=env.device)
+        transform = None if self.observation_transform is None else self.observation_transform.clone()
+        q_module = None if self.tabular else copy.deepcopy(self.q)
+        return OnlineTrainer(twin_env, self.agent, observation_transform=transform, q_module=q_module)
+
+    def _apply(self, state: dict, reference: TensorDictBase | None) -> None:
+        """Loads every part of ``state``; with a ``reference`` pending step, also checks the
+        saved step and the counters against it (the twin's pass)."""
+        if reference is not None:
+            self._check_loop_state(state, reference)
         self.env.transform.load_state_dict(state["transform"])
         self.q.load_state_dict(state["q"])
+        if reference is not None and self.tabular:
+            robots = state["learner"].get("robots")
+            if robots not in (0, self.base_env.batch_size.numel()):
+                raise ValueError(f"corrupted or mismatched checkpoint: learner traces of {robots!r} robots, "
+                                 f"this env has {self.base_env.batch_size.numel()}")  # fmt: skip
         self.learner.load_state_dict(state["learner"])
         if self.trigger is not None:
             self.trigger.load_state_dict(state["trigger"])
         self.exploration.streams.load_state_dict(state["exploration"])
         self.base_env.load_sim_state(state["env"])
         self._td = TensorDict(state["td"], batch_size=self.base_env.batch_size).to(self.base_env.device)
+        if reference is not None and self.tabular:
+            cells = self.quantizer.lookup(self._td.get("physical_state"))
+            if not torch.equal(cells, self._td.get("state_index")):
+                raise ValueError("corrupted or mismatched checkpoint: the pending step's 'state_index' "
+                                 "does not match its 'physical_state' in the saved map")  # fmt: skip
         counters, episode = state["counters"], state["episode"]
         self._frames, self._episodes = counters["frames"].clone(), counters["episodes"].clone()
         self._episode_goal = counters["episode_goal"].clone()
         self._episode_steps = episode["steps"].clone()
         self._episode_return = episode["return"].clone()
         self._episode_lost = episode["lost"].clone()
+
+    def _check_loop_state(self, state: dict, reference: TensorDictBase) -> None:
+        """The saved pending step and counters: the reference step's keys, dtypes and shapes,
+        actions in range, counters >= 0 of one entry per run and per robot."""
+        saved = state.get("td")
+        if not isinstance(saved, dict):
+            raise ValueError("corrupted checkpoint: 'td' must be a dict of tensors")
+        flat = TensorDict(saved, batch_size=[]).flatten_keys(".") if saved else TensorDict()
+        mine = {".".join(k) if isinstance(k, tuple) else k: v for k, v in reference.items(True, True)}
+        if set(flat.keys()) != set(mine):
+            raise ValueError(f"corrupted or mismatched checkpoint: the pending step has keys {sorted(flat.keys())}, "
+                             f"expected {sorted(mine)}")  # fmt: skip
+        for key, value in mine.items():
+            check_tensor("pending step", key, flat.get(key), dtype=value.dtype, shape=list(value.shape))
+        check_tensor("pending step", "action", flat.get("action"), dtype=torch.int64, low=0,
+                     high=self.base_env.config.num_actions - 1)  # fmt: skip
+        runs, rows = self.num_runs, self.base_env.batch_size.numel()
+        counters, episode = state.get("counters"), state.get("episode")
+        if not isinstance(counters, dict) or not isinstance(episode, dict):
+            raise ValueError("corrupted checkpoint: 'counters' and 'episode' must be dicts")
+        for name in ("frames", "episodes", "episode_goal"):
+            check_tensor("counters", name, counters.get(name), dtype=torch.int64, shape=[runs], low=0)
+        check_tensor("episode", "steps", episode.get("steps"), dtype=torch.int64, shape=[rows], low=0)
+        check_tensor("episode", "return", episode.get("return"), dtype=torch.float64, shape=[rows], finite=True)
+        check_tensor("episode", "lost", episode.get("lost"), dtype=torch.int64, shape=[rows], low=0)
 
 
 def select_run(state: dict, run: int) -> dict:
@@ -462,14 +533,17 @@ def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
     """
     try:
         data = Path(path).read_bytes()
-        state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
-    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as error:
-        # weights_only refuses anything but tensors and plain data, so no code runs.
+    except OSError as error:
         raise ValueError(f"cannot read checkpoint {str(path)!r}: {error}") from None
     try:
+        state = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
+    except Exception as error:  # noqa: BLE001 - torch's unpickler raises many kinds on junk bytes
+        # weights_only refuses anything but tensors and plain data, so no code runs.
+        raise ValueError(f"{str(path)!r} is not a readable checkpoint ({type(error).__name__}: {error})") from None
+    try:
         trainer.load_state_dict(state)
-    except (KeyError, TypeError, RuntimeError, IndexError) as error:
-        raise ValueError(f"corrupted or mismatched checkpoint {str(path)!r}: {error!r}") from None
+    except ValueError as error:
+        raise ValueError(f"checkpoint {str(path)!r}: {error}") from None
 
 
 # ----------------------------------------------------------------------------- evaluation

@@ -14,6 +14,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_stereonav import geometry
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
@@ -25,7 +26,7 @@ _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint
 # Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
 _START_CANDIDATES = 16
 # Rounds of candidates before the sampler gives up (16,384 candidates a row): the
-# paper's set-up needs 1.2 rounds on average, so only a config without (or with
+# paper's set-up almost always needs one round, so only a config without (or with
 # almost no) valid start ever gets there.
 _START_ROUNDS = 1024
 # Rewards beyond this are refused: they are float32 in the reward spec and sums of
@@ -345,7 +346,8 @@ class StereoNavEnv(EnvBase):
         ``env.reset(env.step_mdp(td).set("_reset", done))`` draws fresh starts.
         The target is at ``config.target_position`` unless ``config.random_target``.
         A config under which no valid start exists raises a ``ValueError`` naming
-        the fields to check after 16,384 candidates (the paper's set-up needs ~20).
+        the fields to check after 16,384 candidates (about 1 in 7 is valid in the
+        paper's set-up).
 
     Episode end:
         *Terminated* on a catch. *Truncated* after ``config.max_episode_steps``
@@ -968,38 +970,39 @@ class StereoNavEnv(EnvBase):
         }
 
     def load_sim_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restores :meth:`sim_state` (same config, batch size and device)."""
-        expected = {
-            "state": (8, *self.batch_size),
-            "target": (*self.batch_size, 2),
-            "steps": tuple(self.batch_size),
-        }
-        for key, shape in expected.items():
-            value = state.get(key) if isinstance(state, dict) else None
-            if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape:
-                raise ValueError(
-                    f"env sim_state entry {key!r} must be a tensor of shape {shape}, got "
-                    f"{getattr(value, 'shape', value)!r} (a checkpoint of another env?)"
-                )
-        components = state["state"].to(self.device, torch.float64)
-        target = state["target"].to(self.device, torch.float64)
+        """Restores :meth:`sim_state` (same config, batch size and device).
+
+        Every entry is validated before anything changes: shapes and dtypes, finite
+        states with the robots and targets inside the arena, step counts within the
+        step cap, one generator state per run.
+        """
+        if not isinstance(state, dict):
+            raise ValueError(f"env sim_state must be a dict, got {type(state).__name__}")
+        where, cfg, batch = "env sim_state", self.config, tuple(self.batch_size)
+        components = check_tensor(where, "state", state.get("state"), dtype=torch.float64, shape=[8, *batch],
+                                  finite=True)  # fmt: skip
+        target = check_tensor(where, "target", state.get("target"), dtype=torch.float64, shape=[*batch, 2],
+                              low=0, high=cfg.arena_size)  # fmt: skip
+        check_tensor(where, "state[x, y]", components[:2], dtype=torch.float64, low=0, high=cfg.arena_size)
+        steps = check_tensor(where, "steps", state.get("steps"), dtype=torch.int64, shape=list(batch), low=0,
+                             high=cfg.max_episode_steps)  # fmt: skip
+        generators = check_tensor(where, "generators", state.get("generators"), dtype=torch.uint8,
+                                  shape=[self._num_runs, None])  # fmt: skip
+        expected = self._generators[0].get_state().numel()
+        if generators.shape[1] != expected:
+            raise ValueError(f"corrupted or mismatched checkpoint: {where} 'generators' must hold {expected} "
+                             f"bytes per run (a {self.device.type} generator), got {generators.shape[1]}")  # fmt: skip
+        components = components.to(self.device)
+        target = target.to(self.device)
         self._sim.target_tensor = target.clone()
         if self._ops is geometry.FLOAT_OPS:
             self._sim.state = tuple(float(c) for c in components.reshape(8))
             self._sim.target = tuple(target.flatten().tolist())
-            self._sim.steps = int(state["steps"])
+            self._sim.steps = int(steps)
         else:
             self._sim.state = tuple(components.unbind(0))
             self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
-            self._sim.steps = state["steps"].to(self.device).clone()
-        generators = state.get("generators")
-        if not isinstance(generators, torch.Tensor) or generators.dtype != torch.uint8 or (
-            generators.dim() != 2 or generators.shape[0] != self._num_runs
-        ):
-            raise ValueError(
-                f"env sim_state entry 'generators' must be a uint8 tensor [{self._num_runs}, n] "
-                f"(one generator state per run), got {getattr(generators, 'shape', generators)!r}"
-            )
+            self._sim.steps = steps.to(self.device).clone()
         for generator, value in zip(self._generators, generators):
             generator.set_state(value.clone())
 

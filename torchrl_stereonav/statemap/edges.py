@@ -41,7 +41,7 @@ def log_edges(regions: int, low: int = 1, high: int = 32) -> list[int]:
     edges = [round(low * (high / low) ** (i / (regions - 2))) for i in range(regions - 1)]
     if len(set(edges)) != len(edges):
         raise ValueError(
-            f"{regions} logarithmic d' regions between {low} and {high} would repeat an "
+            f"n_d={regions}: {regions} logarithmic d' regions between {low} and {high} would repeat an "
             f"integer edge ({edges}); widen [low, high] or use fewer regions"
         )
     return edges

@@ -54,7 +54,10 @@ from torchrl_stereonav.statemap.edges import log_edges, uniform_edges
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitResult
 from torchrl_stereonav.statemap.splitter import cut_box
 
-__all__ = ["HybridStateMap"]
+__all__ = ["D_RANGE", "HybridStateMap"]
+
+D_RANGE = (-32, 127)
+"""The default ``(d_low, d_high)`` rows of the physical grid (see :class:`HybridStateMap`)."""
 
 
 def _positive_int(name: str, value) -> int:
@@ -136,7 +139,7 @@ class HybridStateMap(nn.Module):
         runs: int | None = None,
         d_edges: Sequence[int] | None = None,
         image_width: int = 320,
-        d_range: tuple[int, int] = (-32, 127),
+        d_range: tuple[int, int] = D_RANGE,
         num_actions: int = 5,
         max_cells: int = PAPER.max_cells,
     ) -> None:

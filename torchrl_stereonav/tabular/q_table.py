@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.statemap import SplitResult
 
 __all__ = ["TabularQ"]
@@ -127,6 +128,12 @@ class TabularQ(TensorDictModuleBase):
         values = self.values.view(-1, self.num_actions).index_select(0, rows.reshape(-1).to(self.table.device))
         tensordict.set(self.out_keys[0], values.reshape(*index.shape, self.num_actions))
         return tensordict
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # Same dtype and shape (no silent cast of a float32 table), finite values.
+        check_tensor("TabularQ", prefix + "table", state_dict.get(prefix + "table"), dtype=self.table.dtype,
+                     shape=list(self.table.shape), finite=True)  # fmt: skip
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def follow_split(self, results: Sequence[SplitResult]) -> None:
         """New cells take their parent's row (forgiving clean actions); other rows never change."""

@@ -6,6 +6,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import PAPER, TRACES
 from torchrl_stereonav.tabular.q_table import TabularQ
 
@@ -335,6 +336,7 @@ class WatkinsQLambda:
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )
+        self._check_state(state)  # everything, before anything is applied
         device = self.q.table.device if self.tabular else next(self.q.parameters()).device
         self._visits = state["visits"].clone().to(device) if "visits" in state else None
         self._robots = int(state["robots"])
@@ -343,3 +345,32 @@ class WatkinsQLambda:
             self._length = state["length"].clone().to(device)
         elif self._robots:
             self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
+
+    def _check_state(self, state: dict) -> None:
+        """Raises ``ValueError`` unless ``state`` is a consistent learner state for this table."""
+        robots = state.get("robots")
+        if isinstance(robots, bool) or not isinstance(robots, int) or robots < 0:
+            raise ValueError(f"corrupted or mismatched checkpoint: learner 'robots' must be an int >= 0, got {robots!r}")
+        if self.tabular:
+            table = self.q.table
+            if "visits" in state:
+                check_tensor("learner", "visits", state.get("visits"), dtype=table.dtype, shape=[table.numel()],
+                             low=0)  # fmt: skip
+            if robots:
+                index = check_tensor("learner", "index", state.get("index"), dtype=torch.int64,
+                                     shape=[robots, None], low=0, high=table.numel() - 1)  # fmt: skip
+                check_tensor("learner", "value", state.get("value"), dtype=table.dtype,
+                             shape=list(index.shape), low=0)  # fmt: skip
+                check_tensor("learner", "length", state.get("length"), dtype=torch.int64, shape=[robots],
+                             low=0, high=index.shape[1])  # fmt: skip
+        elif robots:
+            traces = state.get("param_traces")
+            shapes = [(p.dtype, p.shape) for p in self.q.parameters()]
+            if not (isinstance(traces, list) and len(traces) == robots and all(
+                    isinstance(t, list) and len(t) == len(shapes) for t in traces)):  # fmt: skip
+                raise ValueError(f"corrupted or mismatched checkpoint: learner 'param_traces' must hold "
+                                 f"{robots} lists of {len(shapes)} tensors")  # fmt: skip
+            for robot in traces:
+                for k, (trace, (dtype, shape)) in enumerate(zip(robot, shapes)):
+                    check_tensor("learner", f"param_traces[.][{k}]", trace, dtype=dtype, shape=list(shape),
+                                 finite=True)  # fmt: skip

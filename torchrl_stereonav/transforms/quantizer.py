@@ -22,7 +22,7 @@ from torchrl.envs.transforms import Transform
 
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.statemap import HybridStateMap, SplitResult, log_edges, uniform_edges
-from torchrl_stereonav.statemap.map import check_settings
+from torchrl_stereonav.statemap.map import D_RANGE, check_settings
 
 __all__ = ["HybridStateQuantizer", "SplitResult", "log_edges", "uniform_edges"]
 
@@ -72,7 +72,7 @@ class HybridStateQuantizer(Transform):
         runs: int | None = None,
         d_edges: Sequence[int] | None = None,
         image_width: int | None = None,
-        d_range: tuple[int, int] = (-32, 127),
+        d_range: tuple[int, int] = D_RANGE,
         num_actions: int | None = None,
         max_cells: int = PAPER.max_cells,
         in_key: str = "physical_state",
