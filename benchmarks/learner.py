@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         out = args.figure6_out
         started = time.perf_counter()
-        recipe = state_map.main(["--out", str(out), "--seeds", "0-63", "--no-progress"])
+        recipe = state_map.main(["--out", str(out), "--overwrite", "--seeds", "0-63", "--no-progress"])
         result["figure6_seeds_0_63"] = {
             "process_seconds": time.perf_counter() - started,
             "recipe_wall_seconds": recipe["wall_seconds"],

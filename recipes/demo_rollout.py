@@ -18,25 +18,29 @@ from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
 from torchrl_stereonav import StereoNavEnv
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json
+from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json
+from torchrl_stereonav.config import check_int, check_seed
 from torchrl_stereonav.oracle import plan
 
 
 @dataclass
-class Config:
+class Config(RunOptions):
     """Demo settings (each field is a command-line option)."""
 
     out: Path = field(default=Path("runs/demo"), metadata={"help": "output directory"})
     starts: int = field(default=100, metadata={"help": "number of random start poses"})
     seed: int = field(default=0, metadata={"help": "seed of the starts and the random policy"})
     max_episode_steps: int = field(default=200, metadata={"help": "step cap per episode"})
-    progress: bool = field(default=True, metadata={"help": "show a tqdm progress bar"})
+
+    def __post_init__(self) -> None:
+        check_int("starts", self.starts, 1)
+        check_int("max_episode_steps", self.max_episode_steps, 1)
+        check_seed("seed", self.seed)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(
-        Config, argv, description=__doc__.splitlines()[0], exp_name="demo"
-    )
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="demo",
+                                        resumable=False)  # fmt: skip
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
 
@@ -78,6 +82,7 @@ def main(argv: list[str] | None = None) -> dict:
         "wall_seconds": time.perf_counter() - started,
     }
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     print(f"results: {results}")
     return results
 

@@ -28,29 +28,23 @@ from torchrl.envs import RewardScaling, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.dqn import DQNSettings, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.config import check_int  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 
 
 @dataclass
-class Config:
+class Config(DQNRecipeConfig):
     """DQN settings (each field is a command-line option)."""
 
     out: Path = field(default=Path("runs/dqn_features"), metadata={"help": "output directory"})
-    frames: int = field(default=17_408, metadata={"help": "environment steps (Figure 6 used 17,400)"})
-    envs: int = field(default=8, metadata={"help": "robots stepped together by the collector"})
-    batch_size: int = field(default=128, metadata={"help": "replay sample size"})
-    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
-    gamma: float = field(default=0.9, metadata={"help": "discount (the paper's 0.9)"})
     hidden: int = field(default=64, metadata={"help": "MLP width (two hidden layers)"})
-    seed: int = field(default=0, metadata={"help": "seed of env, network and exploration"})
-    max_episode_steps: int = field(default=200, metadata={"help": "episode / test step cap"})
-    eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
-    eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_int("hidden", self.hidden, 1)
 
 
 class Features(nn.Module):
@@ -67,9 +61,10 @@ class Features(nn.Module):
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(
-        Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_features"
-    )
+    # No resume checkpoints (TorchRL's collector cannot be restored mid-run): --resume
+    # of an interrupted run starts it over, which gives the same result.
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_features",
+                                        resumable=False)  # fmt: skip
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
     torch.manual_seed(config.seed)  # the network's initial weights and EGreedy's draws
@@ -81,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
         Features(base.config.image_width),
         MLP(in_features=2, out_features=base.config.num_actions, num_cells=[config.hidden] * 2),
     ).to(device)
-    settings = DQNSettings(frames=config.frames, batch_size=config.batch_size, lr=config.lr, gamma=config.gamma)
+    settings = config.settings()
     q_module, curve = train_dqn(env, value_net, ["physical_state"], settings, logger=logger,
                                 progress=config.progress)  # fmt: skip
     train_seconds = time.perf_counter() - started
@@ -103,9 +98,11 @@ def main(argv: list[str] | None = None) -> dict:
         logger.log_scalar(f"eval/{key[5:] if key.startswith('eval_') else key}", results[key],
                           step=results["train_frames"])  # fmt: skip
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     print(f"results: {results}")
     return results
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():
+        main()

@@ -26,9 +26,10 @@ from torch import nn  # noqa: E402
 from torchrl.envs import CatTensors, Compose, GrayScale, RewardScaling, ToTensorImage, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP, ConvNet  # noqa: E402
 
-from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.dqn import DQNSettings, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
+from torchrl_stereonav.cli import config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.config import check_int  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
@@ -37,23 +38,21 @@ IMAGES = ["pixels_left", "pixels_right"]
 
 
 @dataclass
-class Config:
+class Config(DQNRecipeConfig):
     """DQN-on-pixels settings (each field is a command-line option)."""
 
     out: Path = field(default=Path("runs/dqn_pixels"), metadata={"help": "output directory"})
-    frames: int = field(default=17_408, metadata={"help": "environment steps (Figure 6 used 17,400)"})
-    envs: int = field(default=8, metadata={"help": "robots stepped together by the collector"})
     batch_size: int = field(default=64, metadata={"help": "replay sample size"})
     buffer_size: int = field(default=20_000, metadata={"help": "replay capacity (38 KB a frame)"})
     lr: float = field(default=5e-4, metadata={"help": "Adam learning rate"})
-    gamma: float = field(default=0.9, metadata={"help": "discount (the paper's 0.9)"})
     downsample: int = field(default=4, metadata={"help": "block size of the image average"})
-    seed: int = field(default=0, metadata={"help": "seed of env, network and exploration"})
-    max_episode_steps: int = field(default=200, metadata={"help": "episode / test step cap"})
-    eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
-    eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
-    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_int("downsample", self.downsample, 1)
+        height, width = StereoNavConfig().image_height, StereoNavConfig().image_width
+        if height % self.downsample or width % self.downsample:
+            raise ValueError(f"downsample must divide the {height} x {width} images, got {self.downsample}")
 
 
 def image_pipeline(factor: int) -> Compose:
@@ -66,9 +65,10 @@ def image_pipeline(factor: int) -> Compose:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(
-        Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_pixels"
-    )
+    # No resume checkpoints (TorchRL's collector cannot be restored mid-run): --resume
+    # of an interrupted run starts it over, which gives the same result.
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_pixels",
+                                        resumable=False)  # fmt: skip
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
     torch.manual_seed(config.seed)
@@ -81,8 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
         MLP(out_features=base.config.num_actions, num_cells=[128], device=device),
     )
     value_net(env.reset()["pixels"])  # materialise the lazy layers before the target copy
-    settings = DQNSettings(frames=config.frames, batch_size=config.batch_size, lr=config.lr,
-                           gamma=config.gamma, buffer_size=config.buffer_size)  # fmt: skip
+    settings = config.settings()
     q_module, curve = train_dqn(env, value_net, ["pixels"], settings, logger=logger, progress=config.progress)
     train_seconds = time.perf_counter() - started
 
@@ -103,9 +102,11 @@ def main(argv: list[str] | None = None) -> dict:
         device=str(device),
     )
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     print(f"results: {results}")
     return results
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():
+        main()

@@ -26,24 +26,32 @@ from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.config import check_seed  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.geometry import estimate_width, pseudo_disparity_model  # noqa: E402
 
 
 @dataclass
-class Config:
+class Config(RunOptions):
     """Figure 5 settings (each field is a command-line option)."""
 
     out: Path = field(default=Path("runs/scene"), metadata={"help": "output directory"})
     pose: tuple[float, ...] = field(default=(1.1, 1.4, 0.45), metadata={"help": "robot x y heading"})
     seed: int = field(default=0, metadata={"help": "env seed (unused with a given pose)"})
 
+    def __post_init__(self) -> None:
+        check_seed("seed", self.seed)
+        if len(self.pose) != 3:
+            raise ValueError(f"pose must be three numbers (x y heading), got {self.pose}")
+        # The env says whether the target is wholly in view from it (before anything is written).
+        StereoNavEnv(seed=self.seed).reset(TensorDict({"pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
+                                           set_state=True)  # fmt: skip
+
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(
-        Config, argv, description=__doc__.splitlines()[0], exp_name="scene"
-    )
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="scene",
+                                        resumable=False)  # fmt: skip
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
 
@@ -107,6 +115,7 @@ def main(argv: list[str] | None = None) -> dict:
     for key in ("x_left", "x_right", "pseudo_disparity", "disparity"):
         logger.log_scalar(f"scene/{key}", float(results[key]), step=0)
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     print(f"results: {results}")
     return results
 

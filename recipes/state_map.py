@@ -10,7 +10,10 @@ Writes config.json, results.json (``runs``: one entry per seed; ``summary``:
 mean and 95% interval over seeds; ``wall_seconds``), the TorchRL CSV logs,
 state_map.png (the first seed's map), learning_curve.png (mean over seeds) and
 checkpoints/seed{s}.pt (each run alone: it loads into a trainer of that seed,
-``StereoNavEnv(batch_size=[1, 1], seed=[s])``) to ``--out``.
+``StereoNavEnv(batch_size=[1, 1], seed=[s])``) and status.json to ``--out``.
+A non-empty ``--out`` is refused unless ``--overwrite``. Training saves a resume
+checkpoint every ``--checkpoint-every`` episodes and on Ctrl-C; ``--resume``
+finishes an interrupted run with the result of an uninterrupted one.
 
     python recipes/state_map.py --out runs/state_map
     python recipes/state_map.py --seeds 0-63 --agent.lam 0 --agent.alpha-visits 10
@@ -30,16 +33,18 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
-from torchrl_stereonav.experiment import SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
+from torchrl_stereonav.experiment import (  # noqa: E402
+    SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts, train_episodes,
+)  # fmt: skip
 from torchrl_stereonav.plotting import plot_state_map, save_figure  # noqa: E402
 from torchrl_stereonav.stats import mean_ci, summarize  # noqa: E402
 from torchrl_stereonav.training import save_checkpoint  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig):
+class Config(ExperimentConfig, RunOptions):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
@@ -48,7 +53,12 @@ class Config(ExperimentConfig):
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
     out: Path = field(default=Path("runs/state_map"), metadata={"help": "output directory"})
     episodes: int = field(default=400, metadata={"help": "learning episodes per seed (paper: 400)"})
-    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+    checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_int("episodes", self.episodes, 1)
+        check_int("checkpoint_every", self.checkpoint_every, 1)
 
 
 def learning_curve(records: list[dict], runs: int, path: Path) -> None:
@@ -71,12 +81,13 @@ def learning_curve(records: list[dict], runs: int, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="state_map")
-    print(f"config: {config_to_dict(config)}")
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="state_map")
+    print(f"config: {config_to_dict(config)}" + (f" (resumed in {run_dir.path})" if run_dir.resumed else ""))
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    records = trainer.run(episodes=config.episodes, progress=config.progress)
+    records = train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
+                             progress=config.progress)  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts, oracle = test_starts(config)
     tests = test_runs(trainer, config, starts, oracle)
@@ -104,10 +115,12 @@ def main(argv: list[str] | None = None) -> dict:
         "paper": {"initial_cells": 70, "new_cells": "about 15", "episodes": 400},
     }
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     print("summary: " + ", ".join(f"{k} {v['mean']:.3g}" for k, v in summary.items()))
     print(f"wall seconds: {results['wall_seconds']:.1f}")
     return results
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():
+        main()

@@ -8,7 +8,8 @@ object fed to the learnt map; d' mapped to the physically equivalent d' of the
 estimated online from the real and pseudo disparities (eq. 6). Writes
 config.json, results.json (``runs``: every seed's table; ``summary``: mean and
 95% interval over seeds per width and mode; ``wall_seconds``), the TorchRL CSV
-logs and width_transfer.png to ``--out``.
+logs, width_transfer.png and status.json to ``--out`` (resumable: see
+``recipes/state_map.py``).
 
     python recipes/width_transfer.py --out runs/width_transfer
 """
@@ -26,9 +27,9 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_stereonav.cli import config_to_dict, start_run, write_json  # noqa: E402
-from torchrl_stereonav.config import ExperimentConfig  # noqa: E402
-from torchrl_stereonav.experiment import build_trainer, test_runs  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
+from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.stats import mean_ci  # noqa: E402
@@ -37,14 +38,23 @@ from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig):
+class Config(ExperimentConfig, RunOptions):
     """Width-transfer settings (the learnt width is env.target_width; each field is an option)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-7"})
     out: Path = field(default=Path("runs/width_transfer"), metadata={"help": "output directory"})
     widths: tuple[float, ...] = field(default=(0.03, 0.045, 0.06, 0.07), metadata={"help": "test widths, m"})
     episodes: int = field(default=400, metadata={"help": "learning episodes per seed"})
-    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+    checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_int("episodes", self.episodes, 1)
+        check_int("checkpoint_every", self.checkpoint_every, 1)
+        if not self.widths:
+            raise ValueError("widths must name at least one test width")
+        for width in self.widths:  # each must make a valid task (StereoNavConfig says why not)
+            self.env.replace(target_width=width)
 
 
 MODES = ("raw", "given_width", "estimated_width")
@@ -52,12 +62,12 @@ FIGURES = ("mean_steps", "success_rate", "steps_ratio_to_oracle", "spl")
 
 
 def main(argv: list[str] | None = None) -> dict:
-    config, logger = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="width_transfer")
-    print(f"config: {config_to_dict(config)}")
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="width_transfer")
+    print(f"config: {config_to_dict(config)}" + (f" (resumed in {run_dir.path})" if run_dir.resumed else ""))
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    trainer.run(episodes=config.episodes, progress=config.progress)
+    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress)
     train_width = config.env.target_width
     widest = config.env.replace(target_width=max(config.widths))
     starts = evaluation_starts(widest, config.eval.starts, config.eval.seed)
@@ -109,10 +119,12 @@ def main(argv: list[str] | None = None) -> dict:
         "wall_seconds": time.perf_counter() - started,
     }
     write_json(config.out / "results.json", results)
+    run_dir.complete()
     brief = {w: {m: round(r[m]["mean_steps"]["mean"], 1) for m in MODES} for w, r in summary.items()}
     print(f"mean steps over seeds: {brief}")
     return results
 
 
 if __name__ == "__main__":
-    main()
+    with exit_on_interrupt():
+        main()

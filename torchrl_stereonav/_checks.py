@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["check_tensor"]
+__all__ = ["check_tensor", "checked_device"]
 
 
 def check_tensor(
@@ -53,3 +53,15 @@ def check_tensor(
     if value.numel() and high is not None and float(value.max()) > high:
         fail(f"must be <= {high:g}, got a maximum of {float(value.max()):g}")
     return value
+
+
+def checked_device(device, name: str = "device") -> torch.device:
+    """``device`` as a ``torch.device`` that can hold tensors here, or a ValueError naming ``name``."""
+    if device is None:
+        return torch.device("cpu")
+    try:
+        result = torch.device(device)
+        torch.empty(0, device=result)
+    except (RuntimeError, AssertionError, TypeError, ValueError) as error:
+        raise ValueError(f"{name} {str(device)!r} is not usable on this machine ({error})") from None
+    return result

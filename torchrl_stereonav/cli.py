@@ -22,7 +22,8 @@ import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-__all__ = ["config_to_dict", "parse_config", "parse_seeds", "start_run", "write_json"]
+__all__ = ["Interrupt", "RunDirectory", "RunOptions", "config_to_dict", "exit_on_interrupt", "parse_config", "parse_seeds", "start_run",
+           "write_json"]
 
 T = TypeVar("T")
 
@@ -185,16 +186,198 @@ def write_json(path: Path, payload: dict) -> None:
     os.replace(temporary, path)
 
 
-def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str):
-    """The start every recipe shares: parse the config, create ``config.out``, write
-    ``config.json`` there and open a TorchRL CSV logger in it.
+@dataclasses.dataclass
+class RunOptions:
+    """What every recipe takes about its output folder (mixed into its config).
+
+    Attributes:
+        out: the run directory.
+        overwrite: replace whatever ``out`` holds (a finished or another run).
+        resume: continue the interrupted run in ``out`` from its checkpoint, to the
+            result an uninterrupted run gives (the config must be the same).
+        progress: tqdm progress bars.
+    """
+
+    out: Path = dataclasses.field(default=Path("runs/run"), metadata={"help": "output directory"})
+    overwrite: bool = dataclasses.field(default=False, metadata={"help": "replace what --out holds"})
+    resume: bool = dataclasses.field(default=False, metadata={"help": "continue the interrupted run in --out"})
+    progress: bool = dataclasses.field(default=True, metadata={"help": "tqdm progress bars"})
+
+
+# Options that change how a run is carried out, not what it computes.
+_RUN_ONLY = ("overwrite", "resume", "progress")
+STATUS = "status.json"
+CHECKPOINT = "resume.pt"
+
+
+class RunDirectory:
+    """A recipe's output folder: one run's results, never mixed with another's.
+
+    A fresh folder gets ``config.json`` and ``status.json`` (``complete: false``
+    until :meth:`complete`). A folder that is not empty is refused unless
+    ``overwrite`` (it is emptied) or ``resume`` (it must hold an incomplete run of
+    the same config; :attr:`state` is then its last checkpoint, or None if it had
+    none yet). Checkpoints (:meth:`save`) are written atomically to ``resume.pt``
+    and read back with ``torch.load(weights_only=True)``.
+
+    Raises:
+        SystemExit: with the reason, when the folder cannot be used as asked.
+    """
+
+    def __init__(self, config: Any, *, resumable: bool = True) -> None:
+        self.path = Path(config.out)
+        self.config = config_to_dict(config)
+        self.state: dict | None = None
+        self.resumed = False
+        wanted = {k: v for k, v in self.config.items() if k not in _RUN_ONLY}
+        busy = self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir()))
+        if self.path.exists() and not self.path.is_dir():
+            raise SystemExit(f"error: --out {self.path} is a file, not a directory")
+        if config.resume and config.overwrite:
+            raise SystemExit("error: give --resume or --overwrite, not both")
+        if config.resume:
+            if not busy:
+                raise SystemExit(f"error: --resume: {self.path} holds no run to resume")
+            saved = self._read("config.json")
+            status = self._read(STATUS)
+            if saved is None or status is None:
+                raise SystemExit(f"error: --resume: {self.path} holds no recipe run (no config.json or {STATUS})")
+            if status.get("complete"):
+                raise SystemExit(f"error: --resume: the run in {self.path} is complete; --overwrite to redo it")
+            if {k: v for k, v in saved.items() if k not in _RUN_ONLY} != wanted:
+                raise SystemExit(f"error: --resume: the run in {self.path} has another config; resume it with "
+                                 "the same options (see its config.json)")  # fmt: skip
+            checkpoint = self.path / CHECKPOINT
+            if resumable and checkpoint.exists():
+                import torch
+
+                try:
+                    self.state = torch.load(checkpoint, weights_only=True, map_location="cpu")
+                except Exception as error:  # noqa: BLE001 - junk bytes raise many kinds
+                    raise SystemExit(f"error: --resume: cannot read {checkpoint} ({error})") from None
+                self.resumed = True
+            else:  # nothing saved yet (or a recipe that restarts): start over in place
+                self._empty()
+        elif busy:
+            if not config.overwrite:
+                raise SystemExit(
+                    f"error: --out {self.path} is not empty: pass --overwrite to replace it, or --resume to "
+                    "continue an interrupted run there"
+                )
+            self._empty()
+        self.path.mkdir(parents=True, exist_ok=True)
+        write_json(self.path / "config.json", self.config)
+        self._status(complete=False)
+
+    def _read(self, name: str) -> dict | None:
+        try:
+            value = json.loads((self.path / name).read_text())
+        except (OSError, ValueError):
+            return None
+        return value if isinstance(value, dict) else None
+
+    def _empty(self) -> None:
+        import shutil
+
+        for child in self.path.iterdir():
+            shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
+
+    def _status(self, **fields) -> None:
+        write_json(self.path / STATUS, {**(self._read(STATUS) or {}), **fields})
+
+    def save(self, state: dict) -> None:
+        """Writes the recipe's checkpoint atomically (a temporary file, then a rename)."""
+        import torch
+
+        handle, temporary = tempfile.mkstemp(prefix=CHECKPOINT, suffix=".tmp", dir=self.path)
+        try:
+            with os.fdopen(handle, "wb") as file:
+                torch.save(state, file)
+                file.flush()
+                os.fsync(file.fileno())
+            os.replace(temporary, self.path / CHECKPOINT)
+        except BaseException:
+            Path(temporary).unlink(missing_ok=True)
+            raise
+
+    def interrupted(self) -> None:
+        """Marks the run interrupted (``--resume`` continues it)."""
+        self._status(complete=False, interrupted=True)
+
+    def complete(self) -> None:
+        """Marks the run complete and drops its resume checkpoint."""
+        (self.path / CHECKPOINT).unlink(missing_ok=True)
+        self._status(complete=True, interrupted=False)
+
+
+class Interrupt:
+    """Ctrl-C as a flag while training: the first SIGINT asks the loop to stop at the next
+    step (then checkpoint), a second one interrupts at once. Use as a context manager;
+    ``interrupt()`` says whether a stop was asked."""
+
+    def __init__(self) -> None:
+        self.asked = False
+        self._previous = None
+
+    def __call__(self) -> bool:
+        return self.asked
+
+    def __enter__(self) -> Interrupt:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.getsignal(signal.SIGINT)
+
+            def ask(signum, frame):
+                self.asked = True
+                signal.signal(signal.SIGINT, self._previous)  # a second Ctrl-C is a hard stop
+
+            signal.signal(signal.SIGINT, ask)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str,
+              resumable: bool = True):  # fmt: skip
+    """The start every recipe shares: parse and validate the config (nothing is written
+    for invalid options), take the run directory (:class:`RunDirectory`: refuses a
+    non-empty ``--out`` unless ``--overwrite`` or ``--resume``), and open a TorchRL CSV
+    logger in it. On resume the logger's old files are removed: the recipe replays its
+    checkpointed records. With ``resumable=False`` (a recipe without checkpoints)
+    ``--resume`` restarts the run from scratch, which gives the same result.
 
     Returns:
-        ``(config, logger)``. (Printing the config is the recipe's job.)
+        ``(config, logger, run_directory)``. (Printing the config is the recipe's job.)
     """
     from torchrl.record.loggers.csv import CSVLogger
 
     config = parse_config(cls, argv, description=description)
-    config.out.mkdir(parents=True, exist_ok=True)
-    write_json(config.out / "config.json", config_to_dict(config))
-    return config, CSVLogger(exp_name=exp_name, log_dir=str(config.out))
+    run = RunDirectory(config, resumable=resumable)
+    if run.resumed:
+        import shutil
+
+        shutil.rmtree(run.path / exp_name, ignore_errors=True)
+    return config, CSVLogger(exp_name=exp_name, log_dir=str(config.out)), run
+
+
+class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers
+    """A recipe's ``__main__`` guard: a ``KeyboardInterrupt`` ends the process with its
+    message and exit status 130 (the shell's for SIGINT) instead of a traceback."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, error, traceback) -> bool:
+        if kind is KeyboardInterrupt:
+            import sys
+
+            sys.stderr.write(f"{error or 'interrupted'}\n")
+            raise SystemExit(130) from None
+        return False

@@ -12,25 +12,34 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from torchrl_stereonav._checks import checked_device
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["PAPER", "AgentConfig", "EvalConfig", "ExperimentConfig"]
+__all__ = ["PAPER", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_device", "check_int", "check_real", "check_seed"]
 
 TRACES = ("accumulating", "replacing")
 
 
-def _check_int(name: str, value, low: int) -> None:
+def check_int(name: str, value, low: int) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is an int ``>= low`` (bools are not)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
 
 
-def _check_seed(name: str, value) -> None:
+def check_seed(name: str, value) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a seed a ``torch.Generator`` takes."""
     # What a torch.Generator takes (and Generator.seed() draws): [0, 2**64 - 1].
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**64:
         raise ValueError(f"{name} must be an int in [0, 2**64 - 1], got {value!r}")
 
 
-def _check_real(name: str, value, low: float, high: float, *, open_low: bool = False) -> None:
+def check_device(name: str, value) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a torch device usable here."""
+    checked_device(value, name)
+
+
+def check_real(name: str, value, low: float, high: float, *, open_low: bool = False) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a finite number in the range."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     ok = ok and (low < value if open_low else low <= value) and value <= high
     if not ok:
@@ -72,22 +81,22 @@ class AgentConfig:
     alpha_visits: int | None = None
 
     def __post_init__(self) -> None:
-        _check_int("n_x", self.n_x, 1)
-        _check_int("n_d", self.n_d, 1)
-        _check_real("alpha", self.alpha, 0.0, 1.0, open_low=True)
-        _check_real("gamma", self.gamma, 0.0, 1.0)
-        _check_real("lam", self.lam, 0.0, 1.0)
-        _check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
+        check_int("n_x", self.n_x, 1)
+        check_int("n_d", self.n_d, 1)
+        check_real("alpha", self.alpha, 0.0, 1.0, open_low=True)
+        check_real("gamma", self.gamma, 0.0, 1.0)
+        check_real("lam", self.lam, 0.0, 1.0)
+        check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
         if self.trace not in TRACES:
             raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
         if self.loop_window is not None:
-            _check_int("loop_window", self.loop_window, 2)
+            check_int("loop_window", self.loop_window, 2)
         for name in ("split", "forgive_clean", "loop_as_failure"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        _check_int("max_cells", self.max_cells, self.n_x * self.n_d)
+        check_int("max_cells", self.max_cells, self.n_x * self.n_d)
         if self.alpha_visits is not None:
-            _check_int("alpha_visits", self.alpha_visits, 1)
+            check_int("alpha_visits", self.alpha_visits, 1)
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""
@@ -109,10 +118,10 @@ class EvalConfig:
     max_steps: int | None = None
 
     def __post_init__(self) -> None:
-        _check_int("starts", self.starts, 1)
-        _check_seed("seed", self.seed)
+        check_int("starts", self.starts, 1)
+        check_seed("seed", self.seed)
         if self.max_steps is not None:
-            _check_int("max_steps", self.max_steps, 1)
+            check_int("max_steps", self.max_steps, 1)
 
 
 @dataclass

@@ -7,7 +7,8 @@ Shared by ``recipes/dqn_features.py`` and ``recipes/dqn_pixels.py``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import torch
@@ -20,7 +21,10 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 from tqdm import tqdm
 
-__all__ = ["DQNSettings", "dqn_results", "learning_curve_figure", "train_dqn"]
+from torchrl_stereonav.cli import RunOptions
+from torchrl_stereonav.config import check_device, check_int, check_real, check_seed
+
+__all__ = ["DQNRecipeConfig", "DQNSettings", "dqn_results", "learning_curve_figure", "train_dqn"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,48 @@ class DQNSettings:
     target_eps: float = 0.99
     eps_init: float = 1.0
     eps_end: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("frames", "frames_per_batch", "updates_per_batch", "batch_size"):
+            check_int(name, getattr(self, name), 1)
+        check_int("buffer_size", self.buffer_size, self.batch_size)  # a sample must fit in the buffer
+        check_real("lr", self.lr, 0.0, 1.0, open_low=True)
+        check_real("gamma", self.gamma, 0.0, 1.0)
+        check_real("target_eps", self.target_eps, 0.0, 1.0)
+        check_real("eps_init", self.eps_init, 0.0, 1.0)
+        check_real("eps_end", self.eps_end, 0.0, 1.0)
+
+
+@dataclass
+class DQNRecipeConfig(RunOptions):
+    """What the DQN recipes share (each field is a command-line option); each recipe
+    subclasses it with its own defaults and fields. Validated on construction."""
+
+    out: Path = field(default=Path("runs/dqn"), metadata={"help": "output directory"})
+    frames: int = field(default=17_408, metadata={"help": "environment steps (Figure 6 used 17,400)"})
+    envs: int = field(default=8, metadata={"help": "robots stepped together by the collector"})
+    batch_size: int = field(default=128, metadata={"help": "replay sample size"})
+    buffer_size: int = field(default=DQNSettings.buffer_size, metadata={"help": "replay capacity"})
+    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
+    gamma: float = field(default=0.9, metadata={"help": "discount (the paper's 0.9)"})
+    seed: int = field(default=0, metadata={"help": "seed of env, network and exploration"})
+    max_episode_steps: int = field(default=200, metadata={"help": "episode / test step cap"})
+    eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
+    eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
+    device: str = field(default="cpu", metadata={"help": "torch device"})
+
+    def __post_init__(self) -> None:
+        for name in ("frames", "envs", "max_episode_steps", "eval_starts"):
+            check_int(name, getattr(self, name), 1)
+        check_seed("seed", self.seed)
+        check_seed("eval_seed", self.eval_seed)
+        check_device("device", self.device)
+        self.settings()  # the DQN's own checks (batch and buffer sizes, lr, gamma)
+
+    def settings(self) -> DQNSettings:
+        """The :class:`DQNSettings` of these options."""
+        return DQNSettings(frames=self.frames, batch_size=self.batch_size, buffer_size=self.buffer_size,
+                           lr=self.lr, gamma=self.gamma)  # fmt: skip
 
 
 def train_dqn(

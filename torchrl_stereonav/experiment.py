@@ -9,16 +9,19 @@ greedy tests and :func:`run_results` one JSON-ready row per seed, which
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
+
+from tqdm import tqdm
 
 import torch
 
 from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
-from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts
+from torchrl_stereonav.cli import Interrupt, RunDirectory
+from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, log_records
 
-__all__ = ["SUMMARY_KEYS", "build_trainer", "run_results", "test_runs", "test_starts"]
+__all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
 SUMMARY_KEYS = (
     "eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "new_cells",
@@ -84,3 +87,66 @@ def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) 
             "spl": test["spl"],
         })  # fmt: skip
     return rows
+
+
+def resumed_stage(run: RunDirectory, stage: str) -> dict | None:
+    """The checkpoint of ``run`` if it was resumed in ``stage`` (see :func:`train_episodes`), else None."""
+    state = run.state
+    return state if state is not None and state.get("stage") == stage else None
+
+
+def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, records: list[dict], *,
+                   stage: str = "train", every: int = 50, progress: bool = False,
+                   extra: Callable[[], dict] | None = None) -> list[dict]:  # fmt: skip
+    """Trains every run of ``trainer`` to ``episodes`` episodes in all, checkpointed and resumable.
+
+    Learns in chunks of ``every`` episodes and appends the episode records to
+    ``records``. After each chunk, and when Ctrl-C asks to stop
+    (:class:`~torchrl_stereonav.cli.Interrupt`: the trainer stops at a step boundary),
+    it saves ``{"stage", "trainer", "records", "extra"}`` to the run directory
+    (``extra()``: the recipe's own data of this stage, e.g. its test points). After a
+    Ctrl-C it marks the run interrupted and raises ``KeyboardInterrupt``.
+
+    If the run directory was resumed in ``stage`` (:func:`resumed_stage`), the first
+    call loads the checkpoint: the trainer's state, ``records`` (replayed to the
+    trainer's logger); the recipe restores its ``extra`` itself. Records, logs and
+    the learnt state then equal an uninterrupted run's (tested).
+
+    Returns:
+        ``records``.
+    """
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise ValueError(f"every must be an int >= 1, got {every!r}")
+    saved = resumed_stage(run, stage)
+    if saved is not None:
+        trainer.load_state_dict(saved["trainer"])
+        records[:] = saved["records"]
+        if trainer.logger is not None:
+            log_records(trainer.logger, records, runs=trainer.runs is not None)
+        run.state = None  # consumed: later calls and stages go on from the trainer
+
+    def goal() -> int:  # all runs share their episode goals
+        return min(_per_run(trainer.episode_goal))
+
+    bar = tqdm(total=episodes, initial=min(min(trainer.run_episodes), episodes), disable=not progress,
+               desc=f"{stage}: episodes")  # fmt: skip
+    with Interrupt() as interrupt:
+        while True:
+            before = min(trainer.run_episodes)
+            pending = before < goal()
+            if not pending and goal() >= episodes:
+                break
+            records.extend(trainer.run(episodes=0 if pending else min(every, episodes - goal()), stop=interrupt))
+            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records,
+                      "extra": extra() if extra is not None else {}})  # fmt: skip
+            bar.update(min(trainer.run_episodes) - before)
+            if interrupt():
+                run.interrupted()
+                bar.close()
+                raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
+    bar.close()
+    return records
+
+
+def _per_run(value) -> list[int]:
+    return value if isinstance(value, list) else [value]

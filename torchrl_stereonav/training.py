@@ -26,7 +26,7 @@ import io
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -53,6 +53,7 @@ __all__ = [
     "evaluate",
     "evaluation_starts",
     "load_checkpoint",
+    "log_records",
     "save_checkpoint",
     "select_run",
 ]
@@ -201,14 +202,27 @@ class OnlineTrainer:
             self.base_env.batch_size)  # fmt: skip
 
     # ------------------------------------------------------------------ loop
+    @property
+    def episode_goal(self) -> int | list[int]:
+        """The episode count :meth:`run` works towards (per run with runs): the sum of the
+        ``episodes`` asked for so far. Above :attr:`episodes` after a stopped run."""
+        return self._per_run(self._episode_goal)
+
     def run(self, *, episodes: int | None = None, frames: int | None = None,
-            progress: bool = False) -> list[dict]:  # fmt: skip
+            progress: bool = False, stop: Callable[[], bool] | None = None) -> list[dict]:  # fmt: skip
         """Learns until every run has finished ``episodes`` more episodes (or taken ``frames`` more steps).
+
+        ``stop`` (e.g. a Ctrl-C flag) is asked before every step; when it says True the
+        call returns at that step boundary, a consistent state to checkpoint. The episode
+        goal stays: ``run(episodes=0)`` later finishes it, exactly as if never stopped
+        (with ``frames``, the rest of the frames are dropped).
 
         Returns one record per finished episode, in the order they ended: ``run``,
         ``seed``, ``episode``, ``frame``, ``steps``, ``return``, ``lost``, ``caught``,
         ``num_cells`` and ``splits`` (``frame``, ``num_cells`` and ``splits`` of that run).
         """
+        if stop is not None and not callable(stop):
+            raise TypeError(f"stop must be a callable returning a bool, got {stop!r}")
         if (episodes is None) == (frames is None):
             raise ValueError("give exactly one of episodes or frames")
         goal = episodes if episodes is not None else frames
@@ -227,7 +241,7 @@ class OnlineTrainer:
         while True:
             before = counter.clone() if not bar.disable else counter
             active = counter < target
-            if not bool(active.any()):
+            if not bool(active.any()) or (stop is not None and stop()):
                 break
             self._step(None if bool(active.all()) else active, records)
             if not bar.disable:
@@ -302,12 +316,8 @@ class OnlineTrainer:
                 "splits": splits[run],
             }
             records.append(record)
-            if self.logger is not None:
-                prefix = "" if self.runs is None else f"seed{record['seed']}/"
-                for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
-                                  ("lost", "train/lost"), ("num_cells", "map/num_cells"),
-                                  ("splits", "map/splits")):  # fmt: skip
-                    self.logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
+        if self.logger is not None:
+            log_records(self.logger, records[-len(rows):], runs=self.runs is not None)
         self._episodes.copy_(torch.tensor(episodes, dtype=torch.int64))  # in place: run() holds it
 
     # ------------------------------------------------------------------ checkpoints
@@ -446,6 +456,18 @@ class OnlineTrainer:
         check_tensor("episode", "steps", episode.get("steps"), dtype=torch.int64, shape=[rows], low=0)
         check_tensor("episode", "return", episode.get("return"), dtype=torch.float64, shape=[rows], finite=True)
         check_tensor("episode", "lost", episode.get("lost"), dtype=torch.int64, shape=[rows], low=0)
+
+
+def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
+    """Logs episode records as the trainer does while it learns: ``train/episode_steps``,
+    ``train/episode_return``, ``train/lost``, ``map/num_cells`` and ``map/splits`` against
+    the run's frame count, prefixed ``seed{s}/`` when ``runs`` (a trainer of batch ``[R, B]``).
+    A resumed recipe replays its checkpointed records with it."""
+    for record in records:
+        prefix = f"seed{record['seed']}/" if runs else ""
+        for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
+                          ("lost", "train/lost"), ("num_cells", "map/num_cells"), ("splits", "map/splits")):  # fmt: skip
+            logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
 
 
 def select_run(state: dict, run: int) -> dict:

@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_stereonav import geometry
-from torchrl_stereonav._checks import check_tensor
+from torchrl_stereonav._checks import check_tensor, checked_device
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
@@ -231,18 +231,6 @@ def _is_seed(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64
 
 
-def _checked_device(device) -> torch.device:
-    """``device`` as a ``torch.device`` that can hold tensors here, or a ValueError naming it."""
-    if device is None:
-        return torch.device("cpu")
-    try:
-        device = torch.device(device)
-        torch.empty(0, device=device)
-    except (RuntimeError, AssertionError, TypeError, ValueError) as error:
-        raise ValueError(f"device {device!r} is not usable on this machine ({error})") from None
-    return device
-
-
 def motion_table(config: StereoNavConfig) -> torch.Tensor:
     """``[num_actions, 2]`` float64 (heading change in radians, forward metres) per action.
 
@@ -417,7 +405,7 @@ class StereoNavEnv(EnvBase):
                 f"batch_size must be (), [B] or [R, B] (R runs of B robots) with sizes >= 1, "
                 f"got {tuple(batch_size)}"
             )
-        super().__init__(device=_checked_device(device), batch_size=batch_size)
+        super().__init__(device=checked_device(device), batch_size=batch_size)
         self.config = config
         self.rig = config.rig
         self._num_rows = batch_size.numel()
@@ -538,7 +526,7 @@ class StereoNavEnv(EnvBase):
         construction (a ``torch.Generator`` cannot change device); build
         ``StereoNavEnv(..., device=...)`` instead.
         """
-        if _checked_device(device) != self.device:
+        if checked_device(device) != self.device:
             raise ValueError(
                 f"StereoNavEnv cannot move from {self.device} to {device!r}: its generators and state live "
                 f"on {self.device}; build StereoNavEnv(config, device={str(device)!r}, ...) instead"

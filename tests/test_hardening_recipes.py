@@ -1,0 +1,168 @@
+"""Recipes never lose or mix a run: refused output folders, options checked before anything
+is written, Ctrl-C checkpoints, and --resume gives the uninterrupted result."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+
+import pytest
+
+from torchrl_stereonav.training import OnlineTrainer
+
+from test_recipes import run_recipe
+
+TIMINGS = ("wall_seconds", "train_seconds")
+
+
+def results(out: Path) -> dict:
+    data = json.loads((out / "results.json").read_text())
+    return {k: v for k, v in data.items() if k not in TIMINGS}
+
+
+def logs(out: Path) -> dict[str, str]:
+    return {str(p.relative_to(out)): p.read_text() for p in sorted(out.rglob("*.csv"))}
+
+
+def status(out: Path) -> dict:
+    return json.loads((out / "status.json").read_text())
+
+
+SMALL = {
+    "state_map.py": ["--seeds", "0-1", "--episodes", "12", "--checkpoint-every", "3", "--eval.starts", "4",
+                     "--env.max_episode_steps", "60"],
+    "width_transfer.py": ["--seeds", "0-1", "--episodes", "8", "--checkpoint-every", "3", "--eval.starts", "4",
+                          "--widths", "0.03", "0.06", "--env.max_episode_steps", "60"],
+    "initial_resolution.py": ["--seeds", "0-1", "--segments", "10", "3", "--episodes", "1", "3", "6",
+                              "--checkpoint-every", "2", "--eval.starts", "4", "--env.max_episode_steps", "60"],
+}  # fmt: skip
+
+
+def interrupt_at(monkeypatch, step: int) -> None:
+    """A real Ctrl-C (SIGINT to this process) at the trainer's ``step``-th step."""
+    original, count = OnlineTrainer._step, [0]
+
+    def step_and_maybe_interrupt(self, *args):
+        count[0] += 1
+        if count[0] == step:
+            os.kill(os.getpid(), signal.SIGINT)
+        return original(self, *args)
+
+    monkeypatch.setattr(OnlineTrainer, "_step", step_and_maybe_interrupt)
+
+
+# Steps counted from each process's start (the runs take 587, 428 and 668 steps); the second
+# interrupt of initial_resolution lands in its second resolution.
+@pytest.mark.parametrize("recipe, steps", [("state_map.py", (150, 200)), ("width_transfer.py", (40, 200)),
+                                           ("initial_resolution.py", (30, 400))])  # fmt: skip
+def test_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, recipe, steps):
+    args = [*SMALL[recipe], "--no-progress"]
+    whole = tmp_path / "whole"
+    run_recipe(recipe, "--out", str(whole), *args)
+    out = tmp_path / "cut"
+    for step in steps:  # interrupted twice, resumed twice
+        interrupt_at(monkeypatch, step)
+        with pytest.raises(SystemExit) as stopped:
+            run_recipe(recipe, "--out", str(out), *args, *(["--resume"] if out.exists() else []))
+        monkeypatch.undo()
+        assert stopped.value.code == 130
+        assert status(out) == {"complete": False, "interrupted": True}
+        assert (out / "resume.pt").exists() and not (out / "results.json").exists()
+    run_recipe(recipe, "--out", str(out), *args, "--resume")
+    assert results(out) == results(whole)
+    assert logs(out) == logs(whole)
+    assert status(out) == {"complete": True, "interrupted": False}
+    assert not (out / "resume.pt").exists()
+    if recipe == "state_map.py":  # the per-seed checkpoints too, byte for byte
+        for seed in (0, 1):
+            name = f"checkpoints/seed{seed}.pt"
+            import torch
+
+            from test_training import assert_same_state
+
+            assert_same_state(torch.load(out / name, weights_only=True), torch.load(whole / name, weights_only=True))
+
+
+def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["--out", str(out), *SMALL["state_map.py"], "--episodes", "2", "--no-progress"]
+    run_recipe("state_map.py", *args)
+    first = results(out)
+    rows = {k: len(v.splitlines()) for k, v in logs(out).items()}
+    (out / "stray.txt").write_text("from another run")
+    with pytest.raises(SystemExit, match="not empty: pass --overwrite"):
+        run_recipe("state_map.py", *args)
+    assert (out / "stray.txt").exists() and results(out) == first
+    run_recipe("state_map.py", *args, "--overwrite")
+    assert not (out / "stray.txt").exists()  # emptied first: nothing of the old run is mixed in
+    assert results(out) == first
+    assert {k: len(v.splitlines()) for k, v in logs(out).items()} == rows  # CSVs not appended to
+    with pytest.raises(SystemExit, match="is complete"):
+        run_recipe("state_map.py", *args, "--resume")
+    with pytest.raises(SystemExit, match="not both"):
+        run_recipe("state_map.py", *args, "--resume", "--overwrite")
+    with pytest.raises(SystemExit, match="no run to resume"):
+        run_recipe("state_map.py", "--out", str(tmp_path / "none"), "--resume", "--no-progress")
+
+
+def test_resume_refuses_another_config(tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    args = ["--out", str(out), *SMALL["state_map.py"], "--no-progress"]
+    interrupt_at(monkeypatch, 100)
+    with pytest.raises(SystemExit):
+        run_recipe("state_map.py", *args)
+    monkeypatch.undo()
+    with pytest.raises(SystemExit, match="another config"):
+        run_recipe("state_map.py", *args, "--agent.lam", "0", "--resume")
+
+
+@pytest.mark.parametrize(
+    "recipe, bad",
+    [
+        ("state_map.py", ["--agent.n_x", "0"]),
+        ("state_map.py", ["--agent.n_x", "400"]),
+        ("state_map.py", ["--agent.alpha", "2"]),
+        ("state_map.py", ["--episodes", "-1"]),
+        ("state_map.py", ["--episodes", "0"]),
+        ("state_map.py", ["--eval.starts", "0"]),
+        ("state_map.py", ["--checkpoint-every", "0"]),
+        ("state_map.py", ["--seeds", "1.5"]),
+        ("state_map.py", ["--env.target_width", "0.09"]),
+        ("state_map.py", ["--env.hfov_deg", "179.9"]),
+        ("width_transfer.py", ["--widths", "0.09"]),
+        ("width_transfer.py", ["--episodes", "0"]),
+        ("initial_resolution.py", ["--episodes", "5", "2"]),
+        ("initial_resolution.py", ["--segments", "400"]),
+        ("dqn_features.py", ["--eval_starts", "0"]),
+        ("dqn_features.py", ["--frames", "0"]),
+        ("dqn_features.py", ["--lr", "nan"]),
+        ("dqn_features.py", ["--device", "cuda:7"]),
+        ("dqn_pixels.py", ["--buffer_size", "0"]),
+        ("dqn_pixels.py", ["--downsample", "7"]),
+        ("demo_rollout.py", ["--starts", "0"]),
+        ("scene.py", ["--pose", "0.1", "0.1", "3.1"]),
+    ],
+)
+def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, recipe, bad):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as error:
+        run_recipe(recipe, "--out", str(out), *bad)
+    assert error.value.code == 2
+    message = capsys.readouterr().err
+    name = bad[0].lstrip("-").split(".")[-1].replace("-", "_")
+    assert name.split("_")[0] in message.replace("-", "_") or "pose" in message, message
+    assert not out.exists()
+
+
+def test_dqn_resume_starts_the_run_over(tmp_path):
+    args = ["--frames", "256", "--envs", "4", "--batch_size", "32", "--eval_starts", "4", "--no-progress"]
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    run_recipe("dqn_features.py", "--out", str(whole), *args)
+    run_recipe("dqn_features.py", "--out", str(cut), *args)
+    (cut / "status.json").write_text(json.dumps({"complete": False, "interrupted": True}))
+    (cut / "results.json").unlink()
+    run_recipe("dqn_features.py", "--out", str(cut), *args, "--resume")
+    assert results(cut) == results(whole)
+    assert logs(cut) == logs(whole)
