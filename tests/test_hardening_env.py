@@ -166,3 +166,23 @@ def test_configs_and_constructors_name_what_is_wrong(make, names):
         make()
     for name in names:
         assert name in str(error.value), str(error.value)
+
+
+def test_one_run_of_one_robot_has_the_run_dimension():
+    # batch [1, 1] (one seed of a recipe, and what its per-seed checkpoints load into) takes
+    # the one-robot float path: its outputs keep both batch dimensions.
+    from torchrl.envs.utils import check_env_specs
+
+    check_env_specs(StereoNavEnv(batch_size=[1, 1], seed=[3]))
+    alone = StereoNavEnv(seed=3).reset()
+    td = StereoNavEnv(batch_size=[1, 1], seed=[3]).reset()
+    assert td["physical_state"].shape == (1, 1, 2) and td["pose"].shape == (1, 1, 3)
+    assert torch.equal(td["pose"][0, 0], alone["pose"]) and torch.equal(td["physical_state"][0, 0], alone["physical_state"])
+    batch = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[5, 3]))
+    batch.run(episodes=3)
+    single = OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[3]))
+    single.load_state_dict(batch.run_state_dict(1))
+    batch.run(episodes=2)
+    single.run(episodes=2)
+    assert torch.equal(single.q.values[0], batch.q.values[1])
+    assert torch.equal(single.quantizer.map.table[0], batch.quantizer.map.table[1])

@@ -607,7 +607,8 @@ class StereoNavEnv(EnvBase):
         # (about 4x faster than ``torch.tensor``); this path is dominated by such calls.
         ints, floats, singles, flags = self._templates
         shape = self.batch_size
-        wrap = (lambda v: [v]) if shape else (lambda v: v)
+        # One robot: shape (), [1] or [1, 1]; nest the values once per batch dimension.
+        wrap = ((lambda v: v), (lambda v: [v]), (lambda v: [[v]]))[len(shape)]
         out = {
             "physical_state": ints.new_tensor(wrap((x_left, pseudo_disparity))),
             "lost": flags.new_full(shape, lost),
