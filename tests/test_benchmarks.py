@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import cell_policy_bound, env_throughput, learner, learner_variants, step_costs
+from benchmarks import bad_inputs, cell_policy_bound, env_throughput, learner, learner_variants, step_costs
 from torchrl_stereonav.transforms import HybridStateQuantizer
 
 
@@ -100,3 +100,37 @@ def test_step_costs_writes_its_shares(tmp_path: Path):
     parts = result["parts"]
     assert 0 < parts["  of which partial resets"]["share"] < parts["env step_and_maybe_reset"]["share"] < 1
     assert 0.5 < sum(v["share"] for k, v in parts.items() if not k.startswith(" ")) <= 1.0
+
+
+def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):
+    out = tmp_path / "bad.json"
+    result = bad_inputs.main(["--out", str(out)])
+    assert json.loads(out.read_text())["counts"] == result["counts"]
+    unclear = [f"{r['outcome']}: {r['case']}: {r['message']}" for r in result["cases"]
+               if r["outcome"] not in ("clear", "works")]  # fmt: skip
+    assert not unclear, unclear
+    assert result["counts"]["bad_inputs"] == result["counts"]["clear"] >= 100
+    assert result["idioms"]["works"] == 5
+
+
+def test_the_bad_input_probe_tells_the_outcomes_apart(tmp_path: Path):
+    def case(call, words=("x_name",), idiom=False):
+        return bad_inputs.classify(bad_inputs.Case("g", "n", call, words, idiom), timeout=2)[0]
+
+    def hang(folder):
+        while True:
+            pass
+
+    def wrong_name(folder):
+        raise ValueError("something is wrong")
+
+    def clear(folder):
+        raise ValueError("x_name must be positive")
+
+    assert case(clear) == "clear"
+    assert case(wrong_name) == "obscure"
+    assert case(lambda f: 1 / 0) == "obscure"
+    assert case(lambda f: None) == "silent"
+    assert case(hang) == "hang"
+    assert case(lambda f: True, idiom=True) == "works"
+    assert case(lambda f: False, idiom=True) == "silent"
