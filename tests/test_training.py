@@ -280,6 +280,14 @@ def test_the_same_loop_learns_with_a_network_in_place_of_the_table():
     assert any(not torch.equal(b, a) for b, a in zip(before, after))
     assert all(torch.isfinite(a).all() for a in after)
     assert t.frames == 150 and all(r["splits"] == 0 for r in records)
+    # Its checkpoint (network weights and per-robot parameter traces) resumes exactly.
+    other = nn.Sequential(Features(), nn.Linear(2, 16), nn.Tanh(), nn.Linear(16, 5)).double()
+    resumed = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(alpha=1e-6),
+                            q_module=TensorDictModule(other, in_keys=["physical_state"], out_keys=["action_value"]))
+    resumed.load_state_dict(t.state_dict())
+    t.run(frames=40)
+    resumed.run(frames=40)
+    assert all(torch.equal(a, b) for a, b in zip(net.parameters(), other.parameters()))
 
 
 def test_run_arguments():

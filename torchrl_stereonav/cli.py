@@ -8,6 +8,12 @@ EvalConfig``). Every leaf field becomes an option: ``--episodes 20``,
 ``--env.no-column-features`` or ``--agent.split false``. Integer tuples accept
 ranges: ``--seeds 0-31``, ``--seeds 0 3 5-7``. Library code never prints; recipes print the resolved
 config themselves.
+
+:func:`start_run` also takes the run's output folder (:class:`RunDirectory`): a
+non-empty ``--out`` is refused unless ``--overwrite`` or ``--resume``, and
+nothing is written before every option has been validated. :class:`Interrupt`
+turns Ctrl-C into a stop at the next learning step (then a checkpoint), and
+:class:`exit_on_interrupt` ends a recipe with status 130 and its message.
 """
 
 from __future__ import annotations
