@@ -10,7 +10,7 @@ one bad input, under a time limit, and is classified:
 - ``silent``: no error at all (the input was taken);
 - ``hang``: still running at the time limit.
 
-``idiom`` cases are not bad inputs but TorchRL usage that must work (partial
+``idiom`` cases (6) are not bad inputs but TorchRL usage that must work (partial
 resets, Ctrl-C and resume, failed and interrupted checkpoint writes): they are
 ``works`` when the result is right, else ``silent`` (a wrong result) or
 ``obscure`` (an exception). Writes the per-case outcomes and the counts as JSON.
@@ -187,8 +187,16 @@ def _mask_reset(folder):
     return all(torch.equal(after[k][[1, 3]], before[k][[1, 3]]) for k in ("pose", "target_position", "x_left"))
 
 
-def _reset_after_catch(folder):
-    env = StereoNavEnv(batch_size=[2], seed=0)
+def reset_after_catch(transformed: bool = False) -> bool:
+    """The classic ``env.reset(env.step_mdp(td).set("_reset", done))`` after a catch draws a
+    fresh, solvable start for the caught robot and leaves the other as it is."""
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    from torchrl_stereonav.oracle import plan
+
+    base = StereoNavEnv(batch_size=[2], seed=0)
+    env = TransformedEnv(base, StepCounter()) if transformed else base
+    # Row 0 is 1 m in front of the target: 24 + 6 inches catch it (see oracle.plan's example).
     pose = torch.tensor([[1.0, 2.0, 0.0], [3.0, 2.0, math.pi]], dtype=torch.float64)
     td = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
     for action in (4, 2):
@@ -196,8 +204,15 @@ def _reset_after_catch(folder):
         td = env.step(td)
         done = td["next", "done"]
         td = env.step_mdp(td)
+    caught, kept = td["pose"][0].clone(), td["pose"][1].clone()
     out = env.reset(td.set("_reset", done))
-    return bool(done[0]) and not torch.equal(out["pose"][0], pose[0]) and torch.equal(out["pose"], env.pose)
+    return (
+        done.squeeze(-1).tolist() == [True, False]
+        and not torch.equal(out["pose"][0], caught)
+        and torch.equal(out["pose"][1], kept)
+        and torch.equal(out["pose"], base.pose)
+        and plan(base.config, out["pose"][:1], base.target_position[:1]).steps.item() > 0
+    )
 
 
 def _failed_load_changes_nothing(folder):
@@ -432,7 +447,9 @@ def cases() -> list[Case]:
         c("recipe", "--resume with another config", _resume_other_config, ("config",)),
         # --- idioms that must work
         c("idiom", "env.reset(TensorDict({'_reset': mask}))", _mask_reset, idiom=True),
-        c("idiom", "env.reset(env.step_mdp(td).set('_reset', done)) after a catch", _reset_after_catch, idiom=True),
+        c("idiom", "env.reset(env.step_mdp(td).set('_reset', done)) after a catch",
+          lambda f: reset_after_catch(), idiom=True),  # fmt: skip
+        c("idiom", "the same through a TransformedEnv", lambda f: reset_after_catch(transformed=True), idiom=True),
         c("idiom", "a failed checkpoint load changes nothing", _failed_load_changes_nothing, idiom=True),
         c("idiom", "an interrupted save keeps the old checkpoint", _interrupted_save_keeps_the_old, idiom=True),
         c("idiom", "Ctrl-C, then --resume, equals an uninterrupted run", _ctrl_c_then_resume, idiom=True),

@@ -110,7 +110,7 @@ def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):
                if r["outcome"] not in ("clear", "works")]  # fmt: skip
     assert not unclear, unclear
     assert result["counts"]["bad_inputs"] == result["counts"]["clear"] >= 100
-    assert result["idioms"]["works"] == 5
+    assert result["idioms"]["works"] == 6
 
 
 def test_the_bad_input_probe_tells_the_outcomes_apart(tmp_path: Path):

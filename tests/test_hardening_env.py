@@ -10,6 +10,7 @@ from tensordict import TensorDict
 from torchrl.envs import StepCounter, TransformedEnv
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
+from benchmarks import bad_inputs
 from torchrl_stereonav.oracle import plan
 
 
@@ -90,22 +91,9 @@ def test_reset_mask_alone_keeps_the_other_rows(batch_size):
 
 @pytest.mark.parametrize("transformed", [False, True])
 def test_classic_reset_after_a_catch_draws_fresh_starts(transformed):
-    base = StereoNavEnv(batch_size=[2], seed=0)
-    env = TransformedEnv(base, StepCounter()) if transformed else base
-    # Row 0 is 1 m in front of the target: 24 + 6 inches catch it (see oracle.plan's example).
-    pose = torch.tensor([[1.0, 2.0, 0.0], [3.0, 2.0, math.pi]], dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
-    for action in (4, 2):
-        td["action"] = torch.tensor([action, 0])
-        td = env.step(td)
-        done = td["next", "done"]
-        td = env.step_mdp(td)
-    assert done.squeeze(-1).tolist() == [True, False]
-    caught_pose = td["pose"][0].clone()
-    out = env.reset(td.set("_reset", done))
-    assert not torch.equal(out["pose"][0], caught_pose)
-    assert torch.equal(out["pose"], base.pose)
-    assert plan(base.config, out["pose"][:1], base.target_position[:1]).steps.item() > 0
+    # The scenario is the bad-input probe's idiom (benchmarks/bad_inputs.py), here also
+    # through a TransformedEnv: a catch, then a reset of the done row from step_mdp's output.
+    assert bad_inputs.reset_after_catch(transformed)
 
 
 def test_unusable_devices_are_named():
