@@ -46,6 +46,7 @@ import torchrl_stereonav  # noqa: E402
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
+from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -191,8 +192,6 @@ def reset_after_catch(transformed: bool = False) -> bool:
     """The classic ``env.reset(env.step_mdp(td).set("_reset", done))`` after a catch draws a
     fresh, solvable start for the caught robot and leaves the other as it is."""
     from torchrl.envs import StepCounter, TransformedEnv
-
-    from torchrl_stereonav.oracle import plan
 
     base = StereoNavEnv(batch_size=[2], seed=0)
     env = TransformedEnv(base, StepCounter()) if transformed else base
@@ -359,6 +358,11 @@ def cases() -> list[Case]:
             TensorDict({"pose": torch.zeros(2, dtype=torch.float64)}, []), set_state=True), ("pose", "shape")),
         c("env", "given integer pose", lambda f: StereoNavEnv(seed=0).reset(
             TensorDict({"pose": torch.tensor([1, 2, 0])}, []), set_state=True), ("pose",)),
+        c("oracle", "plan() to a target outside the arena", lambda f: plan(
+            StereoNavConfig(), torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64),
+            torch.tensor([4.5, 2.0], dtype=torch.float64)), ("target_position",)),  # fmt: skip
+        c("oracle", "plan() from a NaN pose", lambda f: plan(
+            StereoNavConfig(), torch.tensor([math.nan, 2.0, 0.0], dtype=torch.float64)), ("pose",)),  # fmt: skip
         # --- agent, experiment and trainer arguments
         c("config", "AgentConfig(split='no')", lambda f: AgentConfig(split="no"), ("split",)),
         c("config", "AgentConfig(alpha=True)", lambda f: AgentConfig(alpha=True), ("alpha",)),

@@ -109,7 +109,7 @@ def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):
     unclear = [f"{r['outcome']}: {r['case']}: {r['message']}" for r in result["cases"]
                if r["outcome"] not in ("clear", "works")]  # fmt: skip
     assert not unclear, unclear
-    assert result["counts"]["bad_inputs"] == result["counts"]["clear"] >= 100
+    assert result["counts"]["bad_inputs"] == result["counts"]["clear"] >= 103
     assert result["idioms"]["works"] == 6
 
 

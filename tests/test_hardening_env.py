@@ -174,3 +174,18 @@ def test_one_run_of_one_robot_has_the_run_dimension():
     single.run(episodes=2)
     assert torch.equal(single.q.values[0], batch.q.values[1])
     assert torch.equal(single.quantizer.map.table[0], batch.quantizer.map.table[1])
+
+
+def test_the_oracle_refuses_unsolvable_targets_and_plans_in_large_arenas():
+    config = StereoNavConfig()
+    start = torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
+    for target in ([4.5, 2.0], [math.nan, 2.0]):  # before: a 40-s search that could only fail
+        with pytest.raises(ValueError, match="target_position must lie inside the arena"):
+            plan(config, start, torch.tensor(target, dtype=torch.float64))
+    with pytest.raises(ValueError, match="pose must lie inside the arena"):
+        plan(config, torch.tensor([5.0, 2.0, 0.0], dtype=torch.float64))
+    # A 10-m arena: the merge keys are sized to it (they covered 8 m before).
+    big = StereoNavConfig(arena_size=10.0, target_position=(9.0, 9.0))
+    assert plan(big, torch.tensor([8.0, 9.0, 0.0], dtype=torch.float64)).steps.tolist() == [2]
+    with pytest.raises(ValueError, match="too deep"):
+        plan(config, start, max_steps=10**6)

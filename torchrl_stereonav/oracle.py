@@ -27,7 +27,7 @@ from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table, pro
 __all__ = ["OraclePlan", "OraclePolicy", "plan"]
 
 _POSITION_QUANTUM = 1e-6  # metres: poses closer than this are merged
-_MAX_STARTS_PER_SEARCH = 2048  # the merge key packs the start index into 11 bits
+_MAX_STARTS_PER_SEARCH = 2048  # starts searched together (bounded by the merge keys' range too)
 
 
 @dataclass(frozen=True)
@@ -80,22 +80,42 @@ def plan(
     device = pose.device
     if target_position is None:
         target_position = torch.tensor(config.target_position, dtype=torch.float64)
+    if not isinstance(target_position, torch.Tensor) or target_position.shape[-1] != 2:
+        raise ValueError(f"target_position must be a tensor of shape [N, 2] or [2], got {target_position!r}")
     target_position = target_position.to(device, torch.float64).reshape(-1, 2)
     target_position = target_position.expand(pose.shape[0], 2)
+    arena = config.arena_size
+    for name, value in (("pose", pose[:, :2]), ("target_position", target_position)):
+        outside = ~((value >= 0) & (value <= arena)).all(-1)  # also NaN
+        if bool(outside.any()):
+            raise ValueError(f"{name} must lie inside the arena [0, {arena}]^2; rows {outside.nonzero().flatten().tolist()}")
+    if not bool(torch.isfinite(pose[:, 2]).all()):
+        raise ValueError("pose headings must be finite")
+    # A merge key packs (start, net turns, x, y) into one int64: as many starts per search
+    # as fit (2048 for the paper's 4-m arena at the default depth).
+    cells = _position_cells(arena)
+    per_search = min(_MAX_STARTS_PER_SEARCH, (2**63 - 1) // ((2 * max_steps + 1) * cells * cells))
+    if per_search < 1:
+        raise ValueError(f"max_steps={max_steps} in a {arena}-m arena is too deep for the oracle's merge keys")
     results = [
-        _search(config, pose[i : i + _MAX_STARTS_PER_SEARCH],
-                target_position[i : i + _MAX_STARTS_PER_SEARCH], max_steps)
-        for i in range(0, pose.shape[0], _MAX_STARTS_PER_SEARCH)
-    ]  # fmt: skip
+        _search(config, pose[i : i + per_search], target_position[i : i + per_search], max_steps)
+        for i in range(0, pose.shape[0], per_search)
+    ]
     return OraclePlan(
         steps=torch.cat([r[0] for r in results]), first_action=torch.cat([r[1] for r in results])
     )
 
 
-def _merge_keys(owner, turns, x, y, turn_span: int) -> torch.Tensor:
+def _position_cells(arena_size: float) -> int:
+    """Quantised positions per axis: ``[0, arena_size]`` in steps of ``_POSITION_QUANTUM``."""
+    return int(math.ceil(arena_size / _POSITION_QUANTUM)) + 1
+
+
+def _merge_keys(owner, turns, x, y, turn_span: int, cells: int) -> torch.Tensor:
+    """One int64 per (start, net turns, quantised x, y); distinct for distinct tuples (the
+    caller bounds the starts so that the largest key fits)."""
     qx = torch.round(x / _POSITION_QUANTUM).long()
     qy = torch.round(y / _POSITION_QUANTUM).long()
-    cells = int(math.ceil(1.0 / _POSITION_QUANTUM)) * 8 + 1  # covers arenas up to 8 m
     return ((owner * turn_span + turns) * cells + qx) * cells + qy
 
 
@@ -145,7 +165,7 @@ def _search(config, pose, target, max_steps):
         owner_e, first_e, act = owner_e[keep], first_e[keep], act[keep]
         nx, ny, nh = nx[keep], ny[keep], nh[keep]
         turns_e = rep(turns)[keep] + turn_delta[act]
-        keys = _merge_keys(owner_e, turns_e + max_steps, nx, ny, turn_span)
+        keys = _merge_keys(owner_e, turns_e + max_steps, nx, ny, turn_span, _position_cells(config.arena_size))
         unique, inverse = torch.unique(keys, return_inverse=True)
         # One node per merged pose, carrying the smallest first action that reaches it.
         best_first = torch.full((unique.numel(),), num_actions, dtype=torch.int64, device=device)
