@@ -116,6 +116,9 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
     monkeypatch.undo()
     with pytest.raises(SystemExit, match="another config"):
         run_recipe("state_map.py", *args, "--agent.lam", "0", "--resume")
+    monkeypatch.chdir(tmp_path)  # the same folder, spelt relative: resumes
+    run_recipe("state_map.py", "--out", "run", *args[2:], "--resume")
+    assert status(out)["complete"]
 
 
 @pytest.mark.parametrize(

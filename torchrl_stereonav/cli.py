@@ -235,7 +235,8 @@ class RunDirectory:
         self.config = config_to_dict(config)
         self.state: dict | None = None
         self.resumed = False
-        wanted = {k: v for k, v in self.config.items() if k not in _RUN_ONLY}
+        # The folder is the same one by construction, however --out was spelt.
+        wanted = {k: v for k, v in self.config.items() if k not in (*_RUN_ONLY, "out")}
         busy = self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir()))
         if self.path.exists() and not self.path.is_dir():
             raise SystemExit(f"error: --out {self.path} is a file, not a directory")
@@ -250,7 +251,7 @@ class RunDirectory:
                 raise SystemExit(f"error: --resume: {self.path} holds no recipe run (no config.json or {STATUS})")
             if status.get("complete"):
                 raise SystemExit(f"error: --resume: the run in {self.path} is complete; --overwrite to redo it")
-            if {k: v for k, v in saved.items() if k not in _RUN_ONLY} != wanted:
+            if {k: v for k, v in saved.items() if k not in (*_RUN_ONLY, "out")} != wanted:
                 raise SystemExit(f"error: --resume: the run in {self.path} has another config; resume it with "
                                  "the same options (see its config.json)")  # fmt: skip
             checkpoint = self.path / CHECKPOINT
