@@ -72,13 +72,34 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+class _NoneValue:
+    """What ``--x none`` parses to for an optional field (argparse's None means "not given")."""
+
+    def __repr__(self) -> str:
+        return "None"
+
+
+NONE = _NoneValue()
+
+
+def _or_none(kind: Any):
+    def parse(text: str):
+        return NONE if text.strip().lower() in ("none", "null") else kind(text)
+
+    parse.__name__ = getattr(kind, "__name__", "value")  # argparse names the type in its errors
+    return parse
+
+
 def _option_type(annotation: Any) -> tuple[Any, dict]:
     origin = typing.get_origin(annotation)
     args = [a for a in typing.get_args(annotation) if a is not type(None)]
     if origin in (list, tuple, Sequence) and args:
         return args[0], {"nargs": "+"}
-    if origin in (typing.Union, types.UnionType) and args:  # Optional[X] and X | None
-        return _option_type(args[0])
+    if origin in (typing.Union, types.UnionType) and args:  # Optional[X] and X | None: "none" too
+        kind, extra = _option_type(args[0])
+        if type(None) in typing.get_args(annotation) and not extra and kind is not bool:
+            return _or_none(kind), extra
+        return kind, extra
     if annotation is bool:
         return bool, {"action": argparse.BooleanOptionalAction}
     return annotation, {}
@@ -108,6 +129,8 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         ((0, 1, 2, 5), 0.0, 100, 0.6)
         >>> parse_config(ExperimentConfig, ["--env.no-column-features", "--agent.split", "false"]).agent.split
         False
+        >>> parse_config(ExperimentConfig, ["--agent.loop_window", "none"]).agent.loop_window is None
+        True
     """
     parser = argparse.ArgumentParser(description=description)
     leaves = list(_leaves(cls))
@@ -159,7 +182,7 @@ def _build(cls: type, given: dict, prefix: str = "", default: Any = None):
                     base = None if field.default is dataclasses.MISSING else field.default
                 values[field.name] = _build(hints[field.name], given, name + ".", base)
         elif name in given:
-            values[field.name] = given[name]
+            values[field.name] = None if given[name] is NONE else given[name]
     if default is not None:
         return dataclasses.replace(default, **values)
     return cls(**values)
@@ -202,16 +225,21 @@ class RunOptions:
         resume: continue the interrupted run in ``out`` from its checkpoint, to the
             result an uninterrupted run gives (the config must be the same).
         progress: tqdm progress bars.
+        logger: the TorchRL logger (``get_logger``) the run logs to, in ``out``:
+            ``csv`` (default), ``tensorboard``, ``wandb`` or ``mlflow``.
     """
 
     out: Path = dataclasses.field(default=Path("runs/run"), metadata={"help": "output directory"})
     overwrite: bool = dataclasses.field(default=False, metadata={"help": "replace what --out holds"})
     resume: bool = dataclasses.field(default=False, metadata={"help": "continue the interrupted run in --out"})
     progress: bool = dataclasses.field(default=True, metadata={"help": "tqdm progress bars"})
+    logger: str = dataclasses.field(default="csv", metadata={"help": "csv, tensorboard, wandb or mlflow"})
 
 
 # Options that change how a run is carried out, not what it computes.
-_RUN_ONLY = ("overwrite", "resume", "progress")
+_RUN_ONLY = ("overwrite", "resume", "progress", "logger")
+# TorchRL's loggers (torchrl.record.loggers.get_logger) and the package each needs.
+LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 STATUS = "status.json"
 CHECKPOINT = "resume.pt"
 
@@ -223,14 +251,14 @@ class RunDirectory:
     until :meth:`complete`). A folder that is not empty is refused unless
     ``overwrite`` (it is emptied) or ``resume`` (it must hold an incomplete run of
     the same config; :attr:`state` is then its last checkpoint, or None if it had
-    none yet). Checkpoints (:meth:`save`) are written atomically to ``resume.pt``
+    none yet, and the folder is emptied; with ``keep_on_resume`` it is kept as it is). Checkpoints (:meth:`save`) are written atomically to ``resume.pt``
     and read back with ``torch.load(weights_only=True)``.
 
     Raises:
         SystemExit: with the reason, when the folder cannot be used as asked.
     """
 
-    def __init__(self, config: Any, *, resumable: bool = True) -> None:
+    def __init__(self, config: Any, *, resumable: bool = True, keep_on_resume: bool = False) -> None:
         self.path = Path(config.out)
         self.config = config_to_dict(config)
         self.state: dict | None = None
@@ -255,7 +283,9 @@ class RunDirectory:
                 raise SystemExit(f"error: --resume: the run in {self.path} has another config; resume it with "
                                  "the same options (see its config.json)")  # fmt: skip
             checkpoint = self.path / CHECKPOINT
-            if resumable and checkpoint.exists():
+            if keep_on_resume:  # the folder itself is the state (a sweep's finished cells)
+                self.resumed = True
+            elif resumable and checkpoint.exists():
                 import torch
 
                 try:
@@ -352,26 +382,36 @@ class Interrupt:
 
 
 def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str,
-              resumable: bool = True):  # fmt: skip
+              resumable: bool = True, keep_on_resume: bool = False):  # fmt: skip
     """The start every recipe shares: parse and validate the config (nothing is written
     for invalid options), take the run directory (:class:`RunDirectory`: refuses a
-    non-empty ``--out`` unless ``--overwrite`` or ``--resume``), and open a TorchRL CSV
-    logger in it. On resume the logger's old files are removed: the recipe replays its
-    checkpointed records. With ``resumable=False`` (a recipe without checkpoints)
-    ``--resume`` restarts the run from scratch, which gives the same result.
+    non-empty ``--out`` unless ``--overwrite`` or ``--resume``), and open the TorchRL
+    logger of ``--logger`` (``get_logger``; CSV by default) in it. On resume the
+    recipe replays its checkpointed records: CSV logs are removed first and so
+    rebuilt exactly; the other loggers keep what they had and get the replayed
+    records again. With ``resumable=False`` (a recipe without checkpoints)
+    ``--resume`` restarts the run from scratch, which gives the same result; with
+    ``keep_on_resume`` (a sweep) the folder is kept as the state to continue from.
 
     Returns:
         ``(config, logger, run_directory)``. (Printing the config is the recipe's job.)
     """
-    from torchrl.record.loggers.csv import CSVLogger
+    import importlib.util
+
+    from torchrl.record.loggers import get_logger
 
     config = parse_config(cls, argv, description=description)
-    run = RunDirectory(config, resumable=resumable)
-    if run.resumed:
+    kind = getattr(config, "logger", "csv")
+    if kind not in LOGGERS:
+        raise SystemExit(f"error: --logger must be one of {sorted(LOGGERS)}, got {kind!r}")
+    if LOGGERS[kind] is not None and importlib.util.find_spec(LOGGERS[kind]) is None:
+        raise SystemExit(f"error: --logger {kind} needs the {LOGGERS[kind]} package: pip install {LOGGERS[kind]}")
+    run = RunDirectory(config, resumable=resumable, keep_on_resume=keep_on_resume)
+    if run.resumed and kind == "csv":  # the replayed records rebuild the CSV logs exactly
         import shutil
 
         shutil.rmtree(run.path / exp_name, ignore_errors=True)
-    return config, CSVLogger(exp_name=exp_name, log_dir=str(config.out)), run
+    return config, get_logger(kind, logger_name=str(config.out), experiment_name=exp_name), run
 
 
 class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers
