@@ -103,9 +103,12 @@ def main(argv: list[str] | None = None) -> dict:
             train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
                            extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
             for run, test in enumerate(test_runs(trainer, run_config, starts, oracle)):
+                cells, trigger = trainer.quantizer.map, trainer.trigger
                 point = {"episodes": n, "mean_steps": test["mean_steps"], "success_rate": test["success_rate"],
-                         "spl": test["spl"], "num_cells": trainer.quantizer.map.run_cells(run),
-                         "frames": trainer.run_frames[run]}  # fmt: skip
+                         "steps_ratio_to_oracle": test["steps_ratio_to_oracle"], "spl": test["spl"],
+                         "num_cells": cells.run_cells(run), "new_cells": cells.run_cells(run) - cells.initial_cells,
+                         "ambiguous_triggers": int(trigger.ambiguous_triggers[run]),
+                         "loop_triggers": int(trigger.loop_triggers[run]), "frames": trainer.run_frames[run]}  # fmt: skip
                 points[run].append(point)
                 log_point(segments, config.seeds[run], point)
             bar.update(1)

@@ -80,8 +80,10 @@ def test_q_iteration_on_hand_made_transitions():
 
 def test_learner_variants_writes_its_table(tmp_path: Path):
     out = tmp_path / "variants.json"
-    learner_variants.main(["--out", str(out), "--seeds", "0-1", "--variants", "paper", "lambda_0",
-                           "--checkpoints", "1", "2"])  # fmt: skip
+    variants = tmp_path / "variants_file.json"
+    variants.write_text(json.dumps({"paper": {}, "lambda_0": {"agent.lam": 0.0}}))
+    learner_variants.main(["--out", str(out), "--sweep-out", str(tmp_path / "sweep"), "--seeds", "0-1",
+                           "--variants", str(variants), "--checkpoints", "1", "2", "--eval-starts", "4"])  # fmt: skip
     result = json.loads(out.read_text())
     assert list(result["variants"]) == ["paper", "lambda_0"] and result["seeds"] == [0, 1]
     runs = result["variants"]["lambda_0"]["runs"]
