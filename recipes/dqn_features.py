@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 
 import torch  # noqa: E402
 from torch import nn  # noqa: E402
-from torchrl.envs import RewardScaling, TransformedEnv  # noqa: E402
+from torchrl.envs import Compose, InitTracker, RewardScaling, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
@@ -71,7 +71,8 @@ def main(argv: list[str] | None = None) -> dict:
     device = torch.device(config.device)
     base = StereoNavEnv(batch_size=[config.envs], seed=config.seed, device=device,
                         max_episode_steps=config.max_episode_steps)  # fmt: skip
-    env = TransformedEnv(base, RewardScaling(loc=0.0, scale=1e-3))
+    # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
+    env = TransformedEnv(base, Compose(InitTracker(), RewardScaling(loc=0.0, scale=1e-3)))
     value_net = nn.Sequential(
         Features(base.config.image_width),
         MLP(in_features=2, out_features=base.config.num_actions, num_cells=[config.hidden] * 2),

@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 
 import torch  # noqa: E402
 from torch import nn  # noqa: E402
-from torchrl.envs import CatTensors, Compose, GrayScale, RewardScaling, ToTensorImage, TransformedEnv  # noqa: E402
+from torchrl.envs import CatTensors, Compose, GrayScale, InitTracker, RewardScaling, ToTensorImage, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP, ConvNet  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> dict:
     device = torch.device(config.device)
     base = StereoNavEnv(batch_size=[config.envs], seed=config.seed, device=device, from_pixels=True,
                         max_episode_steps=config.max_episode_steps)  # fmt: skip
-    env = TransformedEnv(base, Compose(image_pipeline(config.downsample), RewardScaling(0.0, 1e-3)))
+    # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
+    env = TransformedEnv(base, Compose(InitTracker(), image_pipeline(config.downsample), RewardScaling(0.0, 1e-3)))
     value_net = nn.Sequential(
         ConvNet(num_cells=[16, 32, 32], kernel_sizes=[5, 3, 3], strides=[2, 2, 2], device=device),
         MLP(out_features=base.config.num_actions, num_cells=[128], device=device),

@@ -101,6 +101,10 @@ def train_dqn(
 ) -> tuple[TensorDictModule, list[tuple[int, float]]]:
     """Trains ``value_net`` (observation -> action values) with TorchRL's DQN on ``env``.
 
+    ``env`` should carry TorchRL's ``InitTracker`` transform, which its collectors
+    expect beside a module policy (the recipes add it; without it TorchRL 0.14 warns
+    and 0.15 appends it itself).
+
     Returns:
         ``(q_module, curve)``: a module writing ``action_value`` from ``in_keys``, and
         ``(frames, catches in that batch)`` pairs. Logs ``train/loss`` and

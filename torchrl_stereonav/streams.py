@@ -95,6 +95,31 @@ class RunStreams:
     def runs(self) -> int:
         return len(self.generators)
 
+    # A torch.Generator cannot be pickled: the streams travel as their state (so a
+    # policy holding them can be sent to TorchRL's collector workers, or deep-copied).
+    # The state goes as NumPy arrays: pickled by value (torch's multiprocessing pickler would
+    # pass tensors as shared-memory handles, which fails for an empty block in spawned workers).
+    def __getstate__(self) -> dict:
+        state = {k: v.cpu().numpy() for k, v in self.state_dict().items()}
+        return {"device": str(self.device), "block": self.block, "state": state}
+
+    def __setstate__(self, saved: dict) -> None:
+        state = {k: torch.from_numpy(v.copy()) for k, v in saved["state"].items()}
+        generators = [torch.Generator(saved["device"]) for _ in range(state["generators"].shape[0])]
+        self.__init__(generators, block=saved["block"])
+        self.load_state_dict(state)
+
+    def reseed(self, seeds: Sequence[int]) -> None:
+        """Starts every run's stream afresh from ``seeds`` (one per run)."""
+        seeds = list(seeds)
+        if len(seeds) != self.runs or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            raise ValueError(f"seeds must be {self.runs} ints >= 0 (one per run), got {seeds!r}")
+        for generator, seed in zip(self.generators, seeds):
+            generator.manual_seed(seed)
+        self.buffer = torch.empty(self.runs, 0, dtype=torch.float32, device=self.device)
+        self.cursor = torch.zeros(self.runs, dtype=torch.int64)
+        self._common = 0
+
     def uniform(self, count: int, active: torch.Tensor | None = None) -> torch.Tensor:
         """The next ``count`` numbers of every run, ``[runs, count]``.
 

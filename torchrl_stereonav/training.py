@@ -91,7 +91,10 @@ class OnlineTrainer:
         logger: any TorchRL logger; per finished episode it gets ``train/episode_steps``,
             ``train/episode_return``, ``train/lost``, ``map/num_cells`` and
             ``map/splits`` against the run's frame count (prefixed ``seed{s}/`` with runs).
-        replay_buffer: a TensorDict replay buffer that receives every transition.
+        replay_buffer: a TensorDict replay buffer that receives every transition (with
+            runs, each carries its ``"run"``). Its cell ids go stale as the map splits:
+            give the buffer ``transform=StateIndexRelookup(trainer.quantizer)`` to sample
+            them looked up in the current map.
         q_module: a network writing ``action_value`` (e.g. an MLP on ``physical_state``)
             to use instead of the table (one run only); the exploration rule, the loop
             and the learner stay the same (semi-gradient Watkins Q(lambda)), and nothing
@@ -168,6 +171,8 @@ class OnlineTrainer:
         self._episode_return = torch.zeros(rows, dtype=torch.float64)
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
         self._td: TensorDictBase | None = None
+        self._run_ids = torch.arange(runs, device=env.device).view(-1, 1).expand(runs, self.robots).reshape(
+            env.batch_size)  # fmt: skip
 
     # ------------------------------------------------------------------ counters
     def _per_run(self, values: torch.Tensor) -> int | list[int]:
@@ -275,7 +280,10 @@ class OnlineTrainer:
             if pairs.numel() and self.trigger.split(pairs):
                 td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
         if self.replay_buffer is not None:
-            stored = transition.exclude("_step").reshape(-1)
+            stored = transition.exclude("_step")
+            if self.runs is not None:  # so that StateIndexRelookup can look cells up in their run's map
+                stored.set("run", self._run_ids)
+            stored = stored.reshape(-1)
             self.replay_buffer.extend(stored if mask is None else stored[mask.reshape(-1)])
         self._td = td_next
         self._count(transition.get("next"), None if mask is None else mask.reshape(-1).cpu(), records)

@@ -7,6 +7,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.streams import RunStreams
@@ -39,6 +40,13 @@ class PaperExploration(TensorDictModuleBase):
     entry all False for it) reads nothing, so runs that stand still keep their
     streams. Works on action values from a table or a network. Writes
     ``"action"`` (int64) and ``"ambiguous"`` (bool).
+
+    Under TorchRL's ``set_exploration_type`` with a deterministic type
+    (``DETERMINISTIC``, ``MODE``, ``MEAN``) the rule is the test rule without
+    randomness: the best allowed action, the least bad one in ambiguous states,
+    ties to the lowest index, nothing drawn. ``RANDOM`` (what collectors set) or
+    no type at all is the rule above. The module pickles (its streams travel as
+    their state, e.g. to collector workers) and :meth:`set_seed` reseeds it.
 
     Keyword Args:
         greedy_prob: probability of the best allowed action, in ``[0, 1]``; 1.0 is
@@ -87,8 +95,16 @@ class PaperExploration(TensorDictModuleBase):
         self.streams = streams
         self.in_keys, self.out_keys = [in_key], ["action", "ambiguous"]
 
+    def set_seed(self, seed: int | Sequence[int]) -> None:
+        """Reseeds the streams: an int for one stream (or ``seed + r`` for run ``r``), or one
+        int per run. Collector workers holding copies of the policy can each take their own."""
+        seeds = [seed + r for r in range(self.streams.runs)] if isinstance(seed, int) else list(seed)
+        self.streams.reseed(seeds)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = tensordict.get(self.in_keys[0])
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return self._deterministic(tensordict, values)
         runs = self.runs if self.runs is not None else 1
         if self.runs is not None and (values.dim() < 2 or values.shape[0] != self.runs):
             raise ValueError(
@@ -124,4 +140,15 @@ class PaperExploration(TensorDictModuleBase):
         shape = values.shape[:-1]
         tensordict.set("action", action.reshape(shape))
         tensordict.set("ambiguous", ambiguous.reshape(shape))
+        return tensordict
+
+    def _deterministic(self, tensordict: TensorDictBase, values: torch.Tensor) -> TensorDictBase:
+        """TorchRL's deterministic exploration type (``MODE``, ``MEAN``, ``DETERMINISTIC``):
+        the best allowed action, the least bad one in ambiguous states, ties to the lowest
+        index; no random numbers are read."""
+        allowed = values >= 0
+        ambiguous = ~allowed.any(dim=-1)
+        allowed = allowed | ambiguous.unsqueeze(-1)
+        tensordict.set("action", torch.where(allowed, values, -torch.inf).argmax(dim=-1))
+        tensordict.set("ambiguous", ambiguous)
         return tensordict

@@ -7,6 +7,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.statemap import SplitResult
@@ -43,6 +44,9 @@ class TabularQ(TensorDictModuleBase):
         runs: ``None`` (one table; ``table`` is ``[max_cells, A]``, ids of any shape)
             or R (``table`` is ``[R, max_cells, A]``, ids ``[R, ...]``, one table per run).
         forgive_clean: see above.
+        trainable: the table (an ``nn.Parameter``) requires gradients, so that a TorchRL
+            loss trains it, e.g. ``DQNLoss(QValueActor(TabularQ(..., trainable=True), ...))``.
+            The Watkins learner and splits update it in place (under ``no_grad``) either way.
         dtype: of the values (float64 keeps long tabular runs exactly reproducible).
         in_key, out_key: the entries read and written.
 
@@ -65,6 +69,7 @@ class TabularQ(TensorDictModuleBase):
         *,
         runs: int | None = None,
         forgive_clean: bool = True,
+        trainable: bool = False,
         dtype: torch.dtype = torch.float64,
         in_key: str = "state_index",
         out_key: str = "action_value",
@@ -75,12 +80,16 @@ class TabularQ(TensorDictModuleBase):
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if not isinstance(forgive_clean, bool):
-            raise ValueError(f"forgive_clean must be a bool, got {forgive_clean!r}")
+        for name, flag in (("forgive_clean", forgive_clean), ("trainable", trainable)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be a bool, got {flag!r}")
         self.runs, self.forgive_clean = runs, forgive_clean
         self.in_keys, self.out_keys = [in_key], [out_key]
         shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
-        self.register_buffer("table", torch.zeros(shape, dtype=dtype))
+        # A parameter, so that TorchRL losses (DQNLoss on QValueActor(TabularQ)) find and
+        # train it; frozen unless ``trainable``. The Watkins learner and splits write it in
+        # place under no_grad either way.
+        self.table = nn.Parameter(torch.zeros(shape, dtype=dtype), requires_grad=trainable)
         self._offsets: dict = {}  # cached run offsets of flat_index
 
     @property
@@ -135,6 +144,7 @@ class TabularQ(TensorDictModuleBase):
                      shape=list(self.table.shape), finite=True)  # fmt: skip
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
+    @torch.no_grad()
     def follow_split(self, results: Sequence[SplitResult]) -> None:
         """New cells take their parent's row (forgiving clean actions); other rows never change."""
         values = self.values

@@ -209,8 +209,9 @@ class WatkinsQLambda:
         done = nxt.get("done").reshape(-1)
         stepping = tensordict.get("_step", None)
         active = None if stepping is None else stepping.reshape(-1).to(device)
-        if self.tabular:
-            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active)
+        if self.tabular:  # in place, also on a table that TorchRL losses train (requires_grad)
+            with torch.no_grad():
+                return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active)
         if active is not None:
             raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
         return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)

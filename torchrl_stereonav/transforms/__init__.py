@@ -3,12 +3,16 @@
 from torchrl_stereonav.transforms.detector import TargetDetector
 from torchrl_stereonav.transforms.equivalence import WidthEquivalence
 from torchrl_stereonav.transforms.images import DownsampleImage
-from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer, SplitResult, log_edges, uniform_edges
+from torchrl_stereonav.transforms.quantizer import (
+    CellLookup, HybridStateQuantizer, SplitResult, StateIndexRelookup, log_edges, uniform_edges,
+)  # fmt: skip
 
 __all__ = [
+    "CellLookup",
     "DownsampleImage",
     "HybridStateQuantizer",
     "SplitResult",
+    "StateIndexRelookup",
     "TargetDetector",
     "WidthEquivalence",
     "log_edges",

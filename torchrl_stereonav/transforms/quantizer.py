@@ -17,6 +17,7 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Categorical, Composite
 from torchrl.envs.transforms import Transform
 
@@ -24,7 +25,7 @@ from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.statemap import HybridStateMap, SplitResult, log_edges, uniform_edges
 from torchrl_stereonav.statemap.map import D_RANGE, check_settings
 
-__all__ = ["HybridStateQuantizer", "SplitResult", "log_edges", "uniform_edges"]
+__all__ = ["CellLookup", "HybridStateQuantizer", "SplitResult", "StateIndexRelookup", "log_edges", "uniform_edges"]
 
 _PAPER_IMAGE_WIDTH, _PAPER_ACTIONS = 320, 5
 
@@ -196,3 +197,89 @@ class HybridStateQuantizer(Transform):
     def __repr__(self) -> str:
         built = repr(self._map) if self._map is not None else "unbuilt"
         return f"{type(self).__name__}({built})"
+
+
+class StateIndexRelookup(Transform):
+    """A replay-buffer transform: the cells of stored transitions, looked up again in the current map.
+
+    Cell ids in a replay buffer are those of the map when the step was taken; a split
+    since then moves part of a cell to a new id. Given as ``transform=`` to a TorchRL
+    replay buffer, this recomputes ``state_index`` and ``("next", "state_index")``
+    from the stored ``physical_state`` at every sample, so replayed data always names
+    today's cells. With runs (a quantizer of ``runs=R``), the stored transitions carry
+    their run in ``"run"`` (:class:`~torchrl_stereonav.training.OnlineTrainer` adds it).
+
+    Args:
+        quantizer: the :class:`HybridStateQuantizer` (or its map) the learner uses.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> quantizer = HybridStateQuantizer(10, 7)
+        >>> buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(10), batch_size=1,
+        ...                                 transform=StateIndexRelookup(quantizer))
+        >>> step = TensorDict({"physical_state": torch.tensor([[45, 3]]), "state_index": torch.tensor([0]),
+        ...                    "next": {"physical_state": torch.tensor([[45, 3]]), "state_index": torch.tensor([0])}}, [1])
+        >>> _ = buffer.extend(step)
+        >>> int(buffer.sample()["state_index"]), int(buffer.sample()["next", "state_index"])   # not the stored 0
+        (9, 9)
+    """
+
+    def __init__(self, quantizer: HybridStateQuantizer | HybridStateMap) -> None:
+        if not isinstance(quantizer, (HybridStateQuantizer, HybridStateMap)):
+            raise TypeError(f"quantizer must be a HybridStateQuantizer or HybridStateMap, got {type(quantizer).__name__}")
+        super().__init__(in_keys=["physical_state"], out_keys=["state_index"])
+        self._source = [quantizer]  # a list: not registered as a submodule (its map is the learner's)
+
+    @property
+    def map(self) -> HybridStateMap:
+        source = self._source[0]
+        return source.map if isinstance(source, HybridStateQuantizer) else source
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        cells = self.map
+        run = tensordict.get("run", None)
+        if cells.runs is not None and run is None:
+            raise KeyError("a map of runs needs each stored transition's 'run' entry to look its cells up")
+        for prefix in ((), ("next",)):
+            physical = tensordict.get((*prefix, "physical_state"), None)
+            if physical is None:
+                continue
+            if cells.runs is None:
+                index = cells.lookup(physical)
+            else:  # one lookup per row in its own run's map
+                x, d = cells.grid_index(physical.reshape(-1, 2))
+                index = cells.table[run.reshape(-1).to(cells.table.device), x, d].reshape(physical.shape[:-1])
+            tensordict.set((*prefix, "state_index"), index.to(physical.device))
+        return tensordict
+
+    _call = forward
+
+
+class CellLookup(TensorDictModuleBase):
+    """The map lookup as the first module of a policy: ``physical_state`` -> ``state_index``.
+
+    The quantizer maps states inside the env; TorchRL's multi-process collectors
+    copy the env into their workers, where its map would never see the learner's
+    splits. Put the lookup in the policy instead: the map's buffers (shared with
+    ``quantizer``) are then part of the policy's weights, and
+    ``collector.update_policy_weights_()`` sends every split to the workers with the
+    table (both have a fixed size, so nothing is ever resized). Use it with the bare
+    ``StereoNavEnv`` in the workers:
+    ``TensorDictSequential(CellLookup(quantizer), TabularQ(...), PaperExploration(...))``.
+
+    Args:
+        quantizer: the :class:`HybridStateQuantizer` (or its map) the learner splits.
+    """
+
+    def __init__(self, quantizer: HybridStateQuantizer | HybridStateMap, in_key: str = "physical_state",
+                 out_key: str = "state_index") -> None:  # fmt: skip
+        super().__init__()
+        if not isinstance(quantizer, (HybridStateQuantizer, HybridStateMap)):
+            raise TypeError(f"quantizer must be a HybridStateQuantizer or HybridStateMap, got {type(quantizer).__name__}")
+        self.map = quantizer.map if isinstance(quantizer, HybridStateQuantizer) else quantizer
+        self.in_keys, self.out_keys = [in_key], [out_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        physical_state = tensordict.get(self.in_keys[0])
+        return tensordict.set(self.out_keys[0], self.map.lookup(physical_state).to(physical_state.device))

@@ -1,0 +1,196 @@
+"""The TorchRL conventions users rely on: picklable policies, exploration types, losses on the
+table, replay buffers that follow splits, loggers, InitTracker, batched envs."""
+
+from __future__ import annotations
+
+import copy
+import json
+import pickle
+import warnings
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.data import Categorical, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import SerialEnv, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import QValueActor
+from torchrl.objectives import DQNLoss
+
+from test_recipes import run_recipe
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.tabular import PaperExploration, TabularQ, WatkinsQLambda
+from torchrl_stereonav.training import OnlineTrainer
+from torchrl_stereonav.transforms import CellLookup, HybridStateQuantizer, StateIndexRelookup
+
+
+def values(seed=0, shape=(2, 3, 5)):
+    return torch.randn(shape, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+
+
+def act(rule, v):
+    return rule(TensorDict({"action_value": v.clone()}, list(v.shape[:-1])))
+
+
+def test_the_exploration_rule_pickles_and_deep_copies_with_its_streams():
+    rule = PaperExploration(seeds=[3, 4])
+    act(rule, values(1))  # advance the streams
+    for twin in (pickle.loads(pickle.dumps(rule)), copy.deepcopy(rule)):
+        assert torch.equal(act(twin, values(2))["action"], act(copy.deepcopy(rule), values(2))["action"])
+    one = PaperExploration(generator=torch.Generator().manual_seed(5))
+    assert torch.equal(act(pickle.loads(pickle.dumps(one)), values(3, (4, 5)))["action"],
+                       act(one, values(3, (4, 5)))["action"])  # fmt: skip
+
+
+def test_set_seed_restarts_the_streams():
+    rule = PaperExploration(seeds=[3, 4])
+    first = act(rule, values(1))["action"]
+    act(rule, values(1))
+    rule.set_seed([3, 4])
+    assert torch.equal(act(rule, values(1))["action"], first)
+    rule.set_seed(3)  # an int: run r gets 3 + r
+    assert torch.equal(act(rule, values(1))["action"], first)
+    with pytest.raises(ValueError, match="seeds must be 2 ints"):
+        rule.set_seed([1])
+
+
+def quantized_env():  # module level: the workers are spawned and unpickle it
+    return TransformedEnv(StereoNavEnv(seed=0, max_episode_steps=20), HybridStateQuantizer(10, 7))
+
+
+def bare_env():
+    return StereoNavEnv(seed=0, max_episode_steps=60)
+
+
+def test_a_multi_process_collector_runs_the_table_policy():
+    from torchrl.collectors import MultiSyncCollector
+
+    make_env = quantized_env
+    policy = TensorDictSequential(TabularQ(4096, 5), PaperExploration(generator=torch.Generator().manual_seed(0)))
+    collector = MultiSyncCollector([make_env, make_env], policy, frames_per_batch=20, total_frames=40,
+                                   cat_results="stack")  # fmt: skip
+    try:
+        batches = [batch for batch in collector]
+    finally:
+        collector.shutdown()
+    assert sum(b.numel() for b in batches) == 40
+    assert all(((b["action"] >= 0) & (b["action"] < 5)).all() for b in batches)
+    assert all((b["state_index"] < 70).all() for b in batches)
+
+
+def test_deterministic_exploration_is_greedy_least_bad_and_draws_nothing():
+    rule = PaperExploration(seeds=[0, 1], greedy_prob=0.5)
+    v = torch.tensor([[[1.0, 3.0, 3.0, -1.0, 0.0]], [[-2.0, -1.0, -1.0, -5.0, -3.0]]], dtype=torch.float64)
+    state = rule.streams.state_dict()
+    for kind in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
+        with set_exploration_type(kind):
+            out = act(rule, v)
+        assert out["action"].tolist() == [[1], [1]]  # ties to the lowest index; least bad when ambiguous
+        assert out["ambiguous"].tolist() == [[False], [True]]
+    after = rule.streams.state_dict()
+    assert all(torch.equal(state[k], after[k]) for k in state)  # nothing drawn
+    with set_exploration_type(ExplorationType.RANDOM):  # what collectors set: the training rule
+        explored = torch.stack([act(rule, v)["action"] for _ in range(50)])
+    assert len(explored[:, 0].unique()) > 1
+
+
+def test_dqn_loss_trains_the_table_and_the_watkins_learner_still_updates_it():
+    q = TabularQ(70, 5, trainable=True)
+    spec = Categorical(5)
+    loss = DQNLoss(QValueActor(q, in_keys=["state_index"], spec=spec), action_space=spec, delay_value=True)
+    loss.make_value_estimator(gamma=0.9)
+    optimiser = torch.optim.SGD(loss.parameters(), lr=0.5)
+    assert any(p is q.table for p in loss.parameters())
+    batch = TensorDict({"state_index": torch.tensor([3, 4]), "action": torch.tensor([1, 2]),
+                        "next": {"state_index": torch.tensor([4, 5]), "reward": torch.tensor([[0.0], [1.0]]),
+                                 "done": torch.tensor([[False], [True]]),
+                                 "terminated": torch.tensor([[False], [True]])}}, [2])  # fmt: skip
+    for _ in range(3):
+        optimiser.zero_grad()
+        loss(batch)["loss"].backward()
+        optimiser.step()
+    assert float(q.table[4, 2]) > 0.5  # towards the terminal reward 1
+    learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.0)
+    step = TensorDict({"state_index": torch.tensor([7]), "action": torch.tensor([0]),
+                       "next": {"state_index": torch.tensor([8]), "action": torch.tensor([0]),
+                                "reward": torch.tensor([[-1000.0]]), "done": torch.tensor([[False]]),
+                                "terminated": torch.tensor([[False]])}}, [1])  # fmt: skip
+    learner.update(step)
+    assert float(q.table[7, 0]) == -500.0 and q.table.requires_grad
+
+
+def test_replayed_cells_follow_the_splits():
+    for batch, seed in (([2], 0), ([2, 2], [0, 1])):
+        raw = TensorDictReplayBuffer(storage=LazyTensorStorage(20_000), batch_size=256)
+        trainer = OnlineTrainer(StereoNavEnv(batch_size=batch, seed=seed), replay_buffer=raw)
+        trainer.run(frames=3000)
+        assert int(trainer.trigger.splits.sum()) > 10
+        stored = raw.storage[: len(raw)]
+        relookup = StateIndexRelookup(trainer.quantizer)
+        fresh = relookup(stored.clone())
+        assert (fresh["state_index"] != stored["state_index"]).float().mean() > 0.05  # stale before
+        replay = TensorDictReplayBuffer(storage=LazyTensorStorage(20_000), batch_size=512, transform=relookup)
+        replay.extend(stored)
+        sample = replay.sample()
+        runs = sample.get("run", None)
+        for prefix in ((), ("next",)):
+            physical = sample[(*prefix, "physical_state")]
+            if runs is None:
+                expected = trainer.quantizer.lookup(physical)
+            else:
+                expected = torch.stack([trainer.quantizer.lookup(p.expand(2, 1, 2))[int(r), 0]
+                                        for p, r in zip(physical, runs)])  # fmt: skip
+            assert torch.equal(sample[(*prefix, "state_index")], expected)
+
+
+def test_the_dqn_recipe_gives_its_collector_an_init_tracker(tmp_path):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_recipe("dqn_features.py", "--out", str(tmp_path / "dqn"), "--frames", "128", "--envs", "2",
+                   "--batch_size", "16", "--eval_starts", "2", "--no-progress")  # fmt: skip
+    assert not [w for w in caught if "InitTracker" in str(w.message)]
+
+
+def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
+    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress"]
+    with pytest.raises(SystemExit, match="--logger must be one of"):
+        run_recipe("state_map.py", "--out", str(tmp_path / "a"), "--logger", "nonsense", *args)
+    assert not (tmp_path / "a").exists()
+    if __import__("importlib").util.find_spec("tensorboard") is None:
+        with pytest.raises(SystemExit, match="pip install tensorboard"):
+            run_recipe("state_map.py", "--out", str(tmp_path / "b"), "--logger", "tensorboard", *args)
+        assert not (tmp_path / "b").exists()
+    run_recipe("state_map.py", "--out", str(tmp_path / "c"), "--logger", "csv", *args)
+    assert any((tmp_path / "c").rglob("episode_steps.csv"))
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["logger"] == "csv"
+
+
+def test_batched_torchrl_envs_are_refused_with_what_to_use():
+    with pytest.raises(TypeError, match=r"StereoNavEnv \(batch \(\), \[B\] or \[R, B\]\).*SerialEnv"):
+        OnlineTrainer(SerialEnv(2, lambda: StereoNavEnv(seed=0)))
+
+
+def test_collector_workers_follow_the_learners_splits():
+    from torchrl.collectors import MultiSyncCollector
+
+    trainer = OnlineTrainer(StereoNavEnv(seed=0))
+    trainer.run(frames=1500)
+    policy = TensorDictSequential(CellLookup(trainer.quantizer), trainer.q,
+                                  PaperExploration(generator=torch.Generator().manual_seed(0)))  # fmt: skip
+    make_env = bare_env  # the bare env: the policy maps
+    collector = MultiSyncCollector([make_env, make_env], policy, frames_per_batch=200, total_frames=800,
+                                   cat_results="stack")  # fmt: skip
+    try:
+        batches = iter(collector)
+        next(batches)
+        cells_before = trainer.quantizer.num_cells
+        trainer.run(frames=3000)  # more splits in the learner's map, after the workers started
+        assert trainer.quantizer.num_cells > cells_before
+        collector.update_policy_weights_()
+        next(batches)  # may still hold steps taken before the update
+        batch = next(batches)
+    finally:
+        collector.shutdown()
+    assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
+    assert bool((batch["state_index"] >= cells_before).any())  # cells the workers only know from the update
