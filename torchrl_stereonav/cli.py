@@ -256,6 +256,19 @@ class RunDirectory:
 
     Raises:
         SystemExit: with the reason, when the folder cannot be used as asked.
+
+    Examples:
+        >>> import tempfile
+        >>> out = Path(tempfile.mkdtemp()) / "run"
+        >>> run = RunDirectory(RunOptions(out=out))
+        >>> sorted(p.name for p in out.iterdir())
+        ['config.json', 'status.json']
+        >>> RunDirectory(RunOptions(out=out))
+        Traceback (most recent call last):
+        ...
+        SystemExit: error: --out ... is not empty: pass --overwrite to replace it, or --resume to continue an interrupted run there
+        >>> run.complete(); json.loads((out / "status.json").read_text())
+        {'complete': True, 'interrupted': False}
     """
 
     def __init__(self, config: Any, *, resumable: bool = True, keep_on_resume: bool = False) -> None:

@@ -270,6 +270,15 @@ class CellLookup(TensorDictModuleBase):
 
     Args:
         quantizer: the :class:`HybridStateQuantizer` (or its map) the learner splits.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> quantizer = HybridStateQuantizer(10, 7)
+        >>> lookup = CellLookup(quantizer)
+        >>> int(lookup(TensorDict({"physical_state": torch.tensor([45, 3])}, []))["state_index"])
+        9
+        >>> sorted(lookup.state_dict())   # the map travels with the policy's weights
+        ['map.boxes', 'map.cells', 'map.fail', 'map.parents', 'map.succeed', 'map.table']
     """
 
     def __init__(self, quantizer: HybridStateQuantizer | HybridStateMap, in_key: str = "physical_state",
