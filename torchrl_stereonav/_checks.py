@@ -6,7 +6,7 @@ from typing import Sequence
 
 import torch
 
-__all__ = ["check_tensor", "checked_device"]
+__all__ = ["check_tensor", "checked_device", "is_seed"]
 
 
 def check_tensor(
@@ -65,3 +65,8 @@ def checked_device(device, name: str = "device") -> torch.device:
     except (RuntimeError, AssertionError, TypeError, ValueError) as error:
         raise ValueError(f"{name} {str(device)!r} is not usable on this machine ({error})") from None
     return result
+
+
+def is_seed(value) -> bool:
+    """An int a ``torch.Generator`` takes: ``[0, 2**64 - 1]`` (what ``Generator.seed()`` draws)."""
+    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64

@@ -28,7 +28,7 @@ import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-__all__ = ["Interrupt", "RunDirectory", "RunOptions", "config_to_dict", "exit_on_interrupt", "parse_config", "parse_seeds", "start_run",
+__all__ = ["Interrupt", "RunDirectory", "RunOptions", "config_to_dict", "exit_on_interrupt", "save_atomic", "parse_config", "parse_seeds", "start_run",
            "write_json"]
 
 T = TypeVar("T")
@@ -336,19 +336,8 @@ class RunDirectory:
         write_json(self.path / STATUS, {**(self._read(STATUS) or {}), **fields})
 
     def save(self, state: dict) -> None:
-        """Writes the recipe's checkpoint atomically (a temporary file, then a rename)."""
-        import torch
-
-        handle, temporary = tempfile.mkstemp(prefix=CHECKPOINT, suffix=".tmp", dir=self.path)
-        try:
-            with os.fdopen(handle, "wb") as file:
-                torch.save(state, file)
-                file.flush()
-                os.fsync(file.fileno())
-            os.replace(temporary, self.path / CHECKPOINT)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+        """Writes the recipe's checkpoint atomically (:func:`save_atomic`)."""
+        save_atomic(state, self.path / CHECKPOINT)
 
     def interrupted(self) -> None:
         """Marks the run interrupted (``--resume`` continues it)."""
@@ -392,6 +381,25 @@ class Interrupt:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+
+def save_atomic(payload: Any, path: str | os.PathLike) -> None:
+    """``torch.save(payload)`` to a temporary file in ``path``'s folder that then replaces
+    ``path``, so an interrupted save never destroys the previous file."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as file:
+            torch.save(payload, file)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
 
 
 def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str,

@@ -12,7 +12,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
-from torchrl_stereonav._checks import checked_device
+from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
 __all__ = ["PAPER", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_device", "check_int", "check_real", "check_seed"]
@@ -29,7 +29,7 @@ def check_int(name: str, value, low: int) -> None:
 def check_seed(name: str, value) -> None:
     """Raises ``ValueError`` naming ``name`` unless ``value`` is a seed a ``torch.Generator`` takes."""
     # What a torch.Generator takes (and Generator.seed() draws): [0, 2**64 - 1].
-    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value < 2**64:
+    if not is_seed(value):
         raise ValueError(f"{name} must be an int in [0, 2**64 - 1], got {value!r}")
 
 
@@ -148,7 +148,7 @@ class ExperimentConfig:
             seeds = tuple(self.seeds)
         except TypeError:
             seeds = ()
-        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < 2**64 for s in seeds):
+        if not seeds or not all(is_seed(s) for s in seeds):
             raise ValueError(f"seeds must be ints in [0, 2**64 - 1], at least one, got {self.seeds!r}")
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds must not repeat (a repeated seed is the same run), got {self.seeds!r}")

@@ -24,7 +24,6 @@ import copy
 import dataclasses
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
 
@@ -35,7 +34,7 @@ from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from tqdm import tqdm
 
 from torchrl_stereonav._checks import check_tensor
-from torchrl_stereonav.cli import config_to_dict
+from torchrl_stereonav.cli import config_to_dict, save_atomic
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
@@ -540,18 +539,7 @@ def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, r
     state = trainer if isinstance(trainer, dict) else trainer.state_dict()
     if run is not None:
         state = select_run(state, run)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=path.name, suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as file:
-            torch.save(state, file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    save_atomic(state, path)
 
 
 def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:

@@ -14,7 +14,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_stereonav import geometry
-from torchrl_stereonav._checks import check_tensor, checked_device
+from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
@@ -224,11 +224,6 @@ class StereoNavConfig:
                 f"unknown StereoNavConfig field(s) {unknown}; allowed: {sorted(allowed)}"
             )
         return dataclasses.replace(self, **changes)
-
-
-def _is_seed(value) -> bool:
-    """An int a ``torch.Generator`` takes: ``[0, 2**64 - 1]`` (what ``Generator.seed()`` draws)."""
-    return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64
 
 
 def motion_table(config: StereoNavConfig) -> torch.Tensor:
@@ -505,13 +500,13 @@ class StereoNavEnv(EnvBase):
         if seed is None:
             seeds = [int(g.seed()) for g in self._generators]
         elif isinstance(seed, (list, tuple)):
-            if len(seed) != runs or not all(_is_seed(s) for s in seed):
+            if len(seed) != runs or not all(is_seed(s) for s in seed):
                 raise ValueError(
                     f"seed must be an int in [0, 2**64 - 1] or a sequence of {runs} such ints (one per run), "
                     f"got {seed!r}"
                 )
             seeds = [int(s) for s in seed]
-        elif not _is_seed(seed) or not _is_seed(seed + runs - 1):
+        elif not is_seed(seed) or not is_seed(seed + runs - 1):
             raise ValueError(f"seed must be an int in [0, 2**64 - {runs}], a sequence of ints or None, got {seed!r}")
         else:
             seeds = [int(seed) + r for r in range(runs)]
