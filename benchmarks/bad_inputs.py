@@ -46,7 +46,7 @@ import torchrl_stereonav  # noqa: E402
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
-from torchrl_stereonav.oracle import plan  # noqa: E402
+from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -123,7 +123,7 @@ def env_reset(batch=(), **overrides):
 def given_start(pose, target=None):
     def call(folder):
         env = StereoNavEnv(batch_size=[1], seed=0)
-        td = TensorDict({"pose": torch.tensor([pose], dtype=torch.float64)}, [1])
+        td = TensorDict({"start_pose": torch.tensor([pose], dtype=torch.float64)}, [1])
         if target is not None:
             td["target_position"] = torch.tensor([target], dtype=torch.float64)
         return env.reset(td, set_state=True)
@@ -185,7 +185,7 @@ def _mask_reset(folder):
     before = env.reset()
     mask = torch.tensor([[True], [False], [True], [False]])
     after = env.reset(TensorDict({"_reset": mask}, [4]))
-    return all(torch.equal(after[k][[1, 3]], before[k][[1, 3]]) for k in ("pose", "target_position", "x_left"))
+    return all(torch.equal(after[k][[1, 3]], before[k][[1, 3]]) for k in ("start_pose", "target_position", "x_left"))
 
 
 def reset_after_catch(transformed: bool = False) -> bool:
@@ -193,11 +193,11 @@ def reset_after_catch(transformed: bool = False) -> bool:
     fresh, solvable start for the caught robot and leaves the other as it is."""
     from torchrl.envs import StepCounter, TransformedEnv
 
-    base = StereoNavEnv(batch_size=[2], seed=0)
+    base = StereoNavEnv(batch_size=[2], seed=0, privileged_observations=True)
     env = TransformedEnv(base, StepCounter()) if transformed else base
     # Row 0 is 1 m in front of the target: 24 + 6 inches catch it (see oracle.plan's example).
     pose = torch.tensor([[1.0, 2.0, 0.0], [3.0, 2.0, math.pi]], dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
+    td = env.reset(TensorDict({"start_pose": pose}, [2]), set_state=True)
     for action in (4, 2):
         td["action"] = torch.tensor([action, 0])
         td = env.step(td)
@@ -355,9 +355,17 @@ def cases() -> list[Case]:
         c("env", "given pose outside the arena", given_start([-1.0, 2.0, 0.0]), ("pose",)),
         c("env", "given pose facing away", given_start([1.0, 2.0, math.pi]), ("pose",)),
         c("env", "given pose of a wrong shape", lambda f: StereoNavEnv(seed=0).reset(
-            TensorDict({"pose": torch.zeros(2, dtype=torch.float64)}, []), set_state=True), ("pose", "shape")),
+            TensorDict({"start_pose": torch.zeros(2, dtype=torch.float64)}, []), set_state=True), ("start_pose", "shape")),
+        c("env", "given start under the current pose's key", lambda f: StereoNavEnv(seed=0).reset(
+            TensorDict({"pose": torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)}, []), set_state=True),
+          ("start_pose",)),
+        c("env", "set_state=True without a start", lambda f: StereoNavEnv(batch_size=[2], seed=0).reset(
+            TensorDict({"target_position": torch.full((2, 2), 2.0, dtype=torch.float64)}, [2]), set_state=True),
+          ("start_pose",)),
+        c("oracle", "OraclePolicy on an env without the ground-truth pose", lambda f: StereoNavEnv(seed=0).rollout(
+            3, OraclePolicy(StereoNavConfig())), ("privileged_observations",)),
         c("env", "given integer pose", lambda f: StereoNavEnv(seed=0).reset(
-            TensorDict({"pose": torch.tensor([1, 2, 0])}, []), set_state=True), ("pose",)),
+            TensorDict({"start_pose": torch.tensor([1, 2, 0])}, []), set_state=True), ("start_pose",)),
         c("oracle", "plan() to a target outside the arena", lambda f: plan(
             StereoNavConfig(), torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64),
             torch.tensor([4.5, 2.0], dtype=torch.float64)), ("target_position",)),  # fmt: skip

@@ -42,7 +42,7 @@ from torchrl_stereonav.transforms import HybridStateQuantizer  # noqa: E402
 def visits(robots: int, seed: int, choose, max_steps: int = 60) -> dict[str, torch.Tensor]:
     """``physical_state``, ``action``, ``pose`` and ``target_position`` of every step that
     robots take from random starts until their episodes end; ``choose(td)`` writes the action."""
-    env = StereoNavEnv(batch_size=[robots], seed=seed)
+    env = StereoNavEnv(batch_size=[robots], seed=seed, privileged_observations=True)
     td = env.reset()
     keys = ("physical_state", "action", "pose", "target_position")
     seen = {key: [] for key in keys}
@@ -51,11 +51,11 @@ def visits(robots: int, seed: int, choose, max_steps: int = 60) -> dict[str, tor
         choose(td)
         for key in keys:
             seen[key].append(td[key][active])
-        out = env.step(td)["next"]
-        active = active & ~out["done"].reshape(-1)
+        td = env.step(td)
+        active = active & ~td["next", "done"].reshape(-1)
         if not bool(active.any()):
             break
-        td = out.exclude("reward", "done", "terminated", "truncated")
+        td = env.step_mdp(td)
     return {key: torch.cat(values) for key, values in seen.items()}
 
 
@@ -78,7 +78,7 @@ def random_visits(robots: int, seed: int) -> dict[str, torch.Tensor]:
 def every_action(poses: torch.Tensor, targets: torch.Tensor) -> dict[str, torch.Tensor]:
     """The physical state of each pose and, per action, the next one, reward and termination."""
     env = StereoNavEnv(batch_size=[poses.shape[0]], seed=0)
-    given = TensorDict({"pose": poses, "target_position": targets}, [poses.shape[0]])
+    given = TensorDict({"start_pose": poses, "target_position": targets}, [poses.shape[0]])
     state = env.reset(given.clone(), set_state=True)["physical_state"]
     nxt, reward, terminated = [], [], []
     for action in range(env.config.num_actions):
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> dict:
     start = time.perf_counter()
     config = StereoNavEnv().config
     starts = evaluation_starts(config, 100, 2024)
-    oracle = plan(config, starts["pose"], starts["target_position"]).steps
+    oracle = plan(config, starts["start_pose"], starts["target_position"]).steps
     led, wandered = oracle_visits(args.robots, seed=7), random_visits(args.robots // 4, seed=8)
     states, actions = led["physical_state"], led["action"]
     samples = every_action(torch.cat((led["pose"], wandered["pose"])),

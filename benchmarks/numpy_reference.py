@@ -76,12 +76,12 @@ class NumpyStereoNav:
             "disparity": (rig.focal * rig.baseline / self.relative[:, 1]).astype(np.float32),
             "physical_state": np.stack((x_left, pseudo_disparity), axis=-1),
             "lost": lost,
-            "pose": self.pose,
-            "target_position": self.target,
             "reward": np.where(caught, cfg.catch_reward, np.where(lost, cfg.lost_reward, 0.0))
             .astype(np.float32)[:, None],
             "terminated": caught[:, None],
         }
+        if cfg.privileged_observations:
+            out["pose"] = self.pose
         out["truncated"] = (self.steps >= cfg.max_episode_steps)[:, None] & ~out["terminated"]
         out["done"] = out["terminated"] | out["truncated"]
         if cfg.from_pixels:

@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> dict:
     env = StereoNavEnv(batch_size=[config.starts], seed=config.seed,
                        max_episode_steps=config.max_episode_steps)  # fmt: skip
     td = env.reset()
-    oracle = plan(env.config, td["pose"], td["target_position"]).steps
+    oracle = plan(env.config, td["start_pose"], td["target_position"]).steps
 
     generator = torch.Generator().manual_seed(config.seed)
     caught_at = torch.full((config.starts,), -1)

@@ -45,7 +45,7 @@ class Config(RunOptions):
         if len(self.pose) != 3:
             raise ValueError(f"pose must be three numbers (x y heading), got {self.pose}")
         # The env says whether the target is wholly in view from it (before anything is written).
-        StereoNavEnv(seed=self.seed).reset(TensorDict({"pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
+        StereoNavEnv(seed=self.seed).reset(TensorDict({"start_pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
                                            set_state=True)  # fmt: skip
 
 
@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     env = StereoNavEnv(seed=config.seed, from_pixels=True)
     pose = torch.tensor(config.pose, dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose}, []), set_state=True)
+    td = env.reset(TensorDict({"start_pose": pose}, []), set_state=True)
     cfg, rig = env.config, env.rig
 
     fig = plt.figure(figsize=(12, 4.2))

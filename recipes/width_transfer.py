@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
             "given_width": WidthEquivalence(train_width, width=width, baseline=test_config.baseline),
             "estimated_width": WidthEquivalence(train_width, baseline=test_config.baseline),
         }
-        oracle = plan(test_config, starts["pose"], starts["target_position"]).steps
+        oracle = plan(test_config, starts["start_pose"], starts["target_position"]).steps
         summary[f"{width:g}"] = {}
         for mode in MODES:
             tests = test_runs(trainer, dataclasses.replace(config, env=test_config), starts, oracle,

@@ -19,13 +19,15 @@ from torchrl_stereonav.geometry import pseudo_disparity_model
 
 
 def make_env(batch_size=(), **kwargs) -> StereoNavEnv:
+    """An env whose data carry the ground-truth ``pose`` (the physics tests read it)."""
     kwargs.setdefault("seed", 0)
+    kwargs.setdefault("privileged_observations", True)
     return StereoNavEnv(batch_size=batch_size, **kwargs)
 
 
 def reset_at(env: StereoNavEnv, *poses) -> TensorDict:
     pose = torch.tensor(poses, dtype=torch.float64).reshape(*env.batch_size, 3)
-    return env.reset(TensorDict({"pose": pose}, env.batch_size), set_state=True)
+    return env.reset(TensorDict({"start_pose": pose}, env.batch_size), set_state=True)
 
 
 def act(env: StereoNavEnv, td: TensorDict, *actions) -> TensorDict:
@@ -175,7 +177,7 @@ def test_without_column_features():
         for _ in range(3):
             td = env.step(env.reset().set("action", torch.full(batch, 2)))
             full_td = full.step(full.reset().set("action", torch.full(batch, 2)))
-            assert set(td["next"].keys()) == {"physical_state", "lost", "pose", "target_position",
+            assert set(td["next"].keys()) == {"physical_state", "lost", "pose",
                                               "reward", "done", "terminated", "truncated"}  # fmt: skip
             for key in td["next"].keys():
                 assert torch.equal(td["next", key], full_td["next", key]), key
@@ -234,7 +236,7 @@ def test_given_start_and_target():
     env = make_env((2,))
     pose = torch.tensor([[1.0, 1.0, 0.0], [3.0, 3.0, math.pi]], dtype=torch.float64)
     target = torch.tensor([[2.0, 1.0], [2.0, 3.0]], dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose, "target_position": target}, [2]), set_state=True)
+    td = env.reset(TensorDict({"start_pose": pose, "target_position": target}, [2]), set_state=True)
     assert td["physical_state"].tolist() == [[162, 5], [162, 5]]
     assert (td["target_position"] == target).all()
 
@@ -242,10 +244,10 @@ def test_given_start_and_target():
 def test_given_start_reaches_the_env_through_transforms_and_serial_env():
     pose = torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
     env = TransformedEnv(make_env(), StepCounter())
-    td = env.reset(TensorDict({"pose": pose}, []), set_state=True)
+    td = env.reset(TensorDict({"start_pose": pose}, []), set_state=True)
     assert td["physical_state"].tolist() == [162, 5]
     serial = SerialEnv(2, functools.partial(StereoNavEnv, seed=0))
-    td = serial.reset(TensorDict({"pose": pose.expand(2, 3).clone()}, [2]), set_state=True)
+    td = serial.reset(TensorDict({"start_pose": pose.expand(2, 3).clone()}, [2]), set_state=True)
     assert td["physical_state"].tolist() == [[162, 5], [162, 5]]
 
 
@@ -314,10 +316,18 @@ def test_global_rng_untouched():
 
 # ----------------------------------------------------------------------------- TorchRL
 def test_serial_env():
-    env = SerialEnv(2, functools.partial(StereoNavEnv, seed=0))
-    check_env_specs(env)
+    # Privileged: the current pose is an observation, so the workers' poses come back.
+    env = SerialEnv(2, functools.partial(StereoNavEnv, seed=0, privileged_observations=True))
     td = env.rollout(10)
     assert (td["next", "pseudo_disparity"] == td["next", "x_left"] - td["next", "x_right"]).all()
+    alone = StereoNavEnv(seed=0, privileged_observations=True)
+    first = alone.reset()
+    assert torch.equal(td["pose"][0, 0], first["pose"]) and torch.equal(td["pose"][1, 0], first["pose"])
+    # TorchRL 0.14's batched envs return only observation and done entries from a reset,
+    # so their data lack the state-only start_pose / target_position that the fake
+    # tensordict of check_env_specs expects at the root (docs/torchrl.md).
+    with pytest.raises(AssertionError, match="start_pose"):
+        check_env_specs(SerialEnv(2, functools.partial(StereoNavEnv, seed=0)))
 
 
 def test_parallel_env():
@@ -415,9 +425,9 @@ def test_bad_reset_requests():
     with pytest.raises(ValueError, match="outside the catch zone"):
         reset_at(env, FACING, (1.8, 2.0, 0.0))  # already in the gripper
     with pytest.raises(ValueError, match="shape"):
-        env.reset(TensorDict({"pose": torch.zeros(2, 2, dtype=torch.float64)}, [2]), set_state=True)
+        env.reset(TensorDict({"start_pose": torch.zeros(2, 2, dtype=torch.float64)}, [2]), set_state=True)
     with pytest.raises(TypeError, match="floating-point"):
-        env.reset(TensorDict({"pose": torch.zeros(2, 3, dtype=torch.int64)}, [2]), set_state=True)
+        env.reset(TensorDict({"start_pose": torch.zeros(2, 3, dtype=torch.int64)}, [2]), set_state=True)
     with pytest.raises(ValueError, match="batch_size"):
         StereoNavEnv(batch_size=(2, 2, 2))
     with pytest.raises(ValueError, match="one per run"):
@@ -456,6 +466,8 @@ def test_run_of_a_batch_equals_the_same_seed_alone(random_target, robots):
         out, td = runs.step_and_maybe_reset(td)
         for r, env in enumerate(alone):
             env_out, tds[r] = env.step_and_maybe_reset(tds[r])
-            for key in ("physical_state", "pose", "target_position", "reward", "done"):
+            for key in ("physical_state", "reward", "done"):
                 assert torch.equal(out["next", key][r], env_out["next", key]), key
-            assert torch.equal(td["pose"][r], tds[r]["pose"])
+            for key in ("start_pose", "target_position"):
+                assert torch.equal(td[key][r], tds[r][key]), key
+            assert torch.equal(runs.pose[r], env.pose)

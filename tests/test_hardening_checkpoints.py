@@ -49,10 +49,21 @@ def junk_files(folder: Path) -> dict[str, Path]:
 def test_junk_files_are_clear_errors(tmp_path):
     for name, path in junk_files(tmp_path).items():
         # (the first zip holds a valid pickle of an empty dict: readable, but no checkpoint)
-        with pytest.raises(ValueError, match="not a readable checkpoint|not a torchrl_stereonav.trainer/2 checkpoint"):
+        with pytest.raises(ValueError, match="not a readable checkpoint|not a torchrl_stereonav.trainer/3 checkpoint"):
             load_checkpoint(trainer(), path)
     with pytest.raises(ValueError, match="cannot read checkpoint"):
         load_checkpoint(trainer(), tmp_path / "missing.pt")
+
+
+def test_an_older_format_is_named_as_such():
+    # Format 3 (privileged ground truth out of the observations) changed the pending step's keys.
+    state = trainer().state_dict()
+    state["format"] = "torchrl_stereonav.trainer/2"
+    target = trainer()
+    before = target.state_dict()
+    with pytest.raises(ValueError, match="trainer/3 checkpoint .*trainer/2.*older torchrl_stereonav"):
+        target.load_state_dict(state)
+    assert torch.equal(target.state_dict()["td"]["start_pose"], before["td"]["start_pose"])
 
 
 @pytest.mark.parametrize(

@@ -61,7 +61,7 @@ def test_wide_lenses_and_small_targets_stay_allowed():
     # The 1-px rule only refuses degenerate rigs: 120 degrees and a 3-cm target are fine.
     for overrides in ({"hfov_deg": 120.0}, {"target_width": 0.03}, {"image_width": 40}):
         env = StereoNavEnv(batch_size=[4], seed=0, **overrides)
-        assert plan(env.config, *[t for t in (env.reset()["pose"], env.target_position)]).steps.min() > 0
+        assert plan(env.config, *[t for t in (env.reset()["start_pose"], env.target_position)]).steps.min() > 0
 
 
 def test_given_target_outside_the_arena_or_nan_is_named():
@@ -69,11 +69,11 @@ def test_given_target_outside_the_arena_or_nan_is_named():
     pose = torch.tensor([[1.0, 2.0, 0.0]] * 2, dtype=torch.float64)
     for bad in (torch.tensor([[2.0, 2.0], [4.5, 2.0]]), torch.tensor([[2.0, 2.0], [math.nan, 2.0]])):
         with pytest.raises(ValueError, match=r"'target_position' must lie inside the arena.*rows: \[1\]"):
-            env.reset(TensorDict({"pose": pose, "target_position": bad.double()}, [2]), set_state=True)
-    with pytest.raises(ValueError, match=r"'pose' must be finite.*rows: \[0\]"):
+            env.reset(TensorDict({"start_pose": pose, "target_position": bad.double()}, [2]), set_state=True)
+    with pytest.raises(ValueError, match=r"'start_pose' must be finite.*rows: \[0\]"):
         bad_pose = pose.clone()
         bad_pose[0, 2] = math.nan
-        env.reset(TensorDict({"pose": bad_pose}, [2]), set_state=True)
+        env.reset(TensorDict({"start_pose": bad_pose}, [2]), set_state=True)
 
 
 @pytest.mark.parametrize("batch_size", [(4,), (2, 2)])
@@ -83,10 +83,10 @@ def test_reset_mask_alone_keeps_the_other_rows(batch_size):
     mask = torch.tensor([True, False, True, False]).reshape(*batch_size, 1)
     after = env.reset(TensorDict({"_reset": mask}, batch_size))
     keep = ~mask.squeeze(-1)
-    for key in ("pose", "target_position", "physical_state", "x_left", "pseudo_disparity"):
+    for key in ("start_pose", "target_position", "physical_state", "x_left", "pseudo_disparity"):
         assert torch.equal(after[key][keep], before[key][keep]), key
-    assert not (after["pose"][~keep] == before["pose"][~keep]).all(-1).any()
-    assert torch.equal(after["pose"], env.pose)
+    assert not (after["start_pose"][~keep] == before["start_pose"][~keep]).all(-1).any()
+    assert torch.equal(after["start_pose"], env.pose)  # no step since: the start is the pose
 
 
 @pytest.mark.parametrize("transformed", [False, True])
@@ -118,7 +118,7 @@ def test_bad_seeds_are_refused(seed):
 def test_largest_seeds_work():
     env = StereoNavEnv(batch_size=[2, 1], seed=[2**64 - 1, 0])
     assert env.seeds == (2**64 - 1, 0)
-    assert env.reset()["pose"].shape == (2, 1, 3)
+    assert env.reset()["start_pose"].shape == (2, 1, 3)
 
 
 # ----------------------------------------------------------------------------- configs
@@ -164,8 +164,8 @@ def test_one_run_of_one_robot_has_the_run_dimension():
     check_env_specs(StereoNavEnv(batch_size=[1, 1], seed=[3]))
     alone = StereoNavEnv(seed=3).reset()
     td = StereoNavEnv(batch_size=[1, 1], seed=[3]).reset()
-    assert td["physical_state"].shape == (1, 1, 2) and td["pose"].shape == (1, 1, 3)
-    assert torch.equal(td["pose"][0, 0], alone["pose"]) and torch.equal(td["physical_state"][0, 0], alone["physical_state"])
+    assert td["physical_state"].shape == (1, 1, 2) and td["start_pose"].shape == (1, 1, 3)
+    assert torch.equal(td["start_pose"][0, 0], alone["start_pose"]) and torch.equal(td["physical_state"][0, 0], alone["physical_state"])
     batch = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[5, 3]))
     batch.run(episodes=3)
     single = OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[3]))

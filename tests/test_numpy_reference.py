@@ -11,7 +11,8 @@ from torchrl_stereonav import StereoNavEnv
 
 
 def test_numpy_reference_matches_the_env():
-    env = StereoNavEnv(batch_size=[32], seed=0, from_pixels=True, max_episode_steps=1000)
+    env = StereoNavEnv(batch_size=[32], seed=0, from_pixels=True, max_episode_steps=1000,
+                       privileged_observations=True)
     td = env.reset()
     ref = NumpyStereoNav(env.config, env.pose.numpy().copy(), env.target_position.numpy().copy())
     generator = torch.Generator().manual_seed(0)

@@ -43,7 +43,7 @@ def replay(starts: torch.Tensor, sequences: list[tuple[int, ...]]) -> torch.Tens
     """Whether each action sequence, from its start, catches the target at any step."""
     n = len(sequences)
     env = StereoNavEnv(batch_size=[n], seed=0)
-    td = env.reset(TensorDict({"pose": starts.expand(n, 3).clone()}, [n]), set_state=True)
+    td = env.reset(TensorDict({"start_pose": starts.expand(n, 3).clone()}, [n]), set_state=True)
     caught = torch.zeros(n, dtype=torch.bool)
     for step in range(len(sequences[0])):
         td["action"] = torch.tensor([seq[step] for seq in sequences])
@@ -55,7 +55,7 @@ def replay(starts: torch.Tensor, sequences: list[tuple[int, ...]]) -> torch.Tens
 
 def test_brute_force_no_shorter_plan_exists():
     env = StereoNavEnv(batch_size=[400], seed=11)
-    starts = env.reset()["pose"]
+    starts = env.reset()["start_pose"]
     result = plan(CFG, starts)
     checked = 0
     for steps in (2, 3, 4):
@@ -68,9 +68,9 @@ def test_brute_force_no_shorter_plan_exists():
 
 
 def test_following_the_oracle_catches_in_exactly_its_step_count():
-    env = StereoNavEnv(batch_size=[16], seed=4)
+    env = StereoNavEnv(batch_size=[16], seed=4, privileged_observations=True)
     td = env.reset()
-    expected = plan(CFG, td["pose"], td["target_position"]).steps
+    expected = plan(CFG, td["start_pose"], td["target_position"]).steps
     policy = OraclePolicy(env.config)
     rollout = env.rollout(40, policy, tensordict=td, auto_reset=False, break_when_all_done=True,
                           break_when_any_done=False)  # fmt: skip
@@ -86,12 +86,12 @@ def test_following_the_oracle_catches_in_exactly_its_step_count():
 def test_random_starts_are_all_solvable():
     env = StereoNavEnv(batch_size=[300], seed=2)
     td = env.reset()
-    result = plan(CFG, td["pose"], td["target_position"])
+    result = plan(CFG, td["start_pose"], td["target_position"])
     assert (result.steps >= 1).all()
     # Random targets too.
     env = StereoNavEnv(batch_size=[100], seed=3, random_target=True)
     td = env.reset()
-    assert (plan(env.config, td["pose"], td["target_position"]).steps >= 1).all()
+    assert (plan(env.config, td["start_pose"], td["target_position"]).steps >= 1).all()
 
 
 def test_max_steps_cutoff_and_bad_arguments():

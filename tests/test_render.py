@@ -50,7 +50,7 @@ def test_target_rows_follow_the_camera_height():
     from tensordict import TensorDict
 
     pose = torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
-    td = env.reset(TensorDict({"pose": pose}, []), set_state=True)
+    td = env.reset(TensorDict({"start_pose": pose}, []), set_state=True)
     rows = (td["pixels_left"][..., 0] == 0).any(-1).nonzero().flatten()
     f = env.rig.focal
     # 1 m away, camera 0.10 m up, target 0.15 m tall: rows cy - f 0.05 .. cy + f 0.10.

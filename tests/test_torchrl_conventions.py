@@ -194,3 +194,63 @@ def test_collector_workers_follow_the_learners_splits():
         collector.shutdown()
     assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
     assert bool((batch["state_index"] >= cells_before).any())  # cells the workers only know from the update
+
+
+# ----------------------------------------------------------------------------- ground truth
+def test_ground_truth_is_state_not_observation_by_default():
+    from torchrl.envs.utils import check_env_specs
+
+    env = StereoNavEnv(batch_size=[4], seed=0, max_episode_steps=3)
+    check_env_specs(StereoNavEnv(batch_size=[4], seed=0))
+    # "Concatenate every observation" gets image features only.
+    observed = set(env.observation_spec.keys())
+    assert observed == {"x_left", "x_right", "pseudo_disparity", "disparity", "physical_state", "lost"}
+    assert set(env.state_spec.keys()) == {"start_pose", "target_position"}
+    # The start and target ride along as the episode's state: constant within an episode,
+    # fresh after each auto-reset (every 3 steps here), equal to the env's own ground truth.
+    rollout = env.rollout(7, break_when_any_done=False)
+    assert "pose" not in rollout.keys() and "start_pose" not in rollout["next"].keys()
+    start = rollout["start_pose"]
+    assert torch.equal(start[:, 1], start[:, 0]) and torch.equal(start[:, 2], start[:, 0])
+    assert torch.equal(start[:, 5], start[:, 3]) and not (start[:, 3] == start[:, 0]).all(-1).any()
+    assert not (start[:, 6] == start[:, 3]).all(-1).any()
+    assert torch.equal(env.reset(TensorDict({"_reset": torch.zeros(4, 1, dtype=torch.bool)}, [4]))["start_pose"],
+                       start[:, 6])  # fmt: skip
+    assert torch.equal(rollout["target_position"][:, -1], env.target_position)
+
+
+def test_privileged_observations_add_the_current_pose():
+    from torchrl.envs.utils import check_env_specs
+
+    check_env_specs(StereoNavEnv(batch_size=[2], seed=0, privileged_observations=True))
+    env = StereoNavEnv(batch_size=[2], seed=0, privileged_observations=True)
+    assert "pose" in env.observation_spec.keys()
+    plain = StereoNavEnv(batch_size=[2], seed=0)
+    generator = torch.Generator().manual_seed(0)
+    actions = torch.randint(0, 5, (6, 2), generator=generator)
+    td, other = env.reset(), plain.reset()
+    for action in actions:
+        td, other = env.step(td.set("action", action)), plain.step(other.set("action", action))
+        assert torch.equal(td["next", "pose"], env.pose) and torch.equal(env.pose, plain.pose)
+        # The same simulation either way: only the entries differ.
+        assert torch.equal(td["next", "physical_state"], other["next", "physical_state"])
+        td, other = env.step_mdp(td), plain.step_mdp(other)
+
+
+def test_given_starts_name_their_key():
+    env = StereoNavEnv(seed=0)
+    start = torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
+    assert env.reset(TensorDict({"start_pose": start}), set_state=True)["physical_state"].tolist() == [162, 5]
+    with pytest.raises(ValueError, match="'pose' is the current pose.*'start_pose'"):
+        env.reset(TensorDict({"pose": start}), set_state=True)
+    with pytest.raises(ValueError, match="needs|restarts robots from a given 'start_pose'"):
+        TransformedEnv(StereoNavEnv(seed=0)).reset(TensorDict({"pose": start}), set_state=True)
+
+
+def test_the_oracle_policy_asks_for_the_privileged_pose():
+    from torchrl_stereonav.oracle import OraclePolicy
+
+    with pytest.raises(ValueError, match="privileged_observations=True"):
+        StereoNavEnv(seed=0).rollout(3, OraclePolicy(StereoNavEnv().config))
+    td = StereoNavEnv(seed=0, privileged_observations=True).rollout(50, OraclePolicy(StereoNavEnv().config))
+    assert bool(td["next", "terminated"][-1]) and not bool(td["next", "lost"].any())

@@ -66,7 +66,7 @@ def test_detector_bad_input():
 # ----------------------------------------------------------------------------- width
 def at_pose(width: float, pose) -> TensorDict:
     env = StereoNavEnv(batch_size=[len(pose)], target_width=width)
-    return env.reset(TensorDict({"pose": torch.tensor(pose, dtype=torch.float64)}, [len(pose)]),
+    return env.reset(TensorDict({"start_pose": torch.tensor(pose, dtype=torch.float64)}, [len(pose)]),
                      set_state=True)  # fmt: skip
 
 
@@ -158,7 +158,7 @@ def test_downsample_image_block_means_and_specs():
     check_env_specs(env)
     td = env.reset()
     assert td["pixels"].shape == (2, 2, 60, 80)
-    raw = env.base_env.reset(td.select("pose").clone(), set_state=True)
+    raw = env.base_env.reset(td.select("start_pose").clone(), set_state=True)
     grey = raw["pixels_left"][0, ..., 0].double() / 255  # the renders are grey: R = G = B
     block = grey.reshape(60, 4, 80, 4).mean(dim=(1, 3))
     torch.testing.assert_close(td["pixels"][0, 0].double(), block, atol=1e-3, rtol=0)

@@ -46,7 +46,7 @@ def test_starts(config: ExperimentConfig, starts: int | None = None, seed: int |
     test_config = config.env if config.eval.max_steps is None else config.env.replace(
         max_episode_steps=config.eval.max_steps)  # fmt: skip
     given = evaluation_starts(test_config, n, s)
-    return given, plan(test_config, given["pose"], given["target_position"]).steps
+    return given, plan(test_config, given["start_pose"], given["target_position"]).steps
 
 
 def test_runs(trainer: OnlineTrainer, config: ExperimentConfig, starts, oracle_steps: torch.Tensor,

@@ -185,8 +185,10 @@ def _search(config, pose, target, max_steps):
 class OraclePolicy(TensorDictModuleBase):
     """A TensorDict policy that takes the first action of a shortest plan.
 
-    Reads the privileged ``"pose"`` and ``"target_position"`` entries of
-    :class:`~torchrl_stereonav.envs.StereoNavEnv` and writes ``"action"``. It
+    Reads the ground-truth ``"pose"`` and ``"target_position"`` entries of
+    :class:`~torchrl_stereonav.envs.StereoNavEnv` and writes ``"action"``. The
+    env must be built with ``privileged_observations=True`` (the current pose is
+    not an observation by default; ``target_position`` is always in the data). It
     replans every step (one breadth-first search per call), so it is meant for
     evaluation and tests, not for speed. A pose with the target already in the
     catch zone gets action 0; a pose with no plan within ``max_steps`` raises.
@@ -199,7 +201,7 @@ class OraclePolicy(TensorDictModuleBase):
 
     Examples:
         >>> from torchrl_stereonav import StereoNavEnv
-        >>> env = StereoNavEnv(seed=0)
+        >>> env = StereoNavEnv(seed=0, privileged_observations=True)
         >>> td = env.rollout(50, OraclePolicy(env.config))
         >>> bool(td["next", "terminated"][-1]), bool(td["next", "lost"].any())
         (True, False)
@@ -214,7 +216,12 @@ class OraclePolicy(TensorDictModuleBase):
         self.max_steps = max_steps
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        pose = tensordict.get("pose")
+        pose = tensordict.get("pose", None)
+        if pose is None:
+            raise ValueError(
+                "OraclePolicy reads the robot's current 'pose', which StereoNavEnv emits only with "
+                "privileged_observations=True: build the env with StereoNavEnv(..., privileged_observations=True)"
+            )
         result = plan(
             self.config,
             pose.reshape(-1, 3),

@@ -57,7 +57,7 @@ __all__ = [
     "select_run",
 ]
 
-_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/2"
+_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/3"
 EXPLORATION_STREAM = 1  # derive_seed purpose of a run's exploration stream
 
 
@@ -389,7 +389,10 @@ class OnlineTrainer:
     def _check_header(self, state: dict) -> None:
         if not isinstance(state, dict) or state.get("format") != _CHECKPOINT_FORMAT:
             found = state.get("format") if isinstance(state, dict) else type(state).__name__
-            raise ValueError(f"not a {_CHECKPOINT_FORMAT} checkpoint (format={found!r})")
+            older = isinstance(found, str) and found.startswith("torchrl_stereonav.trainer/")
+            raise ValueError(f"not a {_CHECKPOINT_FORMAT} checkpoint (format={found!r})"
+                             + ("; it was written by an older torchrl_stereonav, whose format this version "
+                                "does not read" if older else ""))  # fmt: skip
         if not isinstance(state.get("agent"), dict):
             raise ValueError("corrupted checkpoint: 'agent' must be a dict of AgentConfig fields")
         # Fields added to AgentConfig after a checkpoint was written take their defaults.
@@ -566,9 +569,10 @@ def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
 
 # ----------------------------------------------------------------------------- evaluation
 def evaluation_starts(config: StereoNavConfig, n: int = EvalConfig.starts, seed: int = EvalConfig.seed) -> TensorDict:
-    """A fixed, seeded set of ``n`` start poses (and targets): ``TensorDict`` of ``[n]``."""
+    """A fixed, seeded set of ``n`` starts: ``TensorDict`` of ``[n]`` with ``start_pose`` and
+    ``target_position``, the input of ``env.reset(starts, set_state=True)``."""
     td = StereoNavEnv(config, batch_size=[n], seed=seed).reset()
-    return td.select("pose", "target_position").clone()
+    return td.select("start_pose", "target_position").clone()
 
 
 @torch.no_grad()
@@ -631,7 +635,7 @@ def evaluate(
     caught = terminated.any(-1)
     steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
     if oracle_steps is None:
-        oracle_steps = plan(config, starts.get("pose"), starts.get("target_position")).steps
+        oracle_steps = plan(config, starts.get("start_pose"), starts.get("target_position")).steps
     results = [_test_figures(row, oracle_steps.cpu(), max_steps) for row in steps.reshape(-1, n)]
     return results[0] if runs is None else results
 

@@ -82,11 +82,17 @@ class StereoNavConfig:
         from_pixels: also emit ``pixels_left`` / ``pixels_right``.
         column_features: emit ``x_left``, ``x_right``, ``pseudo_disparity`` and
             ``disparity`` besides ``physical_state`` (default). False leaves
-            ``physical_state``, ``lost``, ``pose`` and ``target_position``: what the
-            tabular learner reads. TorchRL's ``step`` and ``step_mdp`` pay per entry,
+            ``physical_state`` and ``lost``: what the tabular learner reads. TorchRL's ``step`` and ``step_mdp`` pay per entry,
             so this makes a one-robot step cheaper (``benchmarks/learner.py`` measures
             the learning loop both ways). :class:`~torchrl_stereonav.transforms.WidthEquivalence`
             needs the columns.
+        privileged_observations: also emit the robot's current ``pose`` as an
+            observation, every step (default False). The ground truth is kept out
+            of the observation spec by default, so that pipelines which feed every
+            observation to a network (``CatTensors`` over ``observation_spec``) do
+            not learn from it; the oracle policy and ground-truth plots turn it on.
+            The episode's ``start_pose`` and ``target_position`` are always in the
+            data, as the env's settable state (see :class:`StereoNavEnv`).
         background, foreground: grey levels (0-255) of the background and target.
     """
 
@@ -111,6 +117,7 @@ class StereoNavConfig:
     target_margin: float = 0.5
     from_pixels: bool = False
     column_features: bool = True
+    privileged_observations: bool = False
     background: int = 200
     foreground: int = 0
     _rig: geometry.StereoRig = field(init=False, repr=False, compare=False)
@@ -195,7 +202,7 @@ class StereoNavConfig:
                 f"target_position must be (x, y) inside [0, {self.arena_size}]^2, "
                 f"got {self.target_position!r}"
             )
-        for name in ("from_pixels", "random_target", "column_features"):
+        for name in ("from_pixels", "random_target", "column_features", "privileged_observations"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("background", "foreground"):
@@ -287,17 +294,22 @@ class StereoNavEnv(EnvBase):
         ``disparity``             float32  ``[]``    ``> 0``            real disparity ``f b / Z`` of the target
         ``physical_state``        int64    ``[2]``   as above           ``(x_left, pseudo_disparity)``
         ``lost``                  bool     ``[]``                       last action lost the target; undone
-        ``pose``                  float64  ``[3]``   arena, ``[-pi,pi)``  robot ``(x, y, heading)``, privileged
-        ``target_position``       float64  ``[2]``   arena              target ``(x, y)``, privileged
+        ``pose``                  float64  ``[3]``   arena, ``[-pi,pi)``  robot ``(x, y, heading)``, only with
+                                                                        ``privileged_observations``
         ``pixels_left``/``_right``  uint8  ``[H,W,3]``  0-255           images, only with ``from_pixels``
         ========================  =======  ========  =================  ==========================================
 
-        The first four are left out with ``column_features=False``.
-        ``pose`` and ``target_position`` are the simulator's ground truth, for the
-        oracle, evaluation and plots; a learner must not read them. On the
+        The first four are left out with ``column_features=False``. On the
         catching step the target may be too close to image wholly; the columns
         are then clipped to the image (a terminal observation is never
         bootstrapped from).
+
+    State (``state_spec``; written by every reset, carried unchanged by steps):
+        ``start_pose`` (float64 ``[3]``), the pose the episode started from, and
+        ``target_position`` (float64 ``[2]``), the episode's target: the
+        simulator's ground truth, for given starts, the oracle's plans and
+        evaluation, never offered as observations (a learner must not read them).
+        ``env.pose`` and ``env.target_position`` give the current values.
 
     Actions:
         ``Categorical(5)``, int64, shape ``batch_size``: 0 turn left 3 deg,
@@ -320,11 +332,11 @@ class StereoNavEnv(EnvBase):
         straight at a centred target keeps it in view down to the catch zone,
         whose 20-cm depth exceeds the shortest move (the test suite checks with
         the oracle that sampled starts are solvable). A given start is used
-        instead with ``env.reset(TensorDict({"pose": ...}), set_state=True)``
+        instead with ``env.reset(TensorDict({"start_pose": ...}), set_state=True)``
         (optionally with ``"target_position"``), TorchRL's set-state reset, which
         also works through transforms and batched envs; it must satisfy the same
         conditions (a target inside the arena, finite values). Without
-        ``set_state=True`` a ``"pose"`` in the input is ignored (TorchRL 0.15's
+        ``set_state=True`` a ``"start_pose"`` in the input is ignored (TorchRL 0.15's
         rule, adopted early: 0.14 would honour it with a ``FutureWarning``), so
         ``env.reset(env.step_mdp(td).set("_reset", done))`` draws fresh starts.
         The target is at ``config.target_position`` unless ``config.random_target``.
@@ -363,7 +375,7 @@ class StereoNavEnv(EnvBase):
         >>> bool((td["next", "pseudo_disparity"] == td["next", "x_left"] - td["next", "x_right"]).all())
         True
         >>> pose = torch.tensor([[1.0, 2.0, 0.0]] * 2, dtype=torch.float64)
-        >>> start = env.reset(TensorDict({"pose": pose}, [2]), set_state=True)
+        >>> start = env.reset(TensorDict({"start_pose": pose}, [2]), set_state=True)
         >>> start["physical_state"][0].tolist()          # 1 m straight ahead: x_left, d'
         [162, 5]
     """
@@ -371,7 +383,7 @@ class StereoNavEnv(EnvBase):
     _supports_set_state = True
 
     def _input_td_has_state(self, tensordict: TensorDictBase | None) -> bool:
-        # TorchRL 0.15's rule, adopted now: a reset honours ``pose`` / ``target_position``
+        # TorchRL 0.15's rule, adopted now: a reset honours ``start_pose`` / ``target_position``
         # only with an explicit ``set_state=True``. (0.14 honours state keys found in the
         # input when ``set_state`` is left unspecified, so the classic
         # ``env.reset(env.step_mdp(td).set("_reset", done))`` would restart a caught
@@ -442,7 +454,7 @@ class StereoNavEnv(EnvBase):
         self._set_seed(seed)
         # Mutable simulation state, on a plain object: EnvBase.__setattr__ costs ~1 us
         # per assignment on the one-robot hot path.
-        self._sim = SimpleNamespace(state=None, target=None, target_tensor=None, steps=None)
+        self._sim = SimpleNamespace(state=None, target=None, target_tensor=None, start=None, steps=None)
         self._make_spec()
 
     # ------------------------------------------------------------------ specs
@@ -465,9 +477,10 @@ class StereoNavEnv(EnvBase):
                 device=device,
             ),
             "lost": Categorical(2, shape=shape, dtype=torch.bool, device=device),
-            "pose": Unbounded(shape=(*shape, 3), dtype=torch.float64, device=device),
-            "target_position": Unbounded(shape=(*shape, 2), dtype=torch.float64, device=device),
         }
+        pose = Unbounded(shape=(*shape, 3), dtype=torch.float64, device=device)
+        if cfg.privileged_observations:
+            observation["pose"] = pose
         if not cfg.column_features:
             for key in COLUMN_FEATURES:
                 del observation[key]
@@ -478,12 +491,14 @@ class StereoNavEnv(EnvBase):
             observation["pixels_left"] = image
             observation["pixels_right"] = image.clone()
         self.observation_spec = Composite(observation, shape=shape, device=device)
-        # The privileged pose and target are also the env's settable state, so that
+        # The episode's start pose and target are the env's settable state, so that
         # ``reset(td, set_state=True)`` reaches the env through TorchRL transforms and
-        # batched envs (TransformedEnv forwards only reset and state keys).
+        # batched envs (TransformedEnv forwards only reset and state keys). Both are
+        # constant within an episode, so TorchRL's step_mdp carrying them from the
+        # root is exact; the current pose is an observation, and only on request.
         self.state_spec = Composite(
-            pose=observation["pose"].clone(),
-            target_position=observation["target_position"].clone(),
+            start_pose=pose.clone(),
+            target_position=Unbounded(shape=(*shape, 2), dtype=torch.float64, device=device),
             shape=shape,
             device=device,
         )
@@ -581,9 +596,9 @@ class StereoNavEnv(EnvBase):
             obs = {
                 "physical_state": torch.stack((x_left, pseudo_disparity), dim=-1),
                 "lost": lost,
-                "pose": torch.stack((x, y, heading), dim=-1),
-                "target_position": self._sim.target_tensor.clone(),
             }
+            if self.config.privileged_observations:
+                obs["pose"] = torch.stack((x, y, heading), dim=-1)
             if self.config.column_features:
                 obs.update(x_left=x_left, x_right=x_right, pseudo_disparity=pseudo_disparity,
                            disparity=disparity.float())  # fmt: skip
@@ -607,9 +622,9 @@ class StereoNavEnv(EnvBase):
         out = {
             "physical_state": ints.new_tensor(wrap((x_left, pseudo_disparity))),
             "lost": flags.new_full(shape, lost),
-            "pose": floats.new_tensor(wrap(pose)),
-            "target_position": floats.new_tensor(wrap(self._sim.target)),
         }
+        if self.config.privileged_observations:
+            out["pose"] = floats.new_tensor(wrap(pose))
         if self.config.column_features:
             out["x_left"] = ints.new_full(shape, x_left)
             out["x_right"] = ints.new_full(shape, x_right)
@@ -757,15 +772,20 @@ class StereoNavEnv(EnvBase):
         return ValueError(f"no valid start pose in {tried} random candidates: {reason}")
 
     def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
-        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated; None if none."""
-        pose = tensordict.get("pose", None)
+        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated."""
+        pose = None if tensordict is None else tensordict.get("start_pose", None)
         if pose is None:
-            return None
+            keys = [] if tensordict is None else sorted(map(str, tensordict.keys()))
+            hint = " ('pose' is the current pose, an observation: a given start is 'start_pose')" if "pose" in keys else ""
+            raise ValueError(
+                f"reset(..., set_state=True) restarts robots from a given 'start_pose' (float, shape "
+                f"{(*self.batch_size, 3)}), optionally with a 'target_position'; the input holds {keys}{hint}"
+            )
         if not isinstance(pose, torch.Tensor) or not pose.is_floating_point():
-            raise TypeError(f"reset 'pose' must be a floating-point tensor, got {pose!r}")
+            raise TypeError(f"reset 'start_pose' must be a floating-point tensor, got {pose!r}")
         if pose.shape != (*self.batch_size, 3):
             raise ValueError(
-                f"reset 'pose' must have shape {(*self.batch_size, 3)}, got {tuple(pose.shape)}"
+                f"reset 'start_pose' must have shape {(*self.batch_size, 3)}, got {tuple(pose.shape)}"
             )
         pose = pose.to(self.device, torch.float64).reshape(-1, 3)[rows]
         target = tensordict.get("target_position", None)
@@ -793,7 +813,7 @@ class StereoNavEnv(EnvBase):
         bad = ~(finite & inside & visible & ~caught)
         if bool(bad.any()):
             raise ValueError(
-                "reset 'pose' must be finite and inside the arena, with the target wholly visible in "
+                "reset 'start_pose' must be finite and inside the arena, with the target wholly visible in "
                 "both images and outside the catch zone; invalid rows: "
                 f"{rows[bad].tolist()} with poses {pose[bad].tolist()}"
             )
@@ -807,7 +827,7 @@ class StereoNavEnv(EnvBase):
             rows = torch.arange(self._num_rows, device=self.device)
         else:
             rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
-        given = self._given_starts(tensordict, rows) if set_state and tensordict is not None else None
+        given = self._given_starts(tensordict, rows) if set_state else None
         if given is None and self._ops is geometry.FLOAT_OPS:
             return self._reset_one()
         if given is None:
@@ -817,7 +837,7 @@ class StereoNavEnv(EnvBase):
             state = torch.stack(self._state_of(pose, target)[0])
         if rows.numel():  # ``state``: [8, n] components of the restarted rows
             if self._sim.target_tensor is None or rows.numel() == self._num_rows:
-                all_target = target
+                all_target, all_start = target, pose
                 steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
                 state = state.unbind(0)
             else:  # rows not reset keep their state exactly
@@ -825,8 +845,10 @@ class StereoNavEnv(EnvBase):
                 stacked[:, rows] = state
                 state = stacked.unbind(0)
                 all_target = self._sim.target_tensor.reshape(-1, 2).index_copy(0, rows, target)
+                all_start = self._sim.start.reshape(-1, 3).index_copy(0, rows, pose)
                 steps = self._steps_tensor().index_fill(0, rows, 0)
             self._sim.target_tensor = all_target.reshape(*self.batch_size, 2)
+            self._sim.start = all_start.reshape(*self.batch_size, 3)
             if self._ops is geometry.FLOAT_OPS:
                 self._sim.state = tuple(c.item() for c in state)
                 self._sim.target = tuple(all_target.flatten().tolist())
@@ -917,12 +939,15 @@ class StereoNavEnv(EnvBase):
             raise self._no_start_error(seen)
         self._sim.state, self._sim.steps = state, 0
         self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
+        self._sim.start = self._templates[1].new_tensor(state[:3]).reshape(*self.batch_size, 3)
         return self._reset_output(self._observation(state, False, None))
 
     def _reset_output(self, out: dict[str, torch.Tensor]) -> TensorDictBase:
-        """A reset's observation entries with the (all False) done entries."""
+        """A reset's observation entries with the (all False) done entries and the
+        episodes' state (``start_pose``, ``target_position``)."""
         flag = self._templates[3].new_zeros((*self.batch_size, 1))
-        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
+        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone(),
+                   start_pose=self._sim.start.clone(), target_position=self._sim.target_tensor.clone())  # fmt: skip
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def _steps_tensor(self) -> torch.Tensor:
@@ -949,6 +974,7 @@ class StereoNavEnv(EnvBase):
         return {
             "state": torch.stack(components).reshape(len(components), *self.batch_size).cpu(),
             "target": self._sim.target_tensor.cpu().clone(),
+            "start": self._sim.start.cpu().clone(),
             "steps": torch.as_tensor(self._sim.steps, dtype=torch.int64).reshape(self.batch_size).cpu(),
             "generators": torch.stack([g.get_state() for g in self._generators]),
         }
@@ -968,6 +994,9 @@ class StereoNavEnv(EnvBase):
         target = check_tensor(where, "target", state.get("target"), dtype=torch.float64, shape=[*batch, 2],
                               low=0, high=cfg.arena_size)  # fmt: skip
         check_tensor(where, "state[x, y]", components[:2], dtype=torch.float64, low=0, high=cfg.arena_size)
+        start = check_tensor(where, "start", state.get("start"), dtype=torch.float64, shape=[*batch, 3],
+                             finite=True)  # fmt: skip
+        check_tensor(where, "start[x, y]", start[..., :2], dtype=torch.float64, low=0, high=cfg.arena_size)
         steps = check_tensor(where, "steps", state.get("steps"), dtype=torch.int64, shape=list(batch), low=0,
                              high=cfg.max_episode_steps)  # fmt: skip
         generators = check_tensor(where, "generators", state.get("generators"), dtype=torch.uint8,
@@ -979,6 +1008,7 @@ class StereoNavEnv(EnvBase):
         components = components.to(self.device)
         target = target.to(self.device)
         self._sim.target_tensor = target.clone()
+        self._sim.start = start.to(self.device).clone()
         if self._ops is geometry.FLOAT_OPS:
             self._sim.state = tuple(float(c) for c in components.reshape(8))
             self._sim.target = tuple(target.flatten().tolist())

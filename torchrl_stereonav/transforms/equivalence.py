@@ -43,7 +43,7 @@ class WidthEquivalence(Transform):
         >>> from tensordict import TensorDict
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_stereonav import StereoNavEnv
-        >>> start = TensorDict({"pose": torch.tensor([1.5, 2.0, 0.0], dtype=torch.float64)}, [])
+        >>> start = TensorDict({"start_pose": torch.tensor([1.5, 2.0, 0.0], dtype=torch.float64)}, [])
         >>> narrow = StereoNavEnv(target_width=0.03)              # a 3-cm target, 0.5 m ahead
         >>> narrow.reset(start.clone(), set_state=True)["pseudo_disparity"].item()
         27
