@@ -2,7 +2,11 @@
 
 The paper's main experiment: a 10 x 7 static map (x_left uniform, d' logarithmic),
 Watkins Q(lambda) with alpha 0.6, gamma 0.9, lambda 0.8, greedy with
-probability 0.8, cells split on ambiguous states and action loops. Every seed of
+probability 0.8, cells split on ambiguous states and action loops. ``--preset
+paper`` runs exactly that; the default, ``--preset best``
+(:data:`~torchrl_stereonav.config.BEST`), keeps the paper's structure and values
+and changes what the measurements in docs/reproduction.md found to matter.
+``--agent.*`` options apply on top of the preset. Every seed of
 ``--seeds`` is one run; all runs learn together as one batch (a run's results
 depend only on its seed). After learning, every run takes the 100 greedy tests
 from one fixed, seeded start set, compared with the oracle's fewest steps.
@@ -16,7 +20,7 @@ checkpoint every ``--checkpoint-every`` episodes and on Ctrl-C; ``--resume``
 finishes an interrupted run with the result of an uninterrupted one.
 
     python recipes/state_map.py --out runs/state_map
-    python recipes/state_map.py --seeds 0-63 --agent.lam 0 --agent.alpha-visits 10
+    python recipes/state_map.py --preset paper --seeds 0-31 --out runs/state_map_paper
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ class Config(ExperimentConfig, RunOptions):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
+    preset: str = field(default="best", metadata={"help": "agent settings to start from: best or paper"})
     # The learner reads only physical_state: the env leaves out the column entries (x_left,
     # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))

@@ -62,6 +62,26 @@ def test_state_map_recipe(tmp_path: Path):
         assert (out / figure).stat().st_size > 5000, figure
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["seed3.pt", "seed5.pt", "seed6.pt"]
     assert any(out.rglob("episode_steps.csv"))
+    # recipes/evaluate.py rebuilds every seed from its checkpoint: on the recipe's own start
+    # set it gives the recipe's figures exactly; another start seed is another set.
+    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--out",
+               str(tmp_path / "same.json"), "--no-progress")  # fmt: skip
+    same = json.loads((tmp_path / "same.json").read_text())
+    assert [r["seed"] for r in same["runs"]] == [3, 5, 6] and same["max_steps"] is None
+    for mine, theirs in zip(same["runs"], runs):
+        assert (mine["success_rate"], mine["mean_steps"], mine["steps_ratio_to_oracle"], mine["spl"], mine["new_cells"]) \
+            == (theirs["eval_success_rate"], theirs["eval_mean_steps"], theirs["steps_ratio_to_oracle"], theirs["spl"],
+                theirs["new_cells"])  # fmt: skip
+    assert same["summary"]["success_rate"]["n"] == 3
+    assert same["worst_seed_success_rate"] == min(r["eval_success_rate"] for r in runs)
+    run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--no-progress")
+    other = json.loads((out / "evaluate_7_9.json").read_text())
+    assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"]
+    (out / "checkpoints" / "seed5.pt").unlink()
+    with pytest.raises(SystemExit, match=r"lacks the checkpoints of seeds \[5\]"):
+        run_recipe("evaluate.py", "--run", str(out), "--no-progress")
+    with pytest.raises(SystemExit, match="holds no checkpoints"):
+        run_recipe("evaluate.py", "--run", str(tmp_path / "nothing"), "--no-progress")
 
 
 def test_scene_recipe(tmp_path: Path):

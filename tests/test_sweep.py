@@ -13,7 +13,8 @@ from test_recipes import run_recipe
 from torchrl_stereonav import sweep
 
 VARIANTS = {"paper": {}, "lam0": {"agent.lam": 0, "agent.alpha_visits": 10}, "no_loops": {"agent.loop_window": None}}
-COMMON = ["--common", "episodes=4", "eval.starts=3", "env.max_episode_steps=40"]
+# The paper preset is every variant's base (state_map's own default is the best preset).
+COMMON = ["--common", "preset=paper", "episodes=4", "eval.starts=3", "env.max_episode_steps=40"]
 
 
 def variants_file(folder: Path, variants=VARIANTS) -> Path:
@@ -42,7 +43,8 @@ def test_engines_and_chunks_give_the_same_rows(tmp_path):
     # Each row is the recipe's own row for that seed, run alone.
     alone = tmp_path / "alone"
     run_recipe("state_map.py", "--seeds", "1", "--episodes", "4", "--eval.starts", "3", "--env.max_episode_steps", "40",
-               "--agent.lam", "0", "--agent.alpha_visits", "10", "--out", str(alone), "--no-progress")  # fmt: skip
+               "--preset", "paper", "--agent.lam", "0", "--agent.alpha_visits", "10", "--out", str(alone),
+               "--no-progress")  # fmt: skip
     (mine,) = json.loads((alone / "results.json").read_text())["runs"]
     assert {k: v for k, v in first[4].items() if k != "variant"} == sweep._scalars(mine)
     summary = json.loads((tmp_path / "ray" / "summary.json").read_text())["summary"]

@@ -81,6 +81,67 @@ def test_accumulating_versus_replacing():
         assert q.table[0, 0].item() == pytest.approx(expected), trace
 
 
+def test_replacing_clear_drops_the_other_actions_of_the_cell():
+    # The robot takes action 0 in cell 0, stays in cell 0 and takes action 1, then reaches
+    # cell 1 with a reward of 10. Only replacing_clear forgets that action 0 was on the trace.
+    for trace, expected in (("accumulating", 0.5 * 10 * 0.72), ("replacing", 0.5 * 10 * 0.72), ("replacing_clear", 0.0)):
+        q, learner = make(2, trace)
+        learner.update(transition(0, 0, 0.0, 0, 1))
+        learner.update(transition(0, 1, 10.0, 1, 0))
+        assert q.table[0, 0].item() == pytest.approx(expected), trace
+        assert q.table[0, 1].item() == pytest.approx(5.0), trace
+    # Other cells' traces stay (and other runs' are never touched: cells are run-offset).
+    q, learner = make(3, "replacing_clear")
+    learner.update(transition(2, 0, 0.0, 0, 0))
+    learner.update(transition(0, 0, 0.0, 0, 1))
+    learner.update(transition(0, 1, 10.0, 1, 0))
+    assert q.table[2, 0].item() == pytest.approx(0.5 * 10 * 0.72**2) and q.table[0, 0].item() == 0.0
+
+
+def lost_transition(s, a, r, s2, a2, lost, done=False) -> TensorDict:
+    td = transition(s, a, r, s2, a2, done=done)
+    td["next", "lost"] = torch.tensor([lost])
+    return td
+
+
+def test_lost_credit_pair_teaches_only_the_undone_pair():
+    results = {}
+    for credit in ("traces", "pair"):
+        q = TabularQ(3, 2)
+        learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8, lost_credit=credit)
+        learner.update(lost_transition(0, 0, 0.0, 1, 1, False))  # e(0,0) = 0.72 after the step
+        learner.update(lost_transition(1, 1, -1000.0, 1, 0, True))  # lost: undone, still in cell 1
+        after_loss = q.table.clone()
+        learner.update(lost_transition(1, 0, 10.0, 2, 0, False))
+        results[credit] = (after_loss, q.table.clone(), learner.live_traces)
+    loss, final, live = results["traces"]
+    assert loss[0, 0].item() == pytest.approx(-360.0) and loss[1, 1].item() == pytest.approx(-500.0)
+    assert final[1, 1].item() == pytest.approx(-500.0 + 0.5 * 10 * 0.72) and live == 3
+    loss, final, live = results["pair"]
+    assert loss[0, 0].item() == 0.0 and loss[1, 1].item() == pytest.approx(-500.0)
+    # The traces are as if the lost step had not happened: e(0,0) = 0.72, not decayed again.
+    assert final[0, 0].item() == pytest.approx(0.5 * 10 * 0.72) and final[1, 0].item() == pytest.approx(5.0)
+    assert final[1, 1].item() == pytest.approx(-500.0) and live == 2
+    # A lost step that ends the episode (the step cap) still clears the traces.
+    q = TabularQ(3, 2)
+    learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8, lost_credit="pair")
+    learner.update(lost_transition(0, 0, 0.0, 1, 1, False))
+    learner.update(lost_transition(1, 1, -1000.0, 1, 0, True, done=True))
+    assert learner.live_traces == 0
+
+
+def test_lost_credit_pair_needs_the_lost_entry_and_a_table():
+    q = TabularQ(2, 2)
+    with pytest.raises(KeyError, match="lost"):
+        WatkinsQLambda(q, lost_credit="pair").update(transition(0, 0, 0.0, 1, 0))
+    with pytest.raises(ValueError, match="lost_credit"):
+        WatkinsQLambda(q, lost_credit="blame")
+    with pytest.raises(ValueError, match="needs a TabularQ"):
+        WatkinsQLambda(nn.Linear(2, 2), lost_credit="pair")
+    with pytest.raises(ValueError, match="network learner accumulates"):
+        WatkinsQLambda(nn.Linear(2, 2), trace="replacing_clear")
+
+
 def test_termination_versus_truncation():
     q, learner = make()
     q.table[1] = torch.tensor([100.0, 100.0], dtype=torch.float64)

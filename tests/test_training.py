@@ -104,7 +104,8 @@ def test_same_seed_identical_q_and_map(batch):
 OPTIONS = [
     {}, {"trace": "replacing"}, {"loop_as_failure": True}, {"greedy_prob": 1.0}, {"n_x": 320},
     {"split": False}, {"loop_window": None}, {"alpha_visits": 10}, {"lam": 0.0}, {"forgive_clean": False},
-    {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95},
+    {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95}, {"trace": "replacing_clear", "lost_credit": "pair"},
+    {"lost_credit": "pair", "alpha_visits": 10},
 ]  # fmt: skip
 
 
@@ -302,3 +303,23 @@ def test_run_arguments():
         OnlineTrainer("env")
     with pytest.raises(TypeError, match="AgentConfig"):
         OnlineTrainer(StereoNavEnv(seed=0), {"n_x": 10})
+
+
+# ----------------------------------------------------------------------------- presets
+def test_presets_are_the_agents_base_and_options_apply_on_top():
+    from torchrl_stereonav.cli import parse_config
+    from torchrl_stereonav.config import BEST, PAPER, PRESETS, ExperimentConfig
+
+    assert PRESETS == {"paper": PAPER, "best": BEST} and PAPER == AgentConfig()
+    assert ExperimentConfig().agent == PAPER and ExperimentConfig(preset="best").agent == BEST
+    # An explicit agent wins over the preset's (the preset then only names its base).
+    assert ExperimentConfig(preset="best", agent=PAPER).agent == PAPER
+    with pytest.raises(ValueError, match="preset must be one of"):
+        ExperimentConfig(preset="fast")
+    # On the command line the agent's options change the chosen preset, including back to
+    # the paper's values (None for alpha_visits).
+    config = parse_config(ExperimentConfig, ["--preset", "best", "--agent.alpha_visits", "none", "--agent.lam", "0.5"])
+    assert config.agent == BEST.replace(alpha_visits=None, lam=0.5) and config.preset == "best"
+    assert parse_config(ExperimentConfig, ["--agent.lam", "0.5"]).agent == PAPER.replace(lam=0.5)
+    with pytest.raises(SystemExit):
+        parse_config(ExperimentConfig, ["--preset", "fast"])

@@ -122,7 +122,7 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
     """Builds ``cls`` (a dataclass, nested ones allowed) from its defaults and options.
 
     Examples:
-        >>> from torchrl_stereonav.config import ExperimentConfig
+        >>> from torchrl_stereonav.config import PRESETS, ExperimentConfig
         >>> config = parse_config(ExperimentConfig, ["--seeds", "0-2", "5", "--agent.lam", "0",
         ...                                          "--env.max-episode-steps", "100"])
         >>> config.seeds, config.agent.lam, config.env.max_episode_steps, config.agent.alpha
@@ -130,6 +130,9 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         >>> parse_config(ExperimentConfig, ["--env.no-column-features", "--agent.split", "false"]).agent.split
         False
         >>> parse_config(ExperimentConfig, ["--agent.loop_window", "none"]).agent.loop_window is None
+        True
+        >>> best = parse_config(ExperimentConfig, ["--preset", "best", "--agent.alpha", "0.5"])
+        >>> best.agent == PRESETS["best"].replace(alpha=0.5)
         True
     """
     parser = argparse.ArgumentParser(description=description)
@@ -160,7 +163,11 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
             except ValueError as error:
                 parser.error(f"--{name}: {error}")
     try:
-        return _build(cls, given)
+        default = None
+        names = {f.name for f in dataclasses.fields(cls)}
+        if {"preset", "agent"} <= names:  # --agent.* options apply on top of the chosen preset
+            default = cls(**({"preset": given["preset"]} if "preset" in given else {}))
+        return _build(cls, given, default=default)
     except (TypeError, ValueError) as error:
         parser.error(str(error))
 

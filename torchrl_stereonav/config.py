@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["PAPER", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_device", "check_int", "check_real", "check_seed"]
+__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_device", "check_int", "check_real", "check_seed"]
 
-TRACES = ("accumulating", "replacing")
+TRACES = ("accumulating", "replacing", "replacing_clear")
+LOST_CREDITS = ("traces", "pair")
 
 
 def check_int(name: str, value, low: int) -> None:
@@ -55,7 +56,13 @@ class AgentConfig:
         n_d: logarithmic ``d'`` regions (paper: 7).
         alpha, gamma, lam: Q(lambda) step size, discount, trace decay (paper: 0.6, 0.9, 0.8).
         greedy_prob: probability of the greedy action (the paper's epsilon, 0.8).
-        trace: ``"accumulating"`` (paper) or ``"replacing"``.
+        trace: ``"accumulating"`` (paper), ``"replacing"`` or ``"replacing_clear"``
+            (Singh and Sutton: replacing, and the other actions of the visited cell
+            cleared); see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`.
+        lost_credit: experiment, not the paper: ``"traces"`` (the paper's Figure 2:
+            the TD error of a step that lost the target flows along every trace) or
+            ``"pair"`` (it updates only the undone pair; see
+            :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
         loop_window: alternating-turn length that triggers a split (None: never).
         split: split cells at all (False keeps the static map: no trigger splits).
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
@@ -73,6 +80,7 @@ class AgentConfig:
     lam: float = 0.8
     greedy_prob: float = 0.8
     trace: str = "accumulating"
+    lost_credit: str = "traces"
     loop_window: int | None = 4
     split: bool = True
     forgive_clean: bool = True
@@ -89,6 +97,8 @@ class AgentConfig:
         check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
         if self.trace not in TRACES:
             raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
+        if self.lost_credit not in LOST_CREDITS:
+            raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {self.lost_credit!r}")
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
         for name in ("split", "forgive_clean", "loop_as_failure"):
@@ -133,17 +143,24 @@ class ExperimentConfig:
 
     Attributes:
         seeds: the runs, trained together as one batch (``--seeds 0-31``).
+        preset: the name of the :data:`PRESETS` entry that ``agent`` starts from
+            (``--preset paper``; ``--agent.*`` options apply on top of it).
         env: the task (:class:`~torchrl_stereonav.envs.StereoNavConfig`).
-        agent: the learner (:class:`AgentConfig`).
+        agent: the learner (:class:`AgentConfig`); None (the default) takes the preset's.
         eval: the greedy tests (:class:`EvalConfig`).
     """
 
     seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "run seeds, e.g. 0-31 (one batch)"})
+    preset: str = field(default="paper", metadata={"help": "agent settings to start from: paper or best"})
     env: StereoNavConfig = field(default_factory=StereoNavConfig)
-    agent: AgentConfig = field(default_factory=AgentConfig)
+    agent: AgentConfig = field(default=None)  # type: ignore[assignment]  # None: the preset's
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.preset, str) or self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {tuple(PRESETS)}, got {self.preset!r}")
+        if self.agent is None:
+            self.agent = PRESETS[self.preset]
         try:
             seeds = tuple(self.seeds)
         except TypeError:
@@ -168,3 +185,18 @@ class ExperimentConfig:
 
 PAPER = AgentConfig()
 """The paper's settings (section 3, Figure 6)."""
+
+BEST = AgentConfig(lost_credit="pair", alpha_visits=10, loop_window=None)
+"""The best configuration found within the paper's structure (docs/reproduction.md).
+
+The paper's 10 x 7 map with ambiguous-state splits, its exploration rule and
+Watkins Q(lambda) with alpha 0.6, gamma 0.9, lambda 0.8, with three changes:
+a step that lost the target (and was undone) teaches only its own pair
+(``lost_credit="pair"``), the step size decays with each pair's visits
+(``alpha_visits=10``), and action loops no longer split cells
+(``loop_window=None``). Chosen over 32 seeds on a validation start set (100
+starts, seed 7; the tests use seed 2024), ranked by the share caught after 400
+episodes, then steps over the oracle's; never on the test starts."""
+
+PRESETS: dict[str, AgentConfig] = {"paper": PAPER, "best": BEST}
+"""Named agent settings: ``ExperimentConfig(preset=...)`` and the recipes' ``--preset``."""

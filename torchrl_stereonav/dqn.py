@@ -177,5 +177,6 @@ def dqn_results(method: str, curve: list[tuple[int, float]], evaluation: dict, *
         "eval_mean_steps_success": evaluation["mean_steps_success"],
         "oracle_mean_steps": evaluation["oracle_mean_steps"],
         "steps_ratio_to_oracle": evaluation["steps_ratio_to_oracle"],
+        "spl": evaluation["spl"],
         **extra,
     }

@@ -52,6 +52,7 @@ __all__ = [
     "evaluate",
     "evaluation_starts",
     "load_checkpoint",
+    "trainer_from_checkpoint",
     "log_records",
     "save_checkpoint",
     "select_run",
@@ -157,7 +158,8 @@ class OnlineTrainer:
             self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seeds=seeds)
         self.policy = TensorDictSequential(self.q, self.exploration)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
-                                      trace=agent.trace, alpha_visits=agent.alpha_visits)  # fmt: skip
+                                      trace=agent.trace, alpha_visits=agent.alpha_visits,
+                                      lost_credit=agent.lost_credit)  # fmt: skip
         self.trigger = SplitTrigger(
             self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
             loop_as_failure=agent.loop_as_failure,
@@ -545,13 +547,8 @@ def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, r
     save_atomic(state, path)
 
 
-def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
-    """Loads a checkpoint into ``trainer`` without executing code (``weights_only=True``).
-
-    Raises:
-        ValueError: if the file is not a readable checkpoint, or was made by a
-            different agent or env.
-    """
+def _read_checkpoint(path: str | os.PathLike) -> dict:
+    """The state dict in ``path``, read without executing code (``weights_only=True``)."""
     try:
         data = Path(path).read_bytes()
     except OSError as error:
@@ -561,10 +558,44 @@ def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
     except Exception as error:  # noqa: BLE001 - torch's unpickler raises many kinds on junk bytes
         # weights_only refuses anything but tensors and plain data, so no code runs.
         raise ValueError(f"{str(path)!r} is not a readable checkpoint ({type(error).__name__}: {error})") from None
+    return state
+
+
+def load_checkpoint(trainer: OnlineTrainer, path: str | os.PathLike) -> None:
+    """Loads a checkpoint into ``trainer`` without executing code (``weights_only=True``).
+
+    Raises:
+        ValueError: if the file is not a readable checkpoint, or was made by a
+            different agent or env.
+    """
+    state = _read_checkpoint(path)
     try:
         trainer.load_state_dict(state)
     except ValueError as error:
         raise ValueError(f"checkpoint {str(path)!r}: {error}") from None
+
+
+def trainer_from_checkpoint(path: str | os.PathLike, *, device: Any = None) -> OnlineTrainer:
+    """A tabular trainer rebuilt from a checkpoint alone: its env config, batch size, seeds
+    and agent are read from the file (without executing code), then its state is loaded.
+
+    Raises:
+        ValueError: if the file is not a readable checkpoint of this format.
+    """
+    state = _read_checkpoint(path)
+    try:
+        if not isinstance(state, dict) or not isinstance(state.get("env_config"), dict):
+            raise ValueError("it holds no 'env_config'")
+        agent = state.get("agent")
+        if not isinstance(agent, dict):
+            raise ValueError("it holds no 'agent'")
+        env = StereoNavEnv(StereoNavConfig(**state["env_config"]), batch_size=state.get("batch_size"),
+                           seed=state.get("seeds"), device=device)  # fmt: skip
+        trainer = OnlineTrainer(env, AgentConfig(**agent))
+        trainer.load_state_dict(state)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"checkpoint {str(path)!r}: {error}") from None
+    return trainer
 
 
 # ----------------------------------------------------------------------------- evaluation

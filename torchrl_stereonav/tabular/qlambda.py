@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
-from torchrl_stereonav.config import PAPER, TRACES
+from torchrl_stereonav.config import LOST_CREDITS, PAPER, TRACES
 from torchrl_stereonav.tabular.q_table import TabularQ
 
 __all__ = ["WatkinsQLambda"]
@@ -24,6 +24,7 @@ class WatkinsQLambda:
         a* = argmax_a Q(s', a)
         delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
         e(s, a) += 1                                  (accumulating; replacing: e(s, a) = 1)
+                                                      (replacing_clear: also e(s, b) = 0 for b != a)
         Q += alpha delta e                            (every live trace)
         e = gamma lambda e  if a' is greedy, else e = 0   (a' tied for the max counts as greedy)
         traces cleared when the episode ends (done)
@@ -68,7 +69,23 @@ class WatkinsQLambda:
         alpha: step size in ``(0, 1]`` (paper: 0.6).
         gamma: discount in ``[0, 1]`` (paper: 0.9).
         lam: trace decay lambda in ``[0, 1]`` (paper: 0.8).
-        trace: ``"accumulating"`` (the paper) or ``"replacing"``.
+        trace: ``"accumulating"`` (the paper), ``"replacing"`` or ``"replacing_clear"``
+            (Singh and Sutton 1996: replacing traces that also clear the traces of the
+            other actions of the visited cell). Why the last: a robot that stays in one
+            aliased cell for many steps would otherwise keep several of that cell's
+            actions on the trace, each taking a share of every later TD error, and an
+            accumulating trace on a self-looping cell grows to ``1 / (1 - gamma lambda)``
+            (3.6 with the paper's values), so ``alpha e > 1``: the overshoot behind the
+            oscillating values the paper warns of.
+        lost_credit: ``"traces"`` (the paper's Figure 2) or ``"pair"`` (tables only; an
+            experiment, not the paper). A step that loses the target is undone: the
+            robot is where it was and nothing earlier in the episode led to the loss
+            but the undone action itself. With ``"pair"`` such a step's TD error
+            updates only that (cell, action) pair (with its step size), and the traces
+            are left exactly as they were (not appended to, decayed or cut), as if the
+            undone step had not happened but for its own lesson. With ``"traces"``
+            the -1000 also flows back along every live trace and turns good earlier
+            actions negative, which the paper's rule then avoids.
         alpha_visits: ``None`` (the paper: a constant step size) or an int ``k >= 1``
             (tables only; an experiment, not the paper): the step size of a pair
             ``(s, a)`` is ``alpha * k / (k + n(s, a))``, ``n`` the number of earlier
@@ -99,6 +116,7 @@ class WatkinsQLambda:
         lam: float = PAPER.lam,
         trace: str = PAPER.trace,
         alpha_visits: int | None = None,
+        lost_credit: str = PAPER.lost_credit,
         state_key: str = "state_index",
         value_key: str = "action_value",
     ) -> None:
@@ -115,6 +133,14 @@ class WatkinsQLambda:
             raise ValueError(f"alpha_visits must be None or an int >= 1, got {alpha_visits!r}")
         if alpha_visits is not None and not isinstance(q_module, TabularQ):
             raise ValueError("alpha_visits counts visits of table entries; it needs a TabularQ")
+        if trace != "accumulating" and not isinstance(q_module, TabularQ):
+            raise ValueError(f"trace={trace!r} replaces table entries' traces; a network learner accumulates "
+                             "gradients (trace='accumulating')")  # fmt: skip
+        if lost_credit not in LOST_CREDITS:
+            raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {lost_credit!r}")
+        if lost_credit != "traces" and not isinstance(q_module, TabularQ):
+            raise ValueError("lost_credit='pair' updates one table entry; it needs a TabularQ")
+        self.lost_credit = lost_credit
         self.alpha_visits = alpha_visits
         self._visits: torch.Tensor | None = None  # [num_cells * A] update counts
         self.q = q_module
@@ -209,14 +235,23 @@ class WatkinsQLambda:
         done = nxt.get("done").reshape(-1)
         stepping = tensordict.get("_step", None)
         active = None if stepping is None else stepping.reshape(-1).to(device)
+        lost = None
+        if self.lost_credit == "pair":
+            lost = nxt.get("lost", None)
+            if lost is None:
+                raise KeyError("lost_credit='pair' reads the env's ('next', 'lost') entry")
+            lost = lost.reshape(-1).to(device)
+            if active is not None:
+                lost = lost & active
         if self.tabular:  # in place, also on a table that TorchRL losses train (requires_grad)
             with torch.no_grad():
-                return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active)
+                return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active,
+                                          lost)  # fmt: skip
         if active is not None:
             raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
         return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)
 
-    def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active):
+    def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active, lost):
         q = self.q
         num_actions = q.num_actions
         flat_rows = q.values.view(-1, num_actions)  # [R * max_cells, A]
@@ -231,6 +266,9 @@ class WatkinsQLambda:
         delta = target - flat_table[visited]
         if active is not None:
             delta = torch.where(active, delta, 0.0)
+        counted = active  # rows whose visit counts (alpha_visits)
+        if lost is not None:  # lost_credit="pair": the undone steps stay off the traces
+            active = ~lost if active is None else active & ~lost
         n = self._append(visited, active)
         index, value = self._index[:, :n], self._value[:, :n]
         live = self._slots[:n] < self._length.unsqueeze(-1)
@@ -238,6 +276,8 @@ class WatkinsQLambda:
             live = live & active.unsqueeze(-1)
         if self.alpha_visits is None:
             step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
+            if lost is not None:
+                own = torch.where(lost, self.alpha * delta, 0.0)
         else:
             visits = self.visit_counts()
             denominator = self.alpha_visits + visits[index]
@@ -245,10 +285,18 @@ class WatkinsQLambda:
             # the scalar, which rounds differently from the division the docstring states).
             alphas = torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
             step = torch.where(live, value * (alphas * delta.unsqueeze(-1)), 0.0)
-            ones = torch.ones_like(delta) if active is None else active.to(delta.dtype)
+            if lost is not None:
+                denominator = self.alpha_visits + visits[visited]
+                own = torch.where(lost, torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits),
+                                                  denominator) * delta, 0.0)  # fmt: skip
+            ones = torch.ones_like(delta) if counted is None else counted.to(delta.dtype)
             visits.index_add_(0, visited, ones)
         flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
+        if lost is not None:
+            flat_table.index_add_(0, visited, own)
         keep = greedy & ~done
+        if lost is not None:  # a lost step that ends the episode (the step cap) still clears them
+            active = active | (lost & done)
         if active is None:
             value.mul_(self.gamma * self.lam)  # in place: ``value`` is a view of the traces
             self._length = self._length * keep
@@ -269,9 +317,13 @@ class WatkinsQLambda:
             self._slots = torch.arange(capacity, device=visited.device)
             self._rows = torch.arange(robots, device=visited.device)
         rows = self._rows
-        if self.trace == "replacing":
+        if self.trace != "accumulating":
             live = self._slots[:longest] < self._length.unsqueeze(-1)
-            same = live & (self._index[:, :longest] == visited.unsqueeze(-1))
+            if self.trace == "replacing":
+                same = live & (self._index[:, :longest] == visited.unsqueeze(-1))
+            else:  # replacing_clear: every action of the visited cell (and run)
+                cells = self._index[:, :longest].div(self.q.num_actions, rounding_mode="floor")
+                same = live & (cells == visited.div(self.q.num_actions, rounding_mode="floor").unsqueeze(-1))
             if active is not None:
                 same = same & active.unsqueeze(-1)
             self._value[:, :longest] = torch.where(same, 0.0, self._value[:, :longest])
@@ -316,7 +368,8 @@ class WatkinsQLambda:
     def state_dict(self) -> dict:
         """Traces and settings (tensors and plain numbers only)."""
         state = {"alpha": self.alpha, "gamma": self.gamma, "lam": self.lam, "trace": self.trace,
-                 "alpha_visits": self.alpha_visits, "robots": self._robots}  # fmt: skip
+                 "alpha_visits": self.alpha_visits, "lost_credit": self.lost_credit,
+                 "robots": self._robots}  # fmt: skip
         if self._visits is not None:
             state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
@@ -332,8 +385,8 @@ class WatkinsQLambda:
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; settings must match this learner's."""
-        for name in ("alpha", "gamma", "lam", "trace", "alpha_visits"):
-            if state.get(name) != getattr(self, name):
+        for name in ("alpha", "gamma", "lam", "trace", "alpha_visits", "lost_credit"):
+            if state.get(name, PAPER.lost_credit if name == "lost_credit" else None) != getattr(self, name):
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )

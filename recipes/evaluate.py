@@ -1,0 +1,131 @@
+"""Greedy tests of a finished run directory on a start set of your choice.
+
+Every seed's checkpoint in ``--run``'s ``checkpoints/seed{s}.pt`` (written by
+``recipes/state_map.py``) is rebuilt from the file alone
+(:func:`~torchrl_stereonav.training.trainer_from_checkpoint`: env config, agent,
+map, table) and tested greedily, as the recipe tests it, on ``--starts`` starts
+drawn with ``--starts-seed`` in the run's own task: a validation set, or a second
+test set beside the recipe's own. Nothing is learned and no map changes. Writes
+JSON to ``--out``: ``runs`` (one entry per seed: the test figures and the map's
+cells), ``summary`` (mean and 95% interval over seeds), the start set and
+``wall_seconds``.
+
+    python recipes/evaluate.py --run runs/state_map --starts 300 --starts-seed 7 --out runs/state_map/eval_7.json
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
+from torchrl_stereonav.config import EvalConfig, ExperimentConfig, check_int, check_seed
+from torchrl_stereonav.experiment import test_runs, test_starts
+from torchrl_stereonav.stats import summarize
+from torchrl_stereonav.training import trainer_from_checkpoint
+
+FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "cells")
+
+
+@dataclass
+class Config:
+    """Evaluation settings (each field is a command-line option)."""
+
+    run: Path = field(default=Path("runs/state_map"), metadata={"help": "a finished run directory"})
+    starts: int = field(default=300, metadata={"help": "test starts"})
+    starts_seed: int = field(default=7, metadata={"help": "seed of the start set"})
+    out: Path | None = field(default=None, metadata={"help": "JSON output (default: RUN/evaluate_N_S.json)"})
+    max_steps: int | None = field(default=None, metadata={"help": "step cap of a test (default: the run's)"})
+    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+
+    def __post_init__(self) -> None:
+        check_int("starts", self.starts, 1)
+        check_seed("starts_seed", self.starts_seed)
+        if self.max_steps is not None:
+            check_int("max_steps", self.max_steps, 1)
+
+
+def checkpoints(run: Path) -> list[tuple[int, Path]]:
+    """``(seed, path)`` of every per-seed checkpoint of a finished run, by seed; the run's
+    config.json (when present) names the seeds that must all be there."""
+    folder = run / "checkpoints"
+    found = {}
+    for path in folder.glob("seed*.pt"):
+        match = re.fullmatch(r"seed(\d+)\.pt", path.name)
+        if match:
+            found[int(match.group(1))] = path
+    if not found:
+        raise ValueError(f"--run {str(run)!r} holds no checkpoints/seed{{s}}.pt: not a finished run directory "
+                         "(recipes/state_map.py writes them at its end)")  # fmt: skip
+    config = run / "config.json"
+    if config.exists():
+        seeds = json.loads(config.read_text()).get("seeds", [])
+        missing = [s for s in seeds if s not in found]
+        if missing:
+            raise ValueError(f"--run {str(run)!r} lacks the checkpoints of seeds {missing}: the run did not finish")
+    return sorted(found.items())
+
+
+def run_max_steps(run: Path) -> int | None:
+    """The run's own test step cap (its config.json's ``eval.max_steps``), if any."""
+    config = run / "config.json"
+    return json.loads(config.read_text()).get("eval", {}).get("max_steps") if config.exists() else None
+
+
+def main(argv: list[str] | None = None) -> dict:
+    config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    started = time.perf_counter()
+    try:
+        found = checkpoints(config.run)
+    except ValueError as error:
+        sys.exit(f"evaluate.py: error: {error}")
+    out = config.out or config.run / f"evaluate_{config.starts}_{config.starts_seed}.json"
+    max_steps = config.max_steps if config.max_steps is not None else run_max_steps(config.run)
+    tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps)
+    runs, starts = [], None
+    for seed, path in tqdm(found, disable=not config.progress, desc="seeds"):
+        try:
+            trainer = trainer_from_checkpoint(path)
+        except ValueError as error:
+            sys.exit(f"evaluate.py: error: {error}")
+        experiment = ExperimentConfig(seeds=(seed,), env=trainer.base_env.config, agent=trainer.agent, eval=tests)
+        if starts is None:  # the same set for every seed (a run's task is the recipe's)
+            starts, oracle = test_starts(experiment)
+        result = test_runs(trainer, experiment, starts, oracle)[0]
+        cells = trainer.quantizer.map.run_cells(0)
+        runs.append({"seed": seed, **{k: v for k, v in result.items() if k != "steps"}, "cells": cells,
+                     "new_cells": cells - trainer.quantizer.map.initial_cells})  # fmt: skip
+    results = {
+        "run": str(config.run),
+        "config": config_to_dict(config),
+        "starts": config.starts,
+        "starts_seed": config.starts_seed,
+        "max_steps": tests.max_steps,
+        "oracle_mean_steps": float(oracle.double().mean()),
+        "runs": runs,
+        "summary": summarize(runs, (*FIGURES, "new_cells")),
+        "wall_seconds": time.perf_counter() - started,
+    }
+    results["worst_seed_success_rate"] = min(r["success_rate"] for r in runs)
+    write_json(out, results)
+    print(f"{len(runs)} seeds on {config.starts} starts (seed {config.starts_seed}): caught "
+          f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "
+          f"{interval(results['summary']['steps_ratio_to_oracle'], '.2f')} -> {out}")  # fmt: skip
+    return results
+
+
+def interval(figure: dict, spec: str) -> str:
+    """``mean [low, high]`` of a :func:`~torchrl_stereonav.stats.mean_ci` figure."""
+    if figure["ci95_low"] is None:
+        return format(figure["mean"], spec)
+    return f"{figure['mean']:{spec}} [{figure['ci95_low']:{spec}}, {figure['ci95_high']:{spec}}]"
+
+
+if __name__ == "__main__":
+    main()
