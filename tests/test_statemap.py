@@ -372,3 +372,44 @@ def test_corrupted_or_mismatched_state_dicts_are_refused():
         HybridStateMap().load_state_dict(overlapping)
     with pytest.raises(ValueError, match="lacks"):
         HybridStateMap().load_state_dict({k: v for k, v in good.items() if k != "boxes"})
+
+
+# ----------------------------------------------------------------------------- count-based splits
+def test_halving_cuts_across_the_longer_side():
+    cells = HybridStateMap(10, 7)
+    # Cell 9 spans x 32..64 (32 px) and d' rows 34..36 (2 values): cut in x.
+    result = cells.split(9, halve=True)
+    assert result.children == (9, 70) and result.boxes.tolist() == [[32, 48, 34, 36], [48, 64, 34, 36]]
+    # Then a 16 x 2 cell, and so on down to x 32..34 (2 px) x 2 rows: a tie cuts x again.
+    for _ in range(3):
+        cells.split(9, halve=True)
+    assert cells.boxes[0, 9].tolist() == [32, 34, 34, 36]
+    assert cells.split(9, halve=True).boxes.tolist() == [[32, 33, 34, 36], [33, 34, 34, 36]]
+    result = cells.split(9, halve=True)  # 1 px x 2 rows: cut in d'
+    assert result.boxes.tolist() == [[32, 33, 34, 35], [32, 33, 35, 36]]
+    assert cells.split(9, halve=True).children == (9,)  # 1 x 1: nothing to halve
+    lookup = cells.table[0]
+    assert lookup[32, 34].item() == 9 and lookup[33, 34].item() != 9 and lookup[32, 35].item() != 9
+
+
+def test_count_based_trigger_halves_a_cell_after_n_steps():
+    cells = HybridStateMap(10, 7)
+    trigger = SplitTrigger(cells, loop_window=None, split_visits=3)
+
+    def step(action=2):  # one robot at cell 9, a reward of 0: no paper trigger either way
+        return TensorDict({"physical_state": torch.tensor([[40, 3]]), "state_index": torch.tensor([9]),
+                           "action": torch.tensor([action]), "ambiguous": torch.tensor([True]),
+                           "next": {"reward": torch.tensor([[0.0]]), "done": torch.tensor([[False]])}}, [1])  # fmt: skip
+
+    assert [trigger.observe(step()).tolist() for _ in range(3)] == [[], [], [[0, 9]]]
+    assert trigger.ambiguous_triggers.tolist() == [3]  # counted, but only the counts split
+    (result,) = trigger.split(torch.tensor([[0, 9]]))
+    assert result.children == (9, 70) and trigger.visits[0, 9].item() == 0 and trigger.visits[0, 70].item() == 0
+    state = trigger.state_dict()
+    twin = SplitTrigger(HybridStateMap(10, 7), loop_window=None, split_visits=3)
+    twin.load_state_dict(state)
+    assert torch.equal(twin.visits, trigger.visits)
+    with pytest.raises(ValueError, match="'visits'"):
+        SplitTrigger(HybridStateMap(10, 7), loop_window=None).load_state_dict(state)
+    with pytest.raises(ValueError, match="split_visits"):
+        SplitTrigger(cells, split_visits=0)

@@ -105,7 +105,7 @@ OPTIONS = [
     {}, {"trace": "replacing"}, {"loop_as_failure": True}, {"greedy_prob": 1.0}, {"n_x": 320},
     {"split": False}, {"loop_window": None}, {"alpha_visits": 10}, {"lam": 0.0}, {"forgive_clean": False},
     {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95}, {"trace": "replacing_clear", "lost_credit": "pair"},
-    {"lost_credit": "pair", "alpha_visits": 10},
+    {"lost_credit": "pair", "alpha_visits": 10}, {"split_visits": 30, "loop_window": None},
 ]  # fmt: skip
 
 

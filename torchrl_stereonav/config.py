@@ -68,6 +68,10 @@ class AgentConfig:
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
         max_cells: capacity of each run's map (splits past it are refused, learning goes on).
         loop_as_failure: experiment, not the paper (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
+        split_visits: a baseline, not the paper: count-based adaptive splitting (AdaQL):
+            a cell is halved once its run has taken this many steps from it, instead of
+            the paper's triggers (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
+            None (the paper) keeps the paper's triggers.
         alpha_visits: experiment, not the paper: a step size decaying with the visits
             of each (cell, action) (see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`);
             None keeps alpha constant.
@@ -86,6 +90,7 @@ class AgentConfig:
     forgive_clean: bool = True
     max_cells: int = 4096
     loop_as_failure: bool = False
+    split_visits: int | None = None
     alpha_visits: int | None = None
 
     def __post_init__(self) -> None:
@@ -107,6 +112,8 @@ class AgentConfig:
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)
         if self.alpha_visits is not None:
             check_int("alpha_visits", self.alpha_visits, 1)
+        if self.split_visits is not None:
+            check_int("split_visits", self.split_visits, 1)
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""

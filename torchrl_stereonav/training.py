@@ -162,7 +162,7 @@ class OnlineTrainer:
                                       lost_credit=agent.lost_credit)  # fmt: skip
         self.trigger = SplitTrigger(
             self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
-            loop_as_failure=agent.loop_as_failure,
+            loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits,
         ) if self.tabular else None  # fmt: skip
         runs, rows = self.num_runs, env.batch_size.numel()
         self._frames = torch.zeros(runs, dtype=torch.int64)

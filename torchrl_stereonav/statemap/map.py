@@ -343,8 +343,11 @@ class HybridStateMap(nn.Module):
         verdict = ((f > 0) & (s > 0) & (u >= 2)).any(-1)
         return bool(verdict) if verdict.dim() == 0 else verdict
 
-    def split(self, cell: int, run: int = 0) -> SplitResult:
-        """Recursively splits ``cell`` of ``run`` by its experience lists.
+    def split(self, cell: int, run: int = 0, *, halve: bool = False) -> SplitResult:
+        """Recursively splits ``cell`` of ``run`` by its experience lists; with ``halve``,
+        cuts it in two halves across its longer side instead (x in pixels against d' in
+        values, x on a tie), whatever the lists hold: count-based adaptive splitting as in
+        AdaQL, a baseline, not the paper. A one-by-one cell has nothing to halve.
 
         Returns:
             A :class:`SplitResult`; ``children == (cell,)`` when no cut helps.
@@ -360,7 +363,10 @@ class HybridStateMap(nn.Module):
         if isinstance(cell, bool) or not isinstance(cell, int) or not 0 <= cell < count:
             raise ValueError(f"cell must be an id in [0, {count - 1}], got {cell!r}")
         box = self._box(cell, run)
-        parts = cut_box(self.fail[run], self.succeed[run], box) if self.may_split(cell, run) else [box]
+        if halve:
+            parts = _halves(box)
+        else:
+            parts = cut_box(self.fail[run], self.succeed[run], box) if self.may_split(cell, run) else [box]
         if len(parts) > 1 and count + len(parts) - 1 > self.max_cells:
             raise MapFullError(
                 f"splitting cell {cell} (run {run}) into {len(parts)} parts would exceed max_cells="
@@ -438,3 +444,16 @@ class HybridStateMap(nn.Module):
             f"n_x={self.n_x}, n_d={self.n_d}, d_edges={self.d_edges}, runs={self.runs}, "
             f"num_cells={self.num_cells}, max_cells={self.max_cells}"
         )
+
+
+def _halves(box: tuple[int, int, int, int]) -> list[tuple[int, int, int, int]]:
+    """The two halves of a box ``(x0, x1, d0, d1)`` across its longer side (x on a tie);
+    ``[box]`` for a one-by-one box."""
+    x0, x1, d0, d1 = box
+    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
+        middle = (x0 + x1) // 2
+        return [(x0, middle, d0, d1), (middle, x1, d0, d1)]
+    if d1 - d0 > 1:
+        middle = (d0 + d1) // 2
+        return [(x0, x1, d0, middle), (x0, x1, middle, d1)]
+    return [box]

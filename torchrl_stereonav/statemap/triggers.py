@@ -56,6 +56,12 @@ class SplitTrigger:
             the physical states and actions of a detected loop into the fail lists,
             so that a split can separate the states where the turns loop from those
             where the same turns make progress.
+        split_visits: a baseline, not the paper (None, the default: the paper's
+            triggers): count-based adaptive splitting as in AdaQL. A cell is halved
+            across its longer side (:meth:`HybridStateMap.split` with ``halve``) once
+            the robots of its run have taken this many steps from it; the halves
+            start counting from 0. The paper's triggers are still counted, but only
+            the counts split.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -81,6 +87,7 @@ class SplitTrigger:
         split_ambiguous: bool = True,
         split: bool = True,
         loop_as_failure: bool = False,
+        split_visits: int | None = None,
     ) -> None:
         state_map = getattr(state_map, "map", state_map)
         if not isinstance(state_map, HybridStateMap):
@@ -92,13 +99,20 @@ class SplitTrigger:
                             ("loop_as_failure", loop_as_failure)):  # fmt: skip
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
+        if split_visits is not None and (isinstance(split_visits, bool) or not isinstance(split_visits, int)
+                                         or split_visits < 1):  # fmt: skip
+            raise ValueError(f"split_visits must be an int >= 1 or None, got {split_visits!r}")
         for follower in followers:
             if not isinstance(follower, SplitFollower):
                 raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
         self.map, self.followers = state_map, list(followers)
         self.loop_window, self.split_ambiguous, self.split_enabled = loop_window, split_ambiguous, split
         self.loop_as_failure = loop_as_failure
+        self.split_visits = split_visits
         runs = state_map.num_runs
+        # Steps taken from each (run, cell) since the cell was made (split_visits only).
+        self.visits = None if split_visits is None else torch.zeros(
+            runs, state_map.max_cells, dtype=torch.int64, device=state_map.cells.device)  # fmt: skip
         self.history: torch.Tensor | None = None  # [N, loop_window] last actions, -1 = none
         self.states: torch.Tensor | None = None  # [N, loop_window, 2] their physical states
         self.splits = torch.zeros(runs, dtype=torch.int64)  # split events that created cells
@@ -161,12 +175,28 @@ class SplitTrigger:
             trigger = trigger | looping
             restart = looping | done if live is None else (looping | done) & live
             self.history = torch.where(restart.unsqueeze(-1), -1, history)
+        if self.split_visits is not None:
+            return self._counted(cells.reshape(-1), live, rows)
         if not self.split_enabled or not bool(trigger.any()):
             return torch.zeros(0, 2, dtype=torch.int64)
         cells = cells.reshape(-1)
         hit = trigger.nonzero().flatten()
         runs = hit // (rows // self.map.num_runs)
         keys = torch.unique((runs * self.map.max_cells + cells[hit]).cpu())  # sorted by (run, cell)
+        return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
+
+    def _counted(self, cells: torch.Tensor, live: torch.Tensor | None, rows: int) -> torch.Tensor:
+        """Adds the step to its cell's count; the ``(run, cell)`` pairs that reached ``split_visits``."""
+        runs = torch.arange(rows, device=cells.device) // (rows // self.map.num_runs)
+        keys = runs * self.map.max_cells + cells
+        flat = self.visits.view(-1)
+        flat.index_add_(0, keys, torch.ones_like(keys) if live is None else live.long())
+        if not self.split_enabled:
+            return torch.zeros(0, 2, dtype=torch.int64)
+        due = flat[keys] >= self.split_visits
+        if not bool(due.any()):
+            return torch.zeros(0, 2, dtype=torch.int64)
+        keys = torch.unique(keys[due].cpu())  # sorted by (run, cell)
         return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
 
     def split(self, pairs: torch.Tensor) -> list[SplitResult]:
@@ -177,10 +207,14 @@ class SplitTrigger:
         results = []
         if pairs.numel():
             device = self.map.cells.device
-            possible = self.map.may_split(pairs[:, 1].to(device), pairs[:, 0].to(device)).cpu()
+            halve = self.split_visits is not None
+            possible = torch.ones(len(pairs), dtype=torch.bool) if halve else self.map.may_split(
+                pairs[:, 1].to(device), pairs[:, 0].to(device)).cpu()  # fmt: skip
             for run, cell in pairs[possible].tolist():
+                if halve:
+                    self.visits[run, cell] = 0  # counted afresh, split or not (a 1 x 1 cell)
                 try:
-                    result = self.map.split(cell, run)
+                    result = self.map.split(cell, run, halve=halve)
                 except MapFullError as error:
                     if int(self.refused[run]) == 0:
                         _log.warning("run %d: the map is full, splits are refused from now on (%s)", run, error)
@@ -189,6 +223,8 @@ class SplitTrigger:
                 if result.new_cells:
                     self.splits[run] += 1
                     results.append(result)
+                    if halve:
+                        self.visits[run, list(result.children)] = 0
         if results:
             for follower in self.followers:
                 follower.follow_split(results)
@@ -204,6 +240,7 @@ class SplitTrigger:
             "ambiguous_triggers": self.ambiguous_triggers.clone(),
             "loop_triggers": self.loop_triggers.clone(),
             "refused": self.refused.clone(),
+            "visits": None if self.visits is None else self.visits.cpu().clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -222,7 +259,17 @@ class SplitTrigger:
                 and value.dim() == 2 + len(tail) and tuple(value.shape[1:]) == (window, *tail)
             ):  # fmt: skip
                 raise ValueError(f"SplitTrigger state {name!r} must be None or int64 [N, {window}{', 2' * len(tail)}]")
+        visits = state.get("visits")
+        if (visits is None) != (self.visits is None) or visits is not None and not (
+            isinstance(visits, torch.Tensor) and visits.dtype == torch.int64 and visits.shape == self.visits.shape
+            and bool((visits >= 0).all())
+        ):  # fmt: skip
+            raise ValueError(f"SplitTrigger state 'visits' must be {'None' if self.visits is None else 'an int64 tensor '}"
+                             f"{'' if self.visits is None else list(self.visits.shape)} (split_visits="
+                             f"{self.split_visits})")  # fmt: skip
         device = self.map.cells.device
+        if visits is not None:
+            self.visits = visits.clone().to(device)
         self.history = None if state["history"] is None else state["history"].clone().to(device)
         self.states = None if state.get("states") is None else state["states"].clone().to(device)
         if self.loop_window is not None:
