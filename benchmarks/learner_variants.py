@@ -42,6 +42,7 @@ class Config:
     seeds: str = field(default="0-31", metadata={"help": "run seeds, e.g. 0-31"})
     checkpoints: tuple[int, ...] = field(default=(10, 400), metadata={"help": "episodes of the test points"})
     eval_starts: int = field(default=100, metadata={"help": "greedy tests per point"})
+    eval_seed: int = field(default=2024, metadata={"help": "seed of the start set (7: the validation set)"})
     engine: str = field(default="inprocess", metadata={"help": "inprocess or ray"})
     chunk: int = field(default=0, metadata={"help": "seeds per sweep cell (0: all)"})
     num_cpus: int | None = field(default=None, metadata={"help": "CPUs of a local Ray cluster"})
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> dict:
     seeds = parse_seeds(args.seeds)
     options = ["--recipe", "initial_resolution", "--variants", str(args.variants), "--seeds", args.seeds,
                "--common", "segments=[10]", f"episodes={list(args.checkpoints)}".replace(" ", ""),
-               f"eval.starts={args.eval_starts}",
+               f"eval.starts={args.eval_starts}", f"eval.seed={args.eval_seed}",
                "--engine", args.engine, "--chunk", str(args.chunk), "--out", str(args.sweep_out), "--no-progress",
                *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else []),
                *(["--resume"] if args.resume else []), *(["--overwrite"] if args.overwrite else [])]  # fmt: skip
@@ -79,6 +80,7 @@ def main(argv: list[str] | None = None) -> dict:
             }
         variants[name] = entry
     result = {"benchmark": "learner_variants", "sweep": str(args.sweep_out), "engine": swept["engine"],
+              "eval": {"starts": args.eval_starts, "seed": args.eval_seed},
               "checkpoints": list(args.checkpoints), "seeds": list(seeds), "wall_seconds": swept["wall_seconds"],
               "variants": variants}  # fmt: skip
     write_json(args.out, result)

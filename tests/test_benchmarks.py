@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import bad_inputs, cell_policy_bound, env_throughput, learner, learner_variants, step_costs
+from benchmarks import bad_inputs, baselines, cell_policy_bound, early_coverage, env_throughput, learner, learner_variants, step_costs
 from torchrl_stereonav.transforms import HybridStateQuantizer
 
 
@@ -136,3 +136,33 @@ def test_the_bad_input_probe_tells_the_outcomes_apart(tmp_path: Path):
     assert case(hang) == "hang"
     assert case(lambda f: True, idiom=True) == "works"
     assert case(lambda f: False, idiom=True) == "silent"
+
+
+def test_baselines_writes_its_table(tmp_path: Path):
+    out = tmp_path / "baselines.json"
+    variants = tmp_path / "variants_file.json"
+    tiny = {"episodes": 2, "eval.starts": 4, "env.max_episode_steps": 40}
+    variants.write_text(json.dumps({"paper": {"preset": "paper", **tiny}, "best": {"preset": "best", **tiny}}))
+    baselines.main(["--out", str(out), "--sweep-out", str(tmp_path / "sweep"), "--seeds", "0-1",
+                    "--variants", str(variants), "--second-starts", "5", "--dqn-seeds", "3"])  # fmt: skip
+    result = json.loads(out.read_text())
+    table = result["table"]
+    assert list(table) == ["paper", "best", "dqn_features"] and result["seeds"] == [0, 1]
+    rows = json.loads((tmp_path / "sweep" / "rows.json").read_text())["rows"]
+    best = [r for r in rows if r["variant"] == "best"]
+    assert table["best"]["caught"]["mean"] == pytest.approx(sum(r["eval_success_rate"] for r in best) / 2)
+    assert table["best"]["worst_seed_caught"] == min(r["eval_success_rate"] for r in best)
+    second = json.loads((tmp_path / "sweep" / "cells" / "best" / "seeds_0-1" / "evaluate_5_31337.json").read_text())
+    assert table["best"]["second_set"]["caught"] == second["summary"]["success_rate"]
+    dqn = table["dqn_features"]
+    assert dqn["changes"]["frames"] == round(table["best"]["train_frames"]["mean"]) and dqn["caught"]["n"] == 1
+
+
+def test_early_coverage_counts_what_the_runs_visited(tmp_path: Path):
+    out = tmp_path / "coverage.json"
+    result = early_coverage.main(["--out", str(out), "--seeds", "0-1", "--episodes", "2", "--eval-starts", "4"])
+    assert json.loads(out.read_text()) == result and [r["lam"] for r in result["rows"]] == [0.8, 0.0]
+    for row in result["rows"]:
+        assert 0.0 < row["visited_pairs"]["mean"] <= row["visited_cells"]["mean"] <= 1.0
+        # A visited pair is one update: at most one per environment step.
+        assert row["visited_pairs"]["mean"] * 350 <= row["frames"]["mean"]

@@ -581,6 +581,16 @@ def trainer_from_checkpoint(path: str | os.PathLike, *, device: Any = None) -> O
 
     Raises:
         ValueError: if the file is not a readable checkpoint of this format.
+
+    Examples:
+        >>> import pathlib, tempfile
+        >>> trainer = OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[3]))
+        >>> _ = trainer.run(episodes=2)
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "seed3.pt"
+        >>> save_checkpoint(trainer, path)
+        >>> twin = trainer_from_checkpoint(path)
+        >>> list(twin.seeds), torch.equal(twin.q.values, trainer.q.values), twin.agent == trainer.agent
+        ([3], True, True)
     """
     state = _read_checkpoint(path)
     try:
