@@ -140,7 +140,8 @@ def main(argv: list[str] | None = None) -> dict:
 
         out = args.figure6_out
         started = time.perf_counter()
-        recipe = state_map.main(["--out", str(out), "--overwrite", "--seeds", "0-63", "--no-progress"])
+        recipe = state_map.main(["--out", str(out), "--overwrite", "--seeds", "0-63", "--preset", "paper",
+                                 "--no-progress"])  # the paper's Figure 6 settings, as since issue 10
         result["figure6_seeds_0_63"] = {
             "process_seconds": time.perf_counter() - started,
             "recipe_wall_seconds": recipe["wall_seconds"],

@@ -1,7 +1,8 @@
 """Sweep a recipe over variants x seeds, in this process or on Ray (torchrl_stereonav.sweep).
 
 ``--variants FILE`` (JSON) maps each variant's name to dotted overrides of the
-recipe's options, e.g. ``{"paper": {}, "lam0": {"agent.lam": 0}}``; ``--common``
+recipe's options, e.g. ``{"paper": {"preset": "paper"}, "lam0": {"agent.lam": 0}}``
+(on top of the recipe's preset: state_map's default is the best one); ``--common``
 adds ``key=value`` options to every variant (``--common episodes=100``; values are
 JSON where they parse: ``episodes=[10,400]``). Each
 variant's seeds run in cells of ``--chunk`` seeds (0: all of them, one batch) as the
@@ -12,7 +13,7 @@ variant and seed), summary.csv / summary.json (mean and 95% interval per variant
 sweep.png, sweep.json (timings), and cells/ (every cell's recipe folder). ``--resume``
 continues an interrupted sweep: finished cells are not rerun.
 
-    python recipes/sweep.py --variants benchmarks/variants/learner_variants.json --seeds 0-31 --out runs/sweep
+    python recipes/sweep.py --variants benchmarks/variants/baselines.json --seeds 0-31 --out runs/sweep
     python recipes/sweep.py --recipe initial_resolution --variants FILE --common segments=10 --engine ray
 """
 

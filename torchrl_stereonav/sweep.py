@@ -1,7 +1,8 @@
 """Sweeps: variants x seeds of a recipe's experiment, in this process or on Ray, resumable.
 
 A *variants file* (JSON) maps each variant's name to dotted config overrides of
-the recipe, e.g. ``{"paper": {}, "lam0": {"agent.lam": 0, "agent.loop_window": null}}``.
+the recipe, e.g. ``{"paper": {}, "lam0": {"agent.lam": 0, "agent.loop_window": null}}``
+(on top of the recipe's preset; ``{"preset": "paper"}`` names one).
 The sweep splits every variant's seeds into *cells* (``chunk`` seeds each; all of
 them by default) and runs each cell as the recipe itself (``recipes/<name>.py``
 with ``--seeds <chunk> --out <cell folder>`` and the overrides as options), so a
