@@ -280,15 +280,9 @@ class WatkinsQLambda:
                 own = torch.where(lost, self.alpha * delta, 0.0)
         else:
             visits = self.visit_counts()
-            denominator = self.alpha_visits + visits[index]
-            # A tensor-by-tensor division (scalar / tensor is computed as a reciprocal times
-            # the scalar, which rounds differently from the division the docstring states).
-            alphas = torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
-            step = torch.where(live, value * (alphas * delta.unsqueeze(-1)), 0.0)
+            step = torch.where(live, value * (self._step_sizes(visits[index]) * delta.unsqueeze(-1)), 0.0)
             if lost is not None:
-                denominator = self.alpha_visits + visits[visited]
-                own = torch.where(lost, torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits),
-                                                  denominator) * delta, 0.0)  # fmt: skip
+                own = torch.where(lost, self._step_sizes(visits[visited]) * delta, 0.0)
             ones = torch.ones_like(delta) if counted is None else counted.to(delta.dtype)
             visits.index_add_(0, visited, ones)
         flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
@@ -304,6 +298,13 @@ class WatkinsQLambda:
             self._value[:, :n] = torch.where(active.unsqueeze(-1), value * (self.gamma * self.lam), value)
             self._length = torch.where(active & ~keep, 0, self._length)
         return delta
+
+    def _step_sizes(self, counts: torch.Tensor) -> torch.Tensor:
+        """``alpha * k / (k + n)`` for the visit counts ``n`` (``alpha_visits = k``)."""
+        denominator = self.alpha_visits + counts
+        # A tensor-by-tensor division (scalar / tensor is computed as a reciprocal times
+        # the scalar, which rounds differently from the division the docstring states).
+        return torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
 
     def _append(self, visited: torch.Tensor, active: torch.Tensor | None) -> int:
         """Adds the visited pairs' traces; returns the width that holds every live trace."""
