@@ -51,9 +51,15 @@ class Config:
             check_int("max_steps", self.max_steps, 1)
 
 
-def checkpoints(run: Path) -> list[tuple[int, Path]]:
-    """``(seed, path)`` of every per-seed checkpoint of a finished run, by seed; the run's
-    config.json (when present) names the seeds that must all be there."""
+def run_config(run: Path) -> dict:
+    """The run's config.json ({} when it has none)."""
+    path = run / "config.json"
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
+def checkpoints(run: Path, seeds: list[int]) -> list[tuple[int, Path]]:
+    """``(seed, path)`` of every per-seed checkpoint of a finished run, by seed; ``seeds``
+    (from its config.json) must all be there."""
     folder = run / "checkpoints"
     found = {}
     for path in folder.glob("seed*.pt"):
@@ -63,30 +69,23 @@ def checkpoints(run: Path) -> list[tuple[int, Path]]:
     if not found:
         raise ValueError(f"--run {str(run)!r} holds no checkpoints/seed{{s}}.pt: not a finished run directory "
                          "(recipes/state_map.py writes them at its end)")  # fmt: skip
-    config = run / "config.json"
-    if config.exists():
-        seeds = json.loads(config.read_text()).get("seeds", [])
-        missing = [s for s in seeds if s not in found]
-        if missing:
-            raise ValueError(f"--run {str(run)!r} lacks the checkpoints of seeds {missing}: the run did not finish")
+    missing = [s for s in seeds if s not in found]
+    if missing:
+        raise ValueError(f"--run {str(run)!r} lacks the checkpoints of seeds {missing}: the run did not finish")
     return sorted(found.items())
-
-
-def run_max_steps(run: Path) -> int | None:
-    """The run's own test step cap (its config.json's ``eval.max_steps``), if any."""
-    config = run / "config.json"
-    return json.loads(config.read_text()).get("eval", {}).get("max_steps") if config.exists() else None
 
 
 def main(argv: list[str] | None = None) -> dict:
     config = parse_config(Config, argv, description=__doc__.splitlines()[0])
     started = time.perf_counter()
+    saved = run_config(config.run)
     try:
-        found = checkpoints(config.run)
+        found = checkpoints(config.run, saved.get("seeds", []))
     except ValueError as error:
         sys.exit(f"evaluate.py: error: {error}")
     out = config.out or config.run / f"evaluate_{config.starts}_{config.starts_seed}.json"
-    max_steps = config.max_steps if config.max_steps is not None else run_max_steps(config.run)
+    # The run's own test step cap unless one is given.
+    max_steps = config.max_steps if config.max_steps is not None else saved.get("eval", {}).get("max_steps")
     tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps)
     runs, starts = [], None
     for seed, path in tqdm(found, disable=not config.progress, desc="seeds"):

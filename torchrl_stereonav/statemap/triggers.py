@@ -211,8 +211,8 @@ class SplitTrigger:
             possible = torch.ones(len(pairs), dtype=torch.bool) if halve else self.map.may_split(
                 pairs[:, 1].to(device), pairs[:, 0].to(device)).cpu()  # fmt: skip
             for run, cell in pairs[possible].tolist():
-                if halve:
-                    self.visits[run, cell] = 0  # counted afresh, split or not (a 1 x 1 cell)
+                if halve:  # counted afresh, split or not (a 1 x 1 cell); a split's new ids were
+                    self.visits[run, cell] = 0  # never looked up, so they start at 0 too
                 try:
                     result = self.map.split(cell, run, halve=halve)
                 except MapFullError as error:
@@ -223,8 +223,6 @@ class SplitTrigger:
                 if result.new_cells:
                     self.splits[run] += 1
                     results.append(result)
-                    if halve:
-                        self.visits[run, list(result.children)] = 0
         if results:
             for follower in self.followers:
                 follower.follow_split(results)
