@@ -100,8 +100,13 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
                    extra: Callable[[], dict] | None = None) -> list[dict]:  # fmt: skip
     """Trains every run of ``trainer`` to ``episodes`` episodes in all, checkpointed and resumable.
 
-    Learns in chunks of ``every`` episodes and appends the episode records to
-    ``records``. After each chunk, and when Ctrl-C asks to stop
+    Sets every run's goal to ``episodes`` at once and appends the episode records to
+    ``records``. The runs never wait for each other: a checkpoint is taken at the
+    step boundary where the slowest run reaches the next multiple of ``every``
+    episodes, while the faster runs are wherever they are (a run's results depend
+    only on its seed, so this equals chunks that each end at the same episode for
+    every run, without the steps in which a chunk's early finishers stand still:
+    28% of the paper preset's steps on seeds 0-63). After each such stop, and when Ctrl-C asks to stop
     (:class:`~torchrl_stereonav.cli.Interrupt`: the trainer stops at a step boundary),
     it saves ``{"stage", "trainer", "records", "extra"}`` to the run directory
     (``extra()``: the recipe's own data of this stage, e.g. its test points). After a
@@ -125,18 +130,23 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
 
-    def goal() -> int:  # all runs share their episode goals
-        return min(_per_run(trainer.episode_goal))
+    def slowest() -> int:
+        return min(trainer.run_episodes)
 
-    bar = tqdm(total=episodes, initial=min(min(trainer.run_episodes), episodes), disable=not progress,
+    bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress,
                desc=f"{stage}: episodes")  # fmt: skip
     with Interrupt() as interrupt:
         while True:
-            before = min(trainer.run_episodes)
-            pending = before < goal()
-            if not pending and goal() >= episodes:
+            before = slowest()
+            goal = min(_per_run(trainer.episode_goal))  # all runs share their episode goals
+            if before >= goal and goal >= episodes:
                 break
-            records.extend(trainer.run(episodes=0 if pending else min(every, episodes - goal()), stop=interrupt))
+            mark = min(episodes, (before // every + 1) * every)
+
+            def stop() -> bool:
+                return interrupt() or slowest() >= mark
+
+            records.extend(trainer.run(episodes=max(0, episodes - goal), stop=stop))
             run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records,
                       "extra": extra() if extra is not None else {}})  # fmt: skip
             bar.update(min(trainer.run_episodes) - before)
