@@ -196,6 +196,29 @@ def test_one_robot_float_reset_equals_the_tensor_reset(random_target):
             assert torch.equal(a[key], b[key]), key
 
 
+@pytest.mark.parametrize("random_target", [False, True])
+def test_one_row_partial_resets_on_floats_equal_the_tensor_starts(random_target):
+    """A run restarting one robot draws its start on floats: the same starts as the
+    batched tensor code of a run alone."""
+    seeds = [3, 4, 5]
+    runs = StereoNavEnv(StereoNavConfig(random_target=random_target), batch_size=[3, 1], seed=seeds)
+    alone = [StereoNavEnv(StereoNavConfig(random_target=random_target), batch_size=[1, 1], seed=[s])
+             for s in seeds]  # fmt: skip
+    for env in alone:
+        env._ops = geometry.TENSOR_OPS  # the batched code path (_sample_starts), for one robot
+    first = runs.reset()
+    for r, env in enumerate(alone):
+        assert torch.equal(env.reset()["start_pose"][0], first["start_pose"][r])
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(40):
+        mask = torch.rand(3, 1, 1, generator=generator) < 0.5
+        out = runs.reset(TensorDict({"_reset": mask}, [3, 1]))
+        for r in mask.flatten().nonzero().flatten().tolist():
+            mine = alone[r].reset()
+            for key in ("start_pose", "target_position", "physical_state"):
+                assert torch.equal(mine[key][0], out[key][r]), key
+
+
 # ----------------------------------------------------------------------------- resets
 def test_random_starts_are_valid_and_cover_the_arena():
     env = make_env((512,))

@@ -902,26 +902,26 @@ class StereoNavEnv(EnvBase):
         pose = torch.empty(rows.numel(), 3, dtype=torch.float64, device=self.device)
         target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
         state = torch.empty(8, rows.numel(), dtype=torch.float64, device=self.device)
+        one_row = self.device.type == "cpu"  # a run restarting one CPU robot: floats
         for part, generator in self._run_groups(rows):
-            target[part] = self._sample_targets(target[part].shape[0], generator)
-            pose[part], state[:, part] = self._sample_starts(target[part], generator)
+            target[part] = self._sample_targets(part.stop - part.start, generator)
+            if one_row and part.stop - part.start == 1:
+                state[:, part.start] = self._templates[1].new_tensor(self._float_start(generator, *target[part][0].tolist()))
+                pose[part] = state[:3, part].T
+            else:
+                pose[part], state[:, part] = self._sample_starts(target[part], generator)
         return pose, target, state
 
-    def _reset_one(self) -> TensorDictBase:
-        """A random start for one CPU robot on Python floats.
+    def _float_start(self, generator: torch.Generator, target_x: float, target_y: float) -> tuple[float, ...]:
+        """One random start on Python floats: its 8 state components.
 
         The same draws and the same choice (the first valid candidate of each
-        block) as :meth:`_sample_starts`, without ~100 tensor ops per reset.
+        block) as :meth:`_sample_starts` for one row, without ~50 tensor ops.
         """
         cfg = self.config
-        generator = self._generators[0]
-        target = self._sample_targets(1, generator)
-        target_x, target_y = target[0].tolist()
         ops, arena, turn, shift = geometry.FLOAT_OPS, cfg.arena_size, 2 * math.pi, -math.pi
-        state, seen = None, False
+        seen = False
         for _ in range(_START_ROUNDS):
-            if state is not None:
-                break
             draw = torch.rand(1, _START_CANDIDATES, 3, generator=generator, device=self.device,
                               dtype=torch.float64).tolist()[0]  # fmt: skip
             headings = [c * turn + shift for _, _, c in draw]
@@ -932,11 +932,16 @@ class StereoNavEnv(EnvBase):
                 x, y = a * arena + 0.0, b * arena + 0.0
                 candidate, visible, caught = self._project(x, y, heading, cos, sin, target_x, target_y, ops)
                 if visible and not caught:
-                    state = candidate
-                    break
+                    return candidate
                 seen = seen or visible
-        if state is None:
-            raise self._no_start_error(seen)
+        raise self._no_start_error(seen)
+
+    def _reset_one(self) -> TensorDictBase:
+        """A random start for one CPU robot on Python floats (:meth:`_float_start`)."""
+        generator = self._generators[0]
+        target = self._sample_targets(1, generator)
+        target_x, target_y = target[0].tolist()
+        state = self._float_start(generator, target_x, target_y)
         self._sim.state, self._sim.steps = state, 0
         self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
         self._sim.start = self._templates[1].new_tensor(state[:3]).reshape(*self.batch_size, 3)

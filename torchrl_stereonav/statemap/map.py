@@ -223,12 +223,18 @@ class HybridStateMap(nn.Module):
         return offsets
 
     # ------------------------------------------------------------------ lookup
-    def grid_index(self, physical_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def grid_index(self, physical_state: torch.Tensor, *, validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """Grid coordinates ``(x, d' - d_low)`` of ``[..., 2]`` physical states.
 
         ``x_left`` must lie in ``[0, image_width)``; ``d'`` outside the grid rows is
         taken at the nearest row (the open-ended first and last ``d'`` regions).
+        ``validate=False`` skips the dtype, shape and range checks, for states that
+        were checked already (the split trigger's: the quantizer looked them up).
         """
+        if not validate:
+            physical_state = physical_state.to(self.table.device)
+            d = (physical_state[..., 1].long() - self.d_low).clamp(0, self.d_high - self.d_low)
+            return physical_state[..., 0].long(), d
         if not isinstance(physical_state, torch.Tensor) or physical_state.dtype not in (
             torch.int64, torch.int32, torch.int16, torch.uint8,
         ):  # fmt: skip
@@ -268,6 +274,8 @@ class HybridStateMap(nn.Module):
         failed: torch.Tensor,
         mask: torch.Tensor | None = None,
         cells: torch.Tensor | None = None,
+        *,
+        validate: bool = True,
     ) -> None:
         """Adds physical states to the fail or succeed list of their (cell, action).
 
@@ -277,8 +285,13 @@ class HybridStateMap(nn.Module):
             failed: ``[...]`` bool, True where the instant reward was negative.
             mask: ``[...]`` bool, optional: only these entries are recorded.
             cells: ``[...]`` their cell ids, if the caller has looked them up already.
+
+        Keyword Args:
+            validate: False skips the range checks of states and actions, for inputs
+                checked already (the split trigger's: states the quantizer looked up,
+                actions the env took). Out-of-range values then write wrong entries.
         """
-        x, d = self.grid_index(physical_state)
+        x, d = self.grid_index(physical_state, validate=validate)
         device = self.fail.device
         action = torch.as_tensor(action, device=device).long()
         failed = torch.as_tensor(failed, device=device).bool()
@@ -288,7 +301,7 @@ class HybridStateMap(nn.Module):
                 f"{x.numel()} states, {action.numel()} actions, {failed.numel()} flags"
             )
         action, failed = action.reshape(x.shape), failed.reshape(x.shape)
-        if action.numel():
+        if validate and action.numel():
             low, high = torch.aminmax(action)
             if int(low) < 0 or int(high) >= self.num_actions:
                 raise ValueError(f"action must lie in [0, {self.num_actions - 1}]")

@@ -139,7 +139,8 @@ class SplitTrigger:
         reward = transition.get(("next", "reward")).reshape(shape)
         done = transition.get(("next", "done")).reshape(-1)
         cells = transition.get("state_index")
-        self.map.record(physical, action, reward < 0, active, cells)
+        # Checked already: the quantizer looked these states up, the env took these actions.
+        self.map.record(physical, action, reward < 0, active, cells, validate=False)
         rows, device = done.numel(), done.device
         live = None if active is None else active.reshape(-1).to(device)
         trigger = torch.zeros_like(done)
@@ -170,6 +171,7 @@ class SplitTrigger:
                         history.clamp_min(0).reshape(window_shape),  # -1: unfilled, masked out
                         torch.ones(window_shape, dtype=torch.bool),
                         looping.reshape(*shape, 1).expand(window_shape),
+                        validate=False,
                     )
             self.loop_triggers += self._per_run(looping)
             trigger = trigger | looping

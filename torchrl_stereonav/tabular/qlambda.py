@@ -186,11 +186,10 @@ class WatkinsQLambda:
         if not self.tabular or self._robots == 0 or not results:
             return
         rows = [result.run * self.q.max_cells + cell for result in results for cell in result.children]
-        # A mask over every (cell, action) entry of the table, read at the live trace slots.
-        split = torch.zeros(self.q.table.numel(), dtype=torch.bool, device=self._index.device)
-        split.view(-1, self.q.num_actions)[torch.tensor(rows, device=split.device)] = True
         n = int(self._length.max())
-        on_cells = split[self._index[:, :n]]
+        # The table rows of the trace slots (flat entry // A), tested against the split rows.
+        slot_rows = self._index[:, :n].div(self.q.num_actions, rounding_mode="floor")
+        on_cells = torch.isin(slot_rows, torch.tensor(rows, device=slot_rows.device))
         self._value[:, :n] = torch.where(on_cells, 0.0, self._value[:, :n])
 
     def visit_counts(self) -> torch.Tensor:
@@ -222,8 +221,8 @@ class WatkinsQLambda:
             raise ValueError(
                 f"update takes one step of B robots (batch_size [B]), got {tuple(tensordict.batch_size)}"
             )
-        if tensordict.batch_dims == 0:  # one robot without a batch dimension
-            tensordict = tensordict.unsqueeze(0)
+        if tensordict.batch_dims == 0 and not self.tabular:  # one robot without a batch dimension
+            tensordict = tensordict.unsqueeze(0)  # (the table path reads flat tensors: no copy needed)
         robots = tensordict.batch_size.numel()
         device = self.q.table.device if self.tabular else next(self.q.parameters()).device
         self._ensure(robots, device)
