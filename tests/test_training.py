@@ -16,10 +16,12 @@ from torchrl_stereonav.tabular import PaperExploration, TabularQ
 from torchrl_stereonav.training import (
     AgentConfig,
     OnlineTrainer,
+    concat_runs,
     evaluate,
     evaluation_starts,
     load_checkpoint,
     save_checkpoint,
+    select_run,
 )
 
 
@@ -140,6 +142,38 @@ def test_a_run_checkpoint_continues_alone_as_in_the_batch(tmp_path):
     assert_same_state(batch.run_state_dict(1), alone.state_dict())
     with pytest.raises(ValueError, match="seeds"):
         load_checkpoint(trainer((1, 2), [4], alpha_visits=5), tmp_path / "seed8.pt")
+
+
+@pytest.mark.parametrize("agent", OPTIONS)
+def test_runs_split_apart_and_joined_continue_as_one_batch(agent):
+    """concat_runs inverts select_run, and runs taken apart into smaller batches, trained
+    on and joined again, equal the batch that never parted (every option)."""
+    seeds = [4, 8, 1]
+    whole = trainer((3, 2), seeds, **agent)
+    whole.run(episodes=2)
+    state = whole.state_dict()
+    assert_same_state(concat_runs([select_run(state, r) for r in range(3)]), state)
+    first = trainer((1, 2), [4], **agent)
+    first.load_state_dict(select_run(state, 0))
+    rest = trainer((2, 2), [8, 1], **agent)
+    rest.load_state_dict(concat_runs([select_run(state, 1), select_run(state, 2)]))
+    whole.run(episodes=3)
+    first.run(episodes=3)
+    rest.run(episodes=3)
+    joined = trainer((3, 2), seeds, **agent)
+    joined.load_state_dict(concat_runs([first.state_dict(), rest.state_dict()]))
+    assert_same_state(joined.state_dict(), whole.state_dict())
+    assert whole.run(episodes=1) == joined.run(episodes=1)
+
+
+def test_concat_runs_refuses_states_that_do_not_join():
+    a, b = trainer((1, 1), [0]), trainer((1, 2), [1])
+    with pytest.raises(ValueError, match="one B"):
+        concat_runs([a.state_dict(), b.state_dict()])
+    with pytest.raises(ValueError, match="agent"):
+        concat_runs([a.state_dict(), trainer((1, 1), [1], lam=0.0).state_dict()])
+    with pytest.raises(ValueError, match="non-empty list"):
+        concat_runs([])
 
 
 def test_chunked_runs_equal_an_uninterrupted_one_at_b64():

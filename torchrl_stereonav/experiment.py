@@ -19,7 +19,7 @@ from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.cli import Interrupt, RunDirectory
-from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, log_records
+from torchrl_stereonav.training import OnlineTrainer, concat_runs, evaluate, evaluation_starts, log_records, select_run
 
 __all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
@@ -130,31 +130,66 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
 
+    # Runs that reached the goal stand still, yet cost their share of every batch step.
+    # When half of the batch stands still, the runs still learning go on in a trainer of
+    # their own (OnlineTrainer.subset: each run goes on exactly as in the batch) and the
+    # others are kept as they are (their final states); checkpoints and the end join
+    # them again (concat_runs), so ``trainer`` ends as if it had trained all the way.
+    ids = list(range(trainer.num_runs))  # original run of each run of ``current``
+    current, finished = trainer, {}
+
     def slowest() -> int:
-        return min(trainer.run_episodes)
+        return min(current.run_episodes)
+
+    def joined() -> dict:
+        if current is trainer:
+            return trainer.state_dict()
+        state = current.state_dict()
+        parts = {**finished, **{r: select_run(state, i) for i, r in enumerate(ids)}}
+        return concat_runs([parts[r] for r in range(trainer.num_runs)])
+
+    def learning() -> int:  # runs of ``current`` below their goal
+        return current.runs_learning
 
     bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress,
                desc=f"{stage}: episodes")  # fmt: skip
     with Interrupt() as interrupt:
         while True:
             before = slowest()
-            goal = min(_per_run(trainer.episode_goal))  # all runs share their episode goals
+            goal = min(_per_run(current.episode_goal))  # all runs share their episode goals
             if before >= goal and goal >= episodes:
                 break
             mark = min(episodes, (before // every + 1) * every)
+            shrink = len(ids) // 2 if current.can_subset else -1
 
             def stop() -> bool:
-                return interrupt() or slowest() >= mark
+                return interrupt() or slowest() >= mark or learning() <= shrink
 
-            records.extend(trainer.run(episodes=max(0, episodes - goal), stop=stop))
-            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records,
+            new = current.run(episodes=max(0, episodes - goal), stop=stop)
+            for record in new:
+                record["run"] = ids[record["run"]]
+            records.extend(new)
+            bar.update(slowest() - before)
+            if learning() <= shrink and not interrupt() and slowest() < mark:
+                state = current.state_dict()
+                done = _per_run(current.episode_goal)
+                keep = [i for i, e in enumerate(current.run_episodes) if e < done[i]]
+                finished.update({ids[i]: select_run(state, i) for i in range(len(ids)) if i not in keep})
+                current, ids = current.subset(keep, state), [ids[i] for i in keep]
+                continue
+            records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were batched
+            run.save({"stage": stage, "trainer": joined(), "records": records,
                       "extra": extra() if extra is not None else {}})  # fmt: skip
-            bar.update(min(trainer.run_episodes) - before)
             if interrupt():
                 run.interrupted()
                 bar.close()
+                if current is not trainer:
+                    trainer.load_state_dict(joined())
                 raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
     bar.close()
+    if current is not trainer:
+        trainer.load_state_dict(joined())
+    records.sort(key=lambda r: (r["run"], r["episode"]))
     return records
 
 

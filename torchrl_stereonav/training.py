@@ -50,6 +50,7 @@ __all__ = [
     "EvalConfig",
     "OnlineTrainer",
     "evaluate",
+    "concat_runs",
     "evaluation_starts",
     "load_checkpoint",
     "trainer_from_checkpoint",
@@ -268,10 +269,14 @@ class OnlineTrainer:
             td_next.set("_step", mask)  # runs that stand still draw no exploration numbers
         self.policy(td_next)
         if mask is not None:
-            # Runs that stand still keep their pending action (their observation, cell and
-            # values are unchanged: no step, no update, no split).
-            for key in ("action", "ambiguous"):
-                td_next.set(key, torch.where(mask, td_next.get(key), transition.get(key)))
+            # Runs that stand still keep their pending action, the values it was chosen from
+            # and their lost flag (their observation and cell are unchanged: no step, no
+            # update, no split), so that standing still leaves a run's state as it was.
+            for key in (*self.policy.out_keys, "lost"):
+                if key in transition.keys():
+                    new, old = td_next.get(key), transition.get(key)
+                    keep = mask.reshape(*mask.shape, *([1] * (new.dim() - mask.dim())))
+                    td_next.set(key, torch.where(keep, new, old))
             del td_next["_step"]
             transition.set("_step", mask)
         transition.set(("next", "action"), td_next.get("action"))
@@ -367,6 +372,41 @@ class OnlineTrainer:
         in the batch (tested). See :func:`select_run`.
         """
         return select_run(self.state_dict(), run)
+
+    @property
+    def runs_learning(self) -> int:
+        """How many runs are below their episode goal (see :attr:`episode_goal`)."""
+        return int((self._episodes < self._episode_goal).sum())
+
+    @property
+    def can_subset(self) -> bool:
+        """Whether :meth:`subset` applies: runs (batch ``[R, B]``) of a table, with no
+        replay buffer and no observation transform (state those parts cannot carry over)."""
+        return (self.runs is not None and self.tabular and self.replay_buffer is None
+                and self.observation_transform is None)  # fmt: skip
+
+    def subset(self, runs: list[int], state: dict | None = None) -> OnlineTrainer:
+        """A trainer of the runs ``runs`` alone, as they are now: batch ``[len(runs), B]``,
+        their seeds, this trainer's logger. It continues each run exactly as this one
+        would (:func:`select_run`, :func:`concat_runs`), at the cost of the smaller
+        batch: a batch whose other runs are done can shrink to the ones still learning.
+
+        ``state``: this trainer's :meth:`state_dict`, if the caller has it already.
+        """
+        if not self.can_subset:
+            raise ValueError("subset needs a trainer of runs (batch [R, B]) of a table, without a replay "
+                             "buffer or an observation transform")  # fmt: skip
+        runs = list(runs)
+        if not runs or any(isinstance(r, bool) or not isinstance(r, int) or not 0 <= r < self.num_runs
+                           for r in runs) or len(set(runs)) != len(runs):  # fmt: skip
+            raise ValueError(f"runs must be distinct run indices in [0, {self.num_runs - 1}], got {runs!r}")
+        state = self.state_dict() if state is None else state
+        env = self.base_env
+        sub_env = StereoNavEnv(env.config, batch_size=[len(runs), self.robots], seed=[self.seeds[r] for r in runs],
+                               device=env.device)  # fmt: skip
+        sub = OnlineTrainer(sub_env, self.agent, logger=self.logger)
+        sub.load_state_dict(concat_runs([select_run(state, r) for r in runs]))
+        return sub
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`, atomically: ``ValueError`` on a mismatched or
@@ -531,6 +571,80 @@ def select_run(state: dict, run: int) -> dict:
         "td": leading(state["td"]),
         "counters": leading(state["counters"]),
         "episode": {k: v[rows].clone() for k, v in state["episode"].items()},
+    }
+
+
+def concat_runs(states: list[dict]) -> dict:
+    """The :meth:`OnlineTrainer.state_dict` of the runs of ``states``, one after another.
+
+    The inverse of :func:`select_run`: ``concat_runs([select_run(state, r) for r in
+    range(R)])`` equals ``state``. Each state is a trainer of runs (batch ``[R_i, B]``,
+    the same agent, env config and ``B``); the result is that of a trainer of batch
+    ``[sum R_i, B]`` and the seeds in the same order, which loads into such a trainer
+    and continues every run exactly as it would have gone on alone.
+    """
+    if not isinstance(states, (list, tuple)) or not states or not all(isinstance(s, dict) for s in states):
+        raise ValueError("states must be a non-empty list of OnlineTrainer state dicts")
+    first = states[0]
+    for state in states:
+        for key in ("format", "agent", "env_config"):
+            if state.get(key) != first.get(key):
+                raise ValueError(f"states differ in {key!r}: {state.get(key)!r} vs {first.get(key)!r}")
+        if len(state.get("batch_size", ())) != 2 or state["batch_size"][1] != first["batch_size"][1]:
+            raise ValueError(f"states must be of runs with one B (batch [R, B]), got {state.get('batch_size')}")
+    if len(states) == 1:
+        return states[0]
+    b = first["batch_size"][1]
+    runs = [s["batch_size"][0] for s in states]
+    table_size = first["q"]["table"][0].numel()
+
+    def cat(values, dim=0):  # dicts (nested) of tensors, run-major along ``dim``
+        if isinstance(values[0], dict):
+            return {k: cat([v[k] for v in values], dim) for k in values[0]}
+        return torch.cat(values, dim)
+
+    learner = {k: v for k, v in first["learner"].items() if k not in ("index", "value", "length", "visits")}
+    learner["robots"] = sum(runs) * b
+    if "visits" in first["learner"]:
+        learner["visits"] = torch.cat([s["learner"]["visits"] for s in states])
+    if "length" in first["learner"]:
+        width = max(s["learner"]["index"].shape[1] for s in states)
+        index, value, offset = [], [], 0
+        for state, r in zip(states, runs):
+            part = state["learner"]
+            pad = width - part["index"].shape[1]
+            live = torch.arange(part["index"].shape[1]) < part["length"].unsqueeze(-1)
+            # Trace entries index the table of all runs: shift them past the runs before.
+            shifted = torch.where(live, part["index"] + offset * table_size, 0)
+            index.append(torch.nn.functional.pad(shifted, (0, pad)))
+            value.append(torch.nn.functional.pad(part["value"], (0, pad)))
+            offset += r
+        learner.update(index=torch.cat(index), value=torch.cat(value),
+                       length=torch.cat([s["learner"]["length"] for s in states]))  # fmt: skip
+    trigger = {}
+    for key in first["trigger"]:
+        parts = [s["trigger"][key] for s in states]
+        if any(p is None for p in parts) and not all(p is None for p in parts):
+            raise ValueError(f"states differ in whether trigger {key!r} has started")
+        trigger[key] = None if parts[0] is None else torch.cat(parts)
+    widths = {s["exploration"]["buffer"].shape[1] for s in states}
+    if len(widths) != 1:
+        raise ValueError(f"the runs' exploration blocks differ in width ({sorted(widths)}): cannot join them")
+    env = cat([{k: v for k, v in s["env"].items() if k != "state"} for s in states])
+    env["state"] = torch.cat([s["env"]["state"] for s in states], dim=1)
+    return {
+        **first,
+        "batch_size": [sum(runs), b],
+        "seeds": [seed for s in states for seed in s["seeds"]],
+        "transform": cat([s["transform"] for s in states]),
+        "q": cat([s["q"] for s in states]),
+        "learner": learner,
+        "trigger": trigger,
+        "exploration": cat([s["exploration"] for s in states]),
+        "env": env,
+        "td": cat([s["td"] for s in states]),
+        "counters": cat([s["counters"] for s in states]),
+        "episode": cat([s["episode"] for s in states]),
     }
 
 
