@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_config(Config, argv, description=__doc__.splitlines()[0])
     seeds = parse_seeds(args.seeds)
     options = ["--recipe", "initial_resolution", "--variants", str(args.variants), "--seeds", args.seeds,
-               "--common", "segments=[10]", f"episodes={list(args.checkpoints)}".replace(" ", ""),
+               # One preset per cell: the paper's, unless a variant names its own.
+               "--common", "preset=paper", "segments=[10]", f"episodes={list(args.checkpoints)}".replace(" ", ""),
                f"eval.starts={args.eval_starts}", f"eval.seed={args.eval_seed}",
                "--engine", args.engine, "--chunk", str(args.chunk), "--out", str(args.sweep_out), "--no-progress",
                *(["--num-cpus", str(args.num_cpus)] if args.num_cpus else []),

@@ -1,16 +1,21 @@
 """Figure 7: learning performance against the initial resolution of the map, over seeds.
 
 x_left is cut uniformly with steps of 1, 32 and 106 px (320, 10 and 3 segments),
-d' into the same 7 logarithmic regions. For every resolution, all seeds learn
+d' into the same 7 logarithmic regions. For both agent presets (``paper`` and
+``best``; ``--preset X`` runs one) and every resolution, all seeds learn
 together as one batch of runs for N episodes (N in 1, 2, 5, ..., 400,
 cumulatively), and after each N every run takes the greedy tests from one
-fixed, seeded start set (the same for every curve). Writes config.json,
-results.json (``runs``: every seed's points; ``summary``: mean and 95% interval
-over seeds per resolution and N; ``wall_seconds``), the TorchRL CSV logs and
+fixed, seeded start set (the same for every curve). ``--agent.*`` options apply
+on top of every preset: each runs ``PRESETS[p].replace(...)`` with the fields
+in which the options change the paper's preset (``--preset``'s, when given).
+Writes config.json, results.json (``presets``; ``runs``: every preset's, seed's
+and resolution's points; ``summary[preset][segments]``: mean and 95% interval
+over seeds per N; ``wall_seconds``), the TorchRL CSV logs and
 initial_resolution.png and status.json to ``--out`` (resumable: see
 ``recipes/state_map.py``).
 
     python recipes/initial_resolution.py --out runs/initial_resolution
+    python recipes/initial_resolution.py --preset paper --seeds 0-4 --out runs/figure7_paper
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from tqdm import tqdm  # noqa: E402
 
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
-from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
+from torchrl_stereonav.config import PRESETS, AgentConfig, ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, resumed_stage, test_runs, test_starts, train_episodes  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.stats import mean_ci  # noqa: E402
@@ -40,6 +45,7 @@ class Config(ExperimentConfig, RunOptions):
     """Figure 7 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
+    preset: str | None = field(default=None, metadata={"help": "one agent preset, paper or best (default: both)"})
     # The learner reads only physical_state: the env leaves out the column entries (x_left,
     # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
@@ -50,18 +56,33 @@ class Config(ExperimentConfig, RunOptions):
     checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
 
     def __post_init__(self) -> None:
+        both = self.preset is None
+        if both:  # the --agent.* options are read against the paper's preset
+            self.preset = "paper"
         super().__post_init__()
+        if both:
+            self.preset = None
         check_int("checkpoint_every", self.checkpoint_every, 1)
         if not self.segments or not self.episodes:
             raise ValueError("segments and episodes must each hold at least one value")
-        for n_x in self.segments:  # each resolution must be a valid map of this image
-            ExperimentConfig(seeds=self.seeds, env=self.env, agent=self.agent.replace(n_x=n_x), eval=self.eval)
+        for agent in self.agents().values():
+            for n_x in self.segments:  # each resolution must be a valid map of this image
+                ExperimentConfig(seeds=self.seeds, env=self.env, agent=agent.replace(n_x=n_x), eval=self.eval)
         if len(set(self.segments)) != len(self.segments):
             raise ValueError(f"segments must not repeat, got {self.segments}")
         for n in self.episodes:
             check_int("episodes", n, 1)
         if list(self.episodes) != sorted(set(self.episodes)):
             raise ValueError(f"episodes must increase strictly (cumulative test points), got {self.episodes}")
+
+    def agents(self) -> dict[str, AgentConfig]:
+        """The agent of each preset to run: the preset with the fields in which ``agent``
+        differs from its base preset (``preset``, or the paper's)."""
+        base = PRESETS[self.preset or "paper"]
+        changes = {f.name: getattr(self.agent, f.name) for f in dataclasses.fields(AgentConfig)
+                   if getattr(self.agent, f.name) != getattr(base, f.name)}  # fmt: skip
+        names = [self.preset] if self.preset is not None else list(PRESETS)
+        return {name: PRESETS[name].replace(**changes) for name in names}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -72,29 +93,32 @@ def main(argv: list[str] | None = None) -> dict:
     starts, oracle = test_starts(config)
     oracle_mean = float(oracle.double().mean())
 
-    def log_point(segments: int, seed: int, point: dict) -> None:
-        logger.log_scalar(f"seed{seed}/eval/mean_steps_{segments}seg", point["mean_steps"], step=point["episodes"])
+    def log_point(preset: str, segments: int, seed: int, point: dict) -> None:
+        logger.log_scalar(f"{preset}/seed{seed}/eval/mean_steps_{segments}seg", point["mean_steps"],
+                          step=point["episodes"])  # fmt: skip
 
     # A resumed run: the finished resolutions and the current one's test points come
     # from the checkpoint (their logs are replayed); training goes on where it stopped.
+    agents = config.agents()
     saved = run_dir.state["extra"] if run_dir.state is not None else {"runs": [], "summary": {}}
     runs, summary = saved["runs"], saved["summary"]
     for row in runs:
         for point in row["points"]:
-            log_point(row["segments"], row["seed"], point)
-    bar = tqdm(total=len(config.segments) * len(config.episodes), disable=not config.progress, desc="points")
-    for segments in config.segments:
-        if str(segments) in summary:  # finished before the interruption
+            log_point(row["preset"], row["segments"], row["seed"], point)
+    curves = [(name, segments) for name in agents for segments in config.segments]
+    bar = tqdm(total=len(curves) * len(config.episodes), disable=not config.progress, desc="points")
+    for name, segments in curves:
+        if str(segments) in summary.get(name, {}):  # finished before the interruption
             bar.update(len(config.episodes))
             continue
-        stage = f"segments={segments}"
-        run_config = dataclasses.replace(config, agent=config.agent.replace(n_x=segments))
+        stage = f"{name}/segments={segments}"
+        run_config = dataclasses.replace(config, agent=agents[name].replace(n_x=segments))
         trainer = build_trainer(run_config)
         resumed = resumed_stage(run_dir, stage)
         points = resumed["extra"]["points"] if resumed is not None else [[] for _ in config.seeds]
         for seed, mine in zip(config.seeds, points):
             for point in mine:
-                log_point(segments, seed, point)
+                log_point(name, segments, seed, point)
         records: list[dict] = []
         for i, n in enumerate(config.episodes):
             if i < len(points[0]):  # tested before the interruption
@@ -110,28 +134,31 @@ def main(argv: list[str] | None = None) -> dict:
                          "ambiguous_triggers": int(trigger.ambiguous_triggers[run]),
                          "loop_triggers": int(trigger.loop_triggers[run]), "frames": trainer.run_frames[run]}  # fmt: skip
                 points[run].append(point)
-                log_point(segments, config.seeds[run], point)
+                log_point(name, segments, config.seeds[run], point)
             bar.update(1)
-        runs += [{"segments": segments, "seed": seed, "points": p} for seed, p in zip(config.seeds, points)]
-        summary[str(segments)] = [
+        runs += [{"preset": name, "segments": segments, "seed": seed, "points": p}
+                 for seed, p in zip(config.seeds, points)]  # fmt: skip
+        summary.setdefault(name, {})[str(segments)] = [
             {"episodes": n, **{key: mean_ci(p[i][key] for p in points)
                                for key in ("mean_steps", "success_rate", "spl", "num_cells")}}
             for i, n in enumerate(config.episodes)
         ]  # fmt: skip
     bar.close()
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(7.5, 5))
     width = config.env.image_width
-    for segments in config.segments:
-        curve = [point["mean_steps"] for point in summary[str(segments)]]
+    for name, segments in curves:
+        curve = [point["mean_steps"] for point in summary[name][str(segments)]]
         widths = {width * (i + 1) // segments - width * i // segments for i in range(segments)}
         step = f"{min(widths)}" if len(widths) == 1 else f"{min(widths)}-{max(widths)}"
-        n_d = config.agent.n_d
-        ax.plot(config.episodes, [c["mean"] for c in curve], marker="o",
-                label=f"x step {step} px ({segments} x {n_d} = {n_d * segments} cells)")  # fmt: skip
+        n_d = agents[name].n_d
+        color = f"C{config.segments.index(segments)}"
+        style = ("-", "--", ":", "-.")[list(agents).index(name) % 4]
+        ax.plot(config.episodes, [c["mean"] for c in curve], marker="o", color=color, linestyle=style,
+                label=f"{name}: x step {step} px ({segments} x {n_d} = {n_d * segments} cells)")  # fmt: skip
         if len(config.seeds) > 1:
             ax.fill_between(config.episodes, [c["ci95_low"] for c in curve], [c["ci95_high"] for c in curve],
-                            alpha=0.2)  # fmt: skip
+                            color=color, alpha=0.15)  # fmt: skip
     ax.axhline(oracle_mean, color="k", linestyle=":", label=f"oracle ({oracle_mean:.2f})")
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -142,6 +169,7 @@ def main(argv: list[str] | None = None) -> dict:
     save_figure(fig, config.out / "initial_resolution.png")
 
     results = {
+        "presets": {name: dataclasses.asdict(agent) for name, agent in agents.items()},
         "episodes": list(config.episodes),
         "segments": list(config.segments),
         "seeds": list(config.seeds),
@@ -152,7 +180,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    final = {k: round(v[-1]["mean_steps"]["mean"], 1) for k, v in summary.items()}
+    final = {f"{name}/{k}": round(v[-1]["mean_steps"]["mean"], 1) for name, by_segments in summary.items()
+             for k, v in by_segments.items()}  # fmt: skip
     print(f"mean steps after {config.episodes[-1]} episodes: {final}; wall {results['wall_seconds']:.0f} s")
     return results
 

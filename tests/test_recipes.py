@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import runpy
 import sys
 from pathlib import Path
 
 import pytest
+
+from torchrl_stereonav.config import PRESETS
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
@@ -97,18 +100,32 @@ def test_scene_recipe(tmp_path: Path):
 def test_initial_resolution_recipe(tmp_path: Path):
     out = tmp_path / "fig7"
     run_recipe("initial_resolution.py", "--out", str(out), "--segments", "10", "3", "--seeds", "0-1",
-               "--episodes", "1", "2", "--eval.starts", "4", "--no-progress")  # fmt: skip
+               "--episodes", "1", "2", "--eval.starts", "4", "--agent.greedy-prob", "0.9", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    assert set(results["summary"]) == {"10", "3"} and results["episodes"] == [1, 2]
-    for segments, curve in results["summary"].items():
-        assert [p["episodes"] for p in curve] == [1, 2]
-        seeds = [r for r in results["runs"] if r["segments"] == int(segments)]
-        assert [r["seed"] for r in seeds] == [0, 1]
-        for i, point in enumerate(curve):
-            mean = sum(r["points"][i]["mean_steps"] for r in seeds) / 2
-            assert point["mean_steps"]["mean"] == pytest.approx(mean) and point["mean_steps"]["n"] == 2
-    assert len(results["runs"]) == 4 and results["oracle_mean_steps"] > 1
+    # Both presets by default, each with the --agent.* option on top.
+    assert results["presets"] == {name: dataclasses.asdict(agent.replace(greedy_prob=0.9))
+                                  for name, agent in PRESETS.items()}  # fmt: skip
+    assert set(results["summary"]) == {"paper", "best"} and results["episodes"] == [1, 2]
+    for preset, curves in results["summary"].items():
+        assert set(curves) == {"10", "3"}
+        for segments, curve in curves.items():
+            assert [p["episodes"] for p in curve] == [1, 2]
+            seeds = [r for r in results["runs"] if r["segments"] == int(segments) and r["preset"] == preset]
+            assert [r["seed"] for r in seeds] == [0, 1]
+            for i, point in enumerate(curve):
+                mean = sum(r["points"][i]["mean_steps"] for r in seeds) / 2
+                assert point["mean_steps"]["mean"] == pytest.approx(mean) and point["mean_steps"]["n"] == 2
+    assert len(results["runs"]) == 8 and results["oracle_mean_steps"] > 1
+    # The presets learn differently (best splits no loops: fewer cells on 3 x 7 here).
+    cells = {(r["preset"], r["segments"], r["seed"]): r["points"][-1]["num_cells"] for r in results["runs"]}
+    assert any(cells["paper", n, s] != cells["best", n, s] for n in (10, 3) for s in (0, 1))
     assert (out / "initial_resolution.png").stat().st_size > 5000
+    one = tmp_path / "fig7_paper"
+    run_recipe("initial_resolution.py", "--out", str(one), "--segments", "3", "--seeds", "0-1", "--episodes", "1",
+               "2", "--eval.starts", "4", "--agent.greedy-prob", "0.9", "--preset", "paper", "--no-progress")  # fmt: skip
+    alone = json.loads((one / "results.json").read_text())
+    assert list(alone["presets"]) == ["paper"]
+    assert alone["summary"]["paper"]["3"] == results["summary"]["paper"]["3"]
 
 
 def test_width_transfer_recipe(tmp_path: Path):

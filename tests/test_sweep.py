@@ -81,7 +81,7 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_cells(tmp_path,
 def test_a_figure_7_sweep_has_a_row_per_seed_with_its_test_points(tmp_path):
     file = variants_file(tmp_path, {"paper": {}, "coarse": {"segments": [3]}})
     run_recipe("sweep.py", "--recipe", "initial_resolution", "--variants", str(file), "--seeds", "0-1",
-               "--common", "segments=[10]", "episodes=[1,3]", "eval.starts=3", "--out", str(tmp_path / "f7"),
+               "--common", "preset=paper", "segments=[10]", "episodes=[1,3]", "eval.starts=3", "--out", str(tmp_path / "f7"),
                "--no-progress")  # fmt: skip
     table = rows(tmp_path / "f7")
     assert [(r["variant"], r["seed"]) for r in table] == [("paper", 0), ("paper", 1), ("coarse", 0), ("coarse", 1)]

@@ -58,12 +58,14 @@ def _state_map_rows(results: dict) -> list[dict]:
 
 def _initial_resolution_rows(results: dict) -> list[dict]:
     rows: dict[int, dict] = {}
+    several = len(results.get("presets", ())) > 1  # then the keys name the preset: best/10x400
     for run in results["runs"]:
         row = rows.setdefault(run["seed"], {"seed": run["seed"]})
+        prefix = f"{run['preset']}/" if several else ""
         for point in run["points"]:
             for key, value in _scalars(point).items():
                 if key != "episodes":
-                    row[f"{key}@{run['segments']}x{point['episodes']}"] = value
+                    row[f"{key}@{prefix}{run['segments']}x{point['episodes']}"] = value
     return list(rows.values())
 
 
