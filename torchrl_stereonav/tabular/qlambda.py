@@ -187,9 +187,10 @@ class WatkinsQLambda:
             return
         rows = [result.run * self.q.max_cells + cell for result in results for cell in result.children]
         n = int(self._length.max())
-        # The table rows of the trace slots (flat entry // A), tested against the split rows.
-        slot_rows = self._index[:, :n].div(self.q.num_actions, rounding_mode="floor")
-        on_cells = torch.isin(slot_rows, torch.tensor(rows, device=slot_rows.device))
+        # A mask over the table's rows (runs x cells), read at the trace slots' rows (entry // A).
+        split = torch.zeros(self.q.table.numel() // self.q.num_actions, dtype=torch.bool, device=self._index.device)
+        split[torch.tensor(rows, device=split.device)] = True
+        on_cells = split[self._index[:, :n].div(self.q.num_actions, rounding_mode="floor")]
         self._value[:, :n] = torch.where(on_cells, 0.0, self._value[:, :n])
 
     def visit_counts(self) -> torch.Tensor:
