@@ -166,6 +166,15 @@ def test_runs_split_apart_and_joined_continue_as_one_batch(agent):
     assert whole.run(episodes=1) == joined.run(episodes=1)
 
 
+def test_subset_refuses_what_it_cannot_carry_over():
+    batch = trainer((2, 1), [0, 1])
+    for runs in ([], [2], [0, 0], [True]):
+        with pytest.raises(ValueError, match="distinct run indices"):
+            batch.subset(runs)
+    with pytest.raises(ValueError, match="subset needs a trainer of runs"):
+        trainer((), 0).subset([0])
+
+
 def test_concat_runs_refuses_states_that_do_not_join():
     a, b = trainer((1, 1), [0]), trainer((1, 2), [1])
     with pytest.raises(ValueError, match="one B"):

@@ -148,9 +148,6 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
         parts = {**finished, **{r: select_run(state, i) for i, r in enumerate(ids)}}
         return concat_runs([parts[r] for r in range(trainer.num_runs)])
 
-    def learning() -> int:  # runs of ``current`` below their goal
-        return current.runs_learning
-
     bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress,
                desc=f"{stage}: episodes")  # fmt: skip
     with Interrupt() as interrupt:
@@ -163,14 +160,14 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             shrink = len(ids) // 2 if current.can_subset else -1
 
             def stop() -> bool:
-                return interrupt() or slowest() >= mark or learning() <= shrink
+                return interrupt() or slowest() >= mark or current.runs_learning <= shrink
 
             new = current.run(episodes=max(0, episodes - goal), stop=stop)
             for record in new:
                 record["run"] = ids[record["run"]]
             records.extend(new)
             bar.update(slowest() - before)
-            if learning() <= shrink and not interrupt() and slowest() < mark:
+            if current.runs_learning <= shrink and not interrupt() and slowest() < mark:
                 state = current.state_dict()
                 done = _per_run(current.episode_goal)
                 keep = [i for i, e in enumerate(current.run_episodes) if e < done[i]]
@@ -178,18 +175,18 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
                 current, ids = current.subset(keep, state), [ids[i] for i in keep]
                 continue
             records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were batched
-            run.save({"stage": stage, "trainer": joined(), "records": records,
+            state = joined()
+            run.save({"stage": stage, "trainer": state, "records": records,
                       "extra": extra() if extra is not None else {}})  # fmt: skip
             if interrupt():
                 run.interrupted()
                 bar.close()
                 if current is not trainer:
-                    trainer.load_state_dict(joined())
+                    trainer.load_state_dict(state)
                 raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
     bar.close()
-    if current is not trainer:
+    if current is not trainer:  # every stop saved the joined state last: the trainer takes it
         trainer.load_state_dict(joined())
-    records.sort(key=lambda r: (r["run"], r["episode"]))
     return records
 
 

@@ -49,8 +49,8 @@ __all__ = [
     "AgentConfig",
     "EvalConfig",
     "OnlineTrainer",
-    "evaluate",
     "concat_runs",
+    "evaluate",
     "evaluation_starts",
     "load_checkpoint",
     "trainer_from_checkpoint",
@@ -392,6 +392,13 @@ class OnlineTrainer:
         batch: a batch whose other runs are done can shrink to the ones still learning.
 
         ``state``: this trainer's :meth:`state_dict`, if the caller has it already.
+
+        Examples:
+            >>> batch = OnlineTrainer(StereoNavEnv(batch_size=[3, 1], seed=[5, 6, 7]))
+            >>> _ = batch.run(episodes=2)
+            >>> rest = batch.subset([2, 0])
+            >>> rest.seeds, rest.episodes, rest.frames == [batch.frames[2], batch.frames[0]]
+            ((7, 5), [2, 2], True)
         """
         if not self.can_subset:
             raise ValueError("subset needs a trainer of runs (batch [R, B]) of a table, without a replay "
@@ -582,6 +589,18 @@ def concat_runs(states: list[dict]) -> dict:
     the same agent, env config and ``B``); the result is that of a trainer of batch
     ``[sum R_i, B]`` and the seeds in the same order, which loads into such a trainer
     and continues every run exactly as it would have gone on alone.
+
+    Examples:
+        >>> batch = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[3, 4]))
+        >>> _ = batch.run(episodes=1)
+        >>> state = batch.state_dict()
+        >>> joined = concat_runs([select_run(state, 1), select_run(state, 0)])
+        >>> joined["seeds"], joined["batch_size"]
+        ([4, 3], [2, 1])
+        >>> swapped = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[4, 3]))
+        >>> swapped.load_state_dict(joined)
+        >>> torch.equal(swapped.q.values[0], batch.q.values[1])
+        True
     """
     if not isinstance(states, (list, tuple)) or not states or not all(isinstance(s, dict) for s in states):
         raise ValueError("states must be a non-empty list of OnlineTrainer state dicts")

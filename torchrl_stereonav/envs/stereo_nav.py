@@ -906,7 +906,8 @@ class StereoNavEnv(EnvBase):
         for part, generator in self._run_groups(rows):
             target[part] = self._sample_targets(part.stop - part.start, generator)
             if one_row and part.stop - part.start == 1:
-                state[:, part.start] = self._templates[1].new_tensor(self._float_start(generator, *target[part][0].tolist()))
+                start = self._float_start(generator, *target[part][0].tolist())
+                state[:, part.start] = self._templates[1].new_tensor(start)
                 pose[part] = state[:3, part].T
             else:
                 pose[part], state[:, part] = self._sample_starts(target[part], generator)
