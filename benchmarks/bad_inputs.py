@@ -47,7 +47,7 @@ from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
-from torchrl_stereonav.training import OnlineTrainer, load_checkpoint, save_checkpoint  # noqa: E402
+from torchrl_stereonav.training import OnlineTrainer, concat_runs, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
 OUTCOMES = ("clear", "late", "obscure", "silent", "hang", "works")
@@ -407,6 +407,13 @@ def cases() -> list[Case]:
           lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1, frames=1), ("episodes", "frames")),
         c("trainer", "run(episodes=1.5)", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1.5),
           ("episodes",)),  # fmt: skip
+        c("trainer", "subset([2]) of 2 runs",
+          lambda f: OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1])).subset([2]), ("runs",)),
+        c("trainer", "subset of a trainer without runs", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).subset([0]),
+          ("subset", "runs")),  # fmt: skip
+        c("trainer", "concat_runs of different B", lambda f: concat_runs([
+            OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[0])).state_dict(),
+            OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[1])).state_dict()]), ("B",)),  # fmt: skip
         # --- checkpoints
         c("checkpoint", "a text file", junk(b"epoch 3, loss 0.1\n" * 20), ("checkpoint",)),
         c("checkpoint", "an empty file", junk(b""), ("checkpoint",)),
@@ -452,6 +459,8 @@ def cases() -> list[Case]:
           ("target_width",)),  # fmt: skip
         c("recipe", "initial_resolution --episodes 5 2",
           recipe("initial_resolution.py", "--seeds", "0", "--episodes", "5", "2", "--no-progress"), ("episodes",)),
+        c("recipe", "initial_resolution --preset fast",
+          recipe("initial_resolution.py", "--seeds", "0", "--preset", "fast", "--no-progress"), ("preset",)),
         c("recipe", "dqn_features --eval_starts 0", recipe("dqn_features.py", *dqn("--eval_starts", "0")),
           ("eval_starts",)),  # fmt: skip
         c("recipe", "dqn_features --frames 0", recipe("dqn_features.py", *dqn("--frames", "0")), ("frames",)),
