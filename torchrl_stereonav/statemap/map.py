@@ -231,24 +231,20 @@ class HybridStateMap(nn.Module):
         ``validate=False`` skips the dtype, shape and range checks, for states that
         were checked already (the split trigger's: the quantizer looked them up).
         """
-        if not validate:
-            physical_state = physical_state.to(self.table.device)
-            d = (physical_state[..., 1].long() - self.d_low).clamp(0, self.d_high - self.d_low)
-            return physical_state[..., 0].long(), d
-        if not isinstance(physical_state, torch.Tensor) or physical_state.dtype not in (
+        if validate and (not isinstance(physical_state, torch.Tensor) or physical_state.dtype not in (
             torch.int64, torch.int32, torch.int16, torch.uint8,
-        ):  # fmt: skip
+        )):  # fmt: skip
             raise TypeError(
                 "physical_state must be an integer tensor [..., 2] of (x_left, pseudo_disparity), "
                 f"got {getattr(physical_state, 'dtype', type(physical_state).__name__)}"
             )
-        if physical_state.shape[-1:] != (2,):
+        if validate and physical_state.shape[-1:] != (2,):
             raise ValueError(
                 f"physical_state must have a last dimension of 2, got shape {tuple(physical_state.shape)}"
             )
         physical_state = physical_state.to(self.table.device)
         x = physical_state[..., 0].long()
-        if x.numel():
+        if validate and x.numel():
             low, high = torch.aminmax(x)
             if int(low) < 0 or int(high) >= self.image_width:
                 raise ValueError(
