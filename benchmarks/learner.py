@@ -12,7 +12,9 @@ runs per second), side by side in one run:
   random actions, no learner) at B = 4096 (target: loop >= 1/3 of it);
 * the 320-segment / 70-cell cost ratio at B = 1 and B = 4096 (target <= 1.5);
 * optionally (``--figure6``) the Figure 6 recipe with ``--seeds 0-63`` end to
-  end: 400 episodes and 100 greedy tests per seed (target < 90 s).
+  end: 400 episodes and 100 greedy tests per seed (target < 90 s), with
+  ``--workers`` ``--figure6-workers`` (default 2: this machine's cores) and in one
+  process, whose per-seed rows must be identical.
 
 Each rate is the median of ``--repeats`` windows after a warm-up (the first
 episodes and splits). Writes JSON.
@@ -53,6 +55,7 @@ class Config(ExperimentConfig):
     repeats: int = field(default=3, metadata={"help": "windows per rate (the median is reported)"})
     figure6: bool = field(default=False, metadata={"help": "also time the Figure 6 recipe on seeds 0-63"})
     figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
+    figure6_workers: int = field(default=2, metadata={"help": "--workers of the timed Figure 6 run"})
 
 
 def loop_rate(batch_size: tuple, env_config: StereoNavConfig, agent: AgentConfig, steps: int, repeats: int) -> float:
@@ -138,13 +141,21 @@ def main(argv: list[str] | None = None) -> dict:
     if args.figure6:
         from recipes import state_map
 
-        out = args.figure6_out
-        started = time.perf_counter()
-        recipe = state_map.main(["--out", str(out), "--overwrite", "--seeds", "0-63", "--preset", "paper",
-                                 "--no-progress"])  # the paper's Figure 6 settings, as since issue 10
+        timings = {}
+        for workers in dict.fromkeys((args.figure6_workers, 1)):  # the timed run, then one process
+            out = args.figure6_out if workers == args.figure6_workers else args.figure6_out.with_name(
+                args.figure6_out.name + "_one_process")  # fmt: skip
+            started = time.perf_counter()
+            recipe = state_map.main(["--out", str(out), "--overwrite", "--seeds", "0-63", "--preset", "paper",
+                                     "--no-progress", "--workers", str(workers)])  # the paper's Figure 6 settings
+            timings[workers] = (time.perf_counter() - started, recipe)
+        seconds, recipe = timings[args.figure6_workers]
         result["figure6_seeds_0_63"] = {
-            "process_seconds": time.perf_counter() - started,
+            "workers": args.figure6_workers,
+            "process_seconds": seconds,
             "recipe_wall_seconds": recipe["wall_seconds"],
+            "one_process_seconds": timings[1][0],
+            "runs_identical_to_one_process": recipe["runs"] == timings[1][1]["runs"],
             "target_seconds_below": 90,
         }
     write_json(args.out, result)

@@ -32,7 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig, ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, resumed_stage, test_runs, test_starts, train_episodes  # noqa: E402
@@ -41,7 +41,7 @@ from torchrl_stereonav.stats import mean_ci  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, RunOptions):
+class Config(ExperimentConfig, TrainOptions):
     """Figure 7 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> dict:
             if i < len(points[0]):  # tested before the interruption
                 bar.update(1)
                 continue
-            train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
+            train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every, workers=config.workers,
                            extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
             for run, test in enumerate(test_runs(trainer, run_config, starts, oracle)):
                 cells, trigger = trainer.quantizer.map, trainer.trigger

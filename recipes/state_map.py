@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import (  # noqa: E402
     SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts, train_episodes,
@@ -48,7 +48,7 @@ from torchrl_stereonav.training import save_checkpoint  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, RunOptions):
+class Config(ExperimentConfig, TrainOptions):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     trainer = build_trainer(config, logger=logger)
     records = train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
-                             progress=config.progress)  # fmt: skip
+                             progress=config.progress, workers=config.workers)  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts, oracle = test_starts(config)
     tests = test_runs(trainer, config, starts, oracle)

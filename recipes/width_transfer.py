@@ -27,7 +27,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
@@ -38,7 +38,7 @@ from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, RunOptions):
+class Config(ExperimentConfig, TrainOptions):
     """Width-transfer settings (the learnt width is env.target_width; each field is an option)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-7"})
@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress)
+    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress,
+                   workers=config.workers)
     train_width = config.env.target_width
     widest = config.env.replace(target_width=max(config.widths))
     starts = evaluation_starts(widest, config.eval.starts, config.eval.seed)

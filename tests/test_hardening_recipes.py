@@ -85,6 +85,53 @@ def test_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, r
             assert_same_state(torch.load(out / name, weights_only=True), torch.load(whole / name, weights_only=True))
 
 
+def interrupt_from_worker(monkeypatch, step: int) -> None:
+    """A real Ctrl-C to this process when the training process of seed 0 (a forked worker
+    with ``--workers``) takes its ``step``-th step."""
+    original, count, target = OnlineTrainer._step, [0], os.getpid()
+
+    def step_and_maybe_interrupt(self, *args):
+        if 0 in self.seeds:
+            count[0] += 1
+            if count[0] == step:
+                os.kill(target, signal.SIGINT)
+        return original(self, *args)
+
+    monkeypatch.setattr(OnlineTrainer, "_step", step_and_maybe_interrupt)
+
+
+def test_workers_give_the_same_run_and_resume_across_worker_counts(tmp_path, monkeypatch):
+    args = [*SMALL["state_map.py"], "--seeds", "0-2", "--no-progress"]
+    whole = tmp_path / "whole"
+    run_recipe("state_map.py", "--out", str(whole), *args)
+    two = tmp_path / "two"
+    run_recipe("state_map.py", "--out", str(two), *args, "--workers", "2")
+    assert results(two) == results(whole) and logs(two) == logs(whole)
+    out = tmp_path / "cut"  # interrupted with 2 workers, resumed with 3 and then with 1
+    for step, workers in ((120, "2"), (90, "3")):
+        interrupt_from_worker(monkeypatch, step)
+        with pytest.raises(SystemExit) as stopped:
+            run_recipe("state_map.py", "--out", str(out), *args, "--workers", workers,
+                       *(["--resume"] if out.exists() else []))  # fmt: skip
+        monkeypatch.undo()
+        assert stopped.value.code == 130
+        assert status(out) == {"complete": False, "interrupted": True}
+    run_recipe("state_map.py", "--out", str(out), *args, "--resume")
+    assert results(out) == results(whole) and logs(out) == logs(whole)
+
+
+def test_a_failing_worker_is_a_clear_error(tmp_path, monkeypatch):
+    from torchrl_stereonav import experiment
+
+    def fail(*args):
+        raise ArithmeticError("no more steps")
+
+    monkeypatch.setattr(experiment._Shrinking, "advance", fail)  # the forked workers inherit it
+    with pytest.raises(RuntimeError, match="a training worker failed(.|\n)*ArithmeticError: no more steps"):
+        run_recipe("state_map.py", "--out", str(tmp_path / "run"), *SMALL["state_map.py"], "--no-progress",
+                   "--workers", "2")  # fmt: skip
+
+
 def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
     out = tmp_path / "run"
     args = ["--out", str(out), *SMALL["state_map.py"], "--episodes", "2", "--no-progress"]
@@ -131,6 +178,8 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("state_map.py", ["--episodes", "0"]),
         ("state_map.py", ["--eval.starts", "0"]),
         ("state_map.py", ["--checkpoint-every", "0"]),
+        ("state_map.py", ["--workers", "0"]),
+        ("state_map.py", ["--workers", "3", "--seeds", "0-1"]),
         ("state_map.py", ["--seeds", "1.5"]),
         ("state_map.py", ["--env.target_width", "0.09"]),
         ("state_map.py", ["--env.hfov_deg", "179.9"]),

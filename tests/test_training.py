@@ -166,6 +166,24 @@ def test_runs_split_apart_and_joined_continue_as_one_batch(agent):
     assert whole.run(episodes=1) == joined.run(episodes=1)
 
 
+@pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10}, {"loop_as_failure": True}])
+def test_runs_that_have_not_stepped_join_runs_that_have(agent):
+    """A run that never stepped holds no traces, visit counts or loop windows: joined with
+    one that did, it gets them empty, and the batch goes on as the runs would alone."""
+    fresh, stepped = trainer((1, 2), [3], **agent), trainer((1, 2), [5], **agent)
+    stepped.run(episodes=1)
+    state = concat_runs([fresh.state_dict(), stepped.state_dict()])
+    assert state["learner"]["robots"] == 4 and state["learner"]["length"][:2].tolist() == [0, 0]
+    joined = trainer((2, 2), [3, 5], **agent)
+    joined.load_state_dict(state)
+    joined.run(episodes=2)
+    fresh.run(episodes=2)
+    stepped.run(episodes=2)
+    assert_same_state(joined.state_dict(), concat_runs([fresh.state_dict(), stepped.state_dict()]))
+    both_fresh = concat_runs([trainer((1, 2), [3]).state_dict(), trainer((1, 2), [5]).state_dict()])
+    assert both_fresh["learner"]["robots"] == 0 and "index" not in both_fresh["learner"]
+
+
 def test_subset_refuses_what_it_cannot_carry_over():
     batch = trainer((2, 1), [0, 1])
     for runs in ([], [2], [0, 0], [True]):

@@ -28,7 +28,7 @@ import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-__all__ = ["Interrupt", "RunDirectory", "RunOptions", "config_to_dict", "exit_on_interrupt", "save_atomic", "parse_config", "parse_seeds", "start_run",
+__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "config_to_dict", "exit_on_interrupt", "save_atomic", "parse_config", "parse_seeds", "start_run",
            "write_json"]
 
 T = TypeVar("T")
@@ -243,8 +243,29 @@ class RunOptions:
     logger: str = dataclasses.field(default="csv", metadata={"help": "csv, tensorboard, wandb or mlflow"})
 
 
+@dataclasses.dataclass
+class TrainOptions(RunOptions):
+    """:class:`RunOptions` of a recipe that trains a batch of seeded runs.
+
+    Attributes:
+        workers: processes that train the seeds, each a group of them (at most one per
+            seed); the results are the same for any count. One process steps its batch on
+            one core, so on a machine of several cores a count up to the cores is faster
+            for a few dozen seeds (see :func:`~torchrl_stereonav.experiment.train_episodes`).
+    """
+
+    workers: int = dataclasses.field(default=1, metadata={"help": "processes that train the seeds (same results)"})
+
+    def __post_init__(self) -> None:
+        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
+            raise ValueError(f"workers must be an int >= 1, got {self.workers!r}")
+        seeds = getattr(self, "seeds", None)
+        if seeds is not None and self.workers > len(seeds):
+            raise ValueError(f"workers must be at most the number of seeds ({len(seeds)}), got {self.workers}")
+
+
 # Options that change how a run is carried out, not what it computes.
-_RUN_ONLY = ("overwrite", "resume", "progress", "logger")
+_RUN_ONLY = ("overwrite", "resume", "progress", "logger", "workers")
 # TorchRL's loggers (torchrl.record.loggers.get_logger) and the package each needs.
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 STATUS = "status.json"

@@ -188,6 +188,9 @@ class ExperimentConfig:
         check_settings(self.agent.n_x, self.agent.n_d, runs=len(seeds), d_edges=None,
                        image_width=self.env.image_width, d_range=D_RANGE,
                        num_actions=self.env.num_actions, max_cells=self.agent.max_cells)  # fmt: skip
+        after = getattr(super(), "__post_init__", None)  # a mixed-in config's checks (TrainOptions)
+        if after is not None:
+            after()
 
 
 PAPER = AgentConfig()

@@ -623,29 +623,42 @@ def concat_runs(states: list[dict]) -> dict:
         return torch.cat(values, dim)
 
     learner = {k: v for k, v in first["learner"].items() if k not in ("index", "value", "length", "visits")}
-    learner["robots"] = sum(runs) * b
-    if "visits" in first["learner"]:
-        learner["visits"] = torch.cat([s["learner"]["visits"] for s in states])
-    if "length" in first["learner"]:
-        width = max(s["learner"]["index"].shape[1] for s in states)
-        index, value, offset = [], [], 0
+    table = first["q"]["table"]
+    # A learner that has not stepped yet holds no traces and no visit counts: as many
+    # zero-length traces and zero counts, which is what its first step creates.
+    if any("visits" in s["learner"] for s in states):
+        learner["visits"] = torch.cat([s["learner"].get("visits", torch.zeros(r * table_size, dtype=table.dtype))
+                                       for s, r in zip(states, runs)])  # fmt: skip
+    traced = any("length" in s["learner"] for s in states)
+    learner["robots"] = sum(runs) * b if traced else 0
+    if traced:
+        width = max(s["learner"]["index"].shape[1] for s in states if "length" in s["learner"])
+        index, value, length, offset = [], [], [], 0
         for state, r in zip(states, runs):
             part = state["learner"]
+            if "length" not in part:
+                part = {"index": torch.zeros(r * b, 1, dtype=torch.int64), "value": torch.zeros(r * b, 1, dtype=table.dtype),
+                        "length": torch.zeros(r * b, dtype=torch.int64)}  # fmt: skip
             pad = width - part["index"].shape[1]
             live = torch.arange(part["index"].shape[1]) < part["length"].unsqueeze(-1)
             # Trace entries index the table of all runs: shift them past the runs before.
             shifted = torch.where(live, part["index"] + offset * table_size, 0)
             index.append(torch.nn.functional.pad(shifted, (0, pad)))
             value.append(torch.nn.functional.pad(part["value"], (0, pad)))
+            length.append(part["length"])
             offset += r
-        learner.update(index=torch.cat(index), value=torch.cat(value),
-                       length=torch.cat([s["learner"]["length"] for s in states]))  # fmt: skip
+        learner.update(index=torch.cat(index), value=torch.cat(value), length=torch.cat(length))
     trigger = {}
+    unfilled = {"history": -1, "states": 0}  # what the loop windows start as on a run's first step
     for key in first["trigger"]:
         parts = [s["trigger"][key] for s in states]
-        if any(p is None for p in parts) and not all(p is None for p in parts):
-            raise ValueError(f"states differ in whether trigger {key!r} has started")
-        trigger[key] = None if parts[0] is None else torch.cat(parts)
+        started = [p for p in parts if p is not None]
+        if started and len(started) < len(parts):
+            if key not in unfilled:
+                raise ValueError(f"states differ in whether trigger {key!r} has started")
+            parts = [torch.full((r * b, *started[0].shape[1:]), unfilled[key], dtype=started[0].dtype)
+                     if p is None else p for p, r in zip(parts, runs)]  # fmt: skip
+        trigger[key] = None if not started else torch.cat(parts)
     widths = {s["exploration"]["buffer"].shape[1] for s in states}
     if len(widths) != 1:
         raise ValueError(f"the runs' exploration blocks differ in width ({sorted(widths)}): cannot join them")
