@@ -266,6 +266,22 @@ def test_greedy_only_and_single_allowed_action():
         PaperExploration(greedy_prob=1.2)
 
 
+def test_picks_are_the_argmax_of_the_masked_scores():
+    """The rule's picks are where(candidates, scores, -1).argmax(-1): the first on a tie,
+    0 with no candidate; the best allowed value is the best value."""
+    from torchrl_stereonav.tabular.exploration import _first_max, _pick
+
+    generator = torch.Generator().manual_seed(0)
+    scores = (torch.randint(0, 4, (4000, 5), generator=generator) / 4.0)  # many ties, zeros included
+    candidates = torch.rand(4000, 5, generator=generator) < 0.4  # rows without any included
+    assert bool((~candidates.any(-1)).any())
+    assert torch.equal(_pick(scores, candidates), torch.where(candidates, scores, -1.0).argmax(-1))
+    values = torch.randint(-3, 3, (4000, 5), generator=generator).double()
+    allowed = values >= 0
+    allowed |= ~allowed.any(-1, keepdim=True)
+    assert torch.equal(_first_max(values), torch.where(allowed, values, -torch.inf).argmax(-1))
+
+
 # ----------------------------------------------------------------------------- triggers
 def separable_cell(quantizer: HybridStateMap, cell: int) -> None:
     x0, x1, d0, d1 = quantizer.run_boxes()[cell].tolist()
@@ -334,6 +350,24 @@ def test_split_clears_the_traces_of_the_split_cells_of_that_run_only():
     results = trigger.split(torch.tensor([[1, 9]]))
     assert [r.run for r in results] == [1] and quantizer.num_cells == [70, 71]
     assert learner._value[0, 0].item() == 1.0 and learner._value[1, 0].item() == 0.0
+
+
+@pytest.mark.parametrize("robots", [1, 64])  # few trace slots: a mask of cells; many: of entries
+def test_follow_split_zeroes_exactly_the_traces_on_the_split_cells(robots):
+    q = TabularQ(16, 5, runs=2)
+    learner = WatkinsQLambda(q)
+    generator = torch.Generator().manual_seed(0)
+    learner._ensure(2 * robots, torch.device("cpu"))
+    learner._index = torch.randint(0, q.table.numel(), (2 * robots, 8), generator=generator)
+    learner._index[:, :3] = torch.tensor([(16 + 3) * 5 + 2, (16 + 15) * 5, 3 * 5 + 1])  # run 0's cell 3 stays
+    learner._value = torch.rand(2 * robots, 8, generator=generator, dtype=q.table.dtype) + 0.5
+    learner._length = torch.full((2 * robots,), 8)
+    before = learner._value.clone()
+    learner.follow_split([SplitResult(1, 3, (3, 15), torch.zeros(2, 4, dtype=torch.long),
+                                      torch.zeros(2, 5, dtype=torch.bool))])  # fmt: skip
+    split = torch.isin(learner._index // 5, torch.tensor([16 + 3, 16 + 15]))  # run 1's rows
+    assert bool(split.any()) and bool((~split).any())
+    assert torch.equal(learner._value, torch.where(split, 0.0, before))
 
 
 def test_left_right_loop_triggers_a_split():

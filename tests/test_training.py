@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import pickle
 
@@ -182,6 +183,25 @@ def test_runs_that_have_not_stepped_join_runs_that_have(agent):
     assert_same_state(joined.state_dict(), concat_runs([fresh.state_dict(), stepped.state_dict()]))
     both_fresh = concat_runs([trainer((1, 2), [3]).state_dict(), trainer((1, 2), [5]).state_dict()])
     assert both_fresh["learner"]["robots"] == 0 and "index" not in both_fresh["learner"]
+
+
+def test_dead_trace_slots_hold_zero_and_loaded_leftovers_are_dropped():
+    """Slots past a robot's trace hold 0 (the update reads every slot); a checkpoint's
+    leftovers there are cleared on load and change nothing."""
+    t = trainer((64,), 0)
+    t.run(frames=3000)
+    learner = t.learner
+    dead = torch.arange(learner._value.shape[1]) >= learner._length.unsqueeze(-1)
+    assert bool(dead.any()) and bool((learner._value[dead] == 0).all())
+    state = t.state_dict()
+    noisy = copy.deepcopy(state)
+    traces = noisy["learner"]
+    leftovers = torch.arange(traces["value"].shape[1]) >= traces["length"].unsqueeze(-1)
+    traces["value"] = torch.where(leftovers, 0.5, traces["value"])
+    other = trainer((64,), 0)
+    other.load_state_dict(noisy)
+    assert other.run(frames=2000) == t.run(frames=2000)
+    assert_same_state(other.state_dict(), t.state_dict())
 
 
 def test_subset_refuses_what_it_cannot_carry_over():

@@ -171,10 +171,14 @@ class WatkinsQLambda:
         """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
         if self._robots == 0:
             return
-        if self.tabular:
-            self._length = torch.zeros_like(self._length) if robots is None else torch.where(
-                robots.to(self._length.device), 0, self._length
-            )
+        if self.tabular:  # a cleared trace's slots hold 0 (see _update_table)
+            if robots is None:
+                self._length = torch.zeros_like(self._length)
+                self._value.zero_()
+            else:
+                robots = robots.to(self._length.device)
+                self._length = torch.where(robots, 0, self._length)
+                self._value = torch.where(robots.unsqueeze(-1), 0.0, self._value)
         else:
             for b, traces in enumerate(self._param_traces):
                 if robots is None or bool(robots[b]):
@@ -187,11 +191,19 @@ class WatkinsQLambda:
             return
         rows = [result.run * self.q.max_cells + cell for result in results for cell in result.children]
         n = int(self._length.max())
-        # A mask over the table's rows (runs x cells), read at the trace slots' rows (entry // A).
-        split = torch.zeros(self.q.table.numel() // self.q.num_actions, dtype=torch.bool, device=self._index.device)
-        split[torch.tensor(rows, device=split.device)] = True
-        on_cells = split[self._index[:, :n].div(self.q.num_actions, rounding_mode="floor")]
-        self._value[:, :n] = torch.where(on_cells, 0.0, self._value[:, :n])
+        num_actions, device = self.q.num_actions, self._index.device
+        index = self._index[:, :n]
+        rows = torch.tensor(rows, device=device)
+        table_rows = self.q.table.numel() // num_actions
+        if index.numel() >= table_rows:  # many slots (B = 4096): a mask of entries, read at them
+            split = torch.zeros(table_rows * num_actions, dtype=torch.bool, device=device)
+            split[(rows.unsqueeze(-1) * num_actions + torch.arange(num_actions, device=device)).reshape(-1)] = True
+            on_cells = split[index]
+        else:  # many runs (R = 64): a mask of rows (cells), read at the slots' rows (entry // A)
+            split = torch.zeros(table_rows, dtype=torch.bool, device=device)
+            split[rows] = True
+            on_cells = split[index.div(num_actions, rounding_mode="floor")]
+        self._value[:, :n].masked_fill_(on_cells, 0.0)  # in place on the view
 
     def visit_counts(self) -> torch.Tensor:
         """``[runs * max_cells * num_actions]`` update counts in the table's dtype
@@ -271,16 +283,17 @@ class WatkinsQLambda:
             active = ~lost if active is None else active & ~lost
         n = self._append(visited, active)
         index, value = self._index[:, :n], self._value[:, :n]
-        live = self._slots[:n] < self._length.unsqueeze(-1)
-        if active is not None:
-            live = live & active.unsqueeze(-1)
+        # Slots past a robot's trace hold 0 (a cleared trace is zeroed, not only cut short),
+        # so every slot takes its step: 0 on dead slots and on robots left out, with no
+        # per-slot mask (at B = 4096 the slots are mostly dead).
+        traced = delta if active is None else torch.where(active, delta, 0.0)
         if self.alpha_visits is None:
-            step = torch.where(live, value * (self.alpha * delta).unsqueeze(-1), 0.0)
+            step = value * (self.alpha * traced).unsqueeze(-1)
             if lost is not None:
                 own = torch.where(lost, self.alpha * delta, 0.0)
         else:
             visits = self.visit_counts()
-            step = torch.where(live, value * (self._step_sizes(visits[index]) * delta.unsqueeze(-1)), 0.0)
+            step = value * (self._step_sizes(visits[index]) * traced.unsqueeze(-1))
             if lost is not None:
                 own = torch.where(lost, self._step_sizes(visits[visited]) * delta, 0.0)
             ones = torch.ones_like(delta) if counted is None else counted.to(delta.dtype)
@@ -291,11 +304,12 @@ class WatkinsQLambda:
         keep = greedy & ~done
         if lost is not None:  # a lost step that ends the episode (the step cap) still clears them
             active = active | (lost & done)
+        decay = keep.to(value.dtype) * (self.gamma * self.lam)  # a cut trace is zeroed
         if active is None:
-            value.mul_(self.gamma * self.lam)  # in place: ``value`` is a view of the traces
+            value.mul_(decay.unsqueeze(-1))  # in place: ``value`` is a view of the traces
             self._length = self._length * keep
         else:
-            self._value[:, :n] = torch.where(active.unsqueeze(-1), value * (self.gamma * self.lam), value)
+            value.mul_(torch.where(active, decay, 1.0).unsqueeze(-1))
             self._length = torch.where(active & ~keep, 0, self._length)
         return delta
 
@@ -396,8 +410,11 @@ class WatkinsQLambda:
         self._visits = state["visits"].clone().to(device) if "visits" in state else None
         self._robots = int(state["robots"])
         if self.tabular and self._robots:
-            self._index, self._value = state["index"].clone().to(device), state["value"].clone().to(device)
-            self._length = state["length"].clone().to(device)
+            length = state["length"].clone().to(device)
+            live = torch.arange(state["index"].shape[1], device=device) < length.unsqueeze(-1)
+            self._index = state["index"].clone().to(device)
+            self._value = torch.where(live, state["value"].to(device), 0.0)  # dead slots hold 0
+            self._length = length
         elif self._robots:
             self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
 
