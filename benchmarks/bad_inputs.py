@@ -47,6 +47,7 @@ from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
+from torchrl_stereonav.experiment import train_episodes  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, concat_runs, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -414,6 +415,9 @@ def cases() -> list[Case]:
         c("trainer", "concat_runs of different B", lambda f: concat_runs([
             OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[0])).state_dict(),
             OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[1])).state_dict()]), ("B",)),  # fmt: skip
+        c("trainer", "train_episodes(workers=2) of a trainer without runs",
+          lambda f: train_episodes(OnlineTrainer(StereoNavEnv(seed=0)), 1, None, [], workers=2),
+          ("workers", "runs")),  # fmt: skip
         # --- checkpoints
         c("checkpoint", "a text file", junk(b"epoch 3, loss 0.1\n" * 20), ("checkpoint",)),
         c("checkpoint", "an empty file", junk(b""), ("checkpoint",)),
@@ -446,6 +450,9 @@ def cases() -> list[Case]:
         c("recipe", "state_map --agent.n_x 400", recipe("state_map.py", *tiny("--agent.n_x", "400")), ("n_x",)),
         c("recipe", "state_map --agent.alpha 2", recipe("state_map.py", *tiny("--agent.alpha", "2")), ("alpha",)),
         c("recipe", "state_map --preset fast", recipe("state_map.py", *tiny("--preset", "fast")), ("preset",)),
+        c("recipe", "state_map --workers 0", recipe("state_map.py", *tiny("--workers", "0")), ("workers",)),
+        c("recipe", "state_map --workers 2 of one seed", recipe("state_map.py", *tiny("--workers", "2")),
+          ("workers", "seeds")),  # fmt: skip
         c("recipe", "evaluate --run of no finished run", recipe("evaluate.py", "--run", "runs/no_such_run",
                                                                  "--no-progress"), ("checkpoints",)),
         c("recipe", "evaluate --starts 0", recipe("evaluate.py", "--starts", "0", "--no-progress"), ("starts",)),
