@@ -204,6 +204,29 @@ def test_dead_trace_slots_hold_zero_and_loaded_leftovers_are_dropped():
     assert_same_state(other.state_dict(), t.state_dict())
 
 
+@pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10, "lost_credit": "pair"}])
+def test_gathering_the_live_trace_entries_equals_adding_every_slot(monkeypatch, agent):
+    """At big B the update gathers the live trace entries; adding every slot (the dead
+    ones hold 0) gives the same table and traces, bit for bit."""
+    from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
+
+    gathered, entries = [0], WatkinsQLambda._entries
+
+    def counting(self, index, value):
+        out = entries(self, index, value)
+        gathered[0] += out[0].dim() == 1
+        return out
+
+    monkeypatch.setattr(WatkinsQLambda, "_entries", counting)
+    compact = trainer((512,), 0, **agent)
+    compact.run(frames=512 * 150)
+    monkeypatch.setattr(WatkinsQLambda, "_entries", lambda self, index, value: (index, value, lambda p: p.unsqueeze(-1)))
+    every = trainer((512,), 0, **agent)
+    every.run(frames=512 * 150)
+    assert gathered[0] > 10
+    assert_same_state(compact.state_dict(), every.state_dict())
+
+
 def test_subset_refuses_what_it_cannot_carry_over():
     batch = trainer((2, 1), [0, 1])
     for runs in ([], [2], [0, 0], [True]):

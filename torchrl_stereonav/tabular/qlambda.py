@@ -284,21 +284,24 @@ class WatkinsQLambda:
         n = self._append(visited, active)
         index, value = self._index[:, :n], self._value[:, :n]
         # Slots past a robot's trace hold 0 (a cleared trace is zeroed, not only cut short),
-        # so every slot takes its step: 0 on dead slots and on robots left out, with no
-        # per-slot mask (at B = 4096 the slots are mostly dead).
+        # so every slot may take its step: 0 on dead slots and on robots left out, with no
+        # per-slot mask. When most slots are dead (B = 4096: one robot's long trace pads
+        # every row), only the live ones are gathered, in the same row-major order: the
+        # table receives the same additions less the zeros (tested equal).
         traced = delta if active is None else torch.where(active, delta, 0.0)
+        entries, values, per_entry = self._entries(index, value)
         if self.alpha_visits is None:
-            step = value * (self.alpha * traced).unsqueeze(-1)
+            step = values * per_entry(self.alpha * traced)
             if lost is not None:
                 own = torch.where(lost, self.alpha * delta, 0.0)
         else:
             visits = self.visit_counts()
-            step = value * (self._step_sizes(visits[index]) * traced.unsqueeze(-1))
+            step = values * (self._step_sizes(visits[entries]) * per_entry(traced))
             if lost is not None:
                 own = torch.where(lost, self._step_sizes(visits[visited]) * delta, 0.0)
             ones = torch.ones_like(delta) if counted is None else counted.to(delta.dtype)
             visits.index_add_(0, visited, ones)
-        flat_table.index_add_(0, index.reshape(-1), step.reshape(-1))
+        flat_table.index_add_(0, entries.reshape(-1), step.reshape(-1))
         if lost is not None:
             flat_table.index_add_(0, visited, own)
         keep = greedy & ~done
@@ -312,6 +315,25 @@ class WatkinsQLambda:
             value.mul_(torch.where(active, decay, 1.0).unsqueeze(-1))
             self._length = torch.where(active & ~keep, 0, self._length)
         return delta
+
+    def _entries(self, index: torch.Tensor, value: torch.Tensor):
+        """The trace entries an update adds to: ``(entries, values, per_entry)``, where
+        ``per_entry`` spreads a per-robot ``[B]`` tensor over them.
+
+        All ``[B, n]`` slots (dead ones hold 0), or, when the slots outnumber four times
+        the live entries by more than 8192 (measured break-even of the gather against
+        adding the zeros), the live entries alone, flat and row-major.
+        """
+        robots, n = index.shape
+        total = int(self._length.sum())
+        if robots * n <= 4 * total + 8192:
+            return index, value, lambda per_robot: per_robot.unsqueeze(-1)
+        length, capacity = self._length, self._index.shape[1]
+        first = torch.cumsum(length, 0) - length
+        offsets = (self._rows * capacity - first).repeat_interleave(length, output_size=total)
+        slots = torch.arange(total, device=index.device) + offsets  # into the [B, capacity] traces
+        return (self._index.view(-1).index_select(0, slots), self._value.view(-1).index_select(0, slots),
+                lambda per_robot: per_robot.repeat_interleave(length, output_size=total))  # fmt: skip
 
     def _step_sizes(self, counts: torch.Tensor) -> torch.Tensor:
         """``alpha * k / (k + n)`` for the visit counts ``n`` (``alpha_visits = k``)."""
