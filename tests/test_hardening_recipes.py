@@ -120,16 +120,26 @@ def test_workers_give_the_same_run_and_resume_across_worker_counts(tmp_path, mon
     assert results(out) == results(whole) and logs(out) == logs(whole)
 
 
-def test_a_failing_worker_is_a_clear_error(tmp_path, monkeypatch):
+def test_a_failing_worker_is_a_clear_error_and_stops_the_others(tmp_path, monkeypatch):
+    import multiprocessing
+    import time
+
     from torchrl_stereonav import experiment
 
-    def fail(*args):
-        raise ArithmeticError("no more steps")
+    advance = experiment._Shrinking.advance
 
-    monkeypatch.setattr(experiment._Shrinking, "advance", fail)  # the forked workers inherit it
+    def fail_for_seed_0(self, *args):
+        if 0 in self.trainer.seeds:
+            raise ArithmeticError("no more steps")
+        return advance(self, *args)
+
+    monkeypatch.setattr(experiment._Shrinking, "advance", fail_for_seed_0)  # the forked workers inherit it
+    started = time.perf_counter()
     with pytest.raises(RuntimeError, match="a training worker failed(.|\n)*ArithmeticError: no more steps"):
-        run_recipe("state_map.py", "--out", str(tmp_path / "run"), *SMALL["state_map.py"], "--no-progress",
-                   "--workers", "2")  # fmt: skip
+        run_recipe("state_map.py", "--out", str(tmp_path / "run"), *SMALL["state_map.py"], "--episodes", "5000",
+                   "--no-progress", "--workers", "2")  # fmt: skip
+    # The other worker (seed 1, 5000 episodes: minutes) was stopped, not waited for.
+    assert time.perf_counter() - started < 8 and not multiprocessing.active_children()
 
 
 def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):

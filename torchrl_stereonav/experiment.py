@@ -318,8 +318,10 @@ class _Workers:
             self.goals.append(goal)
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.stop_event.set()  # on an error, workers still training stop at their next step
+    def __exit__(self, kind, *exc) -> None:
+        if kind is not None:  # an error or a hard Ctrl-C here: what the workers hold is lost anyway
+            for process in self.processes:
+                process.terminate()
         for connection in self.connections:
             try:
                 connection.send(("close",))
@@ -329,6 +331,7 @@ class _Workers:
             process.join(timeout=10)
             if process.is_alive():
                 process.terminate()
+                process.join()
         for connection in self.connections:
             connection.close()
 
