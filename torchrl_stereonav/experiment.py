@@ -118,8 +118,8 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     Ctrl-C it marks the run interrupted and raises ``KeyboardInterrupt``.
 
     ``workers > 1`` trains the runs in that many processes, each a contiguous group of
-    the runs (one CPU thread each), joined again at every checkpoint (a group whose
-    slowest run is there first waits). The records, the learnt state and the logs
+    the runs (one CPU thread each) that trains on without waiting for the others; a
+    checkpoint joins each group's last report. The records, the learnt state and the logs
     equal those of ``workers=1`` (tested); it needs :attr:`OnlineTrainer.can_subset`
     and at most one worker per run. On a machine with several cores this uses them:
     one process steps its batch on one core, as the tensors of a few dozen runs
@@ -145,8 +145,9 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
 
-    alone = workers == 1 or _Shrinking(trainer).done(episodes)  # (nothing to train: no processes)
-    with Interrupt() as interrupt, (_Shrinking(trainer) if alone else _Workers(trainer, workers)) as batch:
+    batch = _Shrinking(trainer)
+    alone = workers == 1 or batch.done(episodes)  # (nothing to train: no processes)
+    with Interrupt() as interrupt, (batch if alone else _Workers(trainer, workers)) as batch:
         bar = tqdm(total=episodes, initial=min(batch.slowest, episodes), disable=not progress,
                    desc=f"{stage}: episodes")  # fmt: skip
         for new in batch.checkpoints(episodes, every, interrupt):

@@ -410,11 +410,11 @@ class WatkinsQLambda:
         if self._visits is not None:
             state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
-            # Only the live entries: slots past a robot's length hold leftovers that no
-            # update reads, and the capacity depends on the batch's longest trace.
+            # Up to the longest trace (the capacity depends on the batch's history); dead
+            # slots hold value 0 already, and index 0 here (their indices are leftovers).
             n = max(int(self._length.max()), 1)
             live = torch.arange(n, device=self._index.device) < self._length.unsqueeze(-1)
-            state.update(index=torch.where(live, self._index[:, :n], 0), value=torch.where(live, self._value[:, :n], 0.0),
+            state.update(index=torch.where(live, self._index[:, :n], 0), value=self._value[:, :n].clone(),
                          length=self._length.clone())  # fmt: skip
         elif self._robots:
             state["param_traces"] = [[t.clone() for t in traces] for traces in self._param_traces]
