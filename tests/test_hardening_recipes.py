@@ -120,6 +120,15 @@ def test_workers_give_the_same_run_and_resume_across_worker_counts(tmp_path, mon
     assert results(out) == results(whole) and logs(out) == logs(whole)
 
 
+@pytest.mark.parametrize("recipe", ["initial_resolution.py", "width_transfer.py"])
+def test_the_other_learning_recipes_give_the_same_run_with_workers(tmp_path, recipe):
+    args = [*SMALL[recipe], "--no-progress"]
+    run_recipe(recipe, "--out", str(tmp_path / "one"), *args)
+    run_recipe(recipe, "--out", str(tmp_path / "two"), *args, "--workers", "2")
+    assert results(tmp_path / "two") == results(tmp_path / "one")
+    assert logs(tmp_path / "two") == logs(tmp_path / "one")
+
+
 def test_a_failing_worker_is_a_clear_error_and_stops_the_others(tmp_path, monkeypatch):
     import multiprocessing
     import time
