@@ -38,7 +38,7 @@ class PaperExploration(TensorDictModuleBase):
     rows: the tie-break scores, the scores among the other allowed actions, and
     the explore draws. A run none of whose rows will step (TorchRL's ``"_step"``
     entry all False for it) reads nothing, so runs that stand still keep their
-    streams. Works on action values from a table or a network. Writes
+    streams. Works on finite action values from a table or a network (a NaN has no rank). Writes
     ``"action"`` (int64) and ``"ambiguous"`` (bool).
 
     Under TorchRL's ``set_exploration_type`` with a deterministic type
