@@ -257,8 +257,9 @@ class TrainOptions(RunOptions):
     workers: int = dataclasses.field(default=1, metadata={"help": "processes that train the seeds (same results)"})
 
     def __post_init__(self) -> None:
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise ValueError(f"workers must be an int >= 1, got {self.workers!r}")
+        from torchrl_stereonav.config import check_int
+
+        check_int("workers", self.workers, 1)
         seeds = getattr(self, "seeds", None)
         if seeds is not None and self.workers > len(seeds):
             raise ValueError(f"workers must be at most the number of seeds ({len(seeds)}), got {self.workers}")

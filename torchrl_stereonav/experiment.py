@@ -20,13 +20,15 @@ from tqdm import tqdm
 
 import torch
 
-from torchrl_stereonav.config import ExperimentConfig
+from torchrl_stereonav.config import ExperimentConfig, check_int
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.cli import Interrupt, RunDirectory
-from torchrl_stereonav.training import OnlineTrainer, concat_runs, evaluate, evaluation_starts, log_records, select_run
+from torchrl_stereonav.training import (
+    OnlineTrainer, _trainer_from_state, concat_runs, evaluate, evaluation_starts, log_records, select_run,
+)  # fmt: skip
 
-__all__ = ["SUMMARY_KEYS", "build_trainer", "check_workers", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
+__all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
 SUMMARY_KEYS = (
     "eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "new_cells",
@@ -136,7 +138,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     """
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an int >= 1, got {every!r}")
-    check_workers(workers, trainer)
+    _check_workers(workers, trainer)
     saved = resumed_stage(run, stage)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
@@ -169,10 +171,9 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     return records
 
 
-def check_workers(workers: int, trainer: OnlineTrainer) -> None:
+def _check_workers(workers: int, trainer: OnlineTrainer) -> None:
     """Refuses a ``workers`` count that :func:`train_episodes` cannot use for ``trainer``."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    check_int("workers", workers, 1)
     if workers > 1 and not trainer.can_subset:
         raise ValueError("workers > 1 needs a trainer of runs (batch [R, B]) of a table, without a replay "
                          "buffer or an observation transform")  # fmt: skip
@@ -299,11 +300,8 @@ class _Workers:
         try:
             for group in self.groups:
                 parent, child = self.context.Pipe()
-                process = self.context.Process(
-                    target=_worker, daemon=True,
-                    args=(child, env.config, self.trainer.agent, [self.trainer.seeds[r] for r in group],
-                          self.trainer.robots, str(env.device), self.stop_event),
-                )  # fmt: skip
+                process = self.context.Process(target=_worker, daemon=True,
+                                               args=(child, str(env.device), self.stop_event))  # fmt: skip
                 process.start()
                 child.close()
                 # Until it reports, a worker's part of a checkpoint is the state it started from.
@@ -386,18 +384,15 @@ class _Workers:
         self.trainer.load_state_dict(self.joined() if state is None else state)
 
 
-def _worker(connection, env_config, agent, seeds, robots, device, stop_event) -> None:
-    """A :class:`_Workers` process: a trainer of ``seeds`` that advances when asked."""
+def _worker(connection, device: str, stop_event) -> None:
+    """A :class:`_Workers` process: the trainer of the state it is sent, advancing when asked."""
     import signal
     import traceback
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     try:
-        env = StereoNavEnv(env_config, batch_size=[len(seeds), robots], seed=list(seeds), device=device)
-        trainer = OnlineTrainer(env, agent)
-        trainer.load_state_dict(_loads(connection.recv_bytes()))
-        batch = _Shrinking(trainer)
+        batch = _Shrinking(_trainer_from_state(_loads(connection.recv_bytes()), device=device))
         connection.send(("ready", batch.slowest, batch.goal))
         while True:
             message = connection.recv()

@@ -408,12 +408,8 @@ class OnlineTrainer:
                            for r in runs) or len(set(runs)) != len(runs):  # fmt: skip
             raise ValueError(f"runs must be distinct run indices in [0, {self.num_runs - 1}], got {runs!r}")
         state = self.state_dict() if state is None else state
-        env = self.base_env
-        sub_env = StereoNavEnv(env.config, batch_size=[len(runs), self.robots], seed=[self.seeds[r] for r in runs],
-                               device=env.device)  # fmt: skip
-        sub = OnlineTrainer(sub_env, self.agent, logger=self.logger)
-        sub.load_state_dict(concat_runs([select_run(state, r) for r in runs]))
-        return sub
+        return _trainer_from_state(concat_runs([select_run(state, r) for r in runs]), device=self.base_env.device,
+                                   logger=self.logger)  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`, atomically: ``ValueError`` on a mismatched or
@@ -740,17 +736,23 @@ def trainer_from_checkpoint(path: str | os.PathLike, *, device: Any = None) -> O
     """
     state = _read_checkpoint(path)
     try:
-        if not isinstance(state, dict) or not isinstance(state.get("env_config"), dict):
-            raise ValueError("it holds no 'env_config'")
-        agent = state.get("agent")
-        if not isinstance(agent, dict):
-            raise ValueError("it holds no 'agent'")
-        env = StereoNavEnv(StereoNavConfig(**state["env_config"]), batch_size=state.get("batch_size"),
-                           seed=state.get("seeds"), device=device)  # fmt: skip
-        trainer = OnlineTrainer(env, AgentConfig(**agent))
-        trainer.load_state_dict(state)
+        return _trainer_from_state(state, device=device)
     except (TypeError, ValueError) as error:
         raise ValueError(f"checkpoint {str(path)!r}: {error}") from None
+
+
+def _trainer_from_state(state: dict, *, device: Any = None, logger: Any = None) -> OnlineTrainer:
+    """A tabular trainer of the env config, batch size, seeds and agent a
+    :meth:`~OnlineTrainer.state_dict` names, with that state loaded."""
+    if not isinstance(state, dict) or not isinstance(state.get("env_config"), dict):
+        raise ValueError("it holds no 'env_config'")
+    agent = state.get("agent")
+    if not isinstance(agent, dict):
+        raise ValueError("it holds no 'agent'")
+    env = StereoNavEnv(StereoNavConfig(**state["env_config"]), batch_size=state.get("batch_size"),
+                       seed=state.get("seeds"), device=device)  # fmt: skip
+    trainer = OnlineTrainer(env, AgentConfig(**agent), logger=logger)
+    trainer.load_state_dict(state)
     return trainer
 
 
