@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
         runs = [{"seed": r["seed"],
                  **{f"after_{n}": {k: _at(r, k, n) for k in FIGURES} for n in args.checkpoints},
                  "ambiguous_triggers": _at(r, "ambiguous_triggers", args.checkpoints[-1]),
-                 "loop_triggers": _at(r, "loop_triggers", args.checkpoints[-1])}
+                 "loop_triggers": _at(r, "loop_triggers", args.checkpoints[-1]),
+                 "mixed_triggers": _at(r, "mixed_triggers", args.checkpoints[-1])}
                 for r in rows if r["variant"] == name]  # fmt: skip
         entry = {"changes": changes, "runs": runs,
                  "seconds": sum(c["seconds"] for c in swept["cells"] if c["cell"].startswith(name + "/"))}  # fmt: skip

@@ -413,3 +413,45 @@ def test_count_based_trigger_halves_a_cell_after_n_steps():
         SplitTrigger(HybridStateMap(10, 7), loop_window=None).load_state_dict(state)
     with pytest.raises(ValueError, match="split_visits"):
         SplitTrigger(cells, split_visits=0)
+
+
+def test_a_failure_where_the_action_also_succeeded_triggers_a_split():
+    """split_mixed: a failed action splits its cell once the same (cell, action) has a
+    succeed point too; failures of an action that never succeeded there, and successes,
+    do not trigger; split=False counts the triggers and splits nothing."""
+
+    def step(action, x, failed, runs=False):  # one robot in cell 9 (x_left 32..63, d' 2..3)
+        td = TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),
+                         "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
+                         "next": {"reward": torch.tensor([[-1000.0 if failed else 0.0]]),
+                                  "done": torch.tensor([[False]])}}, [1])  # fmt: skip
+        return td.unsqueeze(0) if runs else td
+
+    cells = HybridStateMap(10, 7)
+    trigger = SplitTrigger(cells, loop_window=None, split_mixed=True)
+    # Action 4 fails at x 45 (only fails so far), then succeeds at x 40 (a success never
+    # triggers), then fails at x 50: its lists are mixed now.
+    steps = [(4, 45, True), (4, 40, False), (2, 41, True), (4, 50, True), (2, 42, False), (2, 43, True)]
+    assert [trigger.observe(step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]], [], [[0, 9]]]
+    assert trigger.mixed_triggers.tolist() == [2] and trigger.ambiguous_triggers.tolist() == [0]
+    assert cells.mixed(torch.tensor([9, 9, 9, 10]), torch.tensor([4, 2, 0, 4])).tolist() == [True, True, False, False]
+    (result,) = trigger.split(torch.tensor([[0, 9]]))
+    # The cuts separate action 4's success at x 40 from its failures at 45 and 50, and
+    # action 2's success at 42 from its failures at 41 and 43: three parts, none mixed.
+    assert result.boxes.tolist() == [[32, 42, 34, 36], [42, 43, 34, 36], [43, 64, 34, 36]]
+    children = torch.tensor(result.children).repeat(2)
+    assert not cells.mixed(children, torch.tensor([4, 4, 4, 2, 2, 2])).any()
+    off = SplitTrigger(HybridStateMap(10, 7), loop_window=None)  # the paper's triggers only
+    assert [off.observe(step(*s)).tolist() for s in steps] == [[]] * 6 and off.mixed_triggers.tolist() == [0]
+    static = SplitTrigger(HybridStateMap(10, 7, runs=1), loop_window=None, split_mixed=True, split=False)
+    assert [static.observe(step(*s, runs=True)).tolist() for s in steps] == [[]] * 6
+    assert static.mixed_triggers.tolist() == [2] and static.map.num_cells == [70]
+    # The counter round-trips; a checkpoint written before the option existed starts it at 0.
+    twin = SplitTrigger(HybridStateMap(10, 7), loop_window=None, split_mixed=True)
+    twin.load_state_dict(trigger.state_dict())
+    assert twin.mixed_triggers.tolist() == [2]
+    older = {k: v for k, v in trigger.state_dict().items() if k != "mixed_triggers"}
+    twin.load_state_dict(older)
+    assert twin.mixed_triggers.tolist() == [0]
+    with pytest.raises(ValueError, match="split_mixed must be a bool"):
+        SplitTrigger(cells, split_mixed=1)

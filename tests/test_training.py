@@ -109,6 +109,7 @@ OPTIONS = [
     {"split": False}, {"loop_window": None}, {"alpha_visits": 10}, {"lam": 0.0}, {"forgive_clean": False},
     {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95}, {"trace": "replacing_clear", "lost_credit": "pair"},
     {"lost_credit": "pair", "alpha_visits": 10}, {"split_visits": 30, "loop_window": None},
+    {"split_mixed": True, "lost_credit": "pair", "alpha_visits": 10, "loop_window": None},
 ]  # fmt: skip
 
 

@@ -75,6 +75,9 @@ class AgentConfig:
         alpha_visits: experiment, not the paper: a step size decaying with the visits
             of each (cell, action) (see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`);
             None keeps alpha constant.
+        split_mixed: experiment, not the paper: an action that failed in a cell where it
+            also succeeded triggers a split of the cell (see
+            :class:`~torchrl_stereonav.statemap.SplitTrigger`).
     """
 
     n_x: int = 10
@@ -92,6 +95,7 @@ class AgentConfig:
     loop_as_failure: bool = False
     split_visits: int | None = None
     alpha_visits: int | None = None
+    split_mixed: bool = False
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -106,7 +110,7 @@ class AgentConfig:
             raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {self.lost_credit!r}")
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
-        for name in ("split", "forgive_clean", "loop_as_failure"):
+        for name in ("split", "forgive_clean", "loop_as_failure", "split_mixed"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)

@@ -164,6 +164,7 @@ class OnlineTrainer:
         self.trigger = SplitTrigger(
             self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
             loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits,
+            split_mixed=agent.split_mixed,
         ) if self.tabular else None  # fmt: skip
         runs, rows = self.num_runs, env.batch_size.numel()
         self._frames = torch.zeros(runs, dtype=torch.int64)

@@ -339,6 +339,16 @@ class HybridStateMap(nn.Module):
         fail, succeed = self.experience(cell, run)
         return fail.flatten(1).any(1) & succeed.flatten(1).any(1)
 
+    def mixed(self, cells: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Bool, the shape of ``cells``: the (cell, action) has both fail and succeed points.
+
+        ``cells`` and ``actions``: int64 tensors of one shape (``[R, ...]`` with runs),
+        read from the per-cell counts (exact zeros), without touching the grids.
+        """
+        slots = (self._run_offsets(cells.shape, self.max_cells) + cells) * self.num_actions + actions
+        counts = self._counts.view(-1, 3)[slots.reshape(-1)].reshape(*cells.shape, 3)
+        return (counts[..., 0] > 0) & (counts[..., 1] > 0)
+
     # ------------------------------------------------------------------ splitting
     def may_split(self, cells: torch.Tensor | int, runs: torch.Tensor | int = 0) -> torch.Tensor | bool:
         """False where :meth:`split` certainly finds nothing to cut.

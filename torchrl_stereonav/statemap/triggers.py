@@ -15,6 +15,7 @@ from torchrl_stereonav.statemap.protocol import MapFullError, SplitFollower, Spl
 __all__ = ["SplitTrigger"]
 
 TURN_LEFT, TURN_RIGHT = 0, 1
+_COUNTERS = ("splits", "ambiguous_triggers", "loop_triggers", "mixed_triggers", "refused")  # per run
 _log = logging.getLogger(__name__)
 
 
@@ -34,6 +35,19 @@ class SplitTrigger:
       instead of acting. The loop's cell is the one of the state the last
       action was taken in; the robot's history restarts after a trigger and at
       every episode end.
+
+    and, with ``split_mixed`` (an experiment, not the paper), when
+
+    * an action *failed* (negative instant reward) in a cell where the same
+      action also succeeded: the (cell, action)'s fail and succeed lists are
+      both non-empty, the paper's ambiguity at the level of one action. The
+      paper's ambiguous-state trigger waits until *every* action of the cell is
+      negative, which, once lost steps no longer flow back along the traces
+      (``lost_credit="pair"``), never happens: a cell where the 24-inch step
+      overshoots at the near poses and not at the far ones then keeps that
+      action's value low in the whole cell, and the robot creeps with short
+      steps. The cut is the splitter's (:func:`~torchrl_stereonav.statemap.splitter.cut_box`),
+      from the same lists; counted in ``mixed_triggers``.
 
     Every split is passed to the ``followers`` (the Q table, the learner: see
     :class:`~torchrl_stereonav.statemap.SplitFollower`). A map at its capacity
@@ -62,6 +76,8 @@ class SplitTrigger:
             the robots of its run have taken this many steps from it; the halves
             start counting from 0. The paper's triggers are still counted, but only
             the counts split.
+        split_mixed: an experiment, off by default (not the paper): a failed action
+            whose (cell, action) also has succeed points triggers a split (see above).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -88,6 +104,7 @@ class SplitTrigger:
         split: bool = True,
         loop_as_failure: bool = False,
         split_visits: int | None = None,
+        split_mixed: bool = False,
     ) -> None:
         state_map = getattr(state_map, "map", state_map)
         if not isinstance(state_map, HybridStateMap):
@@ -96,7 +113,7 @@ class SplitTrigger:
                                         or loop_window < 2):  # fmt: skip
             raise ValueError(f"loop_window must be an int >= 2 or None, got {loop_window!r}")
         for name, value in (("split_ambiguous", split_ambiguous), ("split", split),
-                            ("loop_as_failure", loop_as_failure)):  # fmt: skip
+                            ("loop_as_failure", loop_as_failure), ("split_mixed", split_mixed)):  # fmt: skip
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
         if split_visits is not None and (isinstance(split_visits, bool) or not isinstance(split_visits, int)
@@ -107,7 +124,7 @@ class SplitTrigger:
                 raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
         self.map, self.followers = state_map, list(followers)
         self.loop_window, self.split_ambiguous, self.split_enabled = loop_window, split_ambiguous, split
-        self.loop_as_failure = loop_as_failure
+        self.loop_as_failure, self.split_mixed = loop_as_failure, split_mixed
         self.split_visits = split_visits
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits only).
@@ -118,6 +135,7 @@ class SplitTrigger:
         self.splits = torch.zeros(runs, dtype=torch.int64)  # split events that created cells
         self.ambiguous_triggers = torch.zeros(runs, dtype=torch.int64)
         self.loop_triggers = torch.zeros(runs, dtype=torch.int64)
+        self.mixed_triggers = torch.zeros(runs, dtype=torch.int64)  # failures of mixed (cell, action)s
         self.refused = torch.zeros(runs, dtype=torch.int64)  # splits refused at capacity
         if loop_window is not None:
             pattern = torch.arange(loop_window) % 2
@@ -149,6 +167,11 @@ class SplitTrigger:
             ambiguous = ambiguous if live is None else ambiguous & live
             trigger = ambiguous
             self.ambiguous_triggers += self._per_run(ambiguous)
+        if self.split_mixed:
+            failed = (reward < 0) & self.map.mixed(cells.reshape(shape), action.long())
+            failed = failed.reshape(-1) if live is None else failed.reshape(-1) & live
+            trigger = trigger | failed
+            self.mixed_triggers += self._per_run(failed)
         if self.loop_window is not None:
             if self.history is None or self.history.shape[0] != rows:
                 self.history = torch.full((rows, self.loop_window), -1, dtype=torch.int64, device=device)
@@ -239,14 +262,20 @@ class SplitTrigger:
             "splits": self.splits.clone(),
             "ambiguous_triggers": self.ambiguous_triggers.clone(),
             "loop_triggers": self.loop_triggers.clone(),
+            "mixed_triggers": self.mixed_triggers.clone(),
             "refused": self.refused.clone(),
             "visits": None if self.visits is None else self.visits.cpu().clone(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Restores :meth:`state_dict` (after validating every entry)."""
+        """Restores :meth:`state_dict` (after validating every entry).
+
+        A counter added after a checkpoint was written (``mixed_triggers``) starts at 0,
+        as the option it counts did not exist then.
+        """
         runs = self.map.num_runs
-        for name in ("splits", "ambiguous_triggers", "loop_triggers", "refused"):
+        state = {"mixed_triggers": torch.zeros(runs, dtype=torch.int64), **state}
+        for name in _COUNTERS:
             value = state.get(name)
             if not (isinstance(value, torch.Tensor) and value.dtype == torch.int64 and value.shape == (runs,)
                     and bool((value >= 0).all())):  # fmt: skip
@@ -274,5 +303,5 @@ class SplitTrigger:
         self.states = None if state.get("states") is None else state["states"].clone().to(device)
         if self.loop_window is not None:
             self._patterns = self._patterns.to(device)
-        for name in ("splits", "ambiguous_triggers", "loop_triggers", "refused"):
+        for name in _COUNTERS:
             setattr(self, name, state[name].clone())
