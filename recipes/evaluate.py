@@ -6,8 +6,10 @@ Every seed's checkpoint in ``--run``'s ``checkpoints/seed{s}.pt`` (written by
 map, table) and tested greedily, as the recipe tests it, on ``--starts`` starts
 drawn with ``--starts-seed`` in the run's own task: a validation set, or a second
 test set beside the recipe's own. Nothing is learned and no map changes. Writes
-JSON to ``--out``: ``runs`` (one entry per seed: the test figures and the map's
-cells), ``summary`` (mean and 95% interval over seeds), the start set and
+JSON to ``--out``: ``runs`` (one entry per seed: the test figures, the actions
+of the caught tests, how the failed ones ended, and the map's cells), ``summary``
+(mean and 95% interval over seeds), ``failures`` (the failed tests of all seeds
+by how they ended: lost loops, turn loops, other), the start set and
 ``wall_seconds``.
 
     python recipes/evaluate.py --run runs/state_map --starts 300 --starts-seed 7 --out runs/state_map/eval_7.json
@@ -112,6 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
         "wall_seconds": time.perf_counter() - started,
     }
     results["worst_seed_success_rate"] = min(r["success_rate"] for r in runs)
+    results["failures"] = {kind: sum(r["failures"][kind] for r in runs) for kind in runs[0]["failures"]}
     write_json(out, results)
     print(f"{len(runs)} seeds on {config.starts} starts (seed {config.starts_seed}): caught "
           f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "

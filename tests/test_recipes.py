@@ -77,6 +77,10 @@ def test_state_map_recipe(tmp_path: Path):
                 theirs["new_cells"])  # fmt: skip
     assert same["summary"]["success_rate"]["n"] == 3
     assert same["worst_seed_success_rate"] == min(r["eval_success_rate"] for r in runs)
+    # Every failed test is counted once, by how it ended, per seed and in all.
+    for mine in same["runs"]:
+        assert sum(mine["failures"].values()) == round(5 * (1 - mine["success_rate"]))
+    assert same["failures"] == {k: sum(r["failures"][k] for r in same["runs"]) for k in ("lost_loop", "turn_loop", "other")}
     run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--no-progress")
     other = json.loads((out / "evaluate_7_9.json").read_text())
     assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"]

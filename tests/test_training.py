@@ -13,6 +13,8 @@ from torchrl.envs import Compose
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.envs import StereoNavConfig
+from torchrl_stereonav.transforms import HybridStateQuantizer
 from torchrl_stereonav.tabular import PaperExploration, TabularQ
 from torchrl_stereonav.training import (
     AgentConfig,
@@ -282,15 +284,40 @@ def test_greedy_tests_through_rollout_equal_a_step_by_step_loop():
     rule = PaperExploration(greedy_prob=1.0, ambiguous="greedy", generator=torch.Generator().manual_seed(0))
     td = env.reset(starts.clone(), set_state=True)
     steps = [-1] * 30
+    taken = [[] for _ in range(30)]
     for step in range(60):
         td.set("state_index", t.quantizer.lookup(td["physical_state"]))
         rule(t.q(td))
         out = env.step(td)["next"]
         for row in range(30):
-            if steps[row] < 0 and bool(out["terminated"][row]):
-                steps[row] = step + 1
+            if steps[row] < 0:
+                taken[row].append(int(td["action"][row]))
+                if bool(out["terminated"][row]):
+                    steps[row] = step + 1
         td = out.exclude("reward", "done", "terminated", "truncated")
     assert result["steps"] == steps and any(s > 0 for s in steps)
+    caught = [row for row in range(30) if steps[row] > 0]
+    counts = [sum(taken[row].count(a) for row in caught) / len(caught) for a in range(5)]
+    assert result["caught_actions"] == pytest.approx(counts, rel=1e-12)
+
+
+def test_greedy_tests_say_how_they_failed():
+    """A table that always turns left loses the target and is undone forever (a lost loop);
+    one that turns towards the image centre swings across it (a turn loop)."""
+    config = StereoNavConfig()
+    starts = evaluation_starts(config, n=20, seed=3)
+    quantizer = HybridStateQuantizer(10, 7)
+    left = TabularQ(4096, 5)
+    left.table.data[:, 0] = 1.0
+    result = evaluate(config, quantizer, left, starts, max_steps=60)
+    assert result["success_rate"] == 0 and result["caught_actions"] is None
+    assert result["failures"] == {"lost_loop": 20, "turn_loop": 0, "other": 0}
+    centre = TabularQ(4096, 5)
+    segment = torch.arange(70) // 7  # cell ids of the 10 x 7 grid: x segment major
+    centre.table.data[:70, 0] = (segment < 5).double()  # target left of centre: turn left
+    centre.table.data[:70, 1] = (segment >= 5).double()
+    result = evaluate(config, quantizer, centre, starts, max_steps=60)
+    assert result["success_rate"] == 0 and result["failures"] == {"lost_loop": 0, "turn_loop": 20, "other": 0}
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):

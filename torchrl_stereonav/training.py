@@ -798,7 +798,10 @@ def evaluate(
 
     Returns:
         ``mean_steps``, ``success_rate``, ``mean_steps_success``, ``oracle_mean_steps``,
-        ``steps_ratio_to_oracle``, ``spl`` and the per-start ``steps`` (-1: not caught).
+        ``steps_ratio_to_oracle``, ``spl``, ``caught_actions`` (how often each action was
+        taken per caught test), ``failures`` (the failed tests by how their last 8 steps
+        went: ``lost_loop``, every step lost the target and was undone; ``turn_loop``, turn
+        left and right alternating; ``other``) and the per-start ``steps`` (-1: not caught).
     """
     runs = getattr(quantizer if quantizer is not None else q_module, "runs", None)
     n = starts.batch_size.numel()
@@ -826,18 +829,40 @@ def evaluate(
     steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
     if oracle_steps is None:
         oracle_steps = plan(config, starts.get("start_pose"), starts.get("target_position")).steps
-    results = [_test_figures(row, oracle_steps.cpu(), max_steps) for row in steps.reshape(-1, n)]
+    length = terminated.shape[-1]
+    actions = rollout.get("action").reshape(-1, n, length).cpu()
+    lost = rollout.get(("next", "lost")).reshape(-1, n, length).cpu()
+    results = [_test_figures(row, oracle_steps.cpu(), max_steps, a, l, config.num_actions)
+               for row, a, l in zip(steps.reshape(-1, n), actions, lost)]  # fmt: skip
     return results[0] if runs is None else results
 
 
-def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: int) -> dict:
-    """The figures of one run's greedy tests."""
+LOOP_TAIL = 8
+"""Steps at the end of a failed test that :func:`evaluate` reads to say how it failed."""
+
+
+def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: int, actions: torch.Tensor,
+                  lost: torch.Tensor, num_actions: int) -> dict:  # fmt: skip
+    """The figures of one run's greedy tests (``actions`` and ``lost``: ``[n, T]``, the rollout's)."""
     success = steps >= 0
     counted = torch.where(success, steps, max_steps).double()
     oracle = oracle_steps.double()
     # Success weighted by path length (Anderson et al. 2018): S * l / max(p, l).
     spl = torch.where(success, oracle / torch.maximum(counted, oracle), 0.0)
     oracle_mean = float(oracle.mean())
+    # Per caught test, how often each action was taken (None when none was caught).
+    taken = (torch.arange(actions.shape[-1]) < steps.unsqueeze(-1)) & success.unsqueeze(-1)
+    counts = torch.zeros(num_actions, dtype=torch.float64).index_add_(0, actions[taken].long(), torch.ones(
+        int(taken.sum()), dtype=torch.float64))  # fmt: skip
+    caught_actions = (counts / success.sum()).tolist() if bool(success.any()) else None
+    # How the failed tests end (their last LOOP_TAIL steps): a lost loop (every step lost the
+    # target and was undone: the greedy action, chosen again at the unchanged state), a turn
+    # loop (turn left / turn right alternating), or otherwise (no catch within max_steps).
+    tail = min(LOOP_TAIL, actions.shape[-1])
+    end, end_lost = actions[:, actions.shape[-1] - tail:], lost[:, lost.shape[-1] - tail:]
+    lost_loop = ~success & end_lost.all(-1)
+    turning = (end <= 1).all(-1) & (end[:, 1:] != end[:, :-1]).all(-1)
+    turn_loop = ~success & ~lost_loop & turning
     return {
         "mean_steps": float(counted.mean()),
         "success_rate": float(success.double().mean()),
@@ -845,5 +870,8 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
         "oracle_mean_steps": oracle_mean,
         "steps_ratio_to_oracle": float(counted.mean()) / oracle_mean,
         "spl": float(spl.mean()),
+        "caught_actions": caught_actions,
+        "failures": {"lost_loop": int(lost_loop.sum()), "turn_loop": int(turn_loop.sum()),
+                     "other": int((~success).sum() - lost_loop.sum() - turn_loop.sum())},
         "steps": steps.tolist(),
     }
