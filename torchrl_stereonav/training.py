@@ -861,7 +861,7 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
     tail = min(LOOP_TAIL, actions.shape[-1])
     end, end_lost = actions[:, actions.shape[-1] - tail:], lost[:, lost.shape[-1] - tail:]
     lost_loop = ~success & end_lost.all(-1)
-    turning = (end <= 1).all(-1) & (end[:, 1:] != end[:, :-1]).all(-1)
+    turning = (end <= 1).all(-1) & (end[:, 1:] != end[:, :-1]).all(-1)  # actions 0, 1: the turns
     turn_loop = ~success & ~lost_loop & turning
     return {
         "mean_steps": float(counted.mean()),

@@ -43,7 +43,8 @@ class SplitTrigger:
       both non-empty, the paper's ambiguity at the level of one action. The
       paper's ambiguous-state trigger waits until *every* action of the cell is
       negative, which, once lost steps no longer flow back along the traces
-      (``lost_credit="pair"``), never happens: a cell where the 24-inch step
+      (``lost_credit="pair"``), hardly happens (not once in 32 runs of the best
+      preset, docs/reproduction.md): a cell where the 24-inch step
       overshoots at the near poses and not at the far ones then keeps that
       action's value low in the whole cell, and the robot creeps with short
       steps. The cut is the splitter's (:func:`~torchrl_stereonav.statemap.splitter.cut_box`),
