@@ -28,7 +28,7 @@ from recipes import sweep  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
 from torchrl_stereonav.stats import mean_ci  # noqa: E402
 
-FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "new_cells")
+FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "new_cells", "lost_loops", "turn_loops")
 
 
 @dataclass

@@ -130,6 +130,7 @@ def main(argv: list[str] | None = None) -> dict:
                 cells, trigger = trainer.quantizer.map, trainer.trigger
                 point = {"episodes": n, "mean_steps": test["mean_steps"], "success_rate": test["success_rate"],
                          "steps_ratio_to_oracle": test["steps_ratio_to_oracle"], "spl": test["spl"],
+                         "lost_loops": test["failures"]["lost_loop"], "turn_loops": test["failures"]["turn_loop"],
                          "num_cells": cells.run_cells(run), "new_cells": cells.run_cells(run) - cells.initial_cells,
                          "ambiguous_triggers": int(trigger.ambiguous_triggers[run]),
                          "loop_triggers": int(trigger.loop_triggers[run]),

@@ -57,6 +57,7 @@ def test_state_map_recipe(tmp_path: Path):
         assert run["final_cells"] == 70 + run["new_cells"]
         assert 0.0 <= run["eval_success_rate"] <= 1.0 and 0.0 <= run["spl"] <= 1.0
         assert run["steps_ratio_to_oracle"] == pytest.approx(run["eval_mean_steps"] / run["oracle_mean_steps"])
+        assert run["eval_lost_loops"] + run["eval_turn_loops"] <= round(5 * (1 - run["eval_success_rate"]))
     mean = results["summary"]["eval_mean_steps"]
     assert mean["n"] == 3 and mean["mean"] == pytest.approx(sum(r["eval_mean_steps"] for r in runs) / 3)
     assert mean["ci95_low"] <= mean["mean"] <= mean["ci95_high"]

@@ -93,6 +93,8 @@ def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) 
             "oracle_mean_steps": test["oracle_mean_steps"],
             "steps_ratio_to_oracle": test["steps_ratio_to_oracle"],
             "spl": test["spl"],
+            "eval_lost_loops": test["failures"]["lost_loop"],
+            "eval_turn_loops": test["failures"]["turn_loop"],
         })  # fmt: skip
     return rows
 
