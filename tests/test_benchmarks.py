@@ -89,7 +89,11 @@ def test_learner_variants_writes_its_table(tmp_path: Path):
     runs = result["variants"]["lambda_0"]["runs"]
     assert [r["seed"] for r in runs] == [0, 1]
     assert all(r["after_1"]["new_cells"] <= r["after_2"]["new_cells"] for r in runs)
-    assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 for r in runs)
+    assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 and r["mixed_triggers"] == 0 for r in runs)
+    for r in runs:  # the failed tests that ended in loops are some of the failed tests
+        for n in (1, 2):
+            after = r[f"after_{n}"]
+            assert 0 <= after["lost_loops"] + after["turn_loops"] <= round(4 * (1 - after["success_rate"]))
     summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
     assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)
 
