@@ -39,7 +39,7 @@ from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.streams import derive_seed
-from torchrl_stereonav.statemap import SplitTrigger
+from torchrl_stereonav.statemap import SplitTrigger, alternating_turns
 from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
@@ -860,9 +860,9 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
     # loop (turn left / turn right alternating), or otherwise (no catch within max_steps).
     tail = min(LOOP_TAIL, actions.shape[-1])
     end, end_lost = actions[:, actions.shape[-1] - tail:], lost[:, lost.shape[-1] - tail:]
-    lost_loop = ~success & end_lost.all(-1)
-    turning = (end <= 1).all(-1) & (end[:, 1:] != end[:, :-1]).all(-1)  # actions 0, 1: the turns
-    turn_loop = ~success & ~lost_loop & turning
+    looped = ~success & (tail >= 2)  # a loop takes two steps at least
+    lost_loop = looped & end_lost.all(-1)
+    turn_loop = looped & ~lost_loop & alternating_turns(end)
     return {
         "mean_steps": float(counted.mean()),
         "success_rate": float(success.double().mean()),

@@ -4,7 +4,8 @@
 * :class:`HybridStateMap`: the partition of the physical grid into cells, the lookup,
   and the fail/succeed experience lists; one map per run.
 * :func:`cut_box`: the splitter, where to cut a cell.
-* :class:`SplitTrigger`: when to split (ambiguous states, action loops).
+* :class:`SplitTrigger`: when to split (ambiguous states, action loops:
+  :func:`alternating_turns`).
 * :class:`SplitResult` / :class:`SplitFollower`: the one protocol by which the Q table
   and the learner follow splits.
 
@@ -16,7 +17,7 @@ from torchrl_stereonav.statemap.edges import log_edges, uniform_edges
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitFollower, SplitResult
 from torchrl_stereonav.statemap.splitter import cut_box
-from torchrl_stereonav.statemap.triggers import SplitTrigger
+from torchrl_stereonav.statemap.triggers import SplitTrigger, alternating_turns
 
 __all__ = [
     "HybridStateMap",
@@ -24,6 +25,7 @@ __all__ = [
     "SplitFollower",
     "SplitResult",
     "SplitTrigger",
+    "alternating_turns",
     "cut_box",
     "log_edges",
     "uniform_edges",

@@ -12,11 +12,33 @@ from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitFollower, SplitResult
 
-__all__ = ["SplitTrigger"]
+__all__ = ["SplitTrigger", "alternating_turns"]
 
 TURN_LEFT, TURN_RIGHT = 0, 1
 _COUNTERS = ("splits", "ambiguous_triggers", "loop_triggers", "mixed_triggers", "refused")  # per run
 _log = logging.getLogger(__name__)
+
+
+def _turn_patterns(window: int, device=None) -> torch.Tensor:
+    """``[2, window]``: the two alternating turn sequences, L R L R .. and R L R L .."""
+    pattern = torch.arange(window, device=device) % 2 * (TURN_RIGHT - TURN_LEFT) + TURN_LEFT
+    return torch.stack((pattern, TURN_LEFT + TURN_RIGHT - pattern))
+
+
+def alternating_turns(actions: torch.Tensor, patterns: torch.Tensor | None = None) -> torch.Tensor:
+    """Bool ``[...]``: the actions along the last dimension alternate turn left / turn
+    right (``L R L R ..`` or ``R L R L ..``), the paper's action loop.
+
+    ``patterns`` (speed only): :func:`_turn_patterns` of the window, built once by a caller
+    that asks every step.
+
+    Examples:
+        >>> alternating_turns(torch.tensor([[0, 1, 0, 1], [1, 0, 1, 0], [0, 1, 1, 0], [0, 1, 0, 2]])).tolist()
+        [True, True, False, False]
+    """
+    if patterns is None:
+        patterns = _turn_patterns(actions.shape[-1], actions.device)
+    return (actions.unsqueeze(-2) == patterns).all(-1).any(-1)
 
 
 class SplitTrigger:
@@ -139,8 +161,7 @@ class SplitTrigger:
         self.mixed_triggers = torch.zeros(runs, dtype=torch.int64)  # failures of mixed (cell, action)s
         self.refused = torch.zeros(runs, dtype=torch.int64)  # splits refused at capacity
         if loop_window is not None:
-            pattern = torch.arange(loop_window) % 2
-            self._patterns = torch.stack((pattern, 1 - pattern))  # L R L R .. / R L R L ..
+            self._patterns = _turn_patterns(loop_window)
 
     def _per_run(self, flags: torch.Tensor) -> torch.Tensor:
         """Counts of True per run of ``[N]`` flags (rows run-major)."""
@@ -180,7 +201,7 @@ class SplitTrigger:
             history = torch.cat((self.history[:, 1:], action.reshape(-1, 1).long()), dim=1)
             if live is not None:
                 history = torch.where(live.unsqueeze(-1), history, self.history)
-            looping = (history.unsqueeze(1) == self._patterns).all(-1).any(-1)
+            looping = alternating_turns(history, self._patterns)
             looping = looping if live is None else looping & live
             if self.loop_as_failure:
                 if self.states is None or self.states.shape[0] != rows:
