@@ -318,6 +318,9 @@ def test_greedy_tests_say_how_they_failed():
     centre.table.data[:70, 1] = (segment >= 5).double()
     result = evaluate(config, quantizer, centre, starts, max_steps=60)
     assert result["success_rate"] == 0 and result["failures"] == {"lost_loop": 0, "turn_loop": 20, "other": 0}
+    # One step is no loop, whatever it did.
+    assert evaluate(config, quantizer, left, starts, max_steps=1)["failures"] == {"lost_loop": 0, "turn_loop": 0,
+                                                                                "other": 20}  # fmt: skip
 
 
 def test_bad_checkpoints_are_clear_errors(tmp_path):
