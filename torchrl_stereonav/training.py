@@ -852,8 +852,7 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
     oracle_mean = float(oracle.mean())
     # Per caught test, how often each action was taken (None when none was caught).
     taken = (torch.arange(actions.shape[-1]) < steps.unsqueeze(-1)) & success.unsqueeze(-1)
-    counts = torch.zeros(num_actions, dtype=torch.float64).index_add_(0, actions[taken].long(), torch.ones(
-        int(taken.sum()), dtype=torch.float64))  # fmt: skip
+    counts = torch.bincount(actions[taken].long(), minlength=num_actions).double()
     caught_actions = (counts / success.sum()).tolist() if bool(success.any()) else None
     # How the failed tests end (their last LOOP_TAIL steps): a lost loop (every step lost the
     # target and was undone: the greedy action, chosen again at the unchanged state), a turn
