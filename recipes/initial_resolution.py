@@ -65,6 +65,9 @@ class Config(ExperimentConfig, TrainOptions):
         check_int("checkpoint_every", self.checkpoint_every, 1)
         if not self.segments or not self.episodes:
             raise ValueError("segments and episodes must each hold at least one value")
+        if self.agent.n_x != PRESETS[self.preset or "paper"].n_x:  # segments would override it silently
+            raise ValueError(f"agent.n_x is set by segments in this recipe, got agent.n_x={self.agent.n_x}: "
+                             f"use --segments {self.agent.n_x}")  # fmt: skip
         for agent in self.agents().values():
             for n_x in self.segments:  # each resolution must be a valid map of this image
                 ExperimentConfig(seeds=self.seeds, env=self.env, agent=agent.replace(n_x=n_x), eval=self.eval)

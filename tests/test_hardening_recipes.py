@@ -206,6 +206,7 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("width_transfer.py", ["--episodes", "0"]),
         ("initial_resolution.py", ["--episodes", "5", "2"]),
         ("initial_resolution.py", ["--segments", "400"]),
+        ("initial_resolution.py", ["--agent.n_x", "20"]),  # segments set n_x: refused, not overridden
         ("dqn_features.py", ["--eval_starts", "0"]),
         ("dqn_features.py", ["--frames", "0"]),
         ("dqn_features.py", ["--lr", "nan"]),
