@@ -5,7 +5,9 @@ runs per second), side by side in one run:
 
 * one run, B = 1 (the paper's setting), with the default observation and with
   ``StereoNavConfig(column_features=False)``, beside the same pipeline without a
-  learner (env steps and policy calls only: the ceiling of any loop built on them);
+  learner (env steps and policy calls only: the ceiling of any loop built on them),
+  and TorchRL's floor of that pipeline: a trivial env, a pass-through transform
+  and a two-module policy that compute nothing, through the same calls;
 * R runs of B = 1 (seeds 0..R-1, the Figure 6 settings) as one batch: the
   aggregate rate and its ratio to the single-run rate (target >= 8);
 * one run, B = 4096, against the env alone (``step_and_maybe_reset`` with
@@ -31,6 +33,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from torchrl.envs import Transform, TransformedEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -40,6 +45,8 @@ from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.envs import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
+
+TARGET_B1 = 3000  # learning steps/s of one run at B = 1 (the issue's figure)
 
 
 @dataclass
@@ -90,6 +97,54 @@ def pipeline_rate(env_config: StereoNavConfig, agent: AgentConfig, steps: int, r
     return rates[len(rates) // 2]
 
 
+class _PassThrough(Transform):
+    """A transform that copies the observation to ``"state_index"``: the quantizer's place, no work."""
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=["observation"], out_keys=["state_index"])
+
+    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
+        return observation
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec["state_index"] = observation_spec["observation"].clone()
+        return observation_spec
+
+
+class _Constant(TensorDictModuleBase):
+    """Writes a constant to ``out_key``: the place of ``TabularQ`` or ``PaperExploration``, no work."""
+
+    def __init__(self, in_key: str, out_key: str, value: torch.Tensor) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys, self.value = [in_key], [out_key], value
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.out_keys[0], self.value)
+        return tensordict
+
+
+def framework_floor_rate(steps: int, repeats: int) -> float:
+    """TorchRL's floor of :func:`pipeline_rate`: ``TransformedEnv(TrivialEnv(), pass-through)
+    .step_and_maybe_reset`` and a ``TensorDictSequential`` of two modules that compute nothing,
+    steps per second. What is left of a B = 1 step's budget for the env's physics, the
+    quantizer, the policy and the learner is ``1 / target - 1 / floor``."""
+    env = TransformedEnv(TrivialEnv(), _PassThrough())
+    policy = TensorDictSequential(_Constant("state_index", "action_value", torch.zeros(5)),
+                                  _Constant("action_value", "action", torch.zeros((), dtype=torch.int64)))  # fmt: skip
+    td = policy(env.reset())
+    rates = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(steps):
+            td = policy(env.step_and_maybe_reset(td)[1])
+        rates.append(steps / (time.perf_counter() - start))
+    rates.sort()
+    return rates[len(rates) // 2]
+
+
 def env_alone_rate(env_config: StereoNavConfig, batch: int, calls: int, repeats: int) -> float:
     """The env's ``step_and_maybe_reset`` with random actions and no learner, robot-steps per second."""
     env = StereoNavEnv(env_config, batch_size=[batch], seed=0)
@@ -117,6 +172,7 @@ def main(argv: list[str] | None = None) -> dict:
     single = {n_x: loop_rate((), env, a, args.steps_b1, args.repeats) for n_x, a in ((10, agent), (320, fine))}
     single_lean = loop_rate((), lean, agent, args.steps_b1, args.repeats)
     pipeline = pipeline_rate(env, agent, args.steps_b1, args.repeats)
+    pipeline_floor = framework_floor_rate(args.steps_b1, args.repeats)
     runs = loop_rate((args.runs, 1), env, agent, args.steps_runs, args.repeats)
     big = {n_x: loop_rate((args.big_batch,), env, a, args.steps_big, args.repeats)
            for n_x, a in ((10, agent), (320, fine))}  # fmt: skip
@@ -128,7 +184,9 @@ def main(argv: list[str] | None = None) -> dict:
         "one_run_b1": {"steps_per_s": single[10], "steps_per_s_lean_observation": single_lean,
                        "steps_per_s_320_segments": single[320], "cost_ratio_320_over_70": single[10] / single[320],
                        "pipeline_without_learner_steps_per_s": pipeline,
-                       "target_steps_per_s_at_least": 3000},  # fmt: skip
+                       "pipeline_framework_floor_steps_per_s": pipeline_floor,
+                       "compute_budget_us_at_target": 1e6 / TARGET_B1 - 1e6 / pipeline_floor,
+                       "target_steps_per_s_at_least": TARGET_B1},  # fmt: skip
         "runs_b1": {"runs": args.runs, "aggregate_steps_per_s": runs, "ratio_to_one_run": runs / single[10],
                     "target_ratio_at_least": 8},  # fmt: skip
         "one_run_big_batch": {"batch_size": args.big_batch, "steps_per_s": big[10],

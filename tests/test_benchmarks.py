@@ -35,6 +35,10 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     one, runs, big = result["one_run_b1"], result["runs_b1"], result["one_run_big_batch"]
     assert one["steps_per_s"] > 0 and one["steps_per_s_lean_observation"] > 0
     assert one["pipeline_without_learner_steps_per_s"] > one["steps_per_s"]  # learning costs something
+    # The framework floor computes nothing, so it outruns the same calls with the real modules.
+    assert one["pipeline_framework_floor_steps_per_s"] > one["pipeline_without_learner_steps_per_s"]
+    assert one["compute_budget_us_at_target"] == pytest.approx(
+        1e6 / one["target_steps_per_s_at_least"] - 1e6 / one["pipeline_framework_floor_steps_per_s"])
     assert one["cost_ratio_320_over_70"] == pytest.approx(one["steps_per_s"] / one["steps_per_s_320_segments"])
     assert runs["runs"] == 3 and runs["ratio_to_one_run"] == pytest.approx(runs["aggregate_steps_per_s"] / one["steps_per_s"])
     assert big["batch_size"] == 8
