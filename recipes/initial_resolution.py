@@ -65,7 +65,9 @@ class Config(ExperimentConfig, TrainOptions):
         check_int("checkpoint_every", self.checkpoint_every, 1)
         if not self.segments or not self.episodes:
             raise ValueError("segments and episodes must each hold at least one value")
-        if self.agent.n_x != PRESETS[self.preset or "paper"].n_x:  # segments would override it silently
+        # segments set n_x: another agent.n_x would be overridden silently (a run's own config,
+        # below, holds its one resolution in both).
+        if self.agent.n_x != PRESETS[self.preset or "paper"].n_x and tuple(self.segments) != (self.agent.n_x,):
             raise ValueError(f"agent.n_x is set by segments in this recipe, got agent.n_x={self.agent.n_x}: "
                              f"use --segments {self.agent.n_x}")  # fmt: skip
         for agent in self.agents().values():
@@ -115,7 +117,7 @@ def main(argv: list[str] | None = None) -> dict:
             bar.update(len(config.episodes))
             continue
         stage = f"{name}/segments={segments}"
-        run_config = dataclasses.replace(config, agent=agents[name].replace(n_x=segments))
+        run_config = dataclasses.replace(config, agent=agents[name].replace(n_x=segments), segments=(segments,))
         trainer = build_trainer(run_config)
         resumed = resumed_stage(run_dir, stage)
         points = resumed["extra"]["points"] if resumed is not None else [[] for _ in config.seeds]
