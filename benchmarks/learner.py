@@ -86,12 +86,18 @@ def pipeline_rate(env_config: StereoNavConfig, agent: AgentConfig, steps: int, r
     quantizer).step_and_maybe_reset`` and the ``TensorDictSequential(TabularQ, PaperExploration)``
     policy, steps per second. The ceiling of any learning loop built from them."""
     trainer = OnlineTrainer(StereoNavEnv(env_config, seed=0), agent)
-    td = trainer.policy(trainer.env.reset())
+    return policy_loop_rate(trainer.env, trainer.policy, steps, repeats)
+
+
+def policy_loop_rate(env, policy, steps: int, repeats: int) -> float:
+    """Median steps per second of ``td = policy(env.step_and_maybe_reset(td)[1])`` over
+    ``repeats`` windows of ``steps`` steps, from ``policy(env.reset())``."""
+    td = policy(env.reset())
     rates = []
     for _ in range(repeats):
         start = time.perf_counter()
         for _ in range(steps):
-            td = trainer.policy(trainer.env.step_and_maybe_reset(td)[1])
+            td = policy(env.step_and_maybe_reset(td)[1])
         rates.append(steps / (time.perf_counter() - start))
     rates.sort()
     return rates[len(rates) // 2]
@@ -134,15 +140,7 @@ def framework_floor_rate(steps: int, repeats: int) -> float:
     env = TransformedEnv(TrivialEnv(), _PassThrough())
     policy = TensorDictSequential(_Constant("state_index", "action_value", torch.zeros(5)),
                                   _Constant("action_value", "action", torch.zeros((), dtype=torch.int64)))  # fmt: skip
-    td = policy(env.reset())
-    rates = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(steps):
-            td = policy(env.step_and_maybe_reset(td)[1])
-        rates.append(steps / (time.perf_counter() - start))
-    rates.sort()
-    return rates[len(rates) // 2]
+    return policy_loop_rate(env, policy, steps, repeats)
 
 
 def env_alone_rate(env_config: StereoNavConfig, batch: int, calls: int, repeats: int) -> float:
