@@ -387,6 +387,7 @@ def cases() -> list[Case]:
         c("config", "AgentConfig(alpha_visits=0)", lambda f: AgentConfig(alpha_visits=0), ("alpha_visits",)),
         c("config", "EvalConfig(starts=0)", lambda f: EvalConfig(starts=0), ("starts",)),
         c("config", "EvalConfig(seed=2**70)", lambda f: EvalConfig(seed=2**70), ("seed",)),
+        c("config", "EvalConfig(ties='lowest')", lambda f: EvalConfig(ties="lowest"), ("ties",)),
         c("config", "ExperimentConfig(seeds=(1.5,))", lambda f: ExperimentConfig(seeds=(1.5,)), ("seeds",)),
         c("config", "ExperimentConfig(seeds=(2**70,))",
           lambda f: OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=list(ExperimentConfig(seeds=(2**70,)).seeds))),

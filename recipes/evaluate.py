@@ -27,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
-from torchrl_stereonav.config import EvalConfig, ExperimentConfig, check_int, check_seed
+from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_int, check_seed
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
 from torchrl_stereonav.training import trainer_from_checkpoint
@@ -44,6 +44,8 @@ class Config:
     starts_seed: int = field(default=7, metadata={"help": "seed of the start set"})
     out: Path | None = field(default=None, metadata={"help": "JSON output (default: RUN/evaluate_N_S.json)"})
     max_steps: int | None = field(default=None, metadata={"help": "step cap of a test (default: the run's)"})
+    ties: str | None = field(default=None, metadata={"help": "tie-break of the tests: random or first "
+                                                             "(default: the run's)"})
     progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
 
     def __post_init__(self) -> None:
@@ -51,6 +53,8 @@ class Config:
         check_seed("starts_seed", self.starts_seed)
         if self.max_steps is not None:
             check_int("max_steps", self.max_steps, 1)
+        if self.ties is not None and self.ties not in TIES:
+            raise ValueError(f"ties must be one of {TIES}, got {self.ties!r}")
 
 
 def run_config(run: Path) -> dict:
@@ -88,7 +92,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = config.out or config.run / f"evaluate_{config.starts}_{config.starts_seed}.json"
     # The run's own test step cap unless one is given.
     max_steps = config.max_steps if config.max_steps is not None else saved.get("eval", {}).get("max_steps")
-    tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps)
+    ties = config.ties if config.ties is not None else saved.get("eval", {}).get("ties", "random")
+    tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps, ties=ties)
     runs, starts = [], None
     for seed, path in tqdm(found, disable=not config.progress, desc="seeds"):
         try:
@@ -108,6 +113,7 @@ def main(argv: list[str] | None = None) -> dict:
         "starts": config.starts,
         "starts_seed": config.starts_seed,
         "max_steps": tests.max_steps,
+        "ties": tests.ties,
         "oracle_mean_steps": float(oracle.double().mean()),
         "runs": runs,
         "summary": summarize(runs, (*FIGURES, "new_cells")),

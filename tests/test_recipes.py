@@ -71,7 +71,7 @@ def test_state_map_recipe(tmp_path: Path):
     run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--out",
                str(tmp_path / "same.json"), "--no-progress")  # fmt: skip
     same = json.loads((tmp_path / "same.json").read_text())
-    assert [r["seed"] for r in same["runs"]] == [3, 5, 6] and same["max_steps"] is None
+    assert [r["seed"] for r in same["runs"]] == [3, 5, 6] and same["max_steps"] is None and same["ties"] == "random"
     for mine, theirs in zip(same["runs"], runs):
         assert (mine["success_rate"], mine["mean_steps"], mine["steps_ratio_to_oracle"], mine["spl"], mine["new_cells"]) \
             == (theirs["eval_success_rate"], theirs["eval_mean_steps"], theirs["steps_ratio_to_oracle"], theirs["spl"],
@@ -82,9 +82,9 @@ def test_state_map_recipe(tmp_path: Path):
     for mine in same["runs"]:
         assert sum(mine["failures"].values()) == round(5 * (1 - mine["success_rate"]))
     assert same["failures"] == {k: sum(r["failures"][k] for r in same["runs"]) for k in ("lost_loop", "turn_loop", "other")}
-    run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--no-progress")
+    run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--ties", "first", "--no-progress")
     other = json.loads((out / "evaluate_7_9.json").read_text())
-    assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"]
+    assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"] and other["ties"] == "first"
     (out / "checkpoints" / "seed5.pt").unlink()
     with pytest.raises(SystemExit, match=r"lacks the checkpoints of seeds \[5\]"):
         run_recipe("evaluate.py", "--run", str(out), "--no-progress")

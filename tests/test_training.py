@@ -323,6 +323,32 @@ def test_greedy_tests_say_how_they_failed():
                                                                                 "other": 20}  # fmt: skip
 
 
+def test_greedy_tests_break_ties_at_random_or_to_the_first_action():
+    """ties="first": a table that has learnt nothing always takes action 0, whatever the seed,
+    as a table that prefers it does; ties="random": its tests are seeded random walks. Where
+    every cell has one best action the two rules agree."""
+    config = StereoNavConfig()
+    starts = evaluation_starts(config, n=20, seed=3)
+    quantizer = HybridStateQuantizer(10, 7)
+    blank, left = TabularQ(4096, 5), TabularQ(4096, 5)
+    left.table.data[:, 0] = 1.0
+    first = evaluate(config, quantizer, blank, starts, max_steps=60, ties="first")
+    assert first == evaluate(config, quantizer, blank, starts, max_steps=60, ties="first", seed=1)
+    assert first == evaluate(config, quantizer, left, starts, max_steps=60)
+    assert first["failures"] == {"lost_loop": 20, "turn_loop": 0, "other": 0}
+    walks = [evaluate(config, quantizer, blank, starts, max_steps=60, seed=s) for s in (0, 1)]
+    assert walks[0]["steps"] != walks[1]["steps"] and walks[0]["failures"]["lost_loop"] < 20
+    centre = TabularQ(4096, 5)
+    centre.table.data[:70, 0] = (torch.arange(70) // 7 < 5).double()  # one best action per cell
+    centre.table.data[:70, 1] = (torch.arange(70) // 7 >= 5).double()
+    assert evaluate(config, quantizer, centre, starts, max_steps=60, ties="first") == evaluate(
+        config, quantizer, centre, starts, max_steps=60)  # fmt: skip
+    with pytest.raises(ValueError, match="ties must be one of"):
+        evaluate(config, quantizer, blank, starts, ties="lowest")
+    with pytest.raises(ValueError, match="greedy_prob"):
+        evaluate(config, quantizer, blank, starts, ties="first", greedy_prob=0.8)
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path):
     t = trainer()
     t.run(frames=100)

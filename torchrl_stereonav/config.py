@@ -19,6 +19,7 @@ __all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentC
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
 LOST_CREDITS = ("traces", "pair")
+TIES = ("random", "first")
 
 
 def check_int(name: str, value, low: int) -> None:
@@ -132,17 +133,27 @@ class EvalConfig:
         starts: test starts (paper: 100).
         seed: seed of the fixed, seeded start set (not a training seed).
         max_steps: step cap of a test (None: the env's ``max_episode_steps``).
+        ties: how a test breaks ties for the best value. ``"random"`` (the default):
+            uniformly, from a seeded stream. ``"first"``: the lowest action index,
+            TorchRL's ``DETERMINISTIC`` exploration type, with no random number at all.
+            The paper is silent on ties. They matter in cells a run has not learnt
+            (every value 0): there ``"random"`` makes the test a random walk, and
+            ``"first"`` always takes action 0 (docs/reproduction.md, "Ties in the
+            greedy tests").
     """
 
     starts: int = 100
     seed: int = 2024
     max_steps: int | None = None
+    ties: str = "random"
 
     def __post_init__(self) -> None:
         check_int("starts", self.starts, 1)
         check_seed("seed", self.seed)
         if self.max_steps is not None:
             check_int("max_steps", self.max_steps, 1)
+        if self.ties not in TIES:
+            raise ValueError(f"ties must be one of {TIES}, got {self.ties!r}")
 
 
 @dataclass

@@ -59,8 +59,8 @@ def test_starts(config: ExperimentConfig, starts: int | None = None, seed: int |
 def test_runs(trainer: OnlineTrainer, config: ExperimentConfig, starts, oracle_steps: torch.Tensor,
               **kwargs) -> list[dict]:  # fmt: skip
     """Every run's greedy tests on ``starts`` in the task ``config.env`` (a list, one dict per run)."""
-    results = evaluate(config.env, trainer.quantizer, trainer.q, starts,
-                       max_steps=config.eval.max_steps, oracle_steps=oracle_steps, **kwargs)  # fmt: skip
+    results = evaluate(config.env, trainer.quantizer, trainer.q, starts, max_steps=config.eval.max_steps,
+                       oracle_steps=oracle_steps, ties=config.eval.ties, **kwargs)  # fmt: skip
     return results if isinstance(results, list) else [results]
 
 

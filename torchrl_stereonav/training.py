@@ -20,6 +20,7 @@ from given starts.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import io
@@ -31,11 +32,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.cli import config_to_dict, save_atomic
-from torchrl_stereonav.config import AgentConfig, EvalConfig
+from torchrl_stereonav.config import TIES, AgentConfig, EvalConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.streams import derive_seed
@@ -777,6 +779,7 @@ def evaluate(
     observation_transform: Transform | None = None,
     greedy_prob: float = 1.0,
     seed: int = 0,
+    ties: str = "random",
 ) -> dict | list[dict]:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
@@ -791,7 +794,9 @@ def evaluate(
     ``observation_transform`` (a fresh TorchRL transform, e.g. a
     :class:`~torchrl_stereonav.transforms.WidthEquivalence`) is applied before the
     map lookup. ``greedy_prob`` below 1 (a diagnostic, not the paper's test) adds
-    the training rule's exploration.
+    the training rule's exploration. ``ties="first"`` breaks every tie to the lowest
+    action index instead (the rollout runs under TorchRL's ``DETERMINISTIC``
+    exploration type, and no random number is read; ``seed`` then plays no part).
 
     With a quantizer (or table) of R runs every run is tested on every start and
     the result is a list of R dicts.
@@ -803,6 +808,10 @@ def evaluate(
         went: ``lost_loop``, every step lost the target and was undone; ``turn_loop``, turn
         left and right alternating; ``other``) and the per-start ``steps`` (-1: not caught).
     """
+    if ties not in TIES:
+        raise ValueError(f"ties must be one of {TIES}, got {ties!r}")
+    if ties == "first" and greedy_prob != 1.0:
+        raise ValueError(f"ties='first' is a test without exploration: it needs greedy_prob=1.0, got {greedy_prob!r}")
     runs = getattr(quantizer if quantizer is not None else q_module, "runs", None)
     n = starts.batch_size.numel()
     max_steps = max_steps if max_steps is not None else config.max_episode_steps
@@ -823,7 +832,8 @@ def evaluate(
     policy = TensorDictSequential(q_module, rule)
     given = starts.to(device).expand(*batch) if runs is not None else starts.to(device)
     start = env.reset(given.clone(), set_state=True)
-    rollout = env.rollout(max_steps, policy, tensordict=start, auto_reset=False, break_when_any_done=False)
+    with set_exploration_type(ExplorationType.DETERMINISTIC) if ties == "first" else contextlib.nullcontext():
+        rollout = env.rollout(max_steps, policy, tensordict=start, auto_reset=False, break_when_any_done=False)
     terminated = rollout.get(("next", "terminated")).reshape(*batch, -1).cpu()
     caught = terminated.any(-1)
     steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
