@@ -4,7 +4,10 @@ For each preset and each lambda of ``--lams``, the seeds learn ``--episodes`` ep
 one batch. The benchmark then reports, as the mean over seeds: the environment steps per run,
 the share of the map's (cell, action) pairs and of its cells that were ever updated, and the
 share of greedy tests caught. The tests use the validation start set (seed 7), like the preset's
-choice. Writes JSON to ``--out``.
+choice. It also reports the share of pairs with a positive value and of cells with one
+(where a greedy test commits to the best action instead of drawing among untried ties),
+and how many failed tests end in lost loops and turn loops (per run, of its tests). Writes
+JSON to ``--out``.
 
     python benchmarks/early_coverage.py --out results/early_coverage.json
 """
@@ -53,14 +56,20 @@ def main(argv: list[str] | None = None) -> dict:
         trainer.run(episodes=args.episodes)
         cells = trainer.quantizer.map
         visits = trainer.learner.visit_counts().reshape(len(seeds), cells.max_cells, -1)
+        values_of = trainer.q.values.detach().reshape(len(seeds), cells.max_cells, -1)
         starts, oracle = test_starts(config)
         tests = test_runs(trainer, config, starts, oracle)
         per_run = []
         for run in range(len(seeds)):
             mine = visits[run, : cells.run_cells(run)]
+            values = values_of[run, : cells.run_cells(run)]
             per_run.append({"frames": trainer.run_frames[run], "visited_pairs": float((mine > 0).double().mean()),
                             "visited_cells": float((mine.sum(-1) > 0).double().mean()),
-                            "caught": tests[run]["success_rate"]})  # fmt: skip
+                            "positive_pairs": float((values > 0).double().mean()),
+                            "committed_cells": float((values > 0).any(-1).double().mean()),
+                            "caught": tests[run]["success_rate"],
+                            "lost_loops": tests[run]["failures"]["lost_loop"],
+                            "turn_loops": tests[run]["failures"]["turn_loop"]})  # fmt: skip
         rows.append({"lam": lam, **{k: mean_ci(r[k] for r in per_run) for k in per_run[0]}})
     result = {"benchmark": "early_coverage", "preset": args.preset, "episodes": args.episodes, "seeds": list(seeds),
               "eval": {"starts": args.eval_starts, "seed": args.eval_seed}, "rows": rows}  # fmt: skip

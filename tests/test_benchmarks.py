@@ -174,3 +174,10 @@ def test_early_coverage_counts_what_the_runs_visited(tmp_path: Path):
         assert 0.0 < row["visited_pairs"]["mean"] <= row["visited_cells"]["mean"] <= 1.0
         # A visited pair is one update: at most one per environment step.
         assert row["visited_pairs"]["mean"] * 350 <= row["frames"]["mean"]
+        # Values start at 0 and move only on updates: a positive pair was visited, and a cell
+        # with a positive value holds between one and five of them.
+        mean = {k: row[k]["mean"] for k in ("positive_pairs", "visited_pairs", "committed_cells", "visited_cells")}
+        assert mean["positive_pairs"] <= mean["visited_pairs"] and mean["committed_cells"] <= mean["visited_cells"]
+        assert mean["positive_pairs"] <= mean["committed_cells"] <= 5 * mean["positive_pairs"] + 1e-12
+        failed = 4 * (1 - row["caught"]["mean"])  # of 4 tests per run
+        assert row["lost_loops"]["mean"] + row["turn_loops"]["mean"] <= failed + 1e-9
