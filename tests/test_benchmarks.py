@@ -8,7 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import bad_inputs, baselines, cell_policy_bound, early_coverage, env_throughput, learner, learner_variants, step_costs
+from benchmarks import bad_inputs, baselines, cell_policy_bound, cell_policy_search, early_coverage, env_throughput, learner, learner_variants, step_costs
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.oracle import plan
+from torchrl_stereonav.training import evaluation_starts
 from torchrl_stereonav.transforms import HybridStateQuantizer
 
 
@@ -181,3 +184,22 @@ def test_early_coverage_counts_what_the_runs_visited(tmp_path: Path):
         assert mean["positive_pairs"] <= mean["committed_cells"] <= 5 * mean["positive_pairs"] + 1e-12
         failed = 4 * (1 - row["caught"]["mean"])  # of 4 tests per run
         assert row["lost_loops"]["mean"] + row["turn_loops"]["mean"] <= failed + 1e-9
+
+
+def test_cell_policy_search_only_keeps_changes_that_shorten_the_search_tests(tmp_path: Path):
+    out = tmp_path / "search.json"
+    result = cell_policy_search.main(["--out", str(out), "--seeds", "0-1", "--episodes", "2", "--search-starts", "6",
+                                      "--sweeps", "2", "--cells", "3"])  # fmt: skip
+    assert json.loads(out.read_text()) == result and result["search"]["cells"] == 3
+    config = StereoNavEnv().config
+    starts = evaluation_starts(config, 6, 99)
+    oracle = plan(config, starts["start_pose"], starts["target_position"]).steps
+    for run in result["runs"]:
+        history = run["search_mean_steps"]
+        assert all(later <= earlier for earlier, later in zip(history, history[1:])) and len(history) <= 3
+        assert run["changed_cells"] <= 3
+        # The last figure is the searched policy's own, tested again from scratch.
+        policy = torch.tensor(run["policy"])
+        assert cell_policy_search.policy_tests(config, policy.unsqueeze(0), starts, oracle)[0]["mean_steps"] == history[-1]
+    figure = result["summary"]["test_searched"]["spl"]
+    assert figure["mean"] == pytest.approx(sum(r["test_searched"]["spl"] for r in result["runs"]) / 2)
