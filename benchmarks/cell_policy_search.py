@@ -16,7 +16,11 @@ seed 2024). The start and searched policies are then tested on the validation an
 sets (100 starts each). Coordinate ascent finds a local optimum, so the figure is what
 some 10 x 7 cell policy reaches, not a bound on all of them.
 
+With ``--split-mixed true`` the seeds learn with ``--agent.split_mixed`` instead, and each
+seed's search and tests run on the map it has learnt (its cells, splits included).
+
     python benchmarks/cell_policy_search.py --out results/cell_policy_search.json
+    python benchmarks/cell_policy_search.py --split-mixed true --episodes 800 --seeds 0-2 --sweeps 2 --out results/cell_policy_search_split_mixed.json
 """
 
 from __future__ import annotations
@@ -55,6 +59,8 @@ class Config:
     search_seed: int = field(default=99, metadata={"help": "seed of the search's start set"})
     sweeps: int = field(default=3, metadata={"help": "most sweeps over the cells"})
     cells: int | None = field(default=None, metadata={"help": "search the first N cells only (default: all)"})
+    split_mixed: bool = field(default=False, metadata={"help": "learn with --agent.split_mixed: search each "
+                                                                "seed's learnt map instead of the static one"})
 
     def __post_init__(self) -> None:
         for name in ("episodes", "search_starts", "sweeps"):
@@ -64,29 +70,40 @@ class Config:
             check_int("cells", self.cells, 1)
 
 
-def policy_tests(config, policies: torch.Tensor, starts, oracle) -> list[dict]:
-    """Greedy tests of deterministic cell policies ``[P, cells]`` (one action per cell) on the
-    static 10 x 7 map, every policy a run of one batched test."""
+def replicated(quantizer: HybridStateQuantizer, run: int, copies: int) -> HybridStateQuantizer:
+    """A quantizer of ``copies`` runs, each holding run ``run``'s map of ``quantizer``."""
+    source = quantizer.map
+    copy = HybridStateQuantizer(source.n_x, source.n_d, runs=copies, max_cells=source.max_cells)
+    copy.map.load_state_dict({k: v[run].expand(copies, *v.shape[1:]).clone() for k, v in source.state_dict().items()})
+    return copy
+
+
+def policy_tests(config, policies: torch.Tensor, starts, oracle, maps=None) -> list[dict]:
+    """Greedy tests of deterministic cell policies ``[P, cells]`` (one action per cell), every
+    policy a run of one batched test, on the static 10 x 7 map or on ``maps(P)``'s (a
+    quantizer of P runs, e.g. :func:`replicated`)."""
     runs, cells = policies.shape
-    table = TabularQ(cells, config.num_actions, runs=runs)
+    quantizer = HybridStateQuantizer(10, 7, runs=runs) if maps is None else maps(runs)
+    table = TabularQ(quantizer.map.max_cells, config.num_actions, runs=runs)
     with torch.no_grad():
         table.table.zero_()
-        table.table.scatter_(-1, policies.unsqueeze(-1), 1.0)  # the policy's action is the one best
-    return evaluate(config, HybridStateQuantizer(10, 7, runs=runs), table, starts, oracle_steps=oracle)
+        table.table[:, :cells].scatter_(-1, policies.unsqueeze(-1), 1.0)  # the policy's action is the one best
+    return evaluate(config, quantizer, table, starts, oracle_steps=oracle)
 
 
-def search(config, start: torch.Tensor, starts, oracle, sweeps: int, cells: int) -> tuple[torch.Tensor, list[float]]:
-    """Coordinate ascent from ``start`` ``[cells]``; returns the policy and the search set's
-    mean steps before the first and after every sweep."""
+def search(config, start: torch.Tensor, starts, oracle, sweeps: int, cells: int,
+           maps=None) -> tuple[torch.Tensor, list[float]]:  # fmt: skip
+    """Coordinate ascent from ``start`` ``[n]`` over its first ``cells`` cells; returns the
+    policy and the search set's mean steps before the first and after every sweep."""
     policy = start.clone()
     num_actions = config.num_actions
-    history = [policy_tests(config, policy.unsqueeze(0), starts, oracle)[0]["mean_steps"]]
+    history = [policy_tests(config, policy.unsqueeze(0), starts, oracle, maps)[0]["mean_steps"]]
     for _ in range(sweeps):
         changed = False
         for cell in range(cells):
             candidates = policy.unsqueeze(0).repeat(num_actions, 1)
             candidates[:, cell] = torch.arange(num_actions)
-            steps = torch.tensor([t["mean_steps"] for t in policy_tests(config, candidates, starts, oracle)],
+            steps = torch.tensor([t["mean_steps"] for t in policy_tests(config, candidates, starts, oracle, maps)],
                                  dtype=torch.float64)
             best = int(steps.argmin())  # the first of equals: the lowest action
             if steps[best] < steps[int(policy[cell])]:
@@ -105,36 +122,36 @@ def main(argv: list[str] | None = None) -> dict:
     seeds = parse_seeds(args.seeds)
     started = time.perf_counter()
     config = StereoNavEnv().config
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[len(seeds), 1], seed=list(seeds)), PRESETS["best"])
+    agent = PRESETS["best"].replace(split_mixed=args.split_mixed)
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[len(seeds), 1], seed=list(seeds)), agent)
     trainer.run(episodes=args.episodes)
-    if trainer.quantizer.map.num_cells != [70] * len(seeds):
+    counts = trainer.quantizer.map.num_cells
+    if not args.split_mixed and counts != [70] * len(seeds):
         raise SystemExit("cell_policy_search.py: error: the best preset split a cell; the search needs the static map")
-    cells = 70 if args.cells is None else min(args.cells, 70)
-    learnt = trainer.q.table.detach()[:, :70].argmax(-1)  # [seeds, 70]: the greedy actions (first of ties)
     search_starts = evaluation_starts(config, args.search_starts, args.search_seed)
     search_oracle = plan(config, search_starts["start_pose"], search_starts["target_position"]).steps
-    found, histories = [], []
-    for row in range(len(seeds)):
-        policy, history = search(config, learnt[row], search_starts, search_oracle, args.sweeps, cells)
-        found.append(policy)
-        histories.append(history)
-    found = torch.stack(found)
-    sets = {}
+    test_sets = {}
     for name, seed in TEST_SETS.items():
         starts = evaluation_starts(config, 100, seed)
-        oracle = plan(config, starts["start_pose"], starts["target_position"]).steps
-        sets[name] = {label: policy_tests(config, policies, starts, oracle)
-                      for label, policies in (("learnt", learnt), ("searched", found))}  # fmt: skip
+        test_sets[name] = (starts, plan(config, starts["start_pose"], starts["target_position"]).steps)
     runs = []
     for row, seed in enumerate(seeds):
-        runs.append({"seed": seed, "search_mean_steps": histories[row], "changed_cells": int((found[row] != learnt[row]).sum()),
-                     "policy": found[row].tolist(),
-                     **{f"{name}_{label}": {k: tests[row][k] for k in FIGURES}
-                        for name, by_label in sets.items() for label, tests in by_label.items()}})  # fmt: skip
+        maps = (lambda copies, row=row: replicated(trainer.quantizer, row, copies)) if args.split_mixed else None
+        learnt = trainer.q.table.detach()[row, : counts[row]].argmax(-1)  # the greedy actions (first of ties)
+        cells = counts[row] if args.cells is None else min(args.cells, counts[row])
+        found, history = search(config, learnt, search_starts, search_oracle, args.sweeps, cells, maps)
+        tests = {}
+        for name, (starts, oracle) in test_sets.items():  # both policies in one batched test
+            both = policy_tests(config, torch.stack((learnt, found)), starts, oracle, maps)
+            for label, test in zip(("learnt", "searched"), both):
+                tests[f"{name}_{label}"] = {k: test[k] for k in FIGURES}
+        runs.append({"seed": seed, "cells": counts[row], "searched_cells": cells, "search_mean_steps": history,
+                     "changed_cells": int((found != learnt).sum()), "policy": found.tolist(), **tests})  # fmt: skip
     summary = {f"{name}_{label}": {k: mean_ci(r[f"{name}_{label}"][k] for r in runs) for k in FIGURES}
                for name in TEST_SETS for label in ("learnt", "searched")}  # fmt: skip
     result = {"benchmark": "cell_policy_search", "seeds": list(seeds), "episodes": args.episodes,
-              "search": {"starts": args.search_starts, "seed": args.search_seed, "sweeps": args.sweeps, "cells": cells,
+              "split_mixed": args.split_mixed,
+              "search": {"starts": args.search_starts, "seed": args.search_seed, "sweeps": args.sweeps, "cells": args.cells,
                          "oracle_mean_steps": float(search_oracle.double().mean())},
               "runs": runs, "summary": summary, "wall_seconds": time.perf_counter() - started}  # fmt: skip
     write_json(args.out, result)

@@ -202,4 +202,19 @@ def test_cell_policy_search_only_keeps_changes_that_shorten_the_search_tests(tmp
         policy = torch.tensor(run["policy"])
         assert cell_policy_search.policy_tests(config, policy.unsqueeze(0), starts, oracle)[0]["mean_steps"] == history[-1]
     figure = result["summary"]["test_searched"]["spl"]
+    assert [r["cells"] for r in result["runs"]] == [70, 70] and result["split_mixed"] is False
     assert figure["mean"] == pytest.approx(sum(r["test_searched"]["spl"] for r in result["runs"]) / 2)
+
+
+def test_cell_policy_search_copies_one_runs_learnt_map():
+    from torchrl_stereonav.training import OnlineTrainer
+
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1]))  # the paper's settings split early
+    trainer.run(episodes=3)
+    assert trainer.quantizer.map.num_cells[1] > 70
+    copies = cell_policy_search.replicated(trainer.quantizer, 1, 3)
+    states = torch.stack(torch.meshgrid(torch.arange(0, 320, 7), torch.arange(-32, 128, 5), indexing="ij"), -1)
+    states = states.reshape(-1, 2)
+    theirs = trainer.quantizer.lookup(states.expand(2, -1, -1))[1]
+    assert torch.equal(copies.lookup(states.expand(3, -1, -1)), theirs.expand(3, -1))
+    assert copies.map.num_cells == [trainer.quantizer.map.num_cells[1]] * 3
