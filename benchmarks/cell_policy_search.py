@@ -25,6 +25,7 @@ seed's search and tests run on the map it has learnt (its cells, splits included
 
 from __future__ import annotations
 
+import functools
 import sys
 import time
 from dataclasses import dataclass, field
@@ -136,7 +137,8 @@ def main(argv: list[str] | None = None) -> dict:
         test_sets[name] = (starts, plan(config, starts["start_pose"], starts["target_position"]).steps)
     runs = []
     for row, seed in enumerate(seeds):
-        maps = (lambda copies, row=row: replicated(trainer.quantizer, row, copies)) if args.split_mixed else None
+        # The seed's own map (the static grid, or what split_mixed learnt), built once per size.
+        maps = functools.lru_cache(maxsize=None)(functools.partial(replicated, trainer.quantizer, row))
         learnt = trainer.q.table.detach()[row, : counts[row]].argmax(-1)  # the greedy actions (first of ties)
         cells = counts[row] if args.cells is None else min(args.cells, counts[row])
         found, history = search(config, learnt, search_starts, search_oracle, args.sweeps, cells, maps)
