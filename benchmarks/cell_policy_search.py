@@ -109,9 +109,7 @@ def search(config, start: torch.Tensor, starts, oracle, sweeps: int, cells: int,
             best = int(steps.argmin())  # the first of equals: the lowest action
             if steps[best] < steps[int(policy[cell])]:
                 policy[cell], changed = best, True
-                current = float(steps[best])
-            else:
-                current = float(steps[int(policy[cell])])
+            current = float(steps[int(policy[cell])])
         history.append(current)
         if not changed:
             break

@@ -27,7 +27,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
-from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_int, check_seed
+from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_choice, check_int, check_seed
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
 from torchrl_stereonav.training import trainer_from_checkpoint
@@ -53,8 +53,8 @@ class Config:
         check_seed("starts_seed", self.starts_seed)
         if self.max_steps is not None:
             check_int("max_steps", self.max_steps, 1)
-        if self.ties is not None and self.ties not in TIES:
-            raise ValueError(f"ties must be one of {TIES}, got {self.ties!r}")
+        if self.ties is not None:
+            check_choice("ties", self.ties, TIES)
 
 
 def run_config(run: Path) -> dict:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_device", "check_int", "check_real", "check_seed"]
+__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
 LOST_CREDITS = ("traces", "pair")
@@ -26,6 +26,12 @@ def check_int(name: str, value, low: int) -> None:
     """Raises ``ValueError`` naming ``name`` unless ``value`` is an int ``>= low`` (bools are not)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+
+
+def check_choice(name: str, value, choices: tuple) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
 
 
 def check_seed(name: str, value) -> None:
@@ -105,10 +111,8 @@ class AgentConfig:
         check_real("gamma", self.gamma, 0.0, 1.0)
         check_real("lam", self.lam, 0.0, 1.0)
         check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
-        if self.trace not in TRACES:
-            raise ValueError(f"trace must be one of {TRACES}, got {self.trace!r}")
-        if self.lost_credit not in LOST_CREDITS:
-            raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {self.lost_credit!r}")
+        check_choice("trace", self.trace, TRACES)
+        check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
         for name in ("split", "forgive_clean", "loop_as_failure", "split_mixed"):
@@ -152,8 +156,7 @@ class EvalConfig:
         check_seed("seed", self.seed)
         if self.max_steps is not None:
             check_int("max_steps", self.max_steps, 1)
-        if self.ties not in TIES:
-            raise ValueError(f"ties must be one of {TIES}, got {self.ties!r}")
+        check_choice("ties", self.ties, TIES)
 
 
 @dataclass

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.cli import config_to_dict, save_atomic
-from torchrl_stereonav.config import TIES, AgentConfig, EvalConfig
+from torchrl_stereonav.config import TIES, AgentConfig, EvalConfig, check_choice
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.streams import derive_seed
@@ -808,8 +808,7 @@ def evaluate(
         went: ``lost_loop``, every step lost the target and was undone; ``turn_loop``, turn
         left and right alternating; ``other``) and the per-start ``steps`` (-1: not caught).
     """
-    if ties not in TIES:
-        raise ValueError(f"ties must be one of {TIES}, got {ties!r}")
+    check_choice("ties", ties, TIES)
     if ties == "first" and greedy_prob != 1.0:
         raise ValueError(f"ties='first' is a test without exploration: it needs greedy_prob=1.0, got {greedy_prob!r}")
     runs = getattr(quantizer if quantizer is not None else q_module, "runs", None)
