@@ -47,7 +47,6 @@ from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
-from torchrl_stereonav.experiment import train_episodes  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, concat_runs, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -280,6 +279,23 @@ def _ctrl_c_then_resume(folder):
     return bool(read("whole")) and read("whole") == read("cut")
 
 
+def _mlp():
+    from tensordict.nn import TensorDictModule
+
+    return TensorDictModule(torch.nn.Linear(2, 5).double(), in_keys=["physical_state"], out_keys=["action_value"])
+
+
+def _infinite_reward(folder):
+    # A transition whose reward is infinite: the learner names the run, cell and update.
+    from torchrl_stereonav.tabular import TabularQ, WatkinsQLambda
+
+    step = TensorDict({"state_index": torch.tensor([1]), "action": torch.tensor([0]),
+                       "next": {"state_index": torch.tensor([2]), "action": torch.tensor([0]),
+                                "reward": torch.tensor([[math.inf]]), "terminated": torch.tensor([[False]]),
+                                "done": torch.tensor([[False]])}}, [1])  # fmt: skip
+    WatkinsQLambda(TabularQ(4, 2)).update(step)
+
+
 def _serial_env(folder):
     from torchrl.envs import SerialEnv
 
@@ -409,16 +425,14 @@ def cases() -> list[Case]:
           lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1, frames=1), ("episodes", "frames")),
         c("trainer", "run(episodes=1.5)", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1.5),
           ("episodes",)),  # fmt: skip
-        c("trainer", "subset([2]) of 2 runs",
-          lambda f: OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1])).subset([2]), ("runs",)),
-        c("trainer", "subset of a trainer without runs", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).subset([0]),
-          ("subset", "runs")),  # fmt: skip
+        c("trainer", "run(chunk=0)", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1, chunk=0),
+          ("chunk",)),  # fmt: skip
+        c("trainer", "run(fused=True) with a network", lambda f: OnlineTrainer(
+            StereoNavEnv(seed=0), q_module=_mlp()).run(episodes=1, fused=True), ("fused", "network")),  # fmt: skip
         c("trainer", "concat_runs of different B", lambda f: concat_runs([
             OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[0])).state_dict(),
             OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[1])).state_dict()]), ("B",)),  # fmt: skip
-        c("trainer", "train_episodes(workers=2) of a trainer without runs",
-          lambda f: train_episodes(OnlineTrainer(StereoNavEnv(seed=0)), 1, None, [], workers=2),
-          ("workers", "runs")),  # fmt: skip
+        c("learner", "an infinite reward", _infinite_reward, ("non-finite", "run", "cell")),
         # --- checkpoints
         c("checkpoint", "a text file", junk(b"epoch 3, loss 0.1\n" * 20), ("checkpoint",)),
         c("checkpoint", "an empty file", junk(b""), ("checkpoint",)),
@@ -438,10 +452,10 @@ def cases() -> list[Case]:
           tampered(lambda s: s["learner"]["index"].view(-1).__setitem__(0, 10**9)), ("index",)),  # fmt: skip
         c("checkpoint", "trace length out of range",
           tampered(lambda s: s["learner"]["length"].__setitem__(0, 10**6)), ("length",)),  # fmt: skip
-        c("checkpoint", "NaN robot state",
-          tampered(lambda s: s["env"]["state"].view(-1).__setitem__(0, nan)), ("state",)),  # fmt: skip
+        c("checkpoint", "NaN robot pose",
+          tampered(lambda s: s["env"]["pose"].view(-1).__setitem__(2, nan)), ("pose",)),  # fmt: skip
         c("checkpoint", "robot outside the arena",
-          tampered(lambda s: s["env"]["state"][0].view(-1).__setitem__(0, 9.0)), ("state",)),  # fmt: skip
+          tampered(lambda s: s["env"]["pose"].view(-1).__setitem__(0, 9.0)), ("pose",)),  # fmt: skip
         c("checkpoint", "negative counters",
           tampered(lambda s: s["counters"]["frames"].__setitem__(0, -5)), ("frames",)),  # fmt: skip
         c("checkpoint", "pending action out of range",
@@ -451,9 +465,6 @@ def cases() -> list[Case]:
         c("recipe", "state_map --agent.n_x 400", recipe("state_map.py", *tiny("--agent.n_x", "400")), ("n_x",)),
         c("recipe", "state_map --agent.alpha 2", recipe("state_map.py", *tiny("--agent.alpha", "2")), ("alpha",)),
         c("recipe", "state_map --preset fast", recipe("state_map.py", *tiny("--preset", "fast")), ("preset",)),
-        c("recipe", "state_map --workers 0", recipe("state_map.py", *tiny("--workers", "0")), ("workers",)),
-        c("recipe", "state_map --workers 2 of one seed", recipe("state_map.py", *tiny("--workers", "2")),
-          ("workers", "seeds")),  # fmt: skip
         c("recipe", "evaluate --run of no finished run", recipe("evaluate.py", "--run", "runs/no_such_run",
                                                                  "--no-progress"), ("checkpoints",)),
         c("recipe", "evaluate --starts 0", recipe("evaluate.py", "--starts", "0", "--no-progress"), ("starts",)),

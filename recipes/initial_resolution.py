@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
             if i < len(points[0]):  # tested before the interruption
                 bar.update(1)
                 continue
-            train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every, workers=config.workers,
+            train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
                            extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
             for run, test in enumerate(test_runs(trainer, run_config, starts, oracle)):
                 cells, trigger = trainer.quantizer.map, trainer.trigger

@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     trainer = build_trainer(config, logger=logger)
     records = train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
-                             progress=config.progress, workers=config.workers)  # fmt: skip
+                             progress=config.progress)  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts, oracle = test_starts(config)
     tests = test_runs(trainer, config, starts, oracle)

@@ -67,8 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress,
-                   workers=config.workers)
+    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress)
     train_width = config.env.target_width
     widest = config.env.replace(target_width=max(config.widths))
     starts = evaluation_starts(widest, config.eval.starts, config.eval.seed)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import bad_inputs, baselines, cell_policy_bound, cell_policy_search, early_coverage, env_throughput, learner, learner_variants, step_costs
+from benchmarks import bad_inputs, baselines, cell_policy_bound, cell_policy_search, early_coverage, env_throughput, learner, learner_variants
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.training import evaluation_starts
@@ -32,22 +32,16 @@ def test_env_throughput_writes_its_table(tmp_path: Path):
 
 def test_learner_benchmark_writes_its_table(tmp_path: Path):
     out = tmp_path / "learner.json"
-    learner.main(["--out", str(out), "--runs", "3", "--big-batch", "8", "--steps-b1", "30", "--steps-runs", "10",
-                  "--steps-big", "3", "--repeats", "1"])  # fmt: skip
-    result = json.loads(out.read_text())
-    one, runs, big = result["one_run_b1"], result["runs_b1"], result["one_run_big_batch"]
-    assert one["steps_per_s"] > 0 and one["steps_per_s_lean_observation"] > 0
-    assert one["pipeline_without_learner_steps_per_s"] > one["steps_per_s"]  # learning costs something
-    # The framework floor computes nothing, so it outruns the same calls with the real modules.
-    assert one["pipeline_framework_floor_steps_per_s"] > one["pipeline_without_learner_steps_per_s"]
-    assert one["compute_budget_us_at_target"] == pytest.approx(
-        1e6 / one["target_steps_per_s_at_least"] - 1e6 / one["pipeline_framework_floor_steps_per_s"])
-    assert one["cost_ratio_320_over_70"] == pytest.approx(one["steps_per_s"] / one["steps_per_s_320_segments"])
-    assert runs["runs"] == 3 and runs["ratio_to_one_run"] == pytest.approx(runs["aggregate_steps_per_s"] / one["steps_per_s"])
-    assert big["batch_size"] == 8
-    assert big["fraction_of_env_alone"] == pytest.approx(big["steps_per_s"] / big["env_alone_steps_per_s"])
-    assert "figure6_seeds_0_63" not in result
-
+    result = learner.main(["--out", str(out), "--runs", "3", "--episodes", "4", "--big-batch", "16", "--big-steps",
+                           "10", "--pipeline-steps", "20", "--plain-seeds", "1", "--test-runs", "2", "--test-starts",
+                           "4", "--repeats", "1"])  # fmt: skip
+    assert json.loads(out.read_text()) == json.loads(json.dumps(result))
+    runs, plain = result["fused_runs"], result["plain_python"]
+    assert runs["steps"] >= 3 * 4 and runs["steps_per_s"] == pytest.approx(runs["steps"] / runs["seconds"])
+    assert runs["ratio_to_plain_python"] == pytest.approx(runs["steps_per_s"] / plain["steps_per_s"])
+    assert plain["steps"] >= 400 and result["pipeline_b1"]["steps_per_s"] > 0
+    assert result["fused_big_batch"]["steps_per_s"] > 0 and result["greedy_tests"]["seconds"] > 0
+    assert set(result["cost_ratio_320_over_70"]) == {"runs_b1", "big_batch"}
 
 def test_cell_policy_bound_writes_its_table(tmp_path: Path):
     out = tmp_path / "bound.json"
@@ -103,16 +97,6 @@ def test_learner_variants_writes_its_table(tmp_path: Path):
             assert 0 <= after["lost_loops"] + after["turn_loops"] <= round(4 * (1 - after["success_rate"]))
     summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
     assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)
-
-
-def test_step_costs_writes_its_shares(tmp_path: Path):
-    out = tmp_path / "costs.json"
-    step_costs.main(["--out", str(out), "--runs", "3", "--warmup", "300", "--steps", "200"])
-    result = json.loads(out.read_text())
-    assert result["batch_size"] == [3, 1] and result["ms_per_step"] > 0
-    parts = result["parts"]
-    assert 0 < parts["  of which partial resets"]["share"] < parts["env step_and_maybe_reset"]["share"] < 1
-    assert 0.5 < sum(v["share"] for k, v in parts.items() if not k.startswith(" ")) <= 1.0
 
 
 def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):

@@ -13,7 +13,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, ParallelEnv, RewardSum, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from torchrl_stereonav import StereoNavConfig, StereoNavEnv, geometry
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.envs.stereo_nav import COLUMN_FEATURES
 from torchrl_stereonav.geometry import pseudo_disparity_model
 
@@ -185,27 +185,12 @@ def test_without_column_features():
 
 
 @pytest.mark.parametrize("random_target", [False, True])
-def test_one_robot_float_reset_equals_the_tensor_reset(random_target):
-    """One CPU robot draws its starts on floats: the same draws and starts as on tensors."""
-    floats, tensors = make_env(random_target=random_target), make_env(random_target=random_target)
-    tensors._ops = geometry.TENSOR_OPS  # the batched code path, for one robot
-    for _ in range(100):
-        a, b = floats.reset(), tensors.reset()
-        assert a.keys() == b.keys()
-        for key in a.keys():
-            assert torch.equal(a[key], b[key]), key
-
-
-@pytest.mark.parametrize("random_target", [False, True])
-def test_one_row_partial_resets_on_floats_equal_the_tensor_starts(random_target):
-    """A run restarting one robot draws its start on floats: the same starts as the
-    batched tensor code of a run alone."""
+def test_partial_resets_of_a_run_equal_the_run_alone(random_target):
+    """A run of a batch restarting some robots draws the same starts as the run alone."""
     seeds = [3, 4, 5]
     runs = StereoNavEnv(StereoNavConfig(random_target=random_target), batch_size=[3, 1], seed=seeds)
     alone = [StereoNavEnv(StereoNavConfig(random_target=random_target), batch_size=[1, 1], seed=[s])
              for s in seeds]  # fmt: skip
-    for env in alone:
-        env._ops = geometry.TENSOR_OPS  # the batched code path (_sample_starts), for one robot
     first = runs.reset()
     for r, env in enumerate(alone):
         assert torch.equal(env.reset()["start_pose"][0], first["start_pose"][r])
@@ -237,13 +222,13 @@ def test_partial_reset_leaves_other_rows_untouched():
     td = env.reset()
     for a in (0, 1, 0):
         td = step_mdp(act(env, td, a, a, a, a))
-    state_before = env._sim.state
+    state_before = env.sim_state()
     before = td.exclude("action").clone()
     mask = torch.tensor([[True], [False], [True], [False]])
     # TorchRL's contract: the caller passes the current data; rows not reset come from it.
     after = env.reset(before.clone().set("_reset", mask), set_state=False)
-    raw = env._sim.state  # and the env's own state of rows 1, 3 is untouched too
-    assert all((c[[1, 3]] == o[[1, 3]]).all() for c, o in zip(raw, state_before))
+    raw = env.sim_state()  # and the env's own state of rows 1, 3 is untouched too
+    assert all(torch.equal(raw[k][[1, 3]], state_before[k][[1, 3]]) for k in ("pose", "target", "start", "steps"))
     keys = ("x_left", "x_right", "pseudo_disparity", "disparity", "pose", "physical_state")
     for key in keys:
         assert (after[key][[1, 3]] == before[key][[1, 3]]).all(), key

@@ -1,4 +1,4 @@
-"""Geometry: eqs. 2-8 with numbers, the tensor/float twin paths, motion and walls."""
+"""Geometry: eqs. 2-8 with numbers, motion and walls (the physics kernels through their tensor adapters)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,7 @@ import torch
 
 from torchrl_stereonav import geometry
 from torchrl_stereonav.geometry import (
-    FLOAT_OPS,
     StereoRig,
-    advance_pose,
     equivalent_pseudo_disparity,
     estimate_width,
     pseudo_disparity_model,
@@ -108,32 +106,21 @@ def test_walls_stop_the_robot_where_it_meets_them():
 
 
 def test_heading_wraps_to_minus_pi_pi():
-    x, y, heading, _, _ = advance_pose(1.0, 1.0, math.pi - 0.01, 0.05, 0.0, arena_size=4.0,
-                                       ops=FLOAT_OPS)  # fmt: skip
+    table = torch.tensor([[0.05, 0.0]], dtype=torch.float64)
+    pose = torch.tensor([[1.0, 1.0, math.pi - 0.01]], dtype=torch.float64)
+    x, y, heading = step_pose(pose, torch.tensor([0]), motion_table=table, arena_size=4.0)[0].tolist()
     assert heading == pytest.approx(-math.pi + 0.04)
     assert (x, y) == (1.0, 1.0)
 
 
 def test_heading_exactly_zero_is_safe_for_the_wall_test():
     # sin is computed as cos(h - pi/2), never exactly 0, so no 0/0 in the wall distance.
-    zero = torch.tensor(0.0, dtype=torch.float64)
-    for ops, value in ((FLOAT_OPS, 0.0), (geometry.TENSOR_OPS, zero)):
-        distance = 0.5 if ops is FLOAT_OPS else zero + 0.5
-        x, y, *_ = advance_pose(3.0, 3.0, value, 0.0, distance, arena_size=4.0, ops=ops)
-        assert float(x) == pytest.approx(3.5) and float(y) == pytest.approx(3.0)
-
-
-def test_float_and_tensor_cores_agree():
-    generator = torch.Generator().manual_seed(1)
-    poses = torch.rand(200, 3, generator=generator, dtype=torch.float64) * torch.tensor(
-        [4.0, 4.0, 2 * math.pi], dtype=torch.float64
-    ) - torch.tensor([0.0, 0.0, math.pi], dtype=torch.float64)
-    turn = torch.full((200,), 0.05, dtype=torch.float64)
-    distance = torch.full((200,), 0.6, dtype=torch.float64)
-    batched = advance_pose(poses[:, 0], poses[:, 1], poses[:, 2], turn, distance, arena_size=4.0)
-    for i in range(0, 200, 17):
-        single = advance_pose(*poses[i].tolist(), 0.05, 0.6, arena_size=4.0, ops=FLOAT_OPS)
-        assert [float(v[i]) for v in batched] == pytest.approx(list(single), abs=1e-12)
+    table = torch.tensor([[0.0, 0.5]], dtype=torch.float64)
+    pose = torch.tensor([[3.0, 3.0, 0.0], [3.0, 3.0, math.pi / 2]], dtype=torch.float64)
+    moved = step_pose(pose, torch.tensor([0, 0]), motion_table=table, arena_size=4.0)
+    assert moved[0].tolist() == pytest.approx([3.5, 3.0, 0.0])
+    assert moved[1].tolist() == pytest.approx([3.0, 3.5, math.pi / 2])
+    assert bool(torch.isfinite(moved).all())
 
 
 @pytest.mark.parametrize(

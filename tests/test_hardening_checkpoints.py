@@ -49,19 +49,19 @@ def junk_files(folder: Path) -> dict[str, Path]:
 def test_junk_files_are_clear_errors(tmp_path):
     for name, path in junk_files(tmp_path).items():
         # (the first zip holds a valid pickle of an empty dict: readable, but no checkpoint)
-        with pytest.raises(ValueError, match="not a readable checkpoint|not a torchrl_stereonav.trainer/3 checkpoint"):
+        with pytest.raises(ValueError, match="not a readable checkpoint|not a torchrl_stereonav.trainer/4 checkpoint"):
             load_checkpoint(trainer(), path)
     with pytest.raises(ValueError, match="cannot read checkpoint"):
         load_checkpoint(trainer(), tmp_path / "missing.pt")
 
 
 def test_an_older_format_is_named_as_such():
-    # Format 3 (privileged ground truth out of the observations) changed the pending step's keys.
+    # Format 4 (the compiled core: counter-based streams, the env's arrays) changed the env's state.
     state = trainer().state_dict()
-    state["format"] = "torchrl_stereonav.trainer/2"
+    state["format"] = "torchrl_stereonav.trainer/3"
     target = trainer()
     before = target.state_dict()
-    with pytest.raises(ValueError, match="trainer/3 checkpoint .*trainer/2.*older torchrl_stereonav"):
+    with pytest.raises(ValueError, match="trainer/4 checkpoint .*trainer/3.*older torchrl_stereonav"):
         target.load_state_dict(state)
     assert torch.equal(target.state_dict()["td"]["start_pose"], before["td"]["start_pose"])
 
@@ -92,11 +92,11 @@ TAMPERED = {
     "traces of other robots": (lambda s: s["learner"].update(
         robots=3, index=s["learner"]["index"][:3], value=s["learner"]["value"][:3],
         length=s["learner"]["length"][:3]), "3 robots"),  # fmt: skip
-    "NaN robot state": (lambda s: s["env"]["state"].view(-1).__setitem__(0, math.nan), "'state' must be finite"),
-    "robot outside the arena": (lambda s: s["env"]["state"][0].view(-1).__setitem__(0, 9.0), "'state[x, y]' must be <="),
+    "NaN robot pose": (lambda s: s["env"]["pose"].view(-1).__setitem__(2, math.nan), "'pose' must be finite"),
+    "robot outside the arena": (lambda s: s["env"]["pose"].view(-1).__setitem__(0, 9.0), "'pose[x, y]' must be <="),
     "target outside the arena": (lambda s: s["env"]["target"].view(-1).__setitem__(0, -1.0), "'target' must be >= 0"),
     "steps past the cap": (lambda s: s["env"]["steps"].view(-1).__setitem__(0, 10**4), "'steps' must be <="),
-    "short generator state": (lambda s: s["env"].update(generators=s["env"]["generators"][:, :10]), "'generators'"),
+    "negative stream counter": (lambda s: s["env"]["counters"].__setitem__(0, -1), "'counters' must be >= 0"),
     "negative frame counter": (lambda s: s["counters"]["frames"].__setitem__(0, -5), "'frames' must be >= 0"),
     "NaN episode return": (lambda s: s["episode"]["return"].__setitem__(0, math.nan), "'return' must be finite"),
     "pending action out of range": (lambda s: s["td"]["action"].view(-1).__setitem__(0, 7), "'action' must be <="),
@@ -105,7 +105,9 @@ TAMPERED = {
         s["td"]["state_index"].view(-1)[0] == 69)), "does not match"),  # fmt: skip
     "map boxes not a partition": (lambda s: s["transform"]["_map.boxes"][0, 0].__setitem__(1, 300), "partition"),
     "negative split counter": (lambda s: s["trigger"]["splits"].__setitem__(0, -1), "SplitTrigger state"),
-    "stream cursor past its block": (lambda s: s["exploration"]["cursor"].__setitem__(0, 10**7), "cursor"),
+    "another seed's exploration stream": (lambda s: s["exploration"]["keys"].__setitem__(0, 12345), "keys"),
+    "exploration counters of another shape": (lambda s: s["exploration"].update(counters=torch.zeros(3, dtype=torch.int64)),
+                                              "'counters' must have shape"),  # fmt: skip
     "agent entry not a dict": (lambda s: s.update(agent=[1, 2]), "'agent' must be a dict"),
 }
 

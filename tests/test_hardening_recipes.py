@@ -10,8 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_stereonav.training import OnlineTrainer
-
 from test_recipes import run_recipe
 
 TIMINGS = ("wall_seconds", "train_seconds")
@@ -41,16 +39,21 @@ SMALL = {
 
 
 def interrupt_at(monkeypatch, step: int) -> None:
-    """A real Ctrl-C (SIGINT to this process) at the trainer's ``step``-th step."""
-    original, count = OnlineTrainer._step, [0]
+    """A real Ctrl-C (SIGINT to this process) at the trainer's ``step``-th step: the fused
+    loop runs one step per chunk, and the signal comes with the ``step``-th chunk."""
+    from torchrl_stereonav import training
+    from torchrl_stereonav.core import loop
 
-    def step_and_maybe_interrupt(self, *args):
+    original, count = loop.train_chunk, [0]
+
+    def chunk_and_maybe_interrupt(*args):
         count[0] += 1
         if count[0] == step:
             os.kill(os.getpid(), signal.SIGINT)
-        return original(self, *args)
+        return original(*args)
 
-    monkeypatch.setattr(OnlineTrainer, "_step", step_and_maybe_interrupt)
+    monkeypatch.setattr(training, "_CHUNK_ROBOT_STEPS", 1)
+    monkeypatch.setattr(loop, "train_chunk", chunk_and_maybe_interrupt)
 
 
 # Steps counted from each process's start (the runs take 587, 428 and 668 steps); the second
@@ -83,72 +86,6 @@ def test_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, r
             from test_training import assert_same_state
 
             assert_same_state(torch.load(out / name, weights_only=True), torch.load(whole / name, weights_only=True))
-
-
-def interrupt_from_worker(monkeypatch, step: int) -> None:
-    """A real Ctrl-C to this process when the training process of seed 0 (a forked worker
-    with ``--workers``) takes its ``step``-th step."""
-    original, count, target = OnlineTrainer._step, [0], os.getpid()
-
-    def step_and_maybe_interrupt(self, *args):
-        if 0 in self.seeds:
-            count[0] += 1
-            if count[0] == step:
-                os.kill(target, signal.SIGINT)
-        return original(self, *args)
-
-    monkeypatch.setattr(OnlineTrainer, "_step", step_and_maybe_interrupt)
-
-
-def test_workers_give_the_same_run_and_resume_across_worker_counts(tmp_path, monkeypatch):
-    args = [*SMALL["state_map.py"], "--seeds", "0-2", "--no-progress"]
-    whole = tmp_path / "whole"
-    run_recipe("state_map.py", "--out", str(whole), *args)
-    two = tmp_path / "two"
-    run_recipe("state_map.py", "--out", str(two), *args, "--workers", "2")
-    assert results(two) == results(whole) and logs(two) == logs(whole)
-    out = tmp_path / "cut"  # interrupted with 2 workers, resumed with 3 and then with 1
-    for step, workers in ((120, "2"), (90, "3")):
-        interrupt_from_worker(monkeypatch, step)
-        with pytest.raises(SystemExit) as stopped:
-            run_recipe("state_map.py", "--out", str(out), *args, "--workers", workers,
-                       *(["--resume"] if out.exists() else []))  # fmt: skip
-        monkeypatch.undo()
-        assert stopped.value.code == 130
-        assert status(out) == {"complete": False, "interrupted": True}
-    run_recipe("state_map.py", "--out", str(out), *args, "--resume")
-    assert results(out) == results(whole) and logs(out) == logs(whole)
-
-
-@pytest.mark.parametrize("recipe", ["initial_resolution.py", "width_transfer.py"])
-def test_the_other_learning_recipes_give_the_same_run_with_workers(tmp_path, recipe):
-    args = [*SMALL[recipe], "--no-progress"]
-    run_recipe(recipe, "--out", str(tmp_path / "one"), *args)
-    run_recipe(recipe, "--out", str(tmp_path / "two"), *args, "--workers", "2")
-    assert results(tmp_path / "two") == results(tmp_path / "one")
-    assert logs(tmp_path / "two") == logs(tmp_path / "one")
-
-
-def test_a_failing_worker_is_a_clear_error_and_stops_the_others(tmp_path, monkeypatch):
-    import multiprocessing
-    import time
-
-    from torchrl_stereonav import experiment
-
-    advance = experiment._Shrinking.advance
-
-    def fail_for_seed_0(self, *args):
-        if 0 in self.trainer.seeds:
-            raise ArithmeticError("no more steps")
-        return advance(self, *args)
-
-    monkeypatch.setattr(experiment._Shrinking, "advance", fail_for_seed_0)  # the forked workers inherit it
-    started = time.perf_counter()
-    with pytest.raises(RuntimeError, match="a training worker failed(.|\n)*ArithmeticError: no more steps"):
-        run_recipe("state_map.py", "--out", str(tmp_path / "run"), *SMALL["state_map.py"], "--episodes", "5000",
-                   "--no-progress", "--workers", "2")  # fmt: skip
-    # The other worker (seed 1, 5000 episodes: minutes) was stopped, not waited for.
-    assert time.perf_counter() - started < 8 and not multiprocessing.active_children()
 
 
 def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
@@ -197,8 +134,6 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("state_map.py", ["--episodes", "0"]),
         ("state_map.py", ["--eval.starts", "0"]),
         ("state_map.py", ["--checkpoint-every", "0"]),
-        ("state_map.py", ["--workers", "0"]),
-        ("state_map.py", ["--workers", "3", "--seeds", "0-1"]),
         ("state_map.py", ["--seeds", "1.5"]),
         ("state_map.py", ["--env.target_width", "0.09"]),
         ("state_map.py", ["--env.hfov_deg", "179.9"]),

@@ -446,12 +446,9 @@ def test_a_failure_where_the_action_also_succeeded_triggers_a_split():
     static = SplitTrigger(HybridStateMap(10, 7, runs=1), loop_window=None, split_mixed=True, split=False)
     assert [static.observe(step(*s, runs=True)).tolist() for s in steps] == [[]] * 6
     assert static.mixed_triggers.tolist() == [2] and static.map.num_cells == [70]
-    # The counter round-trips; a checkpoint written before the option existed starts it at 0.
+    # The counter round-trips.
     twin = SplitTrigger(HybridStateMap(10, 7), loop_window=None, split_mixed=True)
     twin.load_state_dict(trigger.state_dict())
     assert twin.mixed_triggers.tolist() == [2]
-    older = {k: v for k, v in trigger.state_dict().items() if k != "mixed_triggers"}
-    twin.load_state_dict(older)
-    assert twin.mixed_triggers.tolist() == [0]
     with pytest.raises(ValueError, match="split_mixed must be a bool"):
         SplitTrigger(cells, split_mixed=1)

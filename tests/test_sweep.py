@@ -62,7 +62,7 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_cells(tmp_path,
     file = variants_file(tmp_path)
     run_sweep(tmp_path / "whole", file)
     out = tmp_path / "cut"
-    interrupt_at(monkeypatch, 150)  # in the second variant's cell (the first takes ~110 steps)
+    interrupt_at(monkeypatch, 230)  # in the second variant's cell (the first takes 160 steps)
     with pytest.raises(SystemExit) as stopped:
         run_sweep(out, file)
     monkeypatch.undo()

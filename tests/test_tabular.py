@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -236,7 +237,7 @@ def test_converges_to_q_star_on_a_deterministic_chain():
 
 # ----------------------------------------------------------------------------- exploration
 def draw(values, n=40_000, **kwargs):
-    rule = PaperExploration(generator=torch.Generator().manual_seed(1), **kwargs)
+    rule = PaperExploration(seed=1, **kwargs)
     td = TensorDict({"action_value": torch.tensor(values, dtype=torch.float64).expand(n, -1)}, [n])
     out = rule(td)
     return torch.bincount(out["action"], minlength=len(values)).double() / n, out["ambiguous"]
@@ -266,20 +267,31 @@ def test_greedy_only_and_single_allowed_action():
         PaperExploration(greedy_prob=1.2)
 
 
-def test_picks_are_the_argmax_of_the_masked_scores():
-    """The rule's picks are where(candidates, scores, -1).argmax(-1): the first on a tie,
-    0 with no candidate; the best allowed value is the best value."""
-    from torchrl_stereonav.tabular.exploration import _first_max, _pick
+def test_the_deterministic_rule_is_the_first_best_allowed_action():
+    """Under TorchRL's DETERMINISTIC type the action is the first best allowed value (the
+    best value, as the best allowed one is it), the least bad one when none is allowed."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     generator = torch.Generator().manual_seed(0)
-    scores = (torch.randint(0, 4, (4000, 5), generator=generator) / 4.0)  # many ties, zeros included
-    candidates = torch.rand(4000, 5, generator=generator) < 0.4  # rows without any included
-    assert bool((~candidates.any(-1)).any())
-    assert torch.equal(_pick(scores, candidates), torch.where(candidates, scores, -1.0).argmax(-1))
-    values = torch.randint(-3, 3, (4000, 5), generator=generator).double()
+    values = torch.randint(-3, 3, (4000, 5), generator=generator).double()  # many ties
     allowed = values >= 0
-    allowed |= ~allowed.any(-1, keepdim=True)
-    assert torch.equal(_first_max(values), torch.where(allowed, values, -torch.inf).argmax(-1))
+    ambiguous = ~allowed.any(-1)
+    allowed |= ambiguous.unsqueeze(-1)
+    rule = PaperExploration(seed=0)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = rule(TensorDict({"action_value": values}, [4000]))
+    assert torch.equal(out["action"], torch.where(allowed, values, -torch.inf).argmax(-1))
+    assert torch.equal(out["ambiguous"], ambiguous) and bool(ambiguous.any())
+    assert rule.counters.tolist() == [0]  # nothing drawn
+
+
+def test_each_decision_takes_three_numbers_and_a_run_that_stands_still_none():
+    rule = PaperExploration(seeds=[4, 5])
+    values = torch.zeros(2, 3, 5, dtype=torch.float64)
+    rule(TensorDict({"action_value": values}, [2, 3]))
+    assert rule.counters.tolist() == [9, 9]
+    rule(TensorDict({"action_value": values, "_step": torch.tensor([[True] * 3, [False] * 3])}, [2, 3]))
+    assert rule.counters.tolist() == [18, 9]
 
 
 # ----------------------------------------------------------------------------- triggers
@@ -352,22 +364,26 @@ def test_split_clears_the_traces_of_the_split_cells_of_that_run_only():
     assert learner._value[0, 0].item() == 1.0 and learner._value[1, 0].item() == 0.0
 
 
-@pytest.mark.parametrize("robots", [1, 64])  # few trace slots: a mask of cells; many: of entries
+@pytest.mark.parametrize("robots", [1, 64])
 def test_follow_split_zeroes_exactly_the_traces_on_the_split_cells(robots):
     q = TabularQ(16, 5, runs=2)
     learner = WatkinsQLambda(q)
     generator = torch.Generator().manual_seed(0)
-    learner._ensure(2 * robots, torch.device("cpu"))
-    learner._index = torch.randint(0, q.table.numel(), (2 * robots, 8), generator=generator)
-    learner._index[:, :3] = torch.tensor([(16 + 3) * 5 + 2, (16 + 15) * 5, 3 * 5 + 1])  # run 0's cell 3 stays
-    learner._value = torch.rand(2 * robots, 8, generator=generator, dtype=q.table.dtype) + 0.5
-    learner._length = torch.full((2 * robots,), 8)
-    before = learner._value.clone()
+    learner.reserve(2 * robots, 8)
+    table = 16 * 5  # entries of one run's table; run r's robots trace run r's entries
+    index = torch.randint(0, table, (2 * robots, 8), generator=generator)
+    index[robots:] += table
+    index[:, :3] = torch.tensor([3 * 5 + 2, 15 * 5, 3 * 5 + 1])  # run 0's cells 3 and 15 stay
+    index[robots:, :3] += table
+    learner._index[:, :8] = index.numpy()
+    learner._value[:, :8] = (torch.rand(2 * robots, 8, generator=generator, dtype=q.table.dtype) + 0.5).numpy()
+    learner._length[:] = 8
+    before = learner._value.copy()
     learner.follow_split([SplitResult(1, 3, (3, 15), torch.zeros(2, 4, dtype=torch.long),
                                       torch.zeros(2, 5, dtype=torch.bool))])  # fmt: skip
-    split = torch.isin(learner._index // 5, torch.tensor([16 + 3, 16 + 15]))  # run 1's rows
-    assert bool(split.any()) and bool((~split).any())
-    assert torch.equal(learner._value, torch.where(split, 0.0, before))
+    split = torch.isin(index // 5, torch.tensor([16 + 3, 16 + 15])).numpy()  # run 1's rows
+    assert split.any() and (~split).any() and not split[:robots].any()
+    assert (learner._value[:, :8] == np.where(split, 0.0, before[:, :8])).all()
 
 
 def test_left_right_loop_triggers_a_split():

@@ -82,14 +82,13 @@ def test_a_multi_process_collector_runs_the_table_policy():
 def test_deterministic_exploration_is_greedy_least_bad_and_draws_nothing():
     rule = PaperExploration(seeds=[0, 1], greedy_prob=0.5)
     v = torch.tensor([[[1.0, 3.0, 3.0, -1.0, 0.0]], [[-2.0, -1.0, -1.0, -5.0, -3.0]]], dtype=torch.float64)
-    state = rule.streams.state_dict()
+    state = rule.counters.clone()
     for kind in (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN):
         with set_exploration_type(kind):
             out = act(rule, v)
         assert out["action"].tolist() == [[1], [1]]  # ties to the lowest index; least bad when ambiguous
         assert out["ambiguous"].tolist() == [[False], [True]]
-    after = rule.streams.state_dict()
-    assert all(torch.equal(state[k], after[k]) for k in state)  # nothing drawn
+    assert torch.equal(rule.counters, state)  # nothing drawn
     with set_exploration_type(ExplorationType.RANDOM):  # what collectors set: the training rule
         explored = torch.stack([act(rule, v)["action"] for _ in range(50)])
     assert len(explored[:, 0].unique()) > 1

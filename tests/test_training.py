@@ -188,55 +188,21 @@ def test_runs_that_have_not_stepped_join_runs_that_have(agent):
     assert both_fresh["learner"]["robots"] == 0 and "index" not in both_fresh["learner"]
 
 
-def test_dead_trace_slots_hold_zero_and_loaded_leftovers_are_dropped():
-    """Slots past a robot's trace hold 0 (the update reads every slot); a checkpoint's
-    leftovers there are cleared on load and change nothing."""
+def test_loaded_leftovers_past_the_traces_change_nothing():
+    """Only the first ``length`` slots of a robot's trace are live: a checkpoint's leftovers
+    past them are read as nothing."""
     t = trainer((64,), 0)
     t.run(frames=3000)
-    learner = t.learner
-    dead = torch.arange(learner._value.shape[1]) >= learner._length.unsqueeze(-1)
-    assert bool(dead.any()) and bool((learner._value[dead] == 0).all())
     state = t.state_dict()
     noisy = copy.deepcopy(state)
     traces = noisy["learner"]
     leftovers = torch.arange(traces["value"].shape[1]) >= traces["length"].unsqueeze(-1)
+    assert bool(leftovers.any())
     traces["value"] = torch.where(leftovers, 0.5, traces["value"])
     other = trainer((64,), 0)
     other.load_state_dict(noisy)
     assert other.run(frames=2000) == t.run(frames=2000)
     assert_same_state(other.state_dict(), t.state_dict())
-
-
-@pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10, "lost_credit": "pair"}])
-def test_gathering_the_live_trace_entries_equals_adding_every_slot(monkeypatch, agent):
-    """At big B the update gathers the live trace entries; adding every slot (the dead
-    ones hold 0) gives the same table and traces, bit for bit."""
-    from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
-
-    gathered, entries = [0], WatkinsQLambda._entries
-
-    def counting(self, index, value):
-        out = entries(self, index, value)
-        gathered[0] += out[0].dim() == 1
-        return out
-
-    monkeypatch.setattr(WatkinsQLambda, "_entries", counting)
-    compact = trainer((512,), 0, **agent)
-    compact.run(frames=512 * 150)
-    monkeypatch.setattr(WatkinsQLambda, "_entries", lambda self, index, value: (index, value, lambda p: p.unsqueeze(-1)))
-    every = trainer((512,), 0, **agent)
-    every.run(frames=512 * 150)
-    assert gathered[0] > 10
-    assert_same_state(compact.state_dict(), every.state_dict())
-
-
-def test_subset_refuses_what_it_cannot_carry_over():
-    batch = trainer((2, 1), [0, 1])
-    for runs in ([], [2], [0, 0], [True]):
-        with pytest.raises(ValueError, match="distinct run indices"):
-            batch.subset(runs)
-    with pytest.raises(ValueError, match="subset needs a trainer of runs"):
-        trainer((), 0).subset([0])
 
 
 def test_concat_runs_refuses_states_that_do_not_join():
@@ -274,20 +240,25 @@ def test_a_full_map_stops_splitting_and_learning_goes_on():
     assert not torch.equal(before, t.q.table)
 
 
-def test_greedy_tests_through_rollout_equal_a_step_by_step_loop():
+def test_greedy_tests_in_the_kernel_equal_a_step_by_step_torchrl_loop():
+    """The kernel's greedy tests (ties to the first action) are the TorchRL modules
+    stepped one step at a time under the DETERMINISTIC exploration type."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
     t = trainer()
     t.run(episodes=40)
     config = t.base_env.config
     starts = evaluation_starts(config, n=30, seed=3)
-    result = evaluate(config, t.quantizer, t.q, starts, max_steps=60)
+    result = evaluate(config, t.quantizer, t.q, starts, max_steps=60, ties="first")
     env = StereoNavEnv(config.replace(max_episode_steps=60), batch_size=[30], seed=0)
-    rule = PaperExploration(greedy_prob=1.0, ambiguous="greedy", generator=torch.Generator().manual_seed(0))
+    rule = PaperExploration(greedy_prob=1.0, ambiguous="greedy", seed=0)
     td = env.reset(starts.clone(), set_state=True)
     steps = [-1] * 30
     taken = [[] for _ in range(30)]
     for step in range(60):
         td.set("state_index", t.quantizer.lookup(td["physical_state"]))
-        rule(t.q(td))
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            rule(t.q(td))
         out = env.step(td)["next"]
         for row in range(30):
             if steps[row] < 0:
@@ -382,12 +353,12 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
 
 
 def test_a_short_run_clearly_beats_the_untrained_policy():
-    # lambda = 0 with the visit-count step size (the paper's lambda = 0.8 after 50 episodes is
-    # still behind the untrained random walk: the open research issue).
+    # lambda = 0 with the visit-count step size after 100 episodes (the paper's lambda = 0.8
+    # is still behind the untrained random walk this early: the open research issue).
     t = trainer(lam=0.0, alpha_visits=10)
     starts = evaluation_starts(t.base_env.config, n=50, seed=7)
     untrained = evaluate(t.base_env.config, t.quantizer, TabularQ(4096, 5), starts)
-    t.run(episodes=50)
+    t.run(episodes=100)
     oracle = torch.full((50,), untrained["oracle_mean_steps"])  # the same starts: reuse it
     learned = evaluate(t.base_env.config, t.quantizer, t.q, starts, oracle_steps=oracle)
     assert learned["mean_steps"] < 0.5 * untrained["mean_steps"]

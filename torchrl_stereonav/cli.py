@@ -245,28 +245,12 @@ class RunOptions:
 
 @dataclasses.dataclass
 class TrainOptions(RunOptions):
-    """:class:`RunOptions` of a recipe that trains a batch of seeded runs.
-
-    Attributes:
-        workers: processes that train the seeds, each a group of them (at most one per
-            seed); the results are the same for any count. One process steps its batch on
-            one core, so on a machine of several cores a count up to the cores is faster
-            for a few dozen seeds (see :func:`~torchrl_stereonav.experiment.train_episodes`).
-    """
-
-    workers: int = dataclasses.field(default=1, metadata={"help": "processes that train the seeds (same results)"})
-
-    def __post_init__(self) -> None:
-        from torchrl_stereonav.config import check_int
-
-        check_int("workers", self.workers, 1)
-        seeds = getattr(self, "seeds", None)
-        if seeds is not None and self.workers > len(seeds):
-            raise ValueError(f"workers must be at most the number of seeds ({len(seeds)}), got {self.workers}")
+    """:class:`RunOptions` of a recipe that trains a batch of seeded runs (one process:
+    the fused loop steps every seed; processes and machines are :mod:`~torchrl_stereonav.sweep`'s)."""
 
 
 # Options that change how a run is carried out, not what it computes.
-_RUN_ONLY = ("overwrite", "resume", "progress", "logger", "workers")
+_RUN_ONLY = ("overwrite", "resume", "progress", "logger")
 # TorchRL's loggers (torchrl.record.loggers.get_logger) and the package each needs.
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 STATUS = "status.json"

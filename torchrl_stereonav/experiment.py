@@ -9,24 +9,16 @@ greedy tests and :func:`run_results` one JSON-ready row per seed, which
 
 from __future__ import annotations
 
-import io
-import itertools
-import multiprocessing
-import multiprocessing.connection
-import sys
-from typing import Any, Callable, Iterator
-
-from tqdm import tqdm
+from typing import Any, Callable
 
 import torch
+from tqdm import tqdm
 
-from torchrl_stereonav.config import ExperimentConfig, check_int
+from torchrl_stereonav.cli import Interrupt, RunDirectory
+from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
-from torchrl_stereonav.cli import Interrupt, RunDirectory
-from torchrl_stereonav.training import (
-    OnlineTrainer, _trainer_from_state, concat_runs, evaluate, evaluation_starts, log_records, select_run,
-)  # fmt: skip
+from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, log_records
 
 __all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
@@ -107,41 +99,30 @@ def resumed_stage(run: RunDirectory, stage: str) -> dict | None:
 
 def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, records: list[dict], *,
                    stage: str = "train", every: int = 50, progress: bool = False,
-                   extra: Callable[[], dict] | None = None, workers: int = 1) -> list[dict]:  # fmt: skip
+                   extra: Callable[[], dict] | None = None) -> list[dict]:  # fmt: skip
     """Trains every run of ``trainer`` to ``episodes`` episodes in all, checkpointed and resumable.
 
     Sets every run's goal to ``episodes`` at once and appends the episode records to
-    ``records``. The runs never wait for each other: a checkpoint is taken at the
-    step boundary where the slowest run reaches the next multiple of ``every``
-    episodes, while the faster runs are wherever they are (a run's results depend
-    only on its seed, so this equals chunks that each end at the same episode for
-    every run, without the steps in which a chunk's early finishers stand still:
-    28% of the paper preset's steps on seeds 0-63). After each such stop, and when Ctrl-C asks to stop
-    (:class:`~torchrl_stereonav.cli.Interrupt`: the trainer stops at a step boundary),
-    it saves ``{"stage", "trainer", "records", "extra"}`` to the run directory
-    (``extra()``: the recipe's own data of this stage, e.g. its test points). After a
-    Ctrl-C it marks the run interrupted and raises ``KeyboardInterrupt``.
-
-    ``workers > 1`` trains the runs in that many processes, each a contiguous group of
-    the runs (one CPU thread each) that trains on without waiting for the others; a
-    checkpoint joins each group's last report. The records, the learnt state and the logs
-    equal those of ``workers=1`` (tested); it needs :attr:`OnlineTrainer.can_subset`
-    and at most one worker per run. On a machine with several cores this uses them:
-    one process steps its batch on one core, as the tensors of a few dozen runs
-    are too small for torch's threads.
+    ``records``. The runs never wait for each other: a checkpoint is taken at the first
+    chunk boundary of the fused loop (the step boundary of the step-by-step one) after
+    the slowest run reaches the next multiple of ``every`` episodes, while the faster
+    runs are wherever they are (a run's results depend only on its seed, so where the
+    checkpoints fall changes nothing). After each such stop, and when Ctrl-C asks to
+    stop (:class:`~torchrl_stereonav.cli.Interrupt`), it saves ``{"stage", "trainer",
+    "records", "extra"}`` to the run directory (``extra()``: the recipe's own data of
+    this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted and
+    raises ``KeyboardInterrupt``.
 
     If the run directory was resumed in ``stage`` (:func:`resumed_stage`), the first
     call loads the checkpoint: the trainer's state, ``records`` (replayed to the
     trainer's logger); the recipe restores its ``extra`` itself. Records, logs and
-    the learnt state then equal an uninterrupted run's (tested), whatever
-    ``workers`` the interrupted and the resumed run used.
+    the learnt state then equal an uninterrupted run's (tested).
 
     Returns:
         ``records``.
     """
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an int >= 1, got {every!r}")
-    _check_workers(workers, trainer)
     saved = resumed_stage(run, stage)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
@@ -150,272 +131,28 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
 
-    batch = _Shrinking(trainer)
-    alone = workers == 1 or batch.done(episodes)  # (nothing to train: no processes)
-    with Interrupt() as interrupt, (batch if alone else _Workers(trainer, workers)) as batch:
-        bar = tqdm(total=episodes, initial=min(batch.slowest, episodes), disable=not progress,
-                   desc=f"{stage}: episodes")  # fmt: skip
-        for new in batch.checkpoints(episodes, every, interrupt):
-            if not alone and trainer.logger is not None:  # the workers' trainers have no logger
-                log_records(trainer.logger, new, runs=True)
+    def slowest() -> int:
+        return min(trainer.run_episodes)
+
+    def goal() -> int:
+        return min(_per_run(trainer.episode_goal))  # all runs share their episode goals
+
+    with Interrupt() as interrupt:
+        bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress, desc=f"{stage}: episodes")
+        while not slowest() >= goal() >= episodes:
+            mark = min(episodes, (slowest() // every + 1) * every)
+            new = trainer.run(episodes=max(0, episodes - goal()), stop=lambda: interrupt() or slowest() >= mark)
             records.extend(new)
-            bar.update(min(batch.slowest, episodes) - bar.n)
-            records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were batched
-            state = batch.joined()
-            run.save({"stage": stage, "trainer": state, "records": records,
+            bar.update(min(slowest(), episodes) - bar.n)
+            records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were stepped
+            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records,
                       "extra": extra() if extra is not None else {}})  # fmt: skip
             if interrupt():
                 run.interrupted()
                 bar.close()
-                batch.take(state)
                 raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
         bar.close()
-        batch.take()
     return records
-
-
-def _check_workers(workers: int, trainer: OnlineTrainer) -> None:
-    """Refuses a ``workers`` count that :func:`train_episodes` cannot use for ``trainer``."""
-    check_int("workers", workers, 1)
-    if workers > 1 and not trainer.can_subset:
-        raise ValueError("workers > 1 needs a trainer of runs (batch [R, B]) of a table, without a replay "
-                         "buffer or an observation transform")  # fmt: skip
-    if workers > trainer.num_runs:
-        raise ValueError(f"workers must be at most the number of runs ({trainer.num_runs}), got {workers}")
-
-
-class _Shrinking:
-    """The runs of ``trainer`` trained towards their goal in one batch that shrinks.
-
-    Runs that reached the goal stand still, yet cost their share of every batch step.
-    When half of the batch stands still, the runs still learning go on in a trainer of
-    their own (:meth:`OnlineTrainer.subset`: each run goes on exactly as in the batch)
-    and the others are kept as they are (their final states); :meth:`joined` joins
-    them again (:func:`concat_runs`), and :meth:`take` leaves ``trainer`` as if it had
-    trained all the way.
-    """
-
-    def __init__(self, trainer: OnlineTrainer) -> None:
-        self.trainer, self.current, self.finished = trainer, trainer, {}
-        self.ids = list(range(trainer.num_runs))  # original run of each run of ``current``
-
-    def __enter__(self) -> _Shrinking:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        pass
-
-    @property
-    def slowest(self) -> int:
-        return min(self.current.run_episodes)
-
-    @property
-    def goal(self) -> int:
-        return min(_per_run(self.current.episode_goal))  # all runs share their episode goals
-
-    def done(self, episodes: int) -> bool:
-        return self.slowest >= self.goal >= episodes
-
-    def checkpoints(self, episodes: int, every: int, stopped: Callable[[], bool]) -> Iterator[list[dict]]:
-        """Trains every run to ``episodes`` episodes; yields the new records at each
-        checkpoint: where the slowest run reaches a multiple of ``every``, and where
-        ``stopped()`` stopped the runs (the caller then stops asking for more)."""
-        while not self.done(episodes):
-            yield self.advance(episodes, min(episodes, (self.slowest // every + 1) * every), stopped)
-
-    def advance(self, episodes: int, mark: int, stopped: Callable[[], bool]) -> list[dict]:
-        """Trains until the slowest run has ``mark`` episodes (goal: ``episodes``) or
-        ``stopped()``; returns the new records, ``run`` the trainer's run index."""
-        records = []
-        while self.slowest < mark:
-            current = self.current
-            shrink = len(self.ids) // 2 if current.can_subset else -1
-
-            def stop() -> bool:
-                return stopped() or min(current.run_episodes) >= mark or current.runs_learning <= shrink
-
-            new = current.run(episodes=max(0, episodes - self.goal), stop=stop)
-            for record in new:
-                record["run"] = self.ids[record["run"]]
-            records.extend(new)
-            if stopped() or current.runs_learning > shrink:
-                break
-            if self.slowest < mark:
-                state = current.state_dict()
-                done = _per_run(current.episode_goal)
-                keep = [i for i, e in enumerate(current.run_episodes) if e < done[i]]
-                self.finished.update({self.ids[i]: select_run(state, i) for i in range(len(self.ids)) if i not in keep})
-                self.current, self.ids = current.subset(keep, state), [self.ids[i] for i in keep]
-        return records
-
-    def joined(self) -> dict:
-        """The state of all the runs, as a trainer of ``trainer``'s runs."""
-        if self.current is self.trainer:
-            return self.trainer.state_dict()
-        state = self.current.state_dict()
-        parts = {**self.finished, **{r: select_run(state, i) for i, r in enumerate(self.ids)}}
-        return concat_runs([parts[r] for r in range(self.trainer.num_runs)])
-
-    def take(self, state: dict | None = None) -> None:
-        """Loads the joined state (``state`` if the caller has it) into ``trainer``."""
-        if self.current is not self.trainer:
-            self.trainer.load_state_dict(self.joined() if state is None else state)
-
-
-def _dumps(payload: Any) -> bytes:
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    return buffer.getvalue()
-
-
-def _loads(data: bytes) -> Any:
-    return torch.load(io.BytesIO(data), weights_only=True)
-
-
-class _Workers:
-    """The runs of ``trainer`` in ``workers`` processes, each a :class:`_Shrinking` batch of
-    a contiguous group of them; the same interface as :class:`_Shrinking`.
-
-    On Linux the processes are forked, as a ``DataLoader``'s workers are, and set one
-    torch thread before any tensor op (a spawned process pays about 3 s to import
-    torch and TorchRL; elsewhere they are spawned). They ignore SIGINT: Ctrl-C reaches
-    the parent, whose :class:`~torchrl_stereonav.cli.Interrupt` then asks every worker
-    to stop at its next step boundary. States travel as ``torch.save`` bytes and load
-    with ``weights_only=True``.
-    """
-
-    def __init__(self, trainer: OnlineTrainer, workers: int) -> None:
-        self.trainer = trainer
-        runs = trainer.num_runs
-        bounds = [runs * w // workers for w in range(workers + 1)]
-        self.groups = [list(range(bounds[w], bounds[w + 1])) for w in range(workers)]
-        self.context = multiprocessing.get_context("fork" if sys.platform == "linux" else "spawn")
-        self.stop_event = self.context.Event()
-        self.processes, self.connections = [], []
-        self.slowests, self.goals, self.states = [], [], []
-
-    def __enter__(self) -> _Workers:
-        import signal
-
-        state = self.trainer.state_dict()
-        env = self.trainer.base_env
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the workers
-        try:
-            for group in self.groups:
-                parent, child = self.context.Pipe()
-                process = self.context.Process(target=_worker, daemon=True,
-                                               args=(child, str(env.device), self.stop_event))  # fmt: skip
-                process.start()
-                child.close()
-                # Until it reports, a worker's part of a checkpoint is the state it started from.
-                self.states.append(_dumps(concat_runs([select_run(state, r) for r in group])))
-                parent.send_bytes(self.states[-1])
-                self.processes.append(process)
-                self.connections.append(parent)
-        finally:
-            signal.signal(signal.SIGINT, previous)
-        for connection in self.connections:
-            slowest, goal = self._receive(connection)
-            self.slowests.append(slowest)
-            self.goals.append(goal)
-        return self
-
-    def __exit__(self, kind, *exc) -> None:
-        if kind is not None:  # an error or a hard Ctrl-C here: what the workers hold is lost anyway
-            for process in self.processes:
-                process.terminate()
-        for connection in self.connections:
-            try:
-                connection.send(("close",))
-            except OSError:
-                pass
-        for process in self.processes:
-            process.join(timeout=10)
-            if process.is_alive():
-                process.terminate()
-                process.join()
-        for connection in self.connections:
-            connection.close()
-
-    def _receive(self, connection) -> tuple:
-        try:
-            message = connection.recv()
-        except EOFError:
-            raise RuntimeError("a training worker died without a word (killed, or out of memory?)") from None
-        if message[0] == "error":
-            raise RuntimeError(f"a training worker failed:\n{message[1]}")
-        return message[1:]
-
-    @property
-    def slowest(self) -> int:
-        return min(self.slowests)
-
-    @property
-    def goal(self) -> int:
-        return min(self.goals)
-
-    def checkpoints(self, episodes: int, every: int, stopped: Callable[[], bool]) -> Iterator[list[dict]]:
-        """As :meth:`_Shrinking.checkpoints`. Every worker trains its group on without
-        waiting for the others and reports at its own checkpoints; a checkpoint of all
-        the runs is where the slowest run reaches a multiple of ``every``, made of each
-        worker's last report (each one consistent: its records and its runs' state)."""
-        for connection in self.connections:
-            connection.send(("train", episodes, every))
-        final = [False] * len(self.connections)
-        mark = min(episodes, (self.slowest // every + 1) * every)
-        new = []
-        while not all(final):
-            for connection in multiprocessing.connection.wait(self.connections, timeout=0.05):
-                w = self.connections.index(connection)
-                records, self.slowests[w], self.goals[w], final[w] = self._receive(connection)
-                self.states[w] = connection.recv_bytes()
-                group = self.groups[w]
-                for record in records:
-                    record["run"] = group[record["run"]]
-                new.extend(records)
-            if stopped():
-                self.stop_event.set()  # each worker stops at its next step boundary and reports
-            elif self.slowest >= mark and not all(final):
-                yield new
-                new, mark = [], min(episodes, (self.slowest // every + 1) * every)
-        yield new
-
-    def joined(self) -> dict:
-        return concat_runs([_loads(data) for data in self.states])
-
-    def take(self, state: dict | None = None) -> None:
-        self.trainer.load_state_dict(self.joined() if state is None else state)
-
-
-def _worker(connection, device: str, stop_event) -> None:
-    """A :class:`_Workers` process: the trainer of the state it is sent, advancing when asked."""
-    import signal
-    import traceback
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch.set_num_threads(1)
-    try:
-        batch = _Shrinking(_trainer_from_state(_loads(connection.recv_bytes()), device=device))
-        connection.send(("ready", batch.slowest, batch.goal))
-        while True:
-            message = connection.recv()
-            if message[0] == "close":
-                break
-            _, episodes, every = message
-            final = batch.done(episodes)
-            checkpoints = batch.checkpoints(episodes, every, stop_event.is_set)
-            for new in itertools.chain(checkpoints, [[]] if final else []):
-                final = batch.done(episodes) or stop_event.is_set()
-                connection.send(("report", new, batch.slowest, batch.goal, final))
-                connection.send_bytes(_dumps(batch.joined()))
-                if final:
-                    break
-    except EOFError:  # the parent is gone
-        pass
-    except BaseException:
-        connection.send(("error", traceback.format_exc()))
-    finally:
-        connection.close()
 
 
 def _per_run(value) -> list[int]:

@@ -1,21 +1,12 @@
-"""Stereo geometry and motion of the paper, written once for tensors and floats.
+"""Stereo geometry of the paper: the rig, its conventions and tensor helpers.
 
-Everything the simulator, the renderer, the oracle, the transforms and the tests
-need about cameras and motion lives here, so there is exactly one copy of the
-maths.
-
-Two layers:
-
-* The *core* (:func:`advance_pose`, :func:`rig_frame`, :func:`image_edges`,
-  :func:`visibility`, :func:`catch_test`, :func:`columns`) works component-wise
-  (``x``, ``y``, ``heading`` ... as separate values) and takes an ``ops``
-  namespace for the few operations that are not Python operators:
-  :data:`TENSOR_OPS` for ``[B]`` tensors on any device, :data:`FLOAT_OPS` for
-  plain Python floats. The env uses floats for a single robot on the CPU, where
-  each torch call would cost microseconds of dispatch for one number, and
-  tensors otherwise; both run the very same lines.
-* The *tensor API* (:func:`step_pose`, :func:`relative_target_position`,
-  :func:`target_edges`, ...) wraps the core for ``[..., k]`` tensors.
+The maths of motion and projection is written once, as the kernels of
+:mod:`torchrl_stereonav.core.physics`, which the env, the fused loop, the greedy
+tests and the oracle call. The helpers here (:func:`relative_target_position`,
+:func:`target_edges`, :func:`step_pose`, :func:`columns`, :func:`covered_columns`)
+are thin tensor adapters of those kernels, for the renderer, the transforms, plots
+and tests; :func:`pseudo_disparity_model`, :func:`estimate_width` and
+:func:`equivalent_pseudo_disparity` are the paper's closed-form eqs. 4-6.
 
 Frames and conventions
 ----------------------
@@ -51,81 +42,29 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from types import SimpleNamespace
 
+import numpy as np
 import torch
 
+from torchrl_stereonav.core import physics
+
 __all__ = [
-    "FLOAT_OPS",
     "INCH",
-    "TENSOR_OPS",
     "StereoRig",
-    "advance_pose",
-    "catch_test",
     "columns",
     "covered_columns",
     "equivalent_pseudo_disparity",
     "estimate_width",
-    "heading_direction",
-    "image_edges",
-    "in_catch_zone",
     "pseudo_disparity_model",
     "real_disparity",
     "relative_target_position",
-    "rig_frame",
     "step_pose",
     "target_edges",
     "target_rows",
-    "visibility",
-    "visible_in_both",
-    "wrap_angle",
 ]
 
 INCH = 0.0254
 """One inch in metres (the paper's forward moves are 6, 12 and 24 inches)."""
-
-_TWO_PI = 2 * math.pi
-_HALF_PI = math.pi / 2
-
-
-def _float_div(numerator: float, denominator: float) -> float:
-    # IEEE semantics, as torch has them, instead of ZeroDivisionError.
-    try:
-        return numerator / denominator
-    except ZeroDivisionError:
-        return math.nan if numerator == 0 else math.copysign(math.inf, numerator)
-
-
-def _torch_cos(value: float) -> float:
-    # torch's kernel, not libm's: ``math.cos`` differs from ``torch.cos`` in the last bit
-    # for ~0.2% of angles, and one robot on floats must follow exactly the trajectory it
-    # would follow as a row of a batch (runs are bit-identical alone and batched).
-    return torch.tensor(value, dtype=torch.float64).cos().item()
-
-
-TENSOR_OPS = SimpleNamespace(
-    cos=torch.cos,
-    minimum=torch.minimum,
-    clip=torch.clamp,
-    where=torch.where,
-    logical_not=torch.logical_not,
-    div=torch.div,
-    floor_int=lambda value: torch.floor(value).long(),
-    ceil_int=lambda value: torch.ceil(value).long(),
-)
-"""Core operations on tensors (any shape, any device)."""
-
-FLOAT_OPS = SimpleNamespace(
-    cos=_torch_cos,
-    minimum=min,
-    clip=lambda value, low, high: min(max(value, low), high),
-    where=lambda condition, if_true, if_false: if_true if condition else if_false,
-    logical_not=lambda value: not value,
-    div=_float_div,
-    floor_int=math.floor,
-    ceil_int=math.ceil,
-)
-"""Core operations on Python floats (one robot)."""
 
 
 @dataclass(frozen=True)
@@ -190,109 +129,12 @@ def _is_number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-# ----------------------------------------------------------------------------- core
+# ----------------------------------------------------------------------------- tensor adapters
 
 
-def advance_pose(x, y, heading, turn, distance, *, arena_size: float, ops=TENSOR_OPS):
-    """One action's motion: turn, then drive straight, stopping at the first wall.
-
-    Args:
-        x, y, heading: the pose (floats or same-shape tensors).
-        turn: heading change, radians (positive = counter-clockwise = left).
-        distance: forward distance, metres, driven along the *new* heading.
-        arena_size: side ``L`` of the arena ``[0, L]^2``.
-        ops: :data:`TENSOR_OPS` or :data:`FLOAT_OPS`.
-
-    Returns:
-        ``(x, y, heading, cos, sin)``: the new pose and its heading's direction.
-        ``sin`` is computed as ``cos(heading - pi/2)`` so that neither component
-        is ever exactly 0 (no float is an odd multiple of ``pi/2``), which keeps
-        the wall distances below finite or ``+inf``, never ``nan``.
-
-    Examples:
-        >>> advance_pose(3.5, 1.0, 0.0, 0.0, 1.0, arena_size=4.0, ops=FLOAT_OPS)[:3]
-        (4.0, 1.0, 0.0)
-    """
-    heading = wrap_angle(heading + turn)
-    cos, sin = heading_direction(heading, ops=ops)
-    # Distance to the wall ahead along each axis: (L - p) / d where d > 0 and
-    # -p / d where d < 0, i.e. (L/2 - p) / d + (L/2) / |d|.
-    half = arena_size / 2
-    reach_x = (half - x) / cos + half / abs(cos)
-    reach_y = (half - y) / sin + half / abs(sin)
-    travel = ops.minimum(distance, ops.minimum(reach_x, reach_y))
-    # The clip only removes floating-point overshoot of a stop exactly at a wall.
-    x = ops.clip(x + travel * cos, 0.0, arena_size)
-    y = ops.clip(y + travel * sin, 0.0, arena_size)
-    return x, y, heading, cos, sin
-
-
-def rig_frame(x, y, cos, sin, target_x, target_y):
-    """Target centre in the rig frame: ``(X, Z)``, lateral (right +) and forward."""
-    dx, dy = target_x - x, target_y - y
-    return dx * sin - dy * cos, dx * cos + dy * sin
-
-
-def image_edges(lateral, forward, *, rig: StereoRig, width: float, ops=TENSOR_OPS):
-    """Continuous columns of the target's edges (eq. 8).
-
-    Returns:
-        ``(u_lo_left, u_hi_left, u_lo_right, u_hi_right)``: the target's left and
-        right edge in the left image, then in the right image. Meaningless where
-        ``forward <= 0``.
-    """
-    scale = ops.div(rig.focal, forward)
-    half_b, half_w = rig.baseline / 2, width / 2
-    return (
-        rig.cx + (lateral + (half_b - half_w)) * scale,
-        rig.cx + (lateral + (half_b + half_w)) * scale,
-        rig.cx + (lateral - (half_b + half_w)) * scale,
-        rig.cx + (lateral - (half_b - half_w)) * scale,
-    )
-
-
-def visibility(forward, u_hi_left, u_lo_right, *, image_width: int):
-    """Whether the target is in front of the rig and wholly inside both images.
-
-    Only then can ``x_left`` and ``x_right`` be measured; the paper's -1000
-    penalty is for losing this. In front of the rig the right image's left edge
-    is the smallest of the four edges and the left image's right edge the
-    largest (they differ by the real disparity ``f b / Z > 0``), so two
-    comparisons cover all four.
-    """
-    return (forward > 0) & (u_lo_right >= 0) & (u_hi_left <= image_width)
-
-
-def catch_test(lateral, forward, *, min_distance: float, max_distance: float, half_width: float):
-    """Whether the target centre lies in the gripper's catch zone (a rig-frame box)."""
-    return (forward >= min_distance) & (forward <= max_distance) & (abs(lateral) <= half_width)
-
-
-def columns(u_lo_left, u_hi_right, *, image_width: int, ops=TENSOR_OPS):
-    """``(x_left, x_right)``: left-most target column of the left image and
-    right-most target column of the right image, clipped to the image.
-
-    The clip matters only where the target is not wholly visible (the catching
-    step); elsewhere the columns are already inside.
-    """
-    last = image_width - 1
-    x_left, _ = covered_columns(u_lo_left, u_lo_left, ops=ops)
-    _, x_right = covered_columns(u_hi_right, u_hi_right, ops=ops)
-    return ops.clip(x_left, 0, last), ops.clip(x_right, 0, last)
-
-
-# ----------------------------------------------------------------------------- tensor API
-
-
-def wrap_angle(angle):
-    """Wraps angles (radians, floats or tensors) to ``[-pi, pi)``."""
-    return (angle + math.pi) % _TWO_PI - math.pi
-
-
-def heading_direction(heading, *, ops=TENSOR_OPS):
-    """``(cos, sin)`` of a heading, ``sin`` as ``cos(heading - pi/2)``: never exactly 0
-    (no float is an odd multiple of ``pi/2``), which the wall test relies on."""
-    return ops.cos(heading), ops.cos(heading - _HALF_PI)
+def _rows(tensor: torch.Tensor, width: int) -> np.ndarray:
+    """``[M, width]`` contiguous float64 NumPy rows of a ``[..., width]`` tensor."""
+    return np.ascontiguousarray(tensor.detach().to("cpu", torch.float64).reshape(-1, width).numpy())
 
 
 def relative_target_position(pose: torch.Tensor, target_position: torch.Tensor) -> torch.Tensor:
@@ -300,21 +142,22 @@ def relative_target_position(pose: torch.Tensor, target_position: torch.Tensor) 
 
     Args:
         pose: ``[..., 3]`` world poses ``(x, y, heading)``.
-        target_position: ``[..., 2]`` world target centres ``(x, y)``.
+        target_position: ``[..., 2]`` world target centres ``(x, y)`` (broadcast to the poses).
 
     Returns:
-        ``[..., 2]``: ``(X, Z)``, lateral (positive right) and forward distance.
+        ``[..., 2]`` float64: ``(X, Z)``, lateral (positive right) and forward distance.
 
     Examples:
         >>> pose = torch.tensor([1.0, 2.0, 0.0])            # at (1, 2), facing +x
         >>> relative_target_position(pose, torch.tensor([3.0, 1.5]))
-        tensor([0.5000, 2.0000])
+        tensor([0.5000, 2.0000], dtype=torch.float64)
     """
-    cos, sin = heading_direction(pose[..., 2])
-    lateral, forward = rig_frame(
-        pose[..., 0], pose[..., 1], cos, sin, target_position[..., 0], target_position[..., 1]
-    )
-    return torch.stack((lateral, forward), dim=-1)
+    shape = torch.broadcast_shapes(pose.shape[:-1], target_position.shape[:-1])
+    poses = _rows(pose.expand(*shape, 3), 3)
+    targets = _rows(target_position.expand(*shape, 2), 2)
+    params = np.zeros(physics.NUM_PARAMS)  # only the rig frame is read: edges unused
+    seen = physics.project_rows(params, poses, targets)
+    return torch.from_numpy(seen[:, :2].copy()).reshape(*shape, 2).to(pose.device)
 
 
 def target_edges(rig: StereoRig, relative: torch.Tensor, width: float) -> torch.Tensor:
@@ -326,7 +169,8 @@ def target_edges(rig: StereoRig, relative: torch.Tensor, width: float) -> torch.
         width: target width ``W`` in metres.
 
     Returns:
-        ``[..., 4]``: see :func:`image_edges`.
+        ``[..., 4]`` float64: ``(u_lo_left, u_hi_left, u_lo_right, u_hi_right)``, the
+        target's left and right edge in the left image, then in the right image.
 
     Examples:
         >>> rig = StereoRig()
@@ -334,28 +178,8 @@ def target_edges(rig: StereoRig, relative: torch.Tensor, width: float) -> torch.
         >>> [round(v, 2) for v in edges.tolist()]
         [162.77, 179.4, 140.6, 157.23]
     """
-    edges = image_edges(relative[..., 0], relative[..., 1], rig=rig, width=width)
-    return torch.stack(edges, dim=-1)
-
-
-def visible_in_both(rig: StereoRig, relative: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """:func:`visibility` for ``[..., 2]`` relative positions and ``[..., 4]`` edges."""
-    return visibility(
-        relative[..., 1], edges[..., 1], edges[..., 2], image_width=rig.image_width
-    )
-
-
-def in_catch_zone(
-    relative: torch.Tensor, *, min_distance: float, max_distance: float, half_width: float
-) -> torch.Tensor:
-    """:func:`catch_test` for ``[..., 2]`` relative positions."""
-    return catch_test(
-        relative[..., 0],
-        relative[..., 1],
-        min_distance=min_distance,
-        max_distance=max_distance,
-        half_width=half_width,
-    )
+    edges = physics.edge_rows(rig.focal, rig.cx, rig.baseline / 2, width / 2, _rows(relative, 2))
+    return torch.from_numpy(edges).reshape(*relative.shape[:-1], 4).to(relative.device)
 
 
 def step_pose(
@@ -365,7 +189,8 @@ def step_pose(
     motion_table: torch.Tensor,
     arena_size: float,
 ) -> torch.Tensor:
-    """Applies one action to a batch of poses (:func:`advance_pose` on tensors).
+    """Applies one action to a batch of poses: turn, then drive straight, stopping at
+    the first wall (the env's motion, not undone on loss).
 
     Args:
         pose: ``[..., 3]`` poses.
@@ -380,24 +205,38 @@ def step_pose(
         tensor([[4.0000, 1.0000, 0.0000],
                 [1.0000, 1.0000, 0.1000]], dtype=torch.float64)
     """
-    motion = motion_table[action]
-    x, y, heading, _, _ = advance_pose(
-        pose[..., 0], pose[..., 1], pose[..., 2], motion[..., 0], motion[..., 1],
-        arena_size=arena_size,
-    )  # fmt: skip
-    return torch.stack((x, y, heading), dim=-1)
+    motion = motion_table.to("cpu", torch.float64)[action.reshape(-1).cpu()]
+    moved = physics.advance_rows(_rows(pose, 3), np.ascontiguousarray(motion[:, 0].numpy()),
+                                 np.ascontiguousarray(motion[:, 1].numpy()), float(arena_size))  # fmt: skip
+    return torch.from_numpy(moved).reshape(pose.shape).to(pose.device)
 
 
-def covered_columns(u_lo, u_hi, *, ops=TENSOR_OPS):
+def columns(u_lo_left: torch.Tensor, u_hi_right: torch.Tensor, *, image_width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(x_left, x_right)`` int64: left-most target column of the left image and
+    right-most target column of the right image, clipped to the image.
+
+    Examples:
+        >>> columns(torch.tensor([162.77]), torch.tensor([157.23]), image_width=320)
+        (tensor([162]), tensor([157]))
+    """
+    out = physics.column_rows(_rows(u_lo_left, 1)[:, 0].copy(), _rows(u_hi_right, 1)[:, 0].copy(), image_width)
+    out = torch.from_numpy(out).to(u_lo_left.device)
+    return out[:, 0].reshape(u_lo_left.shape), out[:, 1].reshape(u_lo_left.shape)
+
+
+def covered_columns(u_lo: torch.Tensor, u_hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """First and last pixel column covered by the interval ``[u_lo, u_hi]``.
 
-    A pixel ``j`` covers ``[j, j + 1)`` and shows the target when the target
-    covers any part of it, hence ``floor(u_lo)`` and ``ceil(u_hi) - 1``.
-    Returned as int64 (ints on floats). The measured pseudo-disparity
-    ``floor(u_lo_left) - ceil(u_hi_right) + 1`` is then within 1 px of the
-    continuous ``f (b - W) / Z``.
+    A pixel ``j`` covers ``[j, j + 1)`` and shows the target when the target covers
+    any part of it, hence ``floor(u_lo)`` and ``ceil(u_hi) - 1``. Returned as float64
+    tensors (not clipped; infinite where the interval is). The measured
+    pseudo-disparity ``floor(u_lo_left) - ceil(u_hi_right) + 1`` is then within 1 px
+    of the continuous ``f (b - W) / Z``.
     """
-    return ops.floor_int(u_lo), ops.ceil_int(u_hi) - 1
+    shape = torch.broadcast_shapes(u_lo.shape, u_hi.shape)
+    out = physics.covered_rows(_rows(u_lo.expand(shape), 1)[:, 0].copy(), _rows(u_hi.expand(shape), 1)[:, 0].copy())
+    out = torch.from_numpy(out).to(u_lo.device)
+    return out[:, 0].reshape(shape), out[:, 1].reshape(shape)
 
 
 def target_rows(
@@ -412,7 +251,8 @@ def target_rows(
     top = rig.cy - (target_height - rig.camera_height) * scale
     bottom = rig.cy + rig.camera_height * scale
     first, last = covered_columns(top, bottom)
-    return first.clamp(0, rig.image_height - 1), last.clamp(0, rig.image_height - 1)
+    last_row = rig.image_height - 1
+    return first.clamp(0, last_row).nan_to_num(0).long(), last.clamp(0, last_row).nan_to_num(0).long()
 
 
 def real_disparity(rig: StereoRig, depth: torch.Tensor | float) -> torch.Tensor | float:

@@ -3,8 +3,8 @@
 The oracle is the yardstick of every learning result ("test steps / oracle
 steps"). It reads the true pose and target position (never available to a
 learner) and runs a breadth-first search over the poses the five actions reach,
-batched over many starts at once, with the very motion and projection code the
-env uses (:mod:`torchrl_stereonav.geometry`).
+batched over many starts at once, with the very motion and projection kernels the
+env uses (:mod:`torchrl_stereonav.core.physics`). The search runs on the CPU.
 
 An action that loses sight of the target is undone by the env at the cost of a
 step, so it is never part of a shortest plan; the search drops it. Poses are
@@ -21,8 +21,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from torchrl_stereonav import geometry
-from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table, project
+
+from torchrl_stereonav.core import physics
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, motion_table
 
 __all__ = ["OraclePlan", "OraclePolicy", "plan"]
 
@@ -120,16 +121,15 @@ def _merge_keys(owner, turns, x, y, turn_span: int, cells: int) -> torch.Tensor:
 
 
 def _search(config, pose, target, max_steps):
-    device = pose.device
+    out_device, device = pose.device, torch.device("cpu")
+    pose, target = pose.cpu().contiguous(), target.cpu().contiguous()
     n = pose.shape[0]
-    table = motion_table(config).to(device)
-    num_actions = table.shape[0]
+    params, motion = physics.task_params(config), motion_table(config).numpy()
+    num_actions = motion.shape[0]
     steps = torch.full((n,), -1, dtype=torch.int64, device=device)
     first_action = torch.full((n,), -1, dtype=torch.int64, device=device)
     x, y, heading = pose[:, 0], pose[:, 1], pose[:, 2]
-    tx, ty = target[:, 0], target[:, 1]
-    cos, sin = geometry.heading_direction(heading)
-    _, _, caught = project(config, x, y, heading, cos, sin, tx, ty)
+    caught = torch.from_numpy(physics.project_rows(params, pose.numpy(), target.numpy())[:, 7] > 0)
     steps[caught] = 0
     owner = torch.arange(n, device=device)
     live = ~caught
@@ -149,11 +149,12 @@ def _search(config, pose, target, max_steps):
         rep = lambda v: v.repeat_interleave(num_actions)  # noqa: E731
         owner_e, first_e = rep(owner), rep(first)
         first_e = torch.where(first_e < 0, act, first_e)
-        nx, ny, nh, cos, sin = geometry.advance_pose(
-            rep(x), rep(y), rep(heading), table[act, 0], table[act, 1],
-            arena_size=config.arena_size,
+        moved, visible, caught = physics.transition_rows(
+            params, motion, torch.stack((rep(x), rep(y), rep(heading)), -1).numpy(), act.numpy(),
+            target[owner_e].numpy(),
         )  # fmt: skip
-        _, visible, caught = project(config, nx, ny, nh, cos, sin, tx[owner_e], ty[owner_e])
+        moved, visible, caught = torch.from_numpy(moved), torch.from_numpy(visible), torch.from_numpy(caught)
+        nx, ny, nh = moved[:, 0], moved[:, 1], moved[:, 2]
         if bool(caught.any()):
             best = torch.full((n,), num_actions, dtype=torch.int64, device=device)
             best.scatter_reduce_(0, owner_e[caught], first_e[caught], reduce="amin")
@@ -179,7 +180,7 @@ def _search(config, pose, target, max_steps):
         owner, x, y, heading = owner_e[pick], nx[pick], ny[pick], nh[pick]
         turns, first = turns_e[pick], best_first[fresh]
         visited = torch.cat((visited, unique[fresh])).sort().values
-    return steps, first_action
+    return steps.to(out_device), first_action.to(out_device)
 
 
 class OraclePolicy(TensorDictModuleBase):

@@ -5,7 +5,11 @@ trains R independent runs of B robots each as one tensor program: every run has
 its own map, table, traces, visit counts, trigger counters, episode counters,
 exploration stream and start draws, and its results depend only on its seed.
 
-One loop step, TorchRL all the way (``R x B`` robots)::
+Two loops run the same algorithm. The fused loop (the default for a table) is
+:func:`torchrl_stereonav.core.loop.train_chunk`: K steps of every component's kernel
+per call, over the components' own arrays, yielding episode records (and, with a
+replay buffer, transitions) after each chunk. The step-by-step loop
+(``run(..., fused=False)``) is one TorchRL step at a time (``R x B`` robots)::
 
     env = TransformedEnv(StereoNavEnv, HybridStateQuantizer)     "state_index"
     policy = TensorDictSequential(TabularQ, PaperExploration)     a' at s' (or a fresh start)
@@ -14,8 +18,11 @@ One loop step, TorchRL all the way (``R x B`` robots)::
     trigger.observe / split              fail/succeed lists; ambiguous states, action loops
     logger / replay buffer               per-episode scalars; every transition, bounded storage
 
-Greedy tests (:func:`evaluate`) are ``env.rollout`` calls of the same pipeline
-from given starts.
+Both give bit-identical tables, maps, traces, streams and records (tested). Greedy
+tests (:func:`evaluate`) of a table are the kernel
+:func:`torchrl_stereonav.core.loop.greedy_tests`, all runs and starts in one call;
+with a network or an observation transform they are ``env.rollout`` calls of the
+same pipeline from given starts.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import contextlib
 import copy
 import dataclasses
 import io
+import logging
 import os
 from pathlib import Path
 from typing import Any, Callable
@@ -35,12 +43,15 @@ from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
+import numpy as np
+
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.cli import config_to_dict, save_atomic
 from torchrl_stereonav.config import TIES, AgentConfig, EvalConfig, check_choice
-from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav.core import loop as fused_loop
+from torchrl_stereonav.core.rng import TEST_STREAM, stream_keys
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv, motion_table
 from torchrl_stereonav.oracle import plan
-from torchrl_stereonav.streams import derive_seed
 from torchrl_stereonav.statemap import SplitTrigger, alternating_turns
 from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
@@ -61,8 +72,8 @@ __all__ = [
     "select_run",
 ]
 
-_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/3"
-EXPLORATION_STREAM = 1  # derive_seed purpose of a run's exploration stream
+_CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/4"
+_CHUNK_ROBOT_STEPS = 1 << 16  # robot-steps of one fused chunk: ~10 ms, then records, logs and ``stop``
 
 
 class OnlineTrainer:
@@ -72,17 +83,19 @@ class OnlineTrainer:
     :class:`~torchrl_stereonav.config.AgentConfig` and runs :meth:`run`. The env
     defines the runs: batch ``()`` or ``[B]`` is one run (``runs`` is None and
     counters are ints), ``[R, B]`` is R runs (``runs == R``; counters are per run),
-    seeded with ``env.seeds``. Run ``r``'s starts come from its env generator and
-    its exploration from a stream seeded ``derive_seed(env.seeds[r], 1)``, so run
-    ``r`` of a batch is bit-identical to the same seed trained alone (table, map,
-    records, tests), whatever the other runs.
+    seeded with ``env.seeds``. Run ``r``'s starts and exploration come from its own
+    counter-based streams keyed by ``env.seeds[r]`` (:mod:`torchrl_stereonav.core.rng`),
+    so run ``r`` of a batch is bit-identical to the same seed trained alone (table,
+    map, records, tests), whatever the other runs. The tabular core (map, table,
+    traces) lives on the CPU; the env's outputs may live on any device.
 
-    The loop steps ``trainer.env`` (``TransformedEnv(env, quantizer)``) with
-    TorchRL's ``step_and_maybe_reset`` and acts with ``trainer.policy``
-    (``TensorDictSequential(TabularQ, PaperExploration)``). :meth:`run` stops each
-    run when it reaches its goal: runs that are done stand still (TorchRL's
-    ``"_step"`` partial steps: no env step, no update, no random draw) while the
-    others go on. Episode goals add up over calls, and every robot whose episode
+    :meth:`run` trains a table through the fused loop, or with ``fused=False`` (and
+    always for a network or an observation transform) steps ``trainer.env``
+    (``TransformedEnv(env, quantizer)``) with TorchRL's ``step_and_maybe_reset`` and
+    acts with ``trainer.policy`` (``TensorDictSequential(TabularQ, PaperExploration)``);
+    the two give the same results. :meth:`run` stops each run when it reaches its
+    goal: runs that are done stand still (TorchRL's ``"_step"`` partial steps: no env
+    step, no update, no random draw) while the others go on. Episode goals add up over calls, and every robot whose episode
     ended in the step that reached the goal is finished and recorded, so
     ``run(episodes=118); run(episodes=182)`` equals ``run(episodes=300)`` at any B.
 
@@ -97,7 +110,10 @@ class OnlineTrainer:
         replay_buffer: a TensorDict replay buffer that receives every transition (with
             runs, each carries its ``"run"``). Its cell ids go stale as the map splits:
             give the buffer ``transform=StateIndexRelookup(trainer.quantizer)`` to sample
-            them looked up in the current map.
+            them looked up in the current map. The fused loop stores the learner's keys
+            (``physical_state``, ``state_index``, ``action``, ``ambiguous`` and under
+            ``"next"`` ``physical_state``, ``state_index``, ``reward``, ``terminated``,
+            ``truncated``, ``done``, ``lost``); the step-by-step loop every entry.
         q_module: a network writing ``action_value`` (e.g. an MLP on ``physical_state``)
             to use instead of the table (one run only); the exploration rule, the loop
             and the learner stay the same (semi-gradient Watkins Q(lambda)), and nothing
@@ -151,14 +167,11 @@ class OnlineTrainer:
         self.observation_transform = observation_transform
         num_actions = env.config.num_actions
         self.q = TabularQ(agent.max_cells, num_actions, runs=self.runs,
-                          forgive_clean=agent.forgive_clean).to(env.device) if self.tabular else q_module  # fmt: skip
-        self.quantizer.map.to(env.device)
-        seeds = [derive_seed(s, EXPLORATION_STREAM) for s in self.seeds]
+                          forgive_clean=agent.forgive_clean) if self.tabular else q_module  # fmt: skip
         if self.runs is None:
-            generator = torch.Generator(env.device).manual_seed(seeds[0])
-            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, generator=generator)
+            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seed=self.seeds[0])
         else:
-            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seeds=seeds)
+            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(self.seeds))
         self.policy = TensorDictSequential(self.q, self.exploration)
         self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
                                       trace=agent.trace, alpha_visits=agent.alpha_visits,
@@ -218,14 +231,24 @@ class OnlineTrainer:
         ``episodes`` asked for so far. Above :attr:`episodes` after a stopped run."""
         return self._per_run(self._episode_goal)
 
+    @property
+    def can_fuse(self) -> bool:
+        """Whether :meth:`run` can take the fused loop: a table, no observation transform."""
+        return self.tabular and self.observation_transform is None
+
     def run(self, *, episodes: int | None = None, frames: int | None = None,
-            progress: bool = False, stop: Callable[[], bool] | None = None) -> list[dict]:  # fmt: skip
+            progress: bool = False, stop: Callable[[], bool] | None = None, fused: bool | None = None,
+            chunk: int | None = None) -> list[dict]:  # fmt: skip
         """Learns until every run has finished ``episodes`` more episodes (or taken ``frames`` more steps).
 
-        ``stop`` (e.g. a Ctrl-C flag) is asked before every step; when it says True the
-        call returns at that step boundary, a consistent state to checkpoint. The episode
-        goal stays: ``run(episodes=0)`` later finishes it, exactly as if never stopped
-        (with ``frames``, the rest of the frames are dropped).
+        ``stop`` (e.g. a Ctrl-C flag) is asked before every step (every chunk of the fused
+        loop); when it says True the call returns at that step boundary, a consistent state
+        to checkpoint. The episode goal stays: ``run(episodes=0)`` later finishes it,
+        exactly as if never stopped (with ``frames``, the rest of the frames are dropped).
+
+        ``fused``: None (the default) takes the fused loop where :attr:`can_fuse`, True
+        insists on it, False steps through TorchRL. ``chunk``: steps per fused kernel call
+        (default: about 65,536 robot-steps); no chunk size changes a result.
 
         Returns one record per finished episode, in the order they ended: ``run``,
         ``seed``, ``episode``, ``frame``, ``steps``, ``return``, ``lost``, ``caught``,
@@ -238,6 +261,13 @@ class OnlineTrainer:
         goal = episodes if episodes is not None else frames
         if isinstance(goal, bool) or not isinstance(goal, int) or goal < 0:
             raise ValueError(f"episodes / frames must be an int >= 0, got {goal!r}")
+        if fused is None:
+            fused = self.can_fuse
+        if fused and not self.can_fuse:
+            raise ValueError("fused=True needs a table and no observation transform (a network or a transform "
+                             "steps through TorchRL: fused=False)")  # fmt: skip
+        if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+            raise ValueError(f"chunk must be an int >= 1 (steps per fused kernel call), got {chunk!r}")
         if self._td is None:
             self._start()
         if episodes is not None:
@@ -248,7 +278,9 @@ class OnlineTrainer:
         total = int((target - counter).clamp_min(0).sum())
         bar = tqdm(total=total, disable=not progress, desc="episodes" if episodes is not None else "frames")
         records: list[dict] = []
-        while True:
+        if fused:
+            self._run_fused(target, counter, frames is not None, bar, stop, records, chunk)
+        while not fused:
             before = counter.clone() if not bar.disable else counter
             active = counter < target
             if not bool(active.any()) or (stop is not None and stop()):
@@ -260,6 +292,94 @@ class OnlineTrainer:
             self._episode_goal = self._episodes.clone()
         bar.close()
         return records
+
+    def _run_fused(self, target: torch.Tensor, counter: torch.Tensor, count_frames: bool, bar, stop,
+                   records: list[dict], chunk: int | None) -> None:  # fmt: skip
+        """:meth:`run` through :func:`torchrl_stereonav.core.loop.train_chunk`, chunk by chunk."""
+        env, rows, robots = self.base_env, self.base_env.batch_size.numel(), self.robots
+        td = self._td
+        pending = [np.ascontiguousarray(td.get(key).reshape(rows, *shape).cpu().numpy().astype(dtype))
+                   for key, shape, dtype in (("physical_state", (2,), np.int64), ("state_index", (), np.int64),
+                                             ("action", (), np.int64), ("ambiguous", (), np.bool_),
+                                             ("lost", (), np.bool_), ("action_value", (-1,), np.float64))]  # fmt: skip
+        steps = chunk if chunk is not None else max(1, _CHUNK_ROBOT_STEPS // rows)
+        self.learner.reserve(rows, env.config.max_episode_steps)  # traces end with their episodes
+        self.trigger.ensure_rows(rows)
+        records_buffer = np.empty((max(2 * rows, min(steps, 4096) * rows), len(fused_loop.RECORD_FIELDS)))
+        store = self.replay_buffer is not None
+        transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
+        agent = self.agent
+        halve, goal = agent.split_visits is not None, target.numpy()
+        refused = self.trigger.refused.clone()
+        while not (stop is not None and stop()):
+            before = counter.clone()
+            q = self.q.array()
+            taken, written, stored, reason, info = fused_loop.train_chunk(
+                *env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
+                self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(), agent.greedy_prob,
+                *self.learner.arrays(), *self.trigger.arrays(), halve, agent.forgive_clean, *pending,
+                self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
+                self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps, records_buffer,
+                transitions,
+            )  # fmt: skip
+            self.learner.updates += taken
+            if reason == fused_loop.FAILED_START:
+                raise env._no_start_error(info)
+            if reason == fused_loop.FAILED_VALUE:
+                self.learner.raise_non_finite(info, self.learner.updates)
+            if reason == fused_loop.FAILED_TRACE:  # pragma: no cover - reserve() rules it out
+                raise RuntimeError(f"the fused loop ran out of trace capacity at robot {info}")
+            self._fused_records(records_buffer[:written], records)
+            if stored:
+                self._store(transitions[:stored])
+            for run in ((self.trigger.refused > 0) & (refused == 0)).nonzero().flatten().tolist():
+                logging.getLogger("torchrl_stereonav.statemap.triggers").warning(
+                    "run %d: the map is full (max_cells=%d), splits are refused from now on", run, agent.max_cells)
+            refused = self.trigger.refused.clone()
+            if not bar.disable:
+                bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
+            if reason == fused_loop.STOPPED_DONE:
+                break
+        # The pending step as a TensorDict, as the step-by-step loop leaves it.
+        physical, cell, action, ambiguous, lost, values = (torch.from_numpy(a) for a in pending)
+        batch = env.batch_size
+        td = self.quantizer._call(env.current_observation(lost.reshape(batch)))
+        td.set("action_value", values.reshape(*batch, -1).to(td.device))
+        td.set("action", action.reshape(batch).to(td.device))
+        td.set("ambiguous", ambiguous.reshape(batch).to(td.device))
+        self._td = td
+
+    def _fused_records(self, rows: np.ndarray, records: list[dict]) -> None:
+        """Episode records of the fused loop's rows (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`)."""
+        fresh = []
+        for row in rows.tolist():
+            run = int(row[0])
+            fresh.append({"run": run, "seed": self.seeds[run], "episode": int(row[1]), "frame": int(row[2]),
+                          "steps": int(row[3]), "return": row[4], "lost": int(row[5]), "caught": bool(row[6]),
+                          "num_cells": int(row[7]), "splits": int(row[8])})  # fmt: skip
+        records.extend(fresh)
+        if self.logger is not None and fresh:
+            log_records(self.logger, fresh, runs=self.runs is not None)
+
+    def _store(self, rows: np.ndarray) -> None:
+        """The fused loop's transitions (:data:`~torchrl_stereonav.core.loop.TRANSITION_FIELDS`) into the buffer."""
+        data = torch.from_numpy(rows)
+        column = {name: data[:, k] for k, name in enumerate(fused_loop.TRANSITION_FIELDS)}
+        ints = lambda *names: torch.stack([column[n] for n in names], -1).long()  # noqa: E731
+        flag = lambda name: column[name].bool().unsqueeze(-1)  # noqa: E731
+        n = data.shape[0]
+        stored = TensorDict({
+            "physical_state": ints("x_left", "pseudo_disparity"), "state_index": column["state_index"].long(),
+            "action": column["action"].long(), "ambiguous": column["ambiguous"].bool(),
+            "next": {"physical_state": ints("next_x_left", "next_pseudo_disparity"),
+                     "state_index": column["next_state_index"].long(),
+                     "reward": column["reward"].float().unsqueeze(-1), "terminated": flag("terminated"),
+                     "truncated": flag("truncated"), "done": flag("terminated") | flag("truncated"),
+                     "lost": column["lost"].bool()},
+        }, batch_size=[n])  # fmt: skip
+        if self.runs is not None:
+            stored.set("run", column["run"].long())
+        self.replay_buffer.extend(stored)
 
     def _step(self, active: torch.Tensor | None, records: list[dict]) -> None:
         """One step of every run (of the ``active`` runs: the others stand still)."""
@@ -352,7 +472,7 @@ class OnlineTrainer:
             "q": self.q.state_dict(),
             "learner": self.learner.state_dict(),
             "trigger": self.trigger.state_dict() if self.trigger is not None else {},
-            "exploration": self.exploration.streams.state_dict(),
+            "exploration": {k: v.clone() for k, v in self.exploration.state_dict().items()},
             "env": self.base_env.sim_state(),
             "td": self._td.cpu().to_dict(),
             "counters": {
@@ -375,44 +495,6 @@ class OnlineTrainer:
         in the batch (tested). See :func:`select_run`.
         """
         return select_run(self.state_dict(), run)
-
-    @property
-    def runs_learning(self) -> int:
-        """How many runs are below their episode goal (see :attr:`episode_goal`)."""
-        return int((self._episodes < self._episode_goal).sum())
-
-    @property
-    def can_subset(self) -> bool:
-        """Whether :meth:`subset` applies: runs (batch ``[R, B]``) of a table, with no
-        replay buffer and no observation transform (state those parts cannot carry over)."""
-        return (self.runs is not None and self.tabular and self.replay_buffer is None
-                and self.observation_transform is None)  # fmt: skip
-
-    def subset(self, runs: list[int], state: dict | None = None) -> OnlineTrainer:
-        """A trainer of the runs ``runs`` alone, as they are now: batch ``[len(runs), B]``,
-        their seeds, this trainer's logger. It continues each run exactly as this one
-        would (:func:`select_run`, :func:`concat_runs`), at the cost of the smaller
-        batch: a batch whose other runs are done can shrink to the ones still learning.
-
-        ``state``: this trainer's :meth:`state_dict`, if the caller has it already.
-
-        Examples:
-            >>> batch = OnlineTrainer(StereoNavEnv(batch_size=[3, 1], seed=[5, 6, 7]))
-            >>> _ = batch.run(episodes=2)
-            >>> rest = batch.subset([2, 0])
-            >>> rest.seeds, rest.episodes, rest.frames == [batch.frames[2], batch.frames[0]]
-            ((7, 5), [2, 2], True)
-        """
-        if not self.can_subset:
-            raise ValueError("subset needs a trainer of runs (batch [R, B]) of a table, without a replay "
-                             "buffer or an observation transform")  # fmt: skip
-        runs = list(runs)
-        if not runs or any(isinstance(r, bool) or not isinstance(r, int) or not 0 <= r < self.num_runs
-                           for r in runs) or len(set(runs)) != len(runs):  # fmt: skip
-            raise ValueError(f"runs must be distinct run indices in [0, {self.num_runs - 1}], got {runs!r}")
-        state = self.state_dict() if state is None else state
-        return _trainer_from_state(concat_runs([select_run(state, r) for r in runs]), device=self.base_env.device,
-                                   logger=self.logger)  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`, atomically: ``ValueError`` on a mismatched or
@@ -475,7 +557,12 @@ class OnlineTrainer:
         self.learner.load_state_dict(state["learner"])
         if self.trigger is not None:
             self.trigger.load_state_dict(state["trigger"])
-        self.exploration.streams.load_state_dict(state["exploration"])
+        exploration = state["exploration"]
+        for name, mine in self.exploration.state_dict().items():
+            check_tensor("exploration", name, exploration.get(name), dtype=mine.dtype, shape=list(mine.shape))
+        if not torch.equal(exploration["keys"], self.exploration.keys):
+            raise ValueError("corrupted or mismatched checkpoint: the exploration streams' keys are another seed's")
+        self.exploration.load_state_dict(exploration)
         self.base_env.load_sim_state(state["env"])
         self._td = TensorDict(state["td"], batch_size=self.base_env.batch_size).to(self.base_env.device)
         if reference is not None and self.tabular:
@@ -573,7 +660,7 @@ def select_run(state: dict, run: int) -> dict:
         "learner": learner,
         "trigger": trigger,
         "exploration": leading(state["exploration"]),
-        "env": {**leading(state["env"]), "state": state["env"]["state"][:, one].clone()},
+        "env": leading(state["env"]),
         "td": leading(state["td"]),
         "counters": leading(state["counters"]),
         "episode": {k: v[rows].clone() for k, v in state["episode"].items()},
@@ -658,11 +745,7 @@ def concat_runs(states: list[dict]) -> dict:
             parts = [torch.full((r * b, *started[0].shape[1:]), unfilled[key], dtype=started[0].dtype)
                      if p is None else p for p, r in zip(parts, runs)]  # fmt: skip
         trigger[key] = None if not started else torch.cat(parts)
-    widths = {s["exploration"]["buffer"].shape[1] for s in states}
-    if len(widths) != 1:
-        raise ValueError(f"the runs' exploration blocks differ in width ({sorted(widths)}): cannot join them")
-    env = cat([{k: v for k, v in s["env"].items() if k != "state"} for s in states])
-    env["state"] = torch.cat([s["env"]["state"] for s in states], dim=1)
+    env = cat([s["env"] for s in states])
     return {
         **first,
         "batch_size": [sum(runs), b],
@@ -783,12 +866,16 @@ def evaluate(
 ) -> dict | list[dict]:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
-    One ``env.rollout`` of the training pipeline, ``TransformedEnv(StereoNavEnv,
-    quantizer)`` and ``TensorDictSequential(q_module, PaperExploration)``, from
-    every start of ``starts`` at once, until the catch or ``max_steps`` (default:
-    the env's step cap). The quantizer is a deep copy of the given one, so tests
-    never change the map. In an ambiguous state the least bad action is taken;
-    ties are broken by a stream seeded ``seed`` (the same for every run). Mean
+    From every start of ``starts``, until the catch or ``max_steps`` (default: the
+    env's step cap). A table (a :class:`TabularQ` with a quantizer) is tested by the
+    kernel :func:`torchrl_stereonav.core.loop.greedy_tests`, every run from every start
+    in one call; otherwise (a network, an observation transform, ``greedy_prob < 1``)
+    the test is one ``env.rollout`` of the training pipeline, ``TransformedEnv(StereoNavEnv,
+    quantizer)`` and ``TensorDictSequential(q_module, PaperExploration)``, from every
+    start at once, with a deep copy of the quantizer. Both never change the map, and
+    with ``ties="first"`` both give the same tests (tested). In an ambiguous state the
+    least bad action is taken; ties are broken by the runs' test streams keyed by
+    ``seed`` (the same for every run). Mean
     steps count a failed test at ``max_steps``. With ``quantizer=None`` the Q
     module reads the observation itself (a network on the features).
     ``observation_transform`` (a fresh TorchRL transform, e.g. a
@@ -815,19 +902,55 @@ def evaluate(
     n = starts.batch_size.numel()
     max_steps = max_steps if max_steps is not None else config.max_episode_steps
     test_config = config.replace(max_episode_steps=max_steps)
-    device = quantizer.map.table.device if quantizer is not None else torch.device("cpu")
+    if oracle_steps is None:
+        oracle_steps = plan(config, starts.get("start_pose"), starts.get("target_position")).steps
+    if (quantizer is not None and isinstance(q_module, TabularQ) and observation_transform is None
+            and greedy_prob == 1.0):  # fmt: skip
+        steps, actions, lost = _greedy_tests(test_config, quantizer, q_module, starts, max_steps, seed, ties)
+    else:
+        steps, actions, lost = _rollout_tests(test_config, quantizer, q_module, starts, max_steps, seed, ties,
+                                              observation_transform, greedy_prob, runs)  # fmt: skip
+    results = [_test_figures(row, oracle_steps.cpu(), max_steps, a, l, config.num_actions)
+               for row, a, l in zip(steps.reshape(-1, n), actions, lost)]  # fmt: skip
+    return results[0] if runs is None else results
+
+
+def _greedy_tests(config, quantizer, q_module, starts, max_steps, seed, ties):
+    """The greedy tests of a table, every run from every start in one kernel call
+    (:func:`torchrl_stereonav.core.loop.greedy_tests`): ``(steps [R, S], actions, lost [R, S, T])``."""
+    from torchrl_stereonav.core import physics
+
+    cells = quantizer.map
+    values = q_module.array()
+    runs, n = values.shape[0], starts.batch_size.numel()
+    pose = np.ascontiguousarray(starts.get("start_pose").reshape(n, 3).cpu().numpy().astype(np.float64))
+    target = np.ascontiguousarray(starts.get("target_position").reshape(n, 2).cpu().numpy().astype(np.float64))
+    steps = np.empty((runs, n), dtype=np.int64)
+    actions = np.empty((runs, n, max_steps), dtype=np.int64)
+    lost = np.empty((runs, n, max_steps), dtype=np.bool_)
+    keys = stream_keys([seed] * runs, TEST_STREAM)
+    fused_loop.greedy_tests(physics.task_params(config), motion_table(config).numpy(), pose, target, cells.d_low,
+                            cells.table.numpy(), values, keys, ties == "random", max_steps, steps, actions, lost)  # fmt: skip
+    return torch.from_numpy(steps), torch.from_numpy(actions), torch.from_numpy(lost)
+
+
+def _rollout_tests(test_config, quantizer, q_module, starts, max_steps, seed, ties, observation_transform,
+                   greedy_prob, runs):  # fmt: skip
+    """The greedy tests as one ``env.rollout`` of the training pipeline (networks, transforms)."""
+    config = test_config
+    n = starts.batch_size.numel()
+    device = torch.device("cpu")
     batch = [n] if runs is None else [runs, n]
     transforms = [t for t in (observation_transform, None if quantizer is None else quantizer.clone()) if t is not None]
     if config.from_pixels:  # a rollout would keep every image of every step
         transforms.append(ExcludeTransform("pixels_left", "pixels_right"))
     base = StereoNavEnv(test_config, batch_size=batch, seed=0, device=device)
     env = TransformedEnv(base, Compose(*transforms)) if transforms else base
+    ambiguous = "greedy" if greedy_prob == 1.0 else "random"
     if runs is None:
-        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
-                                generator=torch.Generator(device).manual_seed(seed))  # fmt: skip
+        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous=ambiguous, seed=seed, stream=TEST_STREAM)
     else:
-        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous="greedy" if greedy_prob == 1.0 else "random",
-                                seeds=[seed] * runs)  # fmt: skip
+        rule = PaperExploration(greedy_prob=greedy_prob, ambiguous=ambiguous, seeds=[seed] * runs, stream=TEST_STREAM)
     policy = TensorDictSequential(q_module, rule)
     given = starts.to(device).expand(*batch) if runs is not None else starts.to(device)
     start = env.reset(given.clone(), set_state=True)
@@ -836,14 +959,10 @@ def evaluate(
     terminated = rollout.get(("next", "terminated")).reshape(*batch, -1).cpu()
     caught = terminated.any(-1)
     steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
-    if oracle_steps is None:
-        oracle_steps = plan(config, starts.get("start_pose"), starts.get("target_position")).steps
     length = terminated.shape[-1]
     actions = rollout.get("action").reshape(-1, n, length).cpu()
     lost = rollout.get(("next", "lost")).reshape(-1, n, length).cpu()
-    results = [_test_figures(row, oracle_steps.cpu(), max_steps, a, l, config.num_actions)
-               for row, a, l in zip(steps.reshape(-1, n), actions, lost)]  # fmt: skip
-    return results[0] if runs is None else results
+    return steps, actions, lost
 
 
 LOOP_TAIL = 8

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
@@ -15,20 +16,16 @@ from torchrl.envs import EnvBase
 
 from torchrl_stereonav import geometry
 from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
+from torchrl_stereonav.core import physics
+from torchrl_stereonav.core.rng import START_STREAM, stream_keys
 from torchrl_stereonav.envs.render import StereoRenderer
 
-__all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table", "project"]
+__all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table"]
 
 ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forward_24in")
 """Names of the default actions, by index."""
 
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
-# Start poses are drawn in rounds of this many candidates per row (about 1 in 7 is valid).
-_START_CANDIDATES = 16
-# Rounds of candidates before the sampler gives up (16,384 candidates a row): the
-# paper's set-up almost always needs one round, so only a config without (or with
-# almost no) valid start ever gets there.
-_START_ROUNDS = 1024
 # Rewards beyond this are refused: they are float32 in the reward spec and sums of
 # discounted rewards over 10^4 steps must stay finite in float64.
 _MAX_REWARD = 1e30
@@ -232,7 +229,6 @@ class StereoNavConfig:
             )
         return dataclasses.replace(self, **changes)
 
-
 def motion_table(config: StereoNavConfig) -> torch.Tensor:
     """``[num_actions, 2]`` float64 (heading change in radians, forward metres) per action.
 
@@ -246,27 +242,6 @@ def motion_table(config: StereoNavConfig) -> torch.Tensor:
     return torch.tensor(rows, dtype=torch.float64)
 
 
-def project(config: StereoNavConfig, x, y, heading, cos, sin, target_x, target_y, *, ops=geometry.TENSOR_OPS):
-    """What the robot sees from a pose: ``(state, visible, caught)``.
-
-    ``state`` is ``(x, y, heading, Z, u_lo_left, u_hi_left, u_lo_right, u_hi_right)``
-    (floats or tensors, as ``ops``); ``visible``: the target is wholly inside both
-    images; ``caught``: it is in the catch zone. The env and the oracle share it.
-    """
-    rig = config.rig
-    lateral, forward = geometry.rig_frame(x, y, cos, sin, target_x, target_y)
-    edges = geometry.image_edges(lateral, forward, rig=rig, width=config.target_width, ops=ops)
-    visible = geometry.visibility(forward, edges[1], edges[2], image_width=rig.image_width)
-    caught = geometry.catch_test(
-        lateral,
-        forward,
-        min_distance=config.catch_min_distance,
-        max_distance=config.catch_max_distance,
-        half_width=config.catch_half_width,
-    )
-    return (x, y, heading, forward, *edges), visible, caught
-
-
 class StereoNavEnv(EnvBase):
     """A robot with a stereo pair must catch a small target (Zhou et al., section 3).
 
@@ -274,15 +249,18 @@ class StereoNavEnv(EnvBase):
     tall) with two parallel pinhole cameras 8 cm apart (320 x 240 images). The
     learner's state is the paper's ``(x_left, d')`` (eq. 7): the left-most target
     column in the left image and the pseudo-disparity ``x_left - x_right``
-    (eq. 2). All geometry is in :mod:`torchrl_stereonav.geometry`.
+    (eq. 2). The physics are the kernels of :mod:`torchrl_stereonav.core.physics`
+    (conventions in :mod:`torchrl_stereonav.geometry`); the env is their TorchRL adapter.
 
     The env is stateful and batched: ``batch_size`` is ``()``, ``[B]`` or
     ``[R, B]`` and every row is an independent robot. With ``[R, B]`` the leading
     dimension holds *runs*: run ``r`` draws its starts (and random targets) from
-    its own generator, seeded with ``seed[r]``, so its robots see exactly what a
-    ``[B]`` env seeded with ``seed[r]`` sees, whatever the other runs do (the
-    learner's runs-as-a-batch design, see :class:`~torchrl_stereonav.training.OnlineTrainer`).
-    It runs on any device.
+    its own counter-based stream (:mod:`torchrl_stereonav.core.rng`, keyed by
+    ``seed[r]``), so its robots see exactly what a ``[B]`` env seeded with
+    ``seed[r]`` sees, whatever the other runs do (the learner's runs-as-a-batch
+    design, see :class:`~torchrl_stereonav.training.OnlineTrainer`). Its outputs
+    live on any device; the simulation itself runs on the CPU (NumPy arrays
+    stepped by compiled kernels), and its outputs are moved to ``device``.
 
     Observation:
         ========================  =======  ========  =================  ==========================================
@@ -342,7 +320,8 @@ class StereoNavEnv(EnvBase):
         The target is at ``config.target_position`` unless ``config.random_target``.
         A config under which no valid start exists raises a ``ValueError`` naming
         the fields to check after 16,384 candidates (about 1 in 7 is valid in the
-        paper's set-up).
+        paper's set-up). Each candidate takes 3 numbers of the run's stream (a
+        random target 2 more), so a run's starts depend on its seed alone.
 
     Episode end:
         *Terminated* on a catch. *Truncated* after ``config.max_episode_steps``
@@ -362,9 +341,9 @@ class StereoNavEnv(EnvBase):
     Keyword Args:
         batch_size: ``()`` (one robot), ``[B]`` or ``[R, B]`` (R runs of B robots).
         device: where all tensors live.
-        seed: seeds the env's own ``torch.Generator`` (the global RNG is never used):
-            an int, or for ``[R, B]`` a sequence of R ints (one generator per run; an
-            int ``s`` gives the runs ``s, s + 1, ...``). None draws a seed.
+        seed: keys the env's own random stream (no global RNG is ever used): an int,
+            or for ``[R, B]`` a sequence of R ints (one stream per run; an int ``s``
+            gives the runs ``s, s + 1, ...``). None draws a seed.
         **overrides: :class:`StereoNavConfig` fields to change, e.g. ``from_pixels=True``.
 
     Examples:
@@ -396,7 +375,7 @@ class StereoNavEnv(EnvBase):
         *,
         batch_size: Sequence[int] | torch.Size | int = (),
         device: torch.device | str | None = None,
-        seed: int | None = None,
+        seed: int | Sequence[int] | None = None,
         **overrides,
     ) -> None:
         config = config if config is not None else StereoNavConfig()
@@ -416,24 +395,10 @@ class StereoNavEnv(EnvBase):
         self.config = config
         self.rig = config.rig
         self._num_rows = batch_size.numel()
-        # One robot on the CPU runs the geometry core on Python floats: the same
-        # code as for tensors, without ~70 torch dispatches for single numbers.
-        self._ops = (
-            geometry.FLOAT_OPS
-            if self.device.type == "cpu" and self._num_rows == 1
-            else geometry.TENSOR_OPS
-        )
-        table = motion_table(config)
-        self._motion_list = [tuple(row) for row in table.tolist()]
-        self._turn_table = table[:, 0].to(self.device)
-        self._forward_table = table[:, 1].to(self.device)
-        self._start_scale = torch.tensor(
-            [config.arena_size, config.arena_size, 2 * math.pi], dtype=torch.float64, device=self.device
-        )
-        self._start_shift = torch.tensor([0.0, 0.0, -math.pi], dtype=torch.float64, device=self.device)
-        self._default_target = torch.tensor(
-            config.target_position, dtype=torch.float64, device=self.device
-        )
+        self._num_runs = batch_size[0] if len(batch_size) == 2 else 1
+        self._robots = self._num_rows // self._num_runs
+        self._params = physics.task_params(config)
+        self._motion = motion_table(config).numpy()
         self._renderer = (
             StereoRenderer(
                 self.rig,
@@ -445,16 +410,16 @@ class StereoNavEnv(EnvBase):
             if config.from_pixels
             else None
         )
-        self._templates = tuple(
-            torch.zeros((), dtype=dtype, device=self.device)
-            for dtype in (torch.int64, torch.float64, torch.float32, torch.bool)
-        )
-        self._num_runs = batch_size[0] if len(batch_size) == 2 else 1
-        self._generators = [torch.Generator(device=self.device) for _ in range(self._num_runs)]
+        self._on_cpu = self.device.type == "cpu"
+        self._keys = np.zeros(self._num_runs, dtype=np.uint64)
+        self._counters = np.zeros(self._num_runs, dtype=np.int64)
         self._set_seed(seed)
-        # Mutable simulation state, on a plain object: EnvBase.__setattr__ costs ~1 us
-        # per assignment on the one-robot hot path.
-        self._sim = SimpleNamespace(state=None, target=None, target_tensor=None, start=None, steps=None)
+        # Mutable simulation state, NumPy arrays on the CPU that the kernels step in
+        # place (``None`` before the first reset); on a plain object: EnvBase.__setattr__
+        # costs ~1 us per assignment on the one-robot hot path. ``pose`` is [N, 5]: the
+        # pose and its heading's direction (cos, sin), so forward moves compute no cosine.
+        self._sim = SimpleNamespace(pose=None, target=None, start=None, steps=None)
+        self._all_rows = np.ones(self._num_rows, dtype=np.bool_)
         self._make_spec()
 
     # ------------------------------------------------------------------ specs
@@ -513,7 +478,7 @@ class StereoNavEnv(EnvBase):
     def _set_seed(self, seed: int | Sequence[int] | None) -> None:
         runs = self._num_runs
         if seed is None:
-            seeds = [int(g.seed()) for g in self._generators]
+            seeds = [int(s) for s in np.random.SeedSequence().generate_state(runs, dtype=np.uint64) >> np.uint64(1)]
         elif isinstance(seed, (list, tuple)):
             if len(seed) != runs or not all(is_seed(s) for s in seed):
                 raise ValueError(
@@ -525,123 +490,57 @@ class StereoNavEnv(EnvBase):
             raise ValueError(f"seed must be an int in [0, 2**64 - {runs}], a sequence of ints or None, got {seed!r}")
         else:
             seeds = [int(seed) + r for r in range(runs)]
-        for generator, value in zip(self._generators, seeds):
-            generator.manual_seed(value)
+        self._keys[:] = stream_keys(seeds, START_STREAM)
+        self._counters[:] = 0
         self.seeds = tuple(seeds)
 
     def to(self, device) -> StereoNavEnv:
         """Returns ``self`` for its own device; refuses any other.
 
-        The env's generators, tables and simulation state are made on its device at
-        construction (a ``torch.Generator`` cannot change device); build
-        ``StereoNavEnv(..., device=...)`` instead.
+        The env's specs and output tensors are made for its device at construction;
+        build ``StereoNavEnv(..., device=...)`` instead.
         """
         if checked_device(device) != self.device:
             raise ValueError(
-                f"StereoNavEnv cannot move from {self.device} to {device!r}: its generators and state live "
-                f"on {self.device}; build StereoNavEnv(config, device={str(device)!r}, ...) instead"
+                f"StereoNavEnv cannot move from {self.device} to {device!r}: its specs and outputs are built "
+                f"for {self.device}; build StereoNavEnv(config, device={str(device)!r}, ...) instead"
             )
         return self
 
     @property
     def num_runs(self) -> int:
-        """R for a ``[R, B]`` env (runs with their own generators), else 1."""
+        """R for a ``[R, B]`` env (runs with their own streams), else 1."""
         return self._num_runs
 
     @property
-    def generator(self) -> torch.Generator:
-        """The env's random generator (start poses and random targets); the first run's."""
-        return self._generators[0]
+    def stream_counters(self) -> torch.Tensor:
+        """Numbers each run has drawn from its start stream so far (int64 ``[num_runs]``, a copy)."""
+        return torch.from_numpy(self._counters.copy())
 
-    @property
-    def generators(self) -> tuple[torch.Generator, ...]:
-        """One generator per run (``num_runs`` of them)."""
-        return tuple(self._generators)
+    # ------------------------------------------------------------------ outputs
+    def _tensor(self, array: np.ndarray, *shape: int) -> torch.Tensor:
+        """A kernel output as a tensor of ``batch_size + shape`` on the env's device."""
+        tensor = torch.from_numpy(array).reshape((*self.batch_size, *shape))
+        return tensor if self._on_cpu else tensor.to(self.device)
 
-    # ------------------------------------------------------------------ physics
-    # The state is a tuple of components, Python floats for one CPU robot and
-    # [*batch_size] tensors otherwise:
-    #   (x, y, heading, Z, u_lo_left, u_hi_left, u_lo_right, u_hi_right)
-    # i.e. the pose and what the observation needs. The target, fixed within an
-    # episode, is kept apart (self._sim.target and its stacked self._sim.target_tensor).
-    def _project(self, x, y, heading, cos, sin, target_x, target_y, ops):
-        """The state of a pose, with its ``(visible, caught)`` flags."""
-        return project(self.config, x, y, heading, cos, sin, target_x, target_y, ops=ops)
-
-    def _state_of(self, pose: torch.Tensor, target: torch.Tensor):
-        """Tensor state and flags for ``[..., 3]`` poses and ``[..., 2]`` targets."""
-        heading = pose[..., 2]
-        cos, sin = geometry.heading_direction(heading)
-        return self._project(pose[..., 0], pose[..., 1], heading, cos, sin,
-                             target[..., 0], target[..., 1], geometry.TENSOR_OPS)  # fmt: skip
-
-    def _observation(self, state, lost, done_flags=None) -> dict[str, torch.Tensor]:
-        """Observation entries (and, given ``(reward, terminated, truncated)``, the step's
-        reward and done entries) of a state."""
-        ops, rig = self._ops, self.rig
-        x, y, heading, forward, *edges = state
-        x_left, x_right = geometry.columns(edges[0], edges[3], image_width=rig.image_width, ops=ops)
-        pseudo_disparity = x_left - x_right
-        disparity = rig.focal * rig.baseline / forward
-        if ops is geometry.FLOAT_OPS:
-            obs = self._float_outputs(
-                x_left, x_right, pseudo_disparity, disparity, lost, (x, y, heading), done_flags
-            )
-            if self._renderer is not None:
-                edges = torch.tensor(edges, dtype=torch.float64, device=self.device)
-                forward = torch.tensor(forward, dtype=torch.float64, device=self.device)
-                edges, forward = edges.reshape(*self.batch_size, 4), forward.reshape(self.batch_size)
-        else:
-            edges = torch.stack(edges, dim=-1)
-            obs = {
-                "physical_state": torch.stack((x_left, pseudo_disparity), dim=-1),
-                "lost": lost,
-            }
-            if self.config.privileged_observations:
-                obs["pose"] = torch.stack((x, y, heading), dim=-1)
-            if self.config.column_features:
-                obs.update(x_left=x_left, x_right=x_right, pseudo_disparity=pseudo_disparity,
-                           disparity=disparity.float())  # fmt: skip
-            if done_flags is not None:
-                reward, terminated, truncated = done_flags
-                obs["reward"] = reward.to(torch.float32).unsqueeze(-1)
-                obs["terminated"] = terminated.unsqueeze(-1)
-                obs["truncated"] = truncated.unsqueeze(-1)
-                obs["done"] = obs["terminated"] | obs["truncated"]
-        if self._renderer is not None:
-            obs["pixels_left"], obs["pixels_right"] = self._renderer(edges, forward)
-        return obs
-
-    def _float_outputs(self, x_left, x_right, pseudo_disparity, disparity, lost, pose, done_flags):
-        # ``new_full`` on a template tensor is the cheapest way to make a small tensor
-        # (about 4x faster than ``torch.tensor``); this path is dominated by such calls.
-        ints, floats, singles, flags = self._templates
-        shape = self.batch_size
-        # One robot: shape (), [1] or [1, 1]; nest the values once per batch dimension.
-        wrap = ((lambda v: v), (lambda v: [v]), (lambda v: [[v]]))[len(shape)]
-        out = {
-            "physical_state": ints.new_tensor(wrap((x_left, pseudo_disparity))),
-            "lost": flags.new_full(shape, lost),
-        }
+    def _observation(self, physical, column_values, disparity, edges, lost) -> dict[str, torch.Tensor]:
+        """The observation entries of the kernels' arrays."""
+        out = {"physical_state": self._tensor(physical, 2), "lost": self._tensor(lost)}
         if self.config.privileged_observations:
-            out["pose"] = floats.new_tensor(wrap(pose))
+            out["pose"] = self._tensor(self._sim.pose[:, :3].copy(), 3)
         if self.config.column_features:
-            out["x_left"] = ints.new_full(shape, x_left)
-            out["x_right"] = ints.new_full(shape, x_right)
-            out["pseudo_disparity"] = ints.new_full(shape, pseudo_disparity)
-            out["disparity"] = singles.new_full(shape, disparity)
-        if done_flags is not None:
-            reward, terminated, truncated = done_flags
-            shape = (*shape, 1)
-            out["reward"] = singles.new_full(shape, reward)
-            out["terminated"] = flags.new_full(shape, terminated)
-            out["truncated"] = flags.new_full(shape, truncated)
-            out["done"] = flags.new_full(shape, terminated or truncated)
+            out["x_left"] = self._tensor(column_values[:, 0].copy())
+            out["x_right"] = self._tensor(column_values[:, 1].copy())
+            out["pseudo_disparity"] = self._tensor(column_values[:, 2].copy())
+            out["disparity"] = self._tensor(disparity)
+        if self._renderer is not None:
+            edges = torch.from_numpy(edges).to(self.device).reshape(*self.batch_size, 5)
+            out["pixels_left"], out["pixels_right"] = self._renderer(edges[..., :4], edges[..., 4])
         return out
 
     # ------------------------------------------------------------------ step
-    def _check_action(self, action: torch.Tensor | None):
-        """The validated action: an int (one CPU robot) or an int64 tensor."""
+    def _check_action(self, action: torch.Tensor | None) -> np.ndarray:
+        """The validated actions, int64 ``[N]`` on the CPU."""
         if action is None:
             raise KeyError("StereoNavEnv.step needs an 'action' entry")
         n = self.config.num_actions
@@ -655,107 +554,36 @@ class StereoNavEnv(EnvBase):
                 f"action must have shape {tuple(self.batch_size)} (the env's batch_size), "
                 f"got {tuple(action.shape)}"
             )
-        if self._ops is geometry.FLOAT_OPS:
-            value = int(action)
-            low = high = value
-        else:
-            low, high = (int(v) for v in torch.aminmax(action))
-        if low < 0 or high >= n:
+        values = action.reshape(-1).cpu().numpy().astype(np.int64, copy=False)
+        if values.min() < 0 or values.max() >= n:
             raise ValueError(
                 f"action values must lie in [0, {n - 1}] ({', '.join(ACTION_NAMES[:n])}), "
-                f"got {sorted(set(action.flatten().tolist()))}"
+                f"got {sorted(set(values.tolist()))}"
             )
-        if self._ops is geometry.FLOAT_OPS:
-            return value
-        return action.to(device=self.device, dtype=torch.int64)
+        return values
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if self._sim.state is None:
+        sim = self._sim
+        if sim.pose is None:
             raise RuntimeError("StereoNavEnv.step called before reset")
-        cfg, ops, old = self.config, self._ops, self._sim.state
         action = self._check_action(tensordict.get("action", None))
-        if ops is geometry.FLOAT_OPS:
-            turn, distance = self._motion_list[action]
-        else:
-            turn = self._turn_table.index_select(0, action.reshape(-1)).reshape(action.shape)
-            distance = self._forward_table.index_select(0, action.reshape(-1)).reshape(action.shape)
-        x, y, heading, cos, sin = geometry.advance_pose(
-            old[0], old[1], old[2], turn, distance, arena_size=cfg.arena_size, ops=ops
-        )
-        new, visible, caught = self._project(x, y, heading, cos, sin, *self._sim.target, ops)
-        lost = ops.logical_not(caught | visible)
         stepping = tensordict.get("_step", None)
-        if stepping is None:
-            keep, steps = lost, self._sim.steps + 1
-        else:  # TorchRL partial steps: the other rows stand still.
-            stepping = stepping.reshape(self.batch_size).to(self.device)
-            if ops is geometry.FLOAT_OPS:
-                stepping = bool(stepping)
-            caught, lost = caught & stepping, lost & stepping
-            keep, steps = lost | ops.logical_not(stepping), self._sim.steps + stepping
-        if ops is geometry.FLOAT_OPS:
-            state = old if keep else new
-        else:
-            state = tuple(ops.where(keep, o, n) for o, n in zip(old, new))
-        self._sim.state, self._sim.steps = state, steps
-        truncated = (steps >= cfg.max_episode_steps) & ops.logical_not(caught)
-        if ops is geometry.FLOAT_OPS:
-            reward = cfg.catch_reward if caught else (cfg.lost_reward if lost else 0.0)
-        else:
-            reward = torch.where(caught, cfg.catch_reward, torch.where(lost, cfg.lost_reward, 0.0))
-        out = self._observation(state, lost, (reward, caught, truncated))
+        stepping = self._all_rows if stepping is None else stepping.reshape(-1).cpu().numpy()
+        physical, column_values, disparity, edges, reward, lost, terminated, truncated = physics.step_rows(
+            self._params, self._motion, sim.pose, sim.target, sim.steps, action, stepping
+        )
+        out = self._observation(physical, column_values, disparity, edges, lost)
+        out["reward"] = self._tensor(reward, 1)
+        out["terminated"] = self._tensor(terminated, 1)
+        out["truncated"] = self._tensor(truncated, 1)
+        out["done"] = self._tensor(terminated | truncated, 1)
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ reset
-    def _sample_targets(self, n: int, generator: torch.Generator) -> torch.Tensor:
-        cfg = self.config
-        if not cfg.random_target:
-            return self._default_target.expand(n, 2)
-        span = cfg.arena_size - 2 * cfg.target_margin
-        draw = torch.rand(n, 2, generator=generator, device=self.device, dtype=torch.float64)
-        return cfg.target_margin + span * draw
-
-    def _sample_starts(self, target: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Rejection-samples one valid start per row of ``target`` ``[n, 2]``: its pose
-        ``[n, 3]`` and its state components ``[8, n]`` (as ``_state_of`` gives them)."""
-        n, device = target.shape[0], self.device
-        pose = torch.empty(n, 3, dtype=torch.float64, device=device)
-        states = torch.empty(8, n, dtype=torch.float64, device=device)
-        scale, shift = self._start_scale, self._start_shift
-        pending = torch.arange(n, device=device)
-        seen = False  # any candidate with the target wholly visible (for the error only)
-        for _ in range(_START_ROUNDS):
-            if not pending.numel():
-                break
-            k = pending.numel()
-            draw = torch.rand(
-                k, _START_CANDIDATES, 3, generator=generator, device=device,
-                dtype=torch.float64,
-            )  # fmt: skip
-            candidates = draw * scale + shift
-            state, visible, caught = self._state_of(candidates, target[pending].unsqueeze(1))
-            valid = visible & ~caught
-            found = valid.any(dim=1)
-            if not seen and not bool(found.any()):
-                seen = bool(visible.any())
-            first = valid.to(torch.int8).argmax(dim=1)
-            pick = (torch.arange(k, device=device), first)
-            chosen, chosen_state = candidates[pick], torch.stack(state)[:, pick[0], pick[1]]
-            if bool(found.all()):  # the common case (about 9 rounds in 10): no masks needed
-                pose[pending], states[:, pending] = chosen, chosen_state
-                break
-            pose[pending[found]] = chosen[found]
-            states[:, pending[found]] = chosen_state[:, found]
-            pending = pending[~found]
-        else:
-            if pending.numel():
-                raise self._no_start_error(seen or bool(found.any()))
-        return pose, states
-
-    def _no_start_error(self, seen: bool) -> ValueError:
+    def _no_start_error(self, status: int) -> ValueError:
         """The error of a config under which (almost) no valid start pose exists."""
-        cfg, tried = self.config, _START_ROUNDS * _START_CANDIDATES
-        if seen:
+        cfg = self.config
+        if status == 2:
             reason = (
                 "every pose that sees the target wholly is inside the catch zone: check catch_min_distance "
                 f"({cfg.catch_min_distance}), catch_max_distance ({cfg.catch_max_distance}) and "
@@ -769,10 +597,10 @@ class StereoNavEnv(EnvBase):
                 + (f", target_margin ({cfg.target_margin})" if cfg.random_target else
                    f", target_position ({cfg.target_position})")
             )
-        return ValueError(f"no valid start pose in {tried} random candidates: {reason}")
+        return ValueError(f"no valid start pose in {physics.START_CANDIDATES} random candidates: {reason}")
 
-    def _given_starts(self, tensordict: TensorDictBase, rows: torch.Tensor):
-        """``(pose [n, 3], target [n, 2])`` requested for ``rows``, validated."""
+    def _given_starts(self, tensordict: TensorDictBase | None, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(pose [N, 3], target [N, 2])`` with the requested starts in ``rows`` (bool [N]), validated."""
         pose = None if tensordict is None else tensordict.get("start_pose", None)
         if pose is None:
             keys = [] if tensordict is None else sorted(map(str, tensordict.keys()))
@@ -787,10 +615,13 @@ class StereoNavEnv(EnvBase):
             raise ValueError(
                 f"reset 'start_pose' must have shape {(*self.batch_size, 3)}, got {tuple(pose.shape)}"
             )
-        pose = pose.to(self.device, torch.float64).reshape(-1, 3)[rows]
+        pose = pose.detach().to("cpu", torch.float64).reshape(-1, 3).numpy()
         target = tensordict.get("target_position", None)
+        index = np.flatnonzero(rows)
         if target is None:
-            target = self._random_targets(rows)
+            target = np.empty((self._num_rows, 2), dtype=np.float64)
+            # The config's target, or random ones from the runs' streams as for random starts.
+            physics.sample_targets(self._params, self._keys, self._counters, self._robots, rows, target)
         else:
             if not isinstance(target, torch.Tensor) or target.shape != (*self.batch_size, 2):
                 raise ValueError(
@@ -799,68 +630,54 @@ class StereoNavEnv(EnvBase):
                 )
             if not target.is_floating_point():
                 raise TypeError(f"reset 'target_position' must be a floating-point tensor, got {target.dtype}")
-            target = target.to(self.device, torch.float64).reshape(-1, 2)[rows]
+            target = target.detach().to("cpu", torch.float64).reshape(-1, 2).numpy()
             arena = self.config.arena_size
-            off = ~((target >= 0) & (target <= arena)).all(-1)  # also NaN
-            if bool(off.any()):
+            off = ~((target[index] >= 0) & (target[index] <= arena)).all(-1)  # also NaN
+            if off.any():
                 raise ValueError(
                     f"reset 'target_position' must lie inside the arena [0, {arena}]^2 (finite); invalid "
-                    f"rows: {rows[off].tolist()} with targets {target[off].tolist()}"
+                    f"rows: {index[off].tolist()} with targets {target[index][off].tolist()}"
                 )
-        _, visible, caught = self._state_of(pose, target)
-        finite = torch.isfinite(pose).all(-1)
-        inside = ((pose[:, :2] >= 0) & (pose[:, :2] <= self.config.arena_size)).all(-1)
+        seen = physics.project_rows(self._params, np.ascontiguousarray(pose[index]),
+                                    np.ascontiguousarray(target[index]))  # fmt: skip
+        visible, caught = seen[:, 6] > 0, seen[:, 7] > 0
+        chosen = pose[index]
+        finite = np.isfinite(chosen).all(-1)
+        inside = ((chosen[:, :2] >= 0) & (chosen[:, :2] <= self.config.arena_size)).all(-1)
         bad = ~(finite & inside & visible & ~caught)
-        if bool(bad.any()):
+        if bad.any():
             raise ValueError(
                 "reset 'start_pose' must be finite and inside the arena, with the target wholly visible in "
                 "both images and outside the catch zone; invalid rows: "
-                f"{rows[bad].tolist()} with poses {pose[bad].tolist()}"
+                f"{index[bad].tolist()} with poses {chosen[bad].tolist()}"
             )
         return pose, target
 
     def _reset(
         self, tensordict: TensorDictBase | None = None, set_state: bool = False, **kwargs
     ) -> TensorDictBase:
+        sim = self._sim
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None or self._sim.state is None:  # the first reset starts every robot
-            rows = torch.arange(self._num_rows, device=self.device)
+        if sim.pose is None:  # the first reset starts every robot
+            rows = self._all_rows
+            sim.pose = np.zeros((self._num_rows, 5), dtype=np.float64)  # (x, y, heading, cos, sin)
+            sim.target = np.zeros((self._num_rows, 2), dtype=np.float64)
+            sim.start = np.zeros((self._num_rows, 3), dtype=np.float64)
+            sim.steps = np.zeros(self._num_rows, dtype=np.int64)
+        elif mask is None:
+            rows = self._all_rows
         else:
-            rows = mask.reshape(self._num_rows).to(self.device).nonzero().squeeze(-1)
-        given = self._given_starts(tensordict, rows) if set_state else None
-        if given is None and self._ops is geometry.FLOAT_OPS:
-            return self._reset_one()
-        if given is None:
-            pose, target, state = self._random_starts(rows)
+            rows = mask.reshape(self._num_rows).cpu().numpy().astype(np.bool_)
+        if set_state:
+            pose, target = self._given_starts(tensordict, rows)
+            sim.pose[rows] = physics.with_direction(np.ascontiguousarray(pose[rows]))
+            sim.start[rows], sim.target[rows], sim.steps[rows] = pose[rows], target[rows], 0
         else:
-            pose, target = given
-            state = torch.stack(self._state_of(pose, target)[0])
-        if rows.numel():  # ``state``: [8, n] components of the restarted rows
-            if self._sim.target_tensor is None or rows.numel() == self._num_rows:
-                all_target, all_start = target, pose
-                steps = torch.zeros(self._num_rows, dtype=torch.int64, device=self.device)
-                state = state.unbind(0)
-            else:  # rows not reset keep their state exactly
-                stacked = torch.stack(self._sim.state).reshape(8, -1)
-                stacked[:, rows] = state
-                state = stacked.unbind(0)
-                all_target = self._sim.target_tensor.reshape(-1, 2).index_copy(0, rows, target)
-                all_start = self._sim.start.reshape(-1, 3).index_copy(0, rows, pose)
-                steps = self._steps_tensor().index_fill(0, rows, 0)
-            self._sim.target_tensor = all_target.reshape(*self.batch_size, 2)
-            self._sim.start = all_start.reshape(*self.batch_size, 3)
-            if self._ops is geometry.FLOAT_OPS:
-                self._sim.state = tuple(c.item() for c in state)
-                self._sim.target = tuple(all_target.flatten().tolist())
-                self._sim.steps = int(steps)
-            else:
-                self._sim.state = tuple(c.reshape(self.batch_size) for c in state)
-                self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
-                self._sim.steps = steps.reshape(self.batch_size)
-        lost = False if self._ops is geometry.FLOAT_OPS else torch.zeros(
-            self.batch_size, dtype=torch.bool, device=self.device
-        )
-        out = self._reset_output(self._observation(self._sim.state, lost))
+            status, _ = physics.reset_rows(self._params, self._keys, self._counters, self._robots, rows, sim.pose,
+                                           sim.target, sim.start, sim.steps)  # fmt: skip
+            if status:
+                raise self._no_start_error(status)
+        out = self.current_observation()
         if mask is not None and tensordict is not None:
             # TorchRL fills the rows not reset from the input tensordict (zeros where it
             # lacks an entry): give it the current observation, so that
@@ -870,170 +687,88 @@ class StereoNavEnv(EnvBase):
                 tensordict.update(out.select(*missing))
         return out
 
-    def _run_groups(self, rows: torch.Tensor):
-        """``(slice, generator)`` for the entries of ``rows`` (flat, increasing row
-        indices) that belong to each run, in run order."""
-        if self._num_runs == 1:
-            yield slice(None), self._generators[0]
-            return
-        runs = (rows // self.batch_size[1]).tolist()
-        start = 0
-        while start < len(runs):
-            end = start
-            while end < len(runs) and runs[end] == runs[start]:
-                end += 1
-            yield slice(start, end), self._generators[runs[start]]
-            start = end
+    def current_observation(self, lost: torch.Tensor | None = None) -> TensorDictBase:
+        """What a reset of no row returns: every robot's current observation (with its
+        ``lost`` flag, default False), the done entries (False) and the episodes' state.
 
-    def _random_targets(self, rows: torch.Tensor) -> torch.Tensor:
-        """Targets ``[n, 2]`` for ``rows``, each run's from its own generator."""
-        target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
-        for part, generator in self._run_groups(rows):
-            target[part] = self._sample_targets(target[part].shape[0], generator)
-        return target
-
-    def _random_starts(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(pose [n, 3], target [n, 2], state [8, n])`` for ``rows``: each run draws its
-        rows' targets, then their poses, from its own generator."""
-        if self._num_runs == 1:
-            target = self._sample_targets(rows.numel(), self._generators[0])
-            pose, state = self._sample_starts(target, self._generators[0])
-            return pose, target, state
-        pose = torch.empty(rows.numel(), 3, dtype=torch.float64, device=self.device)
-        target = torch.empty(rows.numel(), 2, dtype=torch.float64, device=self.device)
-        state = torch.empty(8, rows.numel(), dtype=torch.float64, device=self.device)
-        one_row = self.device.type == "cpu"  # a run restarting one CPU robot: floats
-        for part, generator in self._run_groups(rows):
-            target[part] = self._sample_targets(part.stop - part.start, generator)
-            if one_row and part.stop - part.start == 1:
-                start = self._float_start(generator, *target[part][0].tolist())
-                state[:, part.start] = self._templates[1].new_tensor(start)
-                pose[part] = state[:3, part].T
-            else:
-                pose[part], state[:, part] = self._sample_starts(target[part], generator)
-        return pose, target, state
-
-    def _float_start(self, generator: torch.Generator, target_x: float, target_y: float) -> tuple[float, ...]:
-        """One random start on Python floats: its 8 state components.
-
-        The same draws and the same choice (the first valid candidate of each
-        block) as :meth:`_sample_starts` for one row, without ~50 tensor ops.
+        A loop that steps the env's arrays by kernels (the fused training loop) rebuilds
+        the pending TensorDict with it.
         """
-        cfg = self.config
-        ops, arena, turn, shift = geometry.FLOAT_OPS, cfg.arena_size, 2 * math.pi, -math.pi
-        seen = False
-        for _ in range(_START_ROUNDS):
-            draw = torch.rand(1, _START_CANDIDATES, 3, generator=generator, device=self.device,
-                              dtype=torch.float64).tolist()[0]  # fmt: skip
-            headings = [c * turn + shift for _, _, c in draw]
-            # heading_direction for all candidates in one torch call (the same values as
-            # FLOAT_OPS' per-number torch cosine, without 32 dispatches).
-            cos_sin = geometry.heading_direction(torch.tensor(headings, dtype=torch.float64))
-            for (a, b, _), heading, cos, sin in zip(draw, headings, *(v.tolist() for v in cos_sin)):
-                x, y = a * arena + 0.0, b * arena + 0.0
-                candidate, visible, caught = self._project(x, y, heading, cos, sin, target_x, target_y, ops)
-                if visible and not caught:
-                    return candidate
-                seen = seen or visible
-        raise self._no_start_error(seen)
-
-    def _reset_one(self) -> TensorDictBase:
-        """A random start for one CPU robot on Python floats (:meth:`_float_start`)."""
-        generator = self._generators[0]
-        target = self._sample_targets(1, generator)
-        target_x, target_y = target[0].tolist()
-        state = self._float_start(generator, target_x, target_y)
-        self._sim.state, self._sim.steps = state, 0
-        self._sim.target, self._sim.target_tensor = (target_x, target_y), target.reshape(*self.batch_size, 2)
-        self._sim.start = self._templates[1].new_tensor(state[:3]).reshape(*self.batch_size, 3)
-        return self._reset_output(self._observation(state, False, None))
-
-    def _reset_output(self, out: dict[str, torch.Tensor]) -> TensorDictBase:
-        """A reset's observation entries with the (all False) done entries and the
-        episodes' state (``start_pose``, ``target_position``)."""
-        flag = self._templates[3].new_zeros((*self.batch_size, 1))
+        sim = self._sim
+        if sim.pose is None:
+            raise RuntimeError("the env has no state before its first reset")
+        lost = np.zeros(self._num_rows, dtype=np.bool_) if lost is None else lost.reshape(-1).cpu().numpy()
+        physical, column_values, disparity, edges, _, _ = physics.observe_rows(self._params, sim.pose, sim.target)
+        out = self._observation(physical, column_values, disparity, edges, lost.copy())
+        flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
         out.update(done=flag, terminated=flag.clone(), truncated=flag.clone(),
-                   start_pose=self._sim.start.clone(), target_position=self._sim.target_tensor.clone())  # fmt: skip
+                   start_pose=self._tensor(sim.start.copy(), 3), target_position=self._tensor(sim.target.copy(), 2))  # fmt: skip
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
-    def _steps_tensor(self) -> torch.Tensor:
-        return torch.as_tensor(self._sim.steps, device=self.device).reshape(self._num_rows)
-
-    # ------------------------------------------------------------------ extras
-    def _components(self, indices: tuple[int, ...]) -> torch.Tensor:
-        if self._sim.state is None:
+    def arrays(self) -> tuple:
+        """The simulation's arrays for the kernels of :mod:`torchrl_stereonav.core`:
+        ``(params, motion, pose, target, start, steps, keys, counters)`` (after a reset)."""
+        sim = self._sim
+        if sim.pose is None:
             raise RuntimeError("the env has no state before its first reset")
-        values = [self._sim.state[i] for i in indices]
-        if self._ops is geometry.FLOAT_OPS:
-            return torch.tensor(values, dtype=torch.float64).reshape(*self.batch_size, len(values))
-        return torch.stack(values, dim=-1)
+        return self._params, self._motion, sim.pose, sim.target, sim.start, sim.steps, self._keys, self._counters
 
+    # ------------------------------------------------------------------ state
     def sim_state(self) -> dict[str, torch.Tensor]:
-        """Everything that decides the env's future: state, target, step counts, RNG.
+        """Everything that decides the env's future: poses, targets, step counts, streams.
 
         Tensors only (safe for ``torch.load(weights_only=True)``); restoring it with
         :meth:`load_sim_state` continues bit-for-bit as if never interrupted.
         """
-        if self._sim.state is None:
+        sim = self._sim
+        if sim.pose is None:
             raise RuntimeError("the env has no state before its first reset")
-        components = [torch.as_tensor(c, dtype=torch.float64, device=self.device) for c in self._sim.state]
+        batch = tuple(self.batch_size)
         return {
-            "state": torch.stack(components).reshape(len(components), *self.batch_size).cpu(),
-            "target": self._sim.target_tensor.cpu().clone(),
-            "start": self._sim.start.cpu().clone(),
-            "steps": torch.as_tensor(self._sim.steps, dtype=torch.int64).reshape(self.batch_size).cpu(),
-            "generators": torch.stack([g.get_state() for g in self._generators]),
+            "pose": torch.from_numpy(sim.pose[:, :3].copy()).reshape(*batch, 3),
+            "target": torch.from_numpy(sim.target.copy()).reshape(*batch, 2),
+            "start": torch.from_numpy(sim.start.copy()).reshape(*batch, 3),
+            "steps": torch.from_numpy(sim.steps.copy()).reshape(batch),
+            "counters": torch.from_numpy(self._counters.copy()),
         }
 
     def load_sim_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restores :meth:`sim_state` (same config, batch size and device).
+        """Restores :meth:`sim_state` (same config and batch size).
 
         Every entry is validated before anything changes: shapes and dtypes, finite
-        states with the robots and targets inside the arena, step counts within the
-        step cap, one generator state per run.
+        poses with the robots and targets inside the arena, step counts within the
+        step cap, one stream counter per run.
         """
         if not isinstance(state, dict):
             raise ValueError(f"env sim_state must be a dict, got {type(state).__name__}")
         where, cfg, batch = "env sim_state", self.config, tuple(self.batch_size)
-        components = check_tensor(where, "state", state.get("state"), dtype=torch.float64, shape=[8, *batch],
-                                  finite=True)  # fmt: skip
+        pose = check_tensor(where, "pose", state.get("pose"), dtype=torch.float64, shape=[*batch, 3], finite=True)
+        check_tensor(where, "pose[x, y]", pose[..., :2], dtype=torch.float64, low=0, high=cfg.arena_size)
         target = check_tensor(where, "target", state.get("target"), dtype=torch.float64, shape=[*batch, 2],
                               low=0, high=cfg.arena_size)  # fmt: skip
-        check_tensor(where, "state[x, y]", components[:2], dtype=torch.float64, low=0, high=cfg.arena_size)
         start = check_tensor(where, "start", state.get("start"), dtype=torch.float64, shape=[*batch, 3],
                              finite=True)  # fmt: skip
         check_tensor(where, "start[x, y]", start[..., :2], dtype=torch.float64, low=0, high=cfg.arena_size)
         steps = check_tensor(where, "steps", state.get("steps"), dtype=torch.int64, shape=list(batch), low=0,
                              high=cfg.max_episode_steps)  # fmt: skip
-        generators = check_tensor(where, "generators", state.get("generators"), dtype=torch.uint8,
-                                  shape=[self._num_runs, None])  # fmt: skip
-        expected = self._generators[0].get_state().numel()
-        if generators.shape[1] != expected:
-            raise ValueError(f"corrupted or mismatched checkpoint: {where} 'generators' must hold {expected} "
-                             f"bytes per run (a {self.device.type} generator), got {generators.shape[1]}")  # fmt: skip
-        components = components.to(self.device)
-        target = target.to(self.device)
-        self._sim.target_tensor = target.clone()
-        self._sim.start = start.to(self.device).clone()
-        if self._ops is geometry.FLOAT_OPS:
-            self._sim.state = tuple(float(c) for c in components.reshape(8))
-            self._sim.target = tuple(target.flatten().tolist())
-            self._sim.steps = int(steps)
-        else:
-            self._sim.state = tuple(components.unbind(0))
-            self._sim.target = (self._sim.target_tensor[..., 0], self._sim.target_tensor[..., 1])
-            self._sim.steps = steps.to(self.device).clone()
-        for generator, value in zip(self._generators, generators):
-            generator.set_state(value.clone())
+        counters = check_tensor(where, "counters", state.get("counters"), dtype=torch.int64,
+                                shape=[self._num_runs], low=0)  # fmt: skip
+        self._sim.pose = physics.with_direction(np.ascontiguousarray(pose.reshape(-1, 3).numpy()))
+        self._sim.target = target.reshape(-1, 2).numpy().copy()
+        self._sim.start = start.reshape(-1, 3).numpy().copy()
+        self._sim.steps = steps.reshape(-1).numpy().copy()
+        self._counters[:] = counters.numpy()
 
     @property
     def pose(self) -> torch.Tensor:
         """Current robot poses ``[*batch_size, 3]`` (privileged; a copy)."""
-        return self._components((0, 1, 2))
+        if self._sim.pose is None:
+            raise RuntimeError("the env has no state before its first reset")
+        return self._tensor(self._sim.pose[:, :3].copy(), 3)
 
     @property
     def target_position(self) -> torch.Tensor:
-        """Current target positions ``[*batch_size, 2]`` (privileged)."""
-        if self._sim.target_tensor is None:
+        """Current target positions ``[*batch_size, 2]`` (privileged; a copy)."""
+        if self._sim.target is None:
             raise RuntimeError("the env has no state before its first reset")
-        return self._sim.target_tensor
+        return self._tensor(self._sim.target.copy(), 2)

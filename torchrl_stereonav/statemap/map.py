@@ -50,9 +50,9 @@ import torch
 from torch import nn
 
 from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.statemap.edges import log_edges, uniform_edges
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitResult
-from torchrl_stereonav.statemap.splitter import cut_box
 
 __all__ = ["D_RANGE", "HybridStateMap"]
 
@@ -253,14 +253,28 @@ class HybridStateMap(nn.Module):
         d = (physical_state[..., 1].long() - self.d_low).clamp(0, self.d_high - self.d_low)
         return x, d
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """NumPy views of ``(table, boxes, parents, cells, fail, succeed, counts)``, the
+        arrays the kernels of :mod:`torchrl_stereonav.core.statemap` work on (the map lives
+        on the CPU)."""
+        return tuple(getattr(self, name).numpy() for name in ("table", "boxes", "parents", "cells", "fail",
+                                                                "succeed", "_counts"))  # fmt: skip
+
+    def _run_of_rows(self, shape: torch.Size) -> np.ndarray:
+        """The run of every entry of ``shape`` (leading dim = runs), flat."""
+        self._run_offsets(shape, 1)  # checks the leading dimension
+        rows = int(np.prod(shape))
+        if self.runs is None:
+            return np.zeros(rows, dtype=np.int64)
+        return np.repeat(np.arange(self.runs, dtype=np.int64), rows // self.runs)
+
     def lookup(self, physical_state: torch.Tensor) -> torch.Tensor:
         """Cell ids (int64, shape ``[...]``) of ``[..., 2]`` physical states (``[R, ..., 2]`` with runs)."""
-        x, d = self.grid_index(physical_state)
-        rows = self.table.shape[2]
-        flat = self._run_offsets(x.shape, self.table[0].numel()) + x * rows + d
-        # index_select copies for any shape (a view into the map would change with a
-        # later split).
-        return self.table.view(-1).index_select(0, flat.reshape(-1)).reshape(flat.shape)
+        self.grid_index(physical_state)  # validates
+        shape = physical_state.shape[:-1]
+        flat = np.ascontiguousarray(physical_state.detach().reshape(-1, 2).cpu().numpy().astype(np.int64, copy=False))
+        cells = kernels.lookup_rows(self.table.numpy(), self._run_of_rows(shape), flat, self.d_low)
+        return torch.from_numpy(cells).reshape(shape)
 
     # ------------------------------------------------------------------ experience
     def record(
@@ -287,44 +301,24 @@ class HybridStateMap(nn.Module):
                 checked already (the split trigger's: states the quantizer looked up,
                 actions the env took). Out-of-range values then write wrong entries.
         """
-        x, d = self.grid_index(physical_state, validate=validate)
-        device = self.fail.device
-        action = torch.as_tensor(action, device=device).long()
-        failed = torch.as_tensor(failed, device=device).bool()
+        x, _ = self.grid_index(physical_state, validate=validate)
+        action = torch.as_tensor(action).long()
+        failed = torch.as_tensor(failed).bool()
         if action.numel() != x.numel() or failed.numel() != x.numel():
             raise ValueError(
                 f"record needs one action and one failed flag per physical state, got "
                 f"{x.numel()} states, {action.numel()} actions, {failed.numel()} flags"
             )
-        action, failed = action.reshape(x.shape), failed.reshape(x.shape)
         if validate and action.numel():
             low, high = torch.aminmax(action)
             if int(low) < 0 or int(high) >= self.num_actions:
                 raise ValueError(f"action must lie in [0, {self.num_actions - 1}]")
-        _, num_actions, width, rows = self.fail.shape
-        run_grid = self._run_offsets(x.shape, num_actions * width * rows)
-        flat = (run_grid + (action * width + x) * rows + d).reshape(-1)
-        failed = failed.reshape(-1)
-        # OR the flags in with a max-scatter on the grids' bytes: deterministic when
-        # several robots record the same state, and no boolean-mask indexing (a sync).
-        had_fail, had_succeed = self.fail.view(-1)[flat], self.succeed.view(-1)[flat]
-        fresh = torch.stack((failed & ~had_fail, ~failed & ~had_succeed, ~(had_fail | had_succeed)), dim=-1)
-        if cells is None:
-            grid_flat = self._run_offsets(x.shape, width * rows) + x * rows + d
-            cells = self.table.view(-1)[grid_flat.reshape(-1)].reshape(x.shape)
-        else:
-            cells = cells.to(device).reshape(x.shape)
-        slots = (self._run_offsets(x.shape, self.max_cells) + cells) * num_actions + action
-        slots = slots.reshape(-1, 1) * 3 + torch.arange(3, device=device)
-        if mask is not None:
-            keep = mask.to(device).reshape(-1)
-            fresh = fresh & keep.unsqueeze(-1)
-            written = (failed & keep, ~failed & keep)
-        else:
-            written = (failed, ~failed)
-        self._counts.view(-1).index_add_(0, slots.reshape(-1), fresh.reshape(-1).long())
-        for grid, flags in zip((self.fail, self.succeed), written):
-            grid.view(-1).view(torch.uint8).scatter_reduce_(0, flat, flags.to(torch.uint8), "amax")
+        rows = x.numel()
+        keep = np.ones(rows, dtype=np.bool_) if mask is None else mask.reshape(-1).cpu().numpy().astype(np.bool_)
+        table, _, _, _, fail, succeed, counts = self.arrays()
+        flat = np.ascontiguousarray(physical_state.detach().reshape(-1, 2).cpu().numpy().astype(np.int64, copy=False))
+        kernels.record_rows(table, fail, succeed, counts, self._run_of_rows(x.shape), flat,
+                            action.reshape(-1).cpu().numpy(), failed.reshape(-1).cpu().numpy(), keep, self.d_low)  # fmt: skip
 
     def _box(self, cell: int, run: int) -> tuple[int, int, int, int]:
         return tuple(self.boxes[run, cell].tolist())
@@ -343,30 +337,25 @@ class HybridStateMap(nn.Module):
         """Bool, the shape of ``cells``: the (cell, action) has both fail and succeed points.
 
         ``cells`` and ``actions``: int64 tensors of one shape (``[R, ...]`` with runs),
-        read from the per-cell counts (exact zeros), without touching the grids.
+        read from the per-cell counts (exact), without touching the grids.
         """
         slots = (self._run_offsets(cells.shape, self.max_cells) + cells) * self.num_actions + actions
         counts = self._counts.view(-1, 3)[slots.reshape(-1)].reshape(*cells.shape, 3)
         return (counts[..., 0] > 0) & (counts[..., 1] > 0)
 
     # ------------------------------------------------------------------ splitting
-    def may_split(self, cells: torch.Tensor | int, runs: torch.Tensor | int = 0) -> torch.Tensor | bool:
-        """False where :meth:`split` certainly finds nothing to cut.
-
-        That is, no action of the cell is ambiguous with its fail and succeed points
-        at two or more distinct physical states (read from per-cell counts, without
-        touching the grids). ``cells`` and ``runs``: ids (ints, or int64 tensors of
-        one shape); gives a bool, or a bool tensor of that shape.
-        """
-        f, s, u = self._counts[runs, cells].unbind(-1)
-        verdict = ((f > 0) & (s > 0) & (u >= 2)).any(-1)
-        return bool(verdict) if verdict.dim() == 0 else verdict
+    def may_split(self, cell: int, run: int = 0) -> bool:
+        """False where :meth:`split` certainly finds nothing to cut: no action of the cell
+        has its fail and succeed points at two or more distinct physical states (read
+        from the per-cell counts, without touching the grids)."""
+        return bool(kernels.may_split(self._counts.numpy(), int(run), int(cell)))
 
     def split(self, cell: int, run: int = 0, *, halve: bool = False) -> SplitResult:
-        """Recursively splits ``cell`` of ``run`` by its experience lists; with ``halve``,
-        cuts it in two halves across its longer side instead (x in pixels against d' in
-        values, x on a tie), whatever the lists hold: count-based adaptive splitting as in
-        AdaQL, a baseline, not the paper. A one-by-one cell has nothing to halve.
+        """Recursively splits ``cell`` of ``run`` by its experience lists
+        (:func:`~torchrl_stereonav.statemap.splitter.cut_box`); with ``halve``, cuts it in two
+        halves across its longer side instead (x in pixels against d' in values, x on a
+        tie), whatever the lists hold: count-based adaptive splitting as in AdaQL, a
+        baseline, not the paper. A one-by-one cell has nothing to halve.
 
         Returns:
             A :class:`SplitResult`; ``children == (cell,)`` when no cut helps.
@@ -381,41 +370,20 @@ class HybridStateMap(nn.Module):
         count = self.run_cells(run)
         if isinstance(cell, bool) or not isinstance(cell, int) or not 0 <= cell < count:
             raise ValueError(f"cell must be an id in [0, {count - 1}], got {cell!r}")
-        box = self._box(cell, run)
-        if halve:
-            parts = _halves(box)
-        else:
-            parts = cut_box(self.fail[run], self.succeed[run], box) if self.may_split(cell, run) else [box]
-        if len(parts) > 1 and count + len(parts) - 1 > self.max_cells:
+        children = np.empty(self.max_cells, dtype=np.int64)
+        clean = np.empty((self.max_cells, self.num_actions), dtype=np.bool_)
+        parts = kernels.split_cell(*self.arrays(), run, cell, halve, children, clean)
+        if parts < 0:
             raise MapFullError(
-                f"splitting cell {cell} (run {run}) into {len(parts)} parts would exceed max_cells="
-                f"{self.max_cells}; build the map with a larger capacity"
+                f"splitting cell {cell} (run {run}) would exceed max_cells={self.max_cells}; build the map with a "
+                "larger capacity"
             )
-        parts.sort(key=lambda part: (part[0], part[2]))
-        children = [cell] + list(range(count, count + len(parts) - 1))
-        boxes = torch.tensor(parts, dtype=torch.int64).reshape(-1, 4)
-        if len(parts) > 1:
-            for child, (x0, x1, d0, d1) in zip(children, parts):
-                self.table[run, x0:x1, d0:d1] = child
-            self.boxes[run, children] = boxes.to(self.boxes.device)
-            self.parents[run, children[1:]] = cell
-            self.cells[run] = count + len(parts) - 1
-            self._count_cells(children, run)
-        counts = self._counts[run, torch.tensor(children, device=self._counts.device)]
-        clean = (counts[..., 1] > 0) & (counts[..., 0] == 0)
-        return SplitResult(run, cell, tuple(children), boxes, clean.cpu())
+        return self.result(run, cell, children[:parts], clean[:parts])
 
-    def _count_cells(self, cells, run: int) -> None:
-        """Recounts the experience points of ``cells`` of ``run`` from the grids (exact)."""
-        cells = list(cells)
-        fail, succeed = self.fail[run].cpu().numpy(), self.succeed[run].cpu().numpy()
-        boxes = self.boxes[run, cells].tolist()
-        counts = np.zeros((len(cells), self.num_actions, 3), dtype=np.int64)
-        for i, (x0, x1, d0, d1) in enumerate(boxes):
-            f = fail[:, x0:x1, d0:d1].reshape(self.num_actions, -1)
-            s = succeed[:, x0:x1, d0:d1].reshape(self.num_actions, -1)
-            counts[i] = np.stack((f.sum(1), s.sum(1), (f | s).sum(1)), axis=-1)
-        self._counts[run, cells] = torch.from_numpy(counts).to(self._counts.device)
+    def result(self, run: int, parent: int, children: np.ndarray, clean: np.ndarray) -> SplitResult:
+        """The :class:`SplitResult` of a split's ``children`` ids and ``clean`` flags (kernel outputs)."""
+        boxes = self.boxes[run, torch.from_numpy(children.copy())].clone()
+        return SplitResult(run, parent, tuple(children.tolist()), boxes, torch.from_numpy(clean.copy()))
 
     # ------------------------------------------------------------------ state dict
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
@@ -428,8 +396,8 @@ class HybridStateMap(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
                                       unexpected_keys, error_msgs)  # fmt: skip
         self._counts.zero_()
-        for run in range(self.num_runs):
-            self._count_cells(range(self.run_cells(run)), run)
+        kernels.count_all(self.fail.numpy(), self.succeed.numpy(), self._counts.numpy(), self.boxes.numpy(),
+                          self.cells.numpy())  # fmt: skip
 
     def check_state(self, loaded: dict[str, torch.Tensor]) -> None:
         """Raises ``ValueError`` unless ``loaded`` is a consistent map of this grid and capacity."""
@@ -463,16 +431,3 @@ class HybridStateMap(nn.Module):
             f"n_x={self.n_x}, n_d={self.n_d}, d_edges={self.d_edges}, runs={self.runs}, "
             f"num_cells={self.num_cells}, max_cells={self.max_cells}"
         )
-
-
-def _halves(box: tuple[int, int, int, int]) -> list[tuple[int, int, int, int]]:
-    """The two halves of a box ``(x0, x1, d0, d1)`` across its longer side (x on a tie);
-    ``[box]`` for a one-by-one box."""
-    x0, x1, d0, d1 = box
-    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
-        middle = (x0 + x1) // 2
-        return [(x0, middle, d0, d1), (middle, x1, d0, d1)]
-    if d1 - d0 > 1:
-        middle = (d0 + d1) // 2
-        return [(x0, x1, d0, middle), (x0, x1, middle, d1)]
-    return [box]

@@ -5,40 +5,32 @@ from __future__ import annotations
 import logging
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.statemap.map import HybridStateMap
-from torchrl_stereonav.statemap.protocol import MapFullError, SplitFollower, SplitResult
+from torchrl_stereonav.statemap.protocol import SplitFollower, SplitResult
 
 __all__ = ["SplitTrigger", "alternating_turns"]
 
-TURN_LEFT, TURN_RIGHT = 0, 1
-_COUNTERS = ("splits", "ambiguous_triggers", "loop_triggers", "mixed_triggers", "refused")  # per run
+_COUNTERS = kernels.COUNTER_NAMES  # per run
 _log = logging.getLogger(__name__)
 
 
-def _turn_patterns(window: int, device=None) -> torch.Tensor:
-    """``[2, window]``: the two alternating turn sequences, L R L R .. and R L R L .."""
-    pattern = torch.arange(window, device=device) % 2 * (TURN_RIGHT - TURN_LEFT) + TURN_LEFT
-    return torch.stack((pattern, TURN_LEFT + TURN_RIGHT - pattern))
-
-
-def alternating_turns(actions: torch.Tensor, patterns: torch.Tensor | None = None) -> torch.Tensor:
+def alternating_turns(actions: torch.Tensor) -> torch.Tensor:
     """Bool ``[...]``: the actions along the last dimension alternate turn left / turn
-    right (``L R L R ..`` or ``R L R L ..``), the paper's action loop.
-
-    ``patterns`` (speed only): :func:`_turn_patterns` of the window, built once by a caller
-    that asks every step.
+    right (``L R L R ..`` or ``R L R L ..``), the paper's action loop
+    (:func:`torchrl_stereonav.core.statemap.alternating`).
 
     Examples:
         >>> alternating_turns(torch.tensor([[0, 1, 0, 1], [1, 0, 1, 0], [0, 1, 1, 0], [0, 1, 0, 2]])).tolist()
         [True, True, False, False]
     """
-    if patterns is None:
-        patterns = _turn_patterns(actions.shape[-1], actions.device)
-    return (actions.unsqueeze(-2) == patterns).all(-1).any(-1)
+    flat = np.ascontiguousarray(actions.reshape(-1, actions.shape[-1]).cpu().numpy().astype(np.int64))
+    return torch.from_numpy(kernels.alternating_rows(flat)).reshape(actions.shape[:-1])
 
 
 class SplitTrigger:
@@ -151,21 +143,34 @@ class SplitTrigger:
         self.split_visits = split_visits
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits only).
-        self.visits = None if split_visits is None else torch.zeros(
-            runs, state_map.max_cells, dtype=torch.int64, device=state_map.cells.device)  # fmt: skip
+        self.visits = None if split_visits is None else torch.zeros(runs, state_map.max_cells, dtype=torch.int64)
         self.history: torch.Tensor | None = None  # [N, loop_window] last actions, -1 = none
         self.states: torch.Tensor | None = None  # [N, loop_window, 2] their physical states
-        self.splits = torch.zeros(runs, dtype=torch.int64)  # split events that created cells
-        self.ambiguous_triggers = torch.zeros(runs, dtype=torch.int64)
-        self.loop_triggers = torch.zeros(runs, dtype=torch.int64)
-        self.mixed_triggers = torch.zeros(runs, dtype=torch.int64)  # failures of mixed (cell, action)s
-        self.refused = torch.zeros(runs, dtype=torch.int64)  # splits refused at capacity
-        if loop_window is not None:
-            self._patterns = _turn_patterns(loop_window)
+        # Per run: splits that created cells, ambiguous, loop and mixed triggers, splits
+        # refused at capacity (the columns of ``counters``, also as named views).
+        self.counters = torch.zeros(runs, len(_COUNTERS), dtype=torch.int64)
+        self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
+        self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
+                                  split], dtype=np.int64)  # fmt: skip
 
-    def _per_run(self, flags: torch.Tensor) -> torch.Tensor:
-        """Counts of True per run of ``[N]`` flags (rows run-major)."""
-        return flags.reshape(self.map.num_runs, -1).sum(1).cpu()
+    splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
+    ambiguous_triggers = property(lambda self: self.counters[:, 1], doc="Ambiguous-state triggers, per run.")
+    loop_triggers = property(lambda self: self.counters[:, 2], doc="Action-loop triggers, per run.")
+    mixed_triggers = property(lambda self: self.counters[:, 3], doc="Failed mixed (cell, action) triggers, per run.")
+    refused = property(lambda self: self.counters[:, 4], doc="Splits refused at the map's capacity, per run.")
+
+    def ensure_rows(self, rows: int) -> None:
+        """Makes the loop windows of ``rows`` robots (they restart on a change of the robot count)."""
+        window = self.loop_window or 1
+        if self.history is None or self.history.shape[0] != rows:
+            self.history = torch.full((rows, window), -1, dtype=torch.int64)
+            self.states = torch.zeros(rows, window, 2, dtype=torch.int64)
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """NumPy views of ``(history, states, visits, counters, options)`` for the kernels
+        (:meth:`ensure_rows` first)."""
+        visits = self.visits if self.visits is not None else self._no_visits
+        return self.history.numpy(), self.states.numpy(), visits.numpy(), self.counters.numpy(), self._options
 
     def observe(self, transition: TensorDictBase, active: torch.Tensor | None = None) -> torch.Tensor:
         """Records one step; returns the ``(run, cell)`` pairs to split, ``[K, 2]`` int64, sorted.
@@ -174,76 +179,21 @@ class SplitTrigger:
         entirely (runs that stand still).
         """
         physical = transition.get("physical_state")
-        shape = physical.shape[:-1]
-        action = transition.get("action").reshape(shape)
-        reward = transition.get(("next", "reward")).reshape(shape)
-        done = transition.get(("next", "done")).reshape(-1)
-        cells = transition.get("state_index")
-        # Checked already: the quantizer looked these states up, the env took these actions.
-        self.map.record(physical, action, reward < 0, active, cells, validate=False)
-        rows, device = done.numel(), done.device
-        live = None if active is None else active.reshape(-1).to(device)
-        trigger = torch.zeros_like(done)
-        if self.split_ambiguous:
-            ambiguous = transition.get("ambiguous").reshape(-1)
-            ambiguous = ambiguous if live is None else ambiguous & live
-            trigger = ambiguous
-            self.ambiguous_triggers += self._per_run(ambiguous)
-        if self.split_mixed:
-            failed = (reward < 0) & self.map.mixed(cells.reshape(shape), action.long())
-            failed = failed.reshape(-1) if live is None else failed.reshape(-1) & live
-            trigger = trigger | failed
-            self.mixed_triggers += self._per_run(failed)
-        if self.loop_window is not None:
-            if self.history is None or self.history.shape[0] != rows:
-                self.history = torch.full((rows, self.loop_window), -1, dtype=torch.int64, device=device)
-                self._patterns = self._patterns.to(device)
-            history = torch.cat((self.history[:, 1:], action.reshape(-1, 1).long()), dim=1)
-            if live is not None:
-                history = torch.where(live.unsqueeze(-1), history, self.history)
-            looping = alternating_turns(history, self._patterns)
-            looping = looping if live is None else looping & live
-            if self.loop_as_failure:
-                if self.states is None or self.states.shape[0] != rows:
-                    self.states = torch.zeros(rows, self.loop_window, 2, dtype=torch.int64, device=device)
-                states = torch.cat((self.states[:, 1:], physical.reshape(-1, 1, 2).long()), dim=1)
-                self.states = states if live is None else torch.where(live.view(-1, 1, 1), states, self.states)
-                if bool(looping.any()):
-                    # Every row's window, masked to the looping rows (the map's leading shape).
-                    window_shape = (*shape, self.loop_window)
-                    self.map.record(
-                        self.states.reshape(*window_shape, 2),
-                        history.clamp_min(0).reshape(window_shape),  # -1: unfilled, masked out
-                        torch.ones(window_shape, dtype=torch.bool),
-                        looping.reshape(*shape, 1).expand(window_shape),
-                        validate=False,
-                    )
-            self.loop_triggers += self._per_run(looping)
-            trigger = trigger | looping
-            restart = looping | done if live is None else (looping | done) & live
-            self.history = torch.where(restart.unsqueeze(-1), -1, history)
-        if self.split_visits is not None:
-            return self._counted(cells.reshape(-1), live, rows)
-        if not self.split_enabled or not bool(trigger.any()):
-            return torch.zeros(0, 2, dtype=torch.int64)
-        cells = cells.reshape(-1)
-        hit = trigger.nonzero().flatten()
-        runs = hit // (rows // self.map.num_runs)
-        keys = torch.unique((runs * self.map.max_cells + cells[hit]).cpu())  # sorted by (run, cell)
-        return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
-
-    def _counted(self, cells: torch.Tensor, live: torch.Tensor | None, rows: int) -> torch.Tensor:
-        """Adds the step to its cell's count; the ``(run, cell)`` pairs that reached ``split_visits``."""
-        runs = torch.arange(rows, device=cells.device) // (rows // self.map.num_runs)
-        keys = runs * self.map.max_cells + cells
-        flat = self.visits.view(-1)
-        flat.index_add_(0, keys, torch.ones_like(keys) if live is None else live.long())
-        if not self.split_enabled:
-            return torch.zeros(0, 2, dtype=torch.int64)
-        due = flat[keys] >= self.split_visits
-        if not bool(due.any()):
-            return torch.zeros(0, 2, dtype=torch.int64)
-        keys = torch.unique(keys[due].cpu())  # sorted by (run, cell)
+        rows = physical.shape[:-1].numel()
+        self.ensure_rows(rows)
+        flat = lambda value, dtype: np.ascontiguousarray(  # noqa: E731
+            value.reshape(rows).cpu().numpy().astype(dtype, copy=False))
+        ambiguous = transition.get("ambiguous", None) if self.split_ambiguous else None
+        table, _, _, _, fail, succeed, counts = self.map.arrays()
+        keys = kernels.observe_rows(
+            table, fail, succeed, counts, *self.arrays(), self.map.d_low, rows // self.map.num_runs,
+            np.ascontiguousarray(physical.reshape(rows, 2).cpu().numpy().astype(np.int64, copy=False)),
+            flat(transition.get("state_index"), np.int64), flat(transition.get("action"), np.int64),
+            flat(transition.get(("next", "reward")) < 0, np.bool_), flat(transition.get(("next", "done")), np.bool_),
+            np.zeros(rows, dtype=np.bool_) if ambiguous is None else flat(ambiguous, np.bool_),
+            np.ones(rows, dtype=np.bool_) if active is None else flat(active, np.bool_),
+        )  # fmt: skip
+        keys = torch.from_numpy(keys)
         return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
 
     def split(self, pairs: torch.Tensor) -> list[SplitResult]:
@@ -252,24 +202,21 @@ class SplitTrigger:
         Returns the results of the splits that created cells.
         """
         results = []
-        if pairs.numel():
-            device = self.map.cells.device
-            halve = self.split_visits is not None
-            possible = torch.ones(len(pairs), dtype=torch.bool) if halve else self.map.may_split(
-                pairs[:, 1].to(device), pairs[:, 0].to(device)).cpu()  # fmt: skip
-            for run, cell in pairs[possible].tolist():
-                if halve:  # counted afresh, split or not (a 1 x 1 cell); a split's new ids were
-                    self.visits[run, cell] = 0  # never looked up, so they start at 0 too
-                try:
-                    result = self.map.split(cell, run, halve=halve)
-                except MapFullError as error:
-                    if int(self.refused[run]) == 0:
-                        _log.warning("run %d: the map is full, splits are refused from now on (%s)", run, error)
-                    self.refused[run] += 1
-                    continue
-                if result.new_cells:
-                    self.splits[run] += 1
-                    results.append(result)
+        halve = self.split_visits is not None
+        arrays, counters = self.map.arrays(), self.counters.numpy()
+        visits = (self.visits if self.visits is not None else self._no_visits).numpy()
+        children = np.empty(self.map.max_cells, dtype=np.int64)
+        clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
+        for run, cell in pairs.tolist():
+            if not (halve or self.map.may_split(cell, run)):
+                continue
+            refused = int(self.refused[run])
+            parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean)
+            if int(self.refused[run]) > refused and refused == 0:
+                _log.warning("run %d: the map is full (max_cells=%d), splits are refused from now on", run,
+                             self.map.max_cells)  # fmt: skip
+            if parts > 1:
+                results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
         if results:
             for follower in self.followers:
                 follower.follow_split(results)
@@ -278,38 +225,31 @@ class SplitTrigger:
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
         """Loop windows and counters (tensors only)."""
-        return {
-            "history": None if self.history is None else self.history.cpu().clone(),
-            "states": None if self.states is None else self.states.cpu().clone(),
-            "splits": self.splits.clone(),
-            "ambiguous_triggers": self.ambiguous_triggers.clone(),
-            "loop_triggers": self.loop_triggers.clone(),
-            "mixed_triggers": self.mixed_triggers.clone(),
-            "refused": self.refused.clone(),
-            "visits": None if self.visits is None else self.visits.cpu().clone(),
-        }
+        state = {name: self.counters[:, k].clone() for k, name in enumerate(_COUNTERS)}
+        state.update(history=None if self.history is None else self.history.clone(),
+                     states=None if self.states is None else self.states.clone(),
+                     visits=None if self.visits is None else self.visits.clone())  # fmt: skip
+        return state
 
     def load_state_dict(self, state: dict) -> None:
-        """Restores :meth:`state_dict` (after validating every entry).
-
-        A counter added after a checkpoint was written (``mixed_triggers``) starts at 0,
-        as the option it counts did not exist then.
-        """
+        """Restores :meth:`state_dict` (after validating every entry)."""
         runs = self.map.num_runs
-        state = {"mixed_triggers": torch.zeros(runs, dtype=torch.int64), **state}
         for name in _COUNTERS:
             value = state.get(name)
             if not (isinstance(value, torch.Tensor) and value.dtype == torch.int64 and value.shape == (runs,)
                     and bool((value >= 0).all())):  # fmt: skip
                 raise ValueError(f"SplitTrigger state {name!r} must be an int64 tensor [{runs}] >= 0")
-        window = self.loop_window
-        for name, tail in (("history", ()), ("states", (2,))):
-            value = state.get(name)
-            if value is not None and not (
-                isinstance(value, torch.Tensor) and value.dtype == torch.int64 and window is not None
-                and value.dim() == 2 + len(tail) and tuple(value.shape[1:]) == (window, *tail)
-            ):  # fmt: skip
-                raise ValueError(f"SplitTrigger state {name!r} must be None or int64 [N, {window}{', 2' * len(tail)}]")
+        window = self.loop_window or 1
+        history, states = state.get("history"), state.get("states")
+        if (history is None) != (states is None):
+            raise ValueError("SplitTrigger state 'history' and 'states' must both be None or both tensors")
+        if history is not None and not (
+            isinstance(history, torch.Tensor) and history.dtype == torch.int64 and history.dim() == 2
+            and history.shape[1] == window and isinstance(states, torch.Tensor) and states.dtype == torch.int64
+            and tuple(states.shape) == (history.shape[0], window, 2)
+        ):  # fmt: skip
+            raise ValueError(f"SplitTrigger state 'history' / 'states' must be None or int64 [N, {window}] / "
+                             f"[N, {window}, 2]")  # fmt: skip
         visits = state.get("visits")
         if (visits is None) != (self.visits is None) or visits is not None and not (
             isinstance(visits, torch.Tensor) and visits.dtype == torch.int64 and visits.shape == self.visits.shape
@@ -318,12 +258,9 @@ class SplitTrigger:
             raise ValueError(f"SplitTrigger state 'visits' must be {'None' if self.visits is None else 'an int64 tensor '}"
                              f"{'' if self.visits is None else list(self.visits.shape)} (split_visits="
                              f"{self.split_visits})")  # fmt: skip
-        device = self.map.cells.device
         if visits is not None:
-            self.visits = visits.clone().to(device)
-        self.history = None if state["history"] is None else state["history"].clone().to(device)
-        self.states = None if state.get("states") is None else state["states"].clone().to(device)
-        if self.loop_window is not None:
-            self._patterns = self._patterns.to(device)
-        for name in _COUNTERS:
-            setattr(self, name, state[name].clone())
+            self.visits = visits.clone()
+        self.history = None if history is None else history.clone()
+        self.states = None if states is None else states.clone()
+        for k, name in enumerate(_COUNTERS):
+            self.counters[:, k] = state[name]

@@ -5,6 +5,6 @@ Splitting lives with the map, in :mod:`torchrl_stereonav.statemap`.
 
 from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
-from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
+from torchrl_stereonav.tabular.qlambda import NonFiniteValueError, WatkinsQLambda
 
-__all__ = ["PaperExploration", "TabularQ", "WatkinsQLambda"]
+__all__ = ["NonFiniteValueError", "PaperExploration", "TabularQ", "WatkinsQLambda"]

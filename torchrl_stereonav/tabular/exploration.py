@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_stereonav.config import PAPER
-from torchrl_stereonav.streams import RunStreams
+from torchrl_stereonav.core import tabular as kernels
+from torchrl_stereonav.core.rng import EXPLORATION_STREAM, stream_keys
 
 __all__ = ["PaperExploration"]
 
@@ -29,37 +31,43 @@ class PaperExploration(TensorDictModuleBase):
       with no exploration), and ``"ambiguous"`` is set so the state can be split.
     * Ties for the best value are broken uniformly at random.
 
-    Randomness: one stream per run (:class:`~torchrl_stereonav.streams.RunStreams`).
+    The rule is the kernel :func:`torchrl_stereonav.core.tabular.choose`; this module
+    is its TorchRL adapter (values are read on the CPU, the actions written back on
+    the values' device).
+
+    Randomness: one counter-based stream per run (:mod:`torchrl_stereonav.core.rng`).
     Built from ``seeds`` (one per run), the input's leading dimension is the run
     dimension (``[R, ..., num_actions]`` action values) and run ``r`` draws the
-    same numbers whatever the other runs are; built from one ``generator``, there
-    is one stream and the values may have any shape. Each call reads, per run,
-    ``2 n A + n`` numbers (``n A`` with ``greedy_prob == 1``), ``n`` the run's
-    rows: the tie-break scores, the scores among the other allowed actions, and
-    the explore draws. A run none of whose rows will step (TorchRL's ``"_step"``
-    entry all False for it) reads nothing, so runs that stand still keep their
-    streams. Works on finite action values from a table or a network (a NaN has no rank). Writes
-    ``"action"`` (int64) and ``"ambiguous"`` (bool).
+    same numbers whatever the other runs are; built from one ``seed`` (or a seed drawn
+    from ``generator``), there is one stream and the values may have any shape. Each
+    decision takes 3 numbers of its run's stream, rows in order. A run none of whose
+    rows will step (TorchRL's ``"_step"`` entry all False for it) reads nothing, so
+    runs that stand still keep their streams. Works on finite action values from a
+    table or a network (a NaN has no rank). Writes ``"action"`` (int64) and
+    ``"ambiguous"`` (bool). The stream counters are buffers (``counters``), so the
+    module's ``state_dict`` saves its place in the streams, and it pickles and
+    deep-copies (e.g. to collector workers).
 
     Under TorchRL's ``set_exploration_type`` with a deterministic type
     (``DETERMINISTIC``, ``MODE``, ``MEAN``) the rule is the test rule without
     randomness: the best allowed action, the least bad one in ambiguous states,
     ties to the lowest index, nothing drawn. ``RANDOM`` (what collectors set) or
-    no type at all is the rule above. The module pickles (its streams travel as
-    their state, e.g. to collector workers) and :meth:`set_seed` reseeds it.
+    no type at all is the rule above. :meth:`set_seed` reseeds it.
 
     Keyword Args:
         greedy_prob: probability of the best allowed action, in ``[0, 1]``; 1.0 is
             the paper's test setting (no exploration).
         ambiguous: ``"random"`` or ``"greedy"``.
-        generator: the random source of a single stream, or
-        seeds: one seed per run, or
-        streams: a ready :class:`RunStreams` (its runs are the leading dimension).
+        seed: the seed of a single stream (an int), or
+        generator: a ``torch.Generator`` to draw that seed from, or
+        seeds: one seed per run. None of them: a seed is drawn at random.
+        stream: the stream's purpose (:data:`~torchrl_stereonav.core.rng.EXPLORATION_STREAM`;
+            the greedy tests use another), so that the runs' streams for different
+            purposes are independent.
 
     Examples:
         >>> from tensordict import TensorDict
-        >>> rule = PaperExploration(greedy_prob=1.0, ambiguous="greedy",
-        ...                         generator=torch.Generator().manual_seed(0))
+        >>> rule = PaperExploration(greedy_prob=1.0, ambiguous="greedy", seed=0)
         >>> values = torch.tensor([[-1.0, 2.0, 0.0, 5.0, -3.0], [-1.0, -2.0, -1.5, -4.0, -5.0]])
         >>> out = rule(TensorDict({"action_value": values}, [2]))
         >>> out["action"].tolist(), out["ambiguous"].tolist()
@@ -71,9 +79,10 @@ class PaperExploration(TensorDictModuleBase):
         *,
         greedy_prob: float = PAPER.greedy_prob,
         ambiguous: str = "random",
+        seed: int | None = None,
         generator: torch.Generator | None = None,
         seeds: Sequence[int] | None = None,
-        streams: RunStreams | None = None,
+        stream: int = EXPLORATION_STREAM,
         in_key: str = "action_value",
     ) -> None:
         super().__init__()
@@ -81,90 +90,52 @@ class PaperExploration(TensorDictModuleBase):
             raise ValueError(f"greedy_prob must lie in [0, 1], got {greedy_prob!r}")
         if ambiguous not in ("random", "greedy"):
             raise ValueError(f"ambiguous must be 'random' or 'greedy', got {ambiguous!r}")
-        if sum(x is not None for x in (generator, seeds, streams)) > 1:
-            raise ValueError("give at most one of generator, seeds and streams")
-        self.greedy_prob, self.ambiguous = float(greedy_prob), ambiguous
-        if streams is not None:
-            self.runs = streams.runs
-        elif seeds is not None:
-            streams = RunStreams(seeds=seeds)
-            self.runs = streams.runs
+        if sum(x is not None for x in (seed, generator, seeds)) > 1:
+            raise ValueError("give at most one of seed, generator and seeds")
+        if generator is not None:
+            if not isinstance(generator, torch.Generator):
+                raise TypeError(f"generator must be a torch.Generator, got {type(generator).__name__}")
+            seed = int(torch.randint(0, 2**62, (), generator=generator))
+        if seeds is not None:
+            seeds = list(seeds)
+            self.runs = len(seeds)
         else:
-            streams = RunStreams([generator if generator is not None else torch.Generator()])
+            seeds = [seed if seed is not None else int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)]
             self.runs = None
-        self.streams = streams
+        self.greedy_prob, self.ambiguous, self.stream = float(greedy_prob), ambiguous, stream
+        self.register_buffer("keys", torch.zeros(len(seeds), dtype=torch.int64))  # uint64 keys, as int64 bits
+        self.register_buffer("counters", torch.zeros(len(seeds), dtype=torch.int64))
+        self.set_seed(seeds)
         self.in_keys, self.out_keys = [in_key], ["action", "ambiguous"]
 
     def set_seed(self, seed: int | Sequence[int]) -> None:
         """Reseeds the streams: an int for one stream (or ``seed + r`` for run ``r``), or one
         int per run. Collector workers holding copies of the policy can each take their own."""
-        seeds = [seed + r for r in range(self.streams.runs)] if isinstance(seed, int) else list(seed)
-        self.streams.reseed(seeds)
+        count = self.keys.shape[0]
+        seeds = [seed + r for r in range(count)] if isinstance(seed, int) else list(seed)
+        if len(seeds) != count or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            raise ValueError(f"seeds must be {count} ints >= 0 (one per run), got {seed!r}")
+        self.keys.copy_(torch.from_numpy(stream_keys(seeds, self.stream).view(np.int64)))
+        self.counters.zero_()
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = tensordict.get(self.in_keys[0])
-        if exploration_type() not in (ExplorationType.RANDOM, None):
-            return self._deterministic(tensordict, values)
         runs = self.runs if self.runs is not None else 1
         if self.runs is not None and (values.dim() < 2 or values.shape[0] != self.runs):
             raise ValueError(
                 f"a rule of {self.runs} runs takes {self.in_keys[0]} with a leading dimension of "
                 f"{self.runs}, got shape {tuple(values.shape)}"
             )
-        batched = values.reshape(runs, -1, values.shape[-1])  # [R, n, A]
-        n, num_actions = batched.shape[1:]
+        flat = np.ascontiguousarray(values.detach().reshape(-1, values.shape[-1]).to("cpu", torch.float64).numpy())
         stepping = tensordict.get("_step", None)
-        active = None if stepping is None else stepping.reshape(runs, -1).any(-1)
-        explore = self.greedy_prob < 1.0
-        draws = self.streams.uniform(n * (2 * num_actions + 1) if explore else n * num_actions, active)
-        draws = draws.to(values.device)
-        allowed = batched >= 0
-        ambiguous = ~allowed.any(dim=-1)
-        allowed = allowed | ambiguous.unsqueeze(-1)
-        # The best value is the best allowed one: >= 0 while any action is allowed, and
-        # every action is allowed when none is.
-        tied = batched == batched.amax(dim=-1, keepdim=True)
-        # One draw per action: the largest score among the candidates picks it.
-        scores = draws[:, : n * num_actions].view(runs, n, num_actions)
-        greedy = _pick(scores, tied)
-        action = greedy
-        if explore:
-            others = allowed.clone()
-            others.scatter_(-1, greedy.unsqueeze(-1), False)
-            # Fresh scores: reusing the tie-break draws would bias this choice.
-            other_scores = draws[:, n * num_actions : 2 * n * num_actions].view(runs, n, num_actions)
-            other = _pick(other_scores, others)
-            chance = draws[:, 2 * n * num_actions :]
-            action = torch.where((chance >= self.greedy_prob) & others.any(dim=-1), other, greedy)
-        if self.ambiguous == "random":
-            action = torch.where(ambiguous, _first_max(scores), action)
+        active = np.ones(runs, dtype=np.bool_) if stepping is None else \
+            stepping.reshape(runs, -1).any(-1).cpu().numpy()  # fmt: skip
+        deterministic = exploration_type() not in (ExplorationType.RANDOM, None)
+        action, ambiguous = kernels.choose_rows(
+            flat, self.keys.numpy().view(np.uint64), self.counters.numpy(), max(flat.shape[0] // runs, 1), active,
+            self.greedy_prob, self.ambiguous == "random", deterministic,
+        )  # fmt: skip
         shape = values.shape[:-1]
-        tensordict.set("action", action.reshape(shape))
-        tensordict.set("ambiguous", ambiguous.reshape(shape))
+        tensordict.set("action", torch.from_numpy(action).reshape(shape).to(values.device))
+        tensordict.set("ambiguous", torch.from_numpy(ambiguous).reshape(shape).to(values.device))
         return tensordict
-
-    def _deterministic(self, tensordict: TensorDictBase, values: torch.Tensor) -> TensorDictBase:
-        """TorchRL's deterministic exploration type (``MODE``, ``MEAN``, ``DETERMINISTIC``):
-        the best allowed action, the least bad one in ambiguous states, ties to the lowest
-        index; no random numbers are read."""
-        ambiguous = ~(values >= 0).any(dim=-1)
-        # The best allowed action is the best action (see forward), the first on a tie.
-        tensordict.set("action", _first_max(values))
-        tensordict.set("ambiguous", ambiguous)
-        return tensordict
-
-
-def _first_max(values: torch.Tensor) -> torch.Tensor:
-    """``values.argmax(-1)``, the first index on a tie, as ``max``'s indices: the same
-    numbers, 3x faster over the 5 actions of 4096 rows on CPU."""
-    return values.max(dim=-1).indices
-
-
-def _pick(scores: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-    """The candidate with the largest score, the first on a tie; with no candidate, 0.
-
-    Scores lie in [0, 1): this is ``torch.where(candidates, scores, -1.0).argmax(-1)``,
-    the same numbers from arithmetic (``s * 1 - 0 = s``, ``s * 0 - 1 = -1``), as
-    ``torch.where`` branches per element and runs 3-4x slower on random masks.
-    """
-    return _first_max(scores * candidates - (~candidates).to(scores.dtype))

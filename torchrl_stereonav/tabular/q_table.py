@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
+from torchrl_stereonav.core import tabular as kernels
 from torchrl_stereonav.statemap import SplitResult
 
 __all__ = ["TabularQ"]
@@ -144,14 +146,16 @@ class TabularQ(TensorDictModuleBase):
                      shape=list(self.table.shape), finite=True)  # fmt: skip
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
+    def array(self) -> np.ndarray:
+        """A NumPy view of the table as ``[runs, max_cells, A]`` (the kernels' layout; CPU)."""
+        return self.values.detach().numpy()
+
     @torch.no_grad()
     def follow_split(self, results: Sequence[SplitResult]) -> None:
-        """New cells take their parent's row (forgiving clean actions); other rows never change."""
-        values = self.values
+        """New cells take their parent's row (forgiving clean actions); other rows never change
+        (:func:`torchrl_stereonav.core.tabular.inherit`)."""
+        values = self.array()
         for result in results:
-            children = torch.tensor(result.children, device=values.device)
-            rows = values[result.run, result.parent].expand(len(children), -1).clone()
-            if self.forgive_clean:
-                clean = result.clean_actions.to(values.device)
-                rows = torch.where(clean & (rows < 0), torch.zeros_like(rows), rows)
-            values[result.run, children] = rows
+            children = np.asarray(result.children, dtype=np.int64)
+            clean = result.clean_actions.numpy().astype(np.bool_)
+            kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean)

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import LOST_CREDITS, PAPER, TRACES
+from torchrl_stereonav.core import tabular as kernels
 from torchrl_stereonav.tabular.q_table import TabularQ
 
-__all__ = ["WatkinsQLambda"]
+__all__ = ["NonFiniteValueError", "WatkinsQLambda"]
+
+
+class NonFiniteValueError(FloatingPointError, ValueError):
+    """A TD error or table value of Watkins Q(lambda) is not finite (its message names the
+    run, cell, action and update); the learner never lets one propagate."""
 
 _TRACES = TRACES
 
@@ -44,10 +51,15 @@ class WatkinsQLambda:
     The learner still consumes plain transition tensordicts, so it learns online
     from env rollouts and replays recorded ones from a replay buffer.
 
-    Batches: ``B`` robots share one table, each with its own traces. All ``B``
-    TD errors of a step are computed from the table as it was before the step
-    and their updates are summed (applied together); with ``B = 1`` this is the
-    paper's algorithm. Runs: with a table of R runs (``TabularQ(runs=R)``) the
+    Batches: ``B`` robots share one table, each with its own traces. Within a step
+    they take turns, in robot order: each robot's TD error is computed from the
+    table as the robots before it left it, and its update applied before the next
+    robot's (with ``B = 1`` this is the paper's algorithm). Summing ``B`` updates
+    computed from the same table instead lets ``B`` robots at one aliased cell
+    overshoot by ``B`` times ``alpha``, and the paper preset diverges at ``B = 16``.
+    A non-finite TD error or table value raises :class:`NonFiniteValueError` (a
+    ``FloatingPointError`` and a ``ValueError``) naming the run, cell, action and
+    update; it never propagates. Runs: with a table of R runs (``TabularQ(runs=R)``) the
     transitions are ``[R, B]`` and run ``r``'s robots update only run ``r``'s
     table, so a run learns exactly what it learns alone. A ``"_step"`` entry
     (TorchRL's partial steps) leaves its False rows out: no update, traces kept.
@@ -56,11 +68,13 @@ class WatkinsQLambda:
     every trace on a split cell's rows is cleared (the experience behind them is
     now spread over several cells); visit counts of new cells start at 0.
 
-    Tables: traces are kept sparse, as (cell, action) entries per robot, so an
-    update costs time proportional to the live traces, not to
-    ``|cells| x |actions|``. Networks (any module writing ``action_value``):
+    Tables: the update is the kernel :func:`torchrl_stereonav.core.tabular.qlambda_row`
+    (the table and traces live on the CPU). Traces are kept sparse, as (cell, action)
+    entries per robot, so an update costs time proportional to the live traces, not
+    to ``|cells| x |actions|``. Networks (any module writing ``action_value``):
     semi-gradient Watkins Q(lambda) with one trace per parameter and robot,
-    ``e = gamma lambda e + grad Q(s, a)``, ``theta += alpha delta e``.
+    ``e = gamma lambda e + grad Q(s, a)``, ``theta += alpha delta e``, in torch
+    (it needs autograd, which a kernel has not).
 
     Args:
         q_module: a :class:`TabularQ` or a network module with the same out key.
@@ -147,10 +161,15 @@ class WatkinsQLambda:
         self.alpha, self.gamma, self.lam, self.trace = float(alpha), float(gamma), float(lam), trace
         self.state_key, self.value_key = state_key, value_key
         self.tabular = isinstance(q_module, TabularQ)
+        self.updates = 0  # update calls so far (named in errors)
         self._robots = 0
-        self._index = self._value = self._length = None  # sparse table traces
-        self._slots = self._rows = torch.zeros(0, dtype=torch.int64)  # cached aranges of _append
+        self._index = self._value = self._length = None  # sparse table traces (NumPy, [robots, capacity])
         self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
+        self._settings = np.array([self.alpha, self.gamma, self.lam], dtype=np.float64)
+        kind = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
+                "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
+        num_actions = q_module.num_actions if self.tabular else 0
+        self._options = np.array([kind, alpha_visits or 0, lost_credit == "pair", num_actions], dtype=np.int64)
 
     # ------------------------------------------------------------------ traces
     def _ensure(self, robots: int, device: torch.device) -> None:
@@ -158,27 +177,44 @@ class WatkinsQLambda:
             return
         self._robots = robots
         if self.tabular:
-            dtype = self.q.table.dtype
-            self._index = torch.zeros(robots, 16, dtype=torch.int64, device=device)
-            self._value = torch.zeros(robots, 16, dtype=dtype, device=device)
-            self._length = torch.zeros(robots, dtype=torch.int64, device=device)
+            self._index = np.zeros((robots, 16), dtype=np.int64)
+            self._value = np.zeros((robots, 16), dtype=np.float64)
+            self._length = np.zeros(robots, dtype=np.int64)
         else:
             self._param_traces = [
                 [torch.zeros_like(p) for p in self.q.parameters()] for _ in range(robots)
             ]
 
+    def reserve(self, robots: int, steps: int) -> None:
+        """Room for ``steps`` more trace entries per robot (of ``robots``): the traces grow
+        here, never inside a kernel."""
+        self._ensure(robots, torch.device("cpu"))
+        if not self.tabular:
+            return
+        need = int(self._length.max()) + steps if robots else 0
+        capacity = self._index.shape[1]
+        if need > capacity:
+            capacity = max(need, 2 * capacity)
+            index = np.zeros((robots, capacity), dtype=np.int64)
+            value = np.zeros((robots, capacity), dtype=np.float64)
+            index[:, : self._index.shape[1]], value[:, : self._value.shape[1]] = self._index, self._value
+            self._index, self._value = index, value
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """``(visits, trace_index, trace_value, trace_length, settings, options)`` for the
+        kernels (tables; :meth:`reserve` first)."""
+        visits = self.visit_counts().numpy() if self.alpha_visits is not None else np.zeros(0)
+        return visits, self._index, self._value, self._length, self._settings, self._options
+
     def reset_traces(self, robots: torch.Tensor | None = None) -> None:
         """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
         if self._robots == 0:
             return
-        if self.tabular:  # a cleared trace's slots hold 0 (see _update_table)
+        if self.tabular:
             if robots is None:
-                self._length = torch.zeros_like(self._length)
-                self._value.zero_()
+                self._length[:] = 0
             else:
-                robots = robots.to(self._length.device)
-                self._length = torch.where(robots, 0, self._length)
-                self._value = torch.where(robots.unsqueeze(-1), 0.0, self._value)
+                self._length[robots.reshape(-1).cpu().numpy()] = 0
         else:
             for b, traces in enumerate(self._param_traces):
                 if robots is None or bool(robots[b]):
@@ -186,37 +222,38 @@ class WatkinsQLambda:
                         t.zero_()
 
     def follow_split(self, results) -> None:
-        """Zeroes every trace on the rows of the split cells (all runs' splits of a step)."""
+        """Zeroes every trace on the rows of the split cells (all runs' splits of a step)
+        (:func:`torchrl_stereonav.core.tabular.clear_cells`)."""
         if not self.tabular or self._robots == 0 or not results:
             return
-        rows = [result.run * self.q.max_cells + cell for result in results for cell in result.children]
-        n = int(self._length.max())
-        num_actions, device = self.q.num_actions, self._index.device
-        index = self._index[:, :n]
-        rows = torch.tensor(rows, device=device)
-        table_rows = self.q.table.numel() // num_actions
-        if index.numel() >= table_rows:  # many slots (B = 4096): a mask of entries, read at them
-            split = torch.zeros(table_rows * num_actions, dtype=torch.bool, device=device)
-            split[(rows.unsqueeze(-1) * num_actions + torch.arange(num_actions, device=device)).reshape(-1)] = True
-            on_cells = split[index]
-        else:  # many runs (R = 64): a mask of rows (cells), read at the slots' rows (entry // A)
-            split = torch.zeros(table_rows, dtype=torch.bool, device=device)
-            split[rows] = True
-            on_cells = split[index.div(num_actions, rounding_mode="floor")]
-        self._value[:, :n].masked_fill_(on_cells, 0.0)  # in place on the view
+        runs = self.q.runs or 1
+        robots = self._robots // runs
+        for result in results:
+            rows = np.asarray(result.children, dtype=np.int64) + result.run * self.q.max_cells
+            kernels.clear_cells(self._index, self._value, self._length, result.run * robots,
+                                (result.run + 1) * robots, self.q.num_actions, rows, len(rows))  # fmt: skip
 
     def visit_counts(self) -> torch.Tensor:
         """``[runs * max_cells * num_actions]`` update counts in the table's dtype
         (``alpha_visits`` only; cells never visited, new ones included, have 0)."""
         table = self.q.table
         if self._visits is None:
-            self._visits = torch.zeros(table.numel(), dtype=table.dtype, device=table.device)
+            self._visits = torch.zeros(table.numel(), dtype=table.dtype)
         return self._visits
 
     @property
     def live_traces(self) -> int:
         """Number of live (state, action) trace entries over all robots (tables)."""
         return 0 if self._length is None else int(self._length.sum())
+
+    def raise_non_finite(self, entry: int, update: int) -> None:
+        """The error of a non-finite value at table ``entry`` (flat) in update ``update``."""
+        num_actions, max_cells = self.q.num_actions, self.q.max_cells
+        run, cell, action = entry // (num_actions * max_cells), entry // num_actions % max_cells, entry % num_actions
+        raise NonFiniteValueError(
+            f"Watkins Q(lambda): a non-finite TD error or value in run {run}, cell {cell}, action {action} at update "
+            f"{update} (table value {float(self.q.values.view(-1)[entry])}); check the rewards, alpha and the inputs"
+        )
 
     # ------------------------------------------------------------------ update
     def update(self, tensordict: TensorDictBase) -> torch.Tensor:
@@ -253,127 +290,32 @@ class WatkinsQLambda:
             if lost is None:
                 raise KeyError("lost_credit='pair' reads the env's ('next', 'lost') entry")
             lost = lost.reshape(-1).to(device)
-            if active is not None:
-                lost = lost & active
-        if self.tabular:  # in place, also on a table that TorchRL losses train (requires_grad)
-            with torch.no_grad():
-                return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active,
-                                          lost)  # fmt: skip
+        self.updates += 1
+        if self.tabular:
+            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active, lost)
         if active is not None:
             raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
         return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)
 
     def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active, lost):
         q = self.q
-        num_actions = q.num_actions
-        flat_rows = q.values.view(-1, num_actions)  # [R * max_cells, A]
-        state = q.flat_index(td.get(self.state_key)).reshape(-1)
-        next_state = q.flat_index(nxt.get(self.state_key)).reshape(-1)
-        flat_table = flat_rows.view(-1)
-        next_values = flat_rows[next_state]
-        best = next_values.amax(dim=-1)
-        greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
-        target = reward.to(flat_table.dtype) + self.gamma * torch.where(terminated, 0.0, best)
-        visited = state * num_actions + action
-        delta = target - flat_table[visited]
-        if active is not None:
-            delta = torch.where(active, delta, 0.0)
-        counted = active  # rows whose visit counts (alpha_visits)
-        if lost is not None:  # lost_credit="pair": the undone steps stay off the traces
-            active = ~lost if active is None else active & ~lost
-        n = self._append(visited, active)
-        index, value = self._index[:, :n], self._value[:, :n]
-        # Slots past a robot's trace hold 0 (a cleared trace is zeroed, not only cut short),
-        # so every slot may take its step: 0 on dead slots and on robots left out, with no
-        # per-slot mask. When most slots are dead (B = 4096: one robot's long trace pads
-        # every row), only the live ones are gathered, in the same row-major order: the
-        # table receives the same additions less the zeros (tested equal).
-        traced = delta if active is None else torch.where(active, delta, 0.0)
-        entries, values, per_entry = self._entries(index, value)
-        if self.alpha_visits is None:
-            step = values * per_entry(self.alpha * traced)
-            if lost is not None:
-                own = torch.where(lost, self.alpha * delta, 0.0)
-        else:
-            visits = self.visit_counts()
-            step = values * (self._step_sizes(visits[entries]) * per_entry(traced))
-            if lost is not None:
-                own = torch.where(lost, self._step_sizes(visits[visited]) * delta, 0.0)
-            ones = torch.ones_like(delta) if counted is None else counted.to(delta.dtype)
-            visits.index_add_(0, visited, ones)
-        flat_table.index_add_(0, entries.reshape(-1), step.reshape(-1))
-        if lost is not None:
-            flat_table.index_add_(0, visited, own)
-        keep = greedy & ~done
-        if lost is not None:  # a lost step that ends the episode (the step cap) still clears them
-            active = active | (lost & done)
-        decay = keep.to(value.dtype) * (self.gamma * self.lam)  # a cut trace is zeroed
-        if active is None:
-            value.mul_(decay.unsqueeze(-1))  # in place: ``value`` is a view of the traces
-            self._length = self._length * keep
-        else:
-            value.mul_(torch.where(active, decay, 1.0).unsqueeze(-1))
-            self._length = torch.where(active & ~keep, 0, self._length)
-        return delta
-
-    def _entries(self, index: torch.Tensor, value: torch.Tensor):
-        """The trace entries an update adds to: ``(entries, values, per_entry)``, where
-        ``per_entry`` spreads a per-robot ``[B]`` tensor over them.
-
-        All ``[B, n]`` slots (dead ones hold 0), or, when the slots outnumber four times
-        the live entries by more than 8192 (measured break-even of the gather against
-        adding the zeros), the live entries alone, flat and row-major.
-        """
-        robots, n = index.shape
-        total = int(self._length.sum())
-        if robots * n <= 4 * total + 8192:
-            return index, value, lambda per_robot: per_robot.unsqueeze(-1)
-        length, capacity = self._length, self._index.shape[1]
-        first = torch.cumsum(length, 0) - length
-        offsets = (self._rows * capacity - first).repeat_interleave(length, output_size=total)
-        slots = torch.arange(total, device=index.device) + offsets  # into the [B, capacity] traces
-        return (self._index.view(-1).index_select(0, slots), self._value.view(-1).index_select(0, slots),
-                lambda per_robot: per_robot.repeat_interleave(length, output_size=total))  # fmt: skip
-
-    def _step_sizes(self, counts: torch.Tensor) -> torch.Tensor:
-        """``alpha * k / (k + n)`` for the visit counts ``n`` (``alpha_visits = k``)."""
-        denominator = self.alpha_visits + counts
-        # A tensor-by-tensor division (scalar / tensor is computed as a reciprocal times
-        # the scalar, which rounds differently from the division the docstring states).
-        return torch.div(torch.full_like(denominator, self.alpha * self.alpha_visits), denominator)
-
-    def _append(self, visited: torch.Tensor, active: torch.Tensor | None) -> int:
-        """Adds the visited pairs' traces; returns the width that holds every live trace."""
-        robots, capacity = self._index.shape
-        longest = int(self._length.max())
-        if longest >= capacity:  # traces live within an episode: grow
-            self._index = torch.cat((self._index, torch.zeros_like(self._index)), dim=1)
-            self._value = torch.cat((self._value, torch.zeros_like(self._value)), dim=1)
-            capacity = self._index.shape[1]
-        if self._slots.numel() != capacity or self._rows.numel() != robots:
-            self._slots = torch.arange(capacity, device=visited.device)
-            self._rows = torch.arange(robots, device=visited.device)
-        rows = self._rows
-        if self.trace != "accumulating":
-            live = self._slots[:longest] < self._length.unsqueeze(-1)
-            if self.trace == "replacing":
-                same = live & (self._index[:, :longest] == visited.unsqueeze(-1))
-            else:  # replacing_clear: every action of the visited cell (and run)
-                cells = self._index[:, :longest].div(self.q.num_actions, rounding_mode="floor")
-                same = live & (cells == visited.div(self.q.num_actions, rounding_mode="floor").unsqueeze(-1))
-            if active is not None:
-                same = same & active.unsqueeze(-1)
-            self._value[:, :longest] = torch.where(same, 0.0, self._value[:, :longest])
-        if active is None:
-            self._index[rows, self._length] = visited
-            self._value[rows, self._length] = 1.0
-            self._length = self._length + 1
-        else:  # rows left out keep every entry, dead slots included
-            slot = (rows, self._length)
-            self._index[slot] = torch.where(active, visited, self._index[slot])
-            self._value[slot] = torch.where(active, 1.0, self._value[slot])
-            self._length = self._length + active.long()
-        return longest + 1
+        robots = action.numel()
+        flat = lambda value, dtype: np.ascontiguousarray(  # noqa: E731
+            value.detach().reshape(-1).cpu().numpy().astype(dtype, copy=False))
+        state = flat(q.flat_index(td.get(self.state_key)), np.int64)
+        next_state = flat(q.flat_index(nxt.get(self.state_key)), np.int64)
+        self.reserve(robots, 1)
+        delta = np.zeros(robots, dtype=np.float64)
+        status, _, entry = kernels.qlambda_rows(
+            q.values.detach().numpy().reshape(-1), *self.arrays()[:4], state, flat(action, np.int64), next_state,
+            flat(next_action, np.int64), flat(reward, np.float64), flat(terminated, np.bool_), flat(done, np.bool_),
+            np.zeros(robots, dtype=np.bool_) if lost is None else flat(lost, np.bool_),
+            np.ones(robots, dtype=np.bool_) if active is None else flat(active, np.bool_),
+            self._settings, self._options, delta,
+        )  # fmt: skip
+        if status == kernels.NON_FINITE:
+            self.raise_non_finite(entry, self.updates)
+        return torch.from_numpy(delta)
 
     def _update_network(self, td, nxt, action, next_action, reward, terminated, done):
         params = [p for p in self.q.parameters() if p.requires_grad]
@@ -411,11 +353,12 @@ class WatkinsQLambda:
             state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
             # Up to the longest trace (the capacity depends on the batch's history); dead
-            # slots hold value 0 already, and index 0 here (their indices are leftovers).
+            # slots hold 0 (their contents are leftovers).
             n = max(int(self._length.max()), 1)
-            live = torch.arange(n, device=self._index.device) < self._length.unsqueeze(-1)
-            state.update(index=torch.where(live, self._index[:, :n], 0), value=self._value[:, :n].clone(),
-                         length=self._length.clone())  # fmt: skip
+            live = np.arange(n) < self._length[:, None]
+            state.update(index=torch.from_numpy(np.where(live, self._index[:, :n], 0)),
+                         value=torch.from_numpy(np.where(live, self._value[:, :n], 0.0)),
+                         length=torch.from_numpy(self._length.copy()))  # fmt: skip
         elif self._robots:
             state["param_traces"] = [[t.clone() for t in traces] for traces in self._param_traces]
         return state
@@ -429,14 +372,12 @@ class WatkinsQLambda:
                 )
         self._check_state(state)  # everything, before anything is applied
         device = self.q.table.device if self.tabular else next(self.q.parameters()).device
-        self._visits = state["visits"].clone().to(device) if "visits" in state else None
+        self._visits = state["visits"].clone() if "visits" in state else None
         self._robots = int(state["robots"])
         if self.tabular and self._robots:
-            length = state["length"].clone().to(device)
-            live = torch.arange(state["index"].shape[1], device=device) < length.unsqueeze(-1)
-            self._index = state["index"].clone().to(device)
-            self._value = torch.where(live, state["value"].to(device), 0.0)  # dead slots hold 0
-            self._length = length
+            self._index = state["index"].numpy().copy()
+            self._value = state["value"].numpy().copy()
+            self._length = state["length"].numpy().copy()
         elif self._robots:
             self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
 

@@ -41,7 +41,9 @@ class TargetDetector(Transform):
         >>> env = TransformedEnv(StereoNavEnv(seed=0, from_pixels=True), TargetDetector())
         >>> td = env.reset()
         >>> td["x_left"].item(), td["x_right"].item(), bool(td["target_found"])
-        (183, 179, True)
+        (95, 88, True)
+        >>> td["physical_state"].tolist()          # the same columns as the analytic ones
+        [95, 7]
     """
 
     def __init__(self, *, threshold: int = 100, dark_target: bool = True) -> None:

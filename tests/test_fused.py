@@ -1,0 +1,84 @@
+"""The fused training loop: the TorchRL pipeline's results, at any chunk size, batch or stop."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from test_training import OPTIONS, assert_same_state
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.config import PRESETS, AgentConfig
+from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, load_checkpoint, save_checkpoint
+
+
+def trainer(batch, seeds, **agent) -> OnlineTrainer:
+    return OnlineTrainer(StereoNavEnv(batch_size=batch, seed=seeds, max_episode_steps=60), AgentConfig(**agent))
+
+
+@pytest.mark.parametrize("robots", [1, 2])
+@pytest.mark.parametrize("agent", OPTIONS)
+def test_the_fused_loop_equals_the_torchrl_pipeline_for_every_option(agent, robots):
+    """R = 4 runs through the kernels' loop (chunks of 7 steps) and through
+    ``TransformedEnv`` + ``TensorDictSequential(TabularQ, PaperExploration)`` +
+    ``WatkinsQLambda.update`` + ``SplitTrigger``, one TorchRL step at a time: the same
+    tables, maps, traces, streams, env states, pending steps and records, bit for bit."""
+    seeds = [3, 0, 7, 1]
+    fused, stepped = trainer([4, robots], seeds, **agent), trainer([4, robots], seeds, **agent)
+    fused_records = fused.run(episodes=4, chunk=7)
+    stepped_records = stepped.run(episodes=4, fused=False)
+    assert fused_records == stepped_records and len(fused_records) >= 16
+    assert_same_state(fused.state_dict(), stepped.state_dict())
+    # and the two go on from each other's state: a pipeline step after fused chunks
+    more_fused, more_stepped = fused.run(episodes=1, fused=False), stepped.run(episodes=1, chunk=3)
+    assert more_fused == more_stepped
+    assert_same_state(fused.state_dict(), stepped.state_dict())
+
+
+def test_any_chunk_size_gives_the_same_run():
+    runs = [trainer([3, 2], [5, 6, 7], **PRESETS["paper"].__dict__) for _ in range(3)]
+    records = [t.run(episodes=12, chunk=chunk) for t, chunk in zip(runs, (1, 13, None))]
+    assert records[0] == records[1] == records[2]
+    assert_same_state(runs[0].state_dict(), runs[1].state_dict())
+    assert_same_state(runs[0].state_dict(), runs[2].state_dict())
+    assert runs[0].quantizer.num_cells != [70] * 3  # the runs split
+
+
+def test_stopped_mid_run_checkpointed_and_resumed_equals_uninterrupted(tmp_path):
+    straight = trainer([2, 2], [0, 1])
+    straight_records = straight.run(episodes=10, chunk=5)
+    cut = trainer([2, 2], [0, 1])
+    chunks = [0]
+
+    def stop() -> bool:  # asked before every chunk: stop after the third
+        chunks[0] += 1
+        return chunks[0] > 3
+
+    first = cut.run(episodes=10, chunk=5, stop=stop)
+    assert cut.episodes != [10, 10] and len(first) < len(straight_records)
+    save_checkpoint(cut, tmp_path / "cut.pt")
+    resumed = trainer([2, 2], [0, 1])
+    load_checkpoint(resumed, tmp_path / "cut.pt")
+    second = resumed.run(episodes=0, chunk=9)  # the goal stays: finish it
+    assert first + second == straight_records
+    assert_same_state(resumed.state_dict(), straight.state_dict())
+
+
+def test_robots_sharing_a_table_take_turns_and_stay_finite():
+    """The paper preset with 16 robots on one table: finite values, and the greedy tests
+    catch most starts (summing 16 simultaneous updates diverged to NaN)."""
+    shared = OnlineTrainer(StereoNavEnv(batch_size=[16], seed=0), PRESETS["paper"])
+    shared.run(episodes=300)
+    assert bool(torch.isfinite(shared.q.table).all()) and float(shared.q.table.abs().max()) < 1e4  # no blow-up
+    config = shared.base_env.config
+    tests = evaluate(config, shared.quantizer, shared.q, evaluation_starts(config, 50, seed=7))
+    assert tests["success_rate"] >= 0.5
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_a_non_finite_value_raises_naming_the_run_cell_and_update(fused):
+    t = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1]), PRESETS["paper"])
+    t.q.table.data[1] = math.inf  # run 1's table
+    with pytest.raises(FloatingPointError, match=r"run 1, cell \d+, action \d at update \d+"):
+        t.run(episodes=2, fused=fused)

@@ -1,0 +1,249 @@
+"""The paper's action rule and Watkins' Q(lambda) on a table, as kernels.
+
+The table is ``q`` float64 ``[R * C * A]`` (flat; row ``run * C + cell``), the
+layout of :class:`~torchrl_stereonav.tabular.TabularQ`'s ``[R, C, A]`` parameter.
+Traces are sparse, per robot: ``trace_index`` int64 ``[N, capacity]`` (flat table
+entries), ``trace_value`` float64 ``[N, capacity]`` and ``trace_length`` int64
+``[N]``; only the first ``trace_length[n]`` slots of robot ``n`` are live.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from torchrl_stereonav.core.rng import uniform
+
+__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_row", "qlambda_rows"]
+
+_KERNEL = dict(cache=True, error_model="numpy")
+
+DRAWS_PER_DECISION = 3
+"""Numbers one exploratory decision takes from its run's stream: the tie-break (or the
+random action of an ambiguous state), the explore chance, the pick among the others."""
+
+ACCUMULATING, REPLACING, REPLACING_CLEAR = 0, 1, 2
+OK, NON_FINITE, TRACE_FULL = 0, 1, 2
+
+
+# ----------------------------------------------------------------------------- the action rule
+
+
+@numba.njit(**_KERNEL)
+def choose(values, row, key, counter, greedy_prob, random_ambiguous):
+    """The paper's rule for one state (section 2.3); returns ``(action, ambiguous, counter)``.
+
+    * Actions with a negative value are avoided while any non-negative one exists.
+    * Among the allowed actions the best is taken with probability ``greedy_prob``
+      (the paper's epsilon, 0.8), otherwise one of the other allowed actions,
+      uniformly ("others share the remaining opportunities"); with a single allowed
+      action, that one. Ties for the best value are broken uniformly.
+    * When every value is negative the state is *ambiguous*: the action is uniform
+      over all actions (``random_ambiguous``, the paper's training rule) or the least
+      bad one (greedy tests).
+
+    Takes :data:`DRAWS_PER_DECISION` numbers of the stream ``key`` from ``counter``.
+    """
+    num_actions = values.shape[1]
+    u_tie = uniform(key, counter)
+    u_chance = uniform(key, counter + 1)
+    u_other = uniform(key, counter + 2)
+    counter += DRAWS_PER_DECISION
+    best = values[row, 0]
+    allowed = 0
+    for a in range(num_actions):
+        best = max(best, values[row, a])
+        allowed += values[row, a] >= 0
+    ambiguous = allowed == 0
+    if ambiguous and random_ambiguous:
+        return int(u_tie * num_actions), True, counter
+    # The best value is the best allowed one: >= 0 while any action is allowed, and every
+    # action is allowed when none is.
+    tied = 0
+    for a in range(num_actions):
+        tied += values[row, a] == best
+    pick, greedy = int(u_tie * tied), 0
+    for a in range(num_actions):
+        if values[row, a] == best:
+            if pick == 0:
+                greedy = a
+                break
+            pick -= 1
+    if greedy_prob >= 1.0 or u_chance < greedy_prob:
+        return greedy, ambiguous, counter
+    others = (num_actions if ambiguous else allowed) - 1
+    if others == 0:
+        return greedy, ambiguous, counter
+    pick = int(u_other * others)
+    for a in range(num_actions):
+        if a != greedy and (ambiguous or values[row, a] >= 0):
+            if pick == 0:
+                return a, ambiguous, counter
+            pick -= 1
+    return greedy, ambiguous, counter
+
+
+@numba.njit(**_KERNEL)
+def first_best(values, row):
+    """``(action, ambiguous)`` without randomness: the best allowed action, the least bad
+    one in an ambiguous state, ties to the lowest index (TorchRL's deterministic types)."""
+    best, action, allowed = values[row, 0], 0, values[row, 0] >= 0
+    for a in range(1, values.shape[1]):
+        allowed = allowed or values[row, a] >= 0
+        if values[row, a] > best:
+            best, action = values[row, a], a
+    return action, not allowed
+
+
+@numba.njit(**_KERNEL)
+def choose_rows(values, keys, counters, rows_per_run, active, greedy_prob, random_ambiguous, deterministic):
+    """:func:`choose` (or :func:`first_best`) for ``[N, A]`` values, row ``n`` in run
+    ``n // rows_per_run``; runs where ``active`` (bool ``[R]``) is False draw nothing
+    and get their first best action. Returns ``(action, ambiguous)``."""
+    n = values.shape[0]
+    action = np.empty(n, dtype=np.int64)
+    ambiguous = np.empty(n, dtype=np.bool_)
+    for row in range(n):
+        run = row // rows_per_run
+        if deterministic or not active[run]:
+            action[row], ambiguous[row] = first_best(values, row)
+        else:
+            action[row], ambiguous[row], counters[run] = choose(values, row, keys[run], counters[run], greedy_prob,
+                                                                random_ambiguous)  # fmt: skip
+    return action, ambiguous
+
+
+# ----------------------------------------------------------------------------- Watkins Q(lambda)
+
+
+@numba.njit(**_KERNEL)
+def _step_size(alpha, alpha_visits, visits, entry):
+    """``alpha``, or ``alpha * k / (k + n)`` with ``n`` the entry's earlier visits."""
+    if alpha_visits == 0:
+        return alpha
+    return alpha * alpha_visits / (alpha_visits + visits[entry])
+
+
+@numba.njit(**_KERNEL)
+def qlambda_row(q, visits, trace_index, trace_value, trace_length, row, state, action, next_state, next_action,
+                reward, terminated, done, lost, settings, options):  # fmt: skip
+    """One pass of the inner loop of the paper's Figure 2 for one robot; returns ``(delta, status, entry)``.
+
+    ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
+    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
+    or 0, lost_credit is "pair", number of actions)::
+
+        a* = argmax_a Q(s', a)
+        delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
+        e(s, a) += 1                                  (accumulating; replacing: e(s, a) = 1;
+                                                       replacing_clear: also e(s, b) = 0 for b != a)
+        Q += alpha delta e                            (every live trace)
+        e = gamma lambda e  if a' is greedy, else e = 0   (a' tied for the max counts as greedy)
+        traces cleared when the episode ends (done)
+
+    With ``lost_credit="pair"`` a lost (undone) step updates only its own pair and leaves
+    the traces as they were, unless the episode ends there. With ``alpha_visits = k`` the
+    step size of an entry is ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite
+    TD error or value stops the update (status 1, ``entry`` the table entry).
+    """
+    alpha, gamma, lam = settings[0], settings[1], settings[2]
+    kind, alpha_visits, pair_credit = options[0], options[1], options[2]
+    num_actions = options[3]
+    base = next_state * num_actions
+    best = q[base]
+    for b in range(1, num_actions):
+        best = max(best, q[base + b])
+    greedy = q[base + next_action] == best
+    visited = state * num_actions + action
+    target = reward + gamma * (0.0 if terminated else best)
+    delta = target - q[visited]
+    if not math.isfinite(delta):
+        return delta, NON_FINITE, visited
+    if pair_credit and lost:
+        q[visited] += _step_size(alpha, alpha_visits, visits, visited) * delta
+        if alpha_visits:
+            visits[visited] += 1.0
+        if not math.isfinite(q[visited]):
+            return delta, NON_FINITE, visited
+        if done:  # a lost step that ends the episode (the step cap) still clears the traces
+            trace_length[row] = 0
+        return delta, OK, -1
+    length = trace_length[row]
+    slot = -1
+    if kind != ACCUMULATING:
+        for j in range(length):
+            entry = trace_index[row, j]
+            if entry == visited:
+                slot = j
+            elif kind == REPLACING_CLEAR and entry // num_actions == state:
+                trace_value[row, j] = 0.0
+    if slot < 0:
+        if length >= trace_index.shape[1]:
+            return delta, TRACE_FULL, visited
+        slot, length = length, length + 1
+        trace_index[row, slot] = visited
+    trace_value[row, slot] = 1.0
+    trace_length[row] = length
+    for j in range(length):
+        value = trace_value[row, j]
+        if value != 0.0:
+            entry = trace_index[row, j]
+            q[entry] += value * (_step_size(alpha, alpha_visits, visits, entry) * delta)
+            if not math.isfinite(q[entry]):
+                return delta, NON_FINITE, entry
+    if alpha_visits:
+        visits[visited] += 1.0
+    if greedy and not done:
+        decay = gamma * lam
+        for j in range(length):
+            trace_value[row, j] *= decay
+    else:
+        trace_length[row] = 0
+    return delta, OK, -1
+
+
+@numba.njit(**_KERNEL)
+def qlambda_rows(q, visits, trace_index, trace_value, trace_length, state, action, next_state, next_action, reward,
+                 terminated, done, lost, active, settings, options, delta):  # fmt: skip
+    """:func:`qlambda_row` for every row where ``active``, in row order: the robots that
+    share a table take turns, each reading the table as the robots before it left it.
+    Writes ``delta`` (0 where inactive); returns ``(status, row, entry)``."""
+    for row in range(state.shape[0]):
+        if not active[row]:
+            delta[row] = 0.0
+            continue
+        delta[row], status, entry = qlambda_row(q, visits, trace_index, trace_value, trace_length, row, state[row],
+                                                action[row], next_state[row], next_action[row], reward[row],
+                                                terminated[row], done[row], lost[row], settings, options)  # fmt: skip
+        if status != OK:
+            return status, row, entry
+    return OK, -1, -1
+
+
+@numba.njit(**_KERNEL)
+def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num_actions, table_rows, count):
+    """Zeroes every live trace of robots ``first_row .. last_row - 1`` on the table rows
+    ``table_rows[:count]`` (the cells of a split: the experience behind them is spread)."""
+    for row in range(first_row, last_row):
+        for j in range(trace_length[row]):
+            cell_row = trace_index[row, j] // num_actions
+            for k in range(count):
+                if cell_row == table_rows[k]:
+                    trace_value[row, j] = 0.0
+                    break
+
+
+@numba.njit(**_KERNEL)
+def inherit(q3, run, parent, children, count, clean, forgive_clean):
+    """New cells take their parent's row; with ``forgive_clean`` an inherited negative value
+    of an action that succeeded and never failed in the part is reset to 0."""
+    num_actions = q3.shape[2]
+    row = q3[run, parent].copy()
+    for i in range(count):
+        for a in range(num_actions):
+            value = row[a]
+            if forgive_clean and clean[i, a] and value < 0:
+                value = 0.0
+            q3[run, children[i], a] = value
