@@ -55,7 +55,7 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
 def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_counters,
                 d_low, table, boxes, parents, cells, fail, succeed, counts,
                 q, q3, explore_keys, explore_counters, greedy_prob,
-                visits, trace_index, trace_value, trace_length, settings, options,
+                visits, trace_index, trace_value, trace_length, shares, settings, options,
                 history, states, tvisits, tcounters, trigger_options, halve, forgive_clean,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
@@ -95,6 +95,9 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     disparity = np.empty(n, dtype=np.float32)
     edges = np.empty((n, 5), dtype=np.float64)
     stepping = np.zeros(n, dtype=np.bool_)
+    table_row = np.empty(n, dtype=np.int64)
+    next_table_row = np.empty(n, dtype=np.int64)
+    deltas = np.empty(n, dtype=np.float64)
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
@@ -159,19 +162,18 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         # 4. Watkins Q(lambda), the robots of a run in turn.
         for row in range(n):
             run = row // robots
-            if not active[run]:
-                continue
-            _, status, entry = tabular.qlambda_row(
-                q, visits, trace_index, trace_value, trace_length, row, run * max_cells + cell[row], action[row],
-                run * max_cells + next_cell[row], pending_action[row], reward[row], terminated[row], done[row],
-                lost[row], settings, options)  # fmt: skip
-            if status == tabular.NON_FINITE:
-                return step, written, stored, FAILED_VALUE, entry
-            if status == tabular.TRACE_FULL:
-                return step, written, stored, FAILED_TRACE, row
+            stepping[row] = active[run]
+            table_row[row] = run * max_cells + cell[row]
+            next_table_row[row] = run * max_cells + next_cell[row]
+        status, entry_row, entry = tabular.qlambda_rows(
+            q, visits, trace_index, trace_value, trace_length, shares, table_row, action, next_table_row,
+            pending_action, reward, terminated, done, lost, stepping, settings, options, deltas)  # fmt: skip
+        if status == tabular.NON_FINITE:
+            return step, written, stored, FAILED_VALUE, entry
+        if status == tabular.TRACE_FULL:
+            return step, written, stored, FAILED_TRACE, entry_row
         # 5. The trigger records the step (fail/succeed lists, loops) and splits.
         for row in range(n):
-            stepping[row] = active[row // robots]
             failed[row] = reward[row] < 0
         keys = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
                                      trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,

@@ -33,6 +33,9 @@ the paper's set-up, so only a config without valid starts ever gets there)."""
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = 0.5 * math.pi
 _KERNEL = dict(cache=True, error_model="numpy")
+# Kernels that allocate nothing skip numba's reference counting: a call passing arrays
+# would otherwise pay two atomic operations per array (measured 3x on a row's observation).
+_LEAF = dict(_KERNEL, _nrt=False)
 
 
 def task_params(config) -> np.ndarray:
@@ -61,7 +64,7 @@ def task_params(config) -> np.ndarray:
 # ----------------------------------------------------------------------------- one pose
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def direction(heading):
     """``(cos, sin)`` of a heading, the sine as ``cos(heading - pi/2)``: never exactly 0 (no
     float is an odd multiple of ``pi/2``), so the wall distances of :func:`advance` are
@@ -69,7 +72,7 @@ def direction(heading):
     return math.cos(heading), math.cos(heading - _HALF_PI)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def advance(x, y, heading, cos, sin, turn, distance, arena):
     """One action's motion: turn, then drive straight, stopping at the first wall.
 
@@ -91,7 +94,7 @@ def advance(x, y, heading, cos, sin, turn, distance, arena):
     return x, y, heading, cos, sin
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def image_edges(focal, cx, half_baseline, half_width, lateral, forward):
     """Continuous columns of the target's edges (eq. 8, ``u = cx + f X_cam / Z``):
     ``(u_lo_left, u_hi_left, u_lo_right, u_hi_right)``, the left camera at ``X = -b/2``
@@ -105,7 +108,7 @@ def image_edges(focal, cx, half_baseline, half_width, lateral, forward):
     )
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def project(params, x, y, cos, sin, target_x, target_y):
     """What the rig sees of the target from a pose (eq. 8); ``cos``, ``sin``: its heading's
     :func:`direction`.
@@ -128,7 +131,7 @@ def project(params, x, y, cos, sin, target_x, target_y):
     return lateral, forward, u_lo_left, u_hi_left, u_lo_right, u_hi_right, visible, caught
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def covered(u_lo, u_hi):
     """First and last pixel column covered by ``[u_lo, u_hi]`` (floats): a pixel ``j``
     covers ``[j, j + 1)`` and shows the target when the target covers any part of it,
@@ -136,7 +139,7 @@ def covered(u_lo, u_hi):
     return math.floor(u_lo), math.ceil(u_hi) - 1.0
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def clip_column(column, last):
     """A column (float) clipped to ``[0, last]``, as an int (NaN gives 0)."""
     if not column >= 0:
@@ -144,7 +147,7 @@ def clip_column(column, last):
     return int(min(column, last))
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def columns(u_lo_left, u_hi_right, image_width):
     """``(x_left, x_right)``: the left-most target column of the left image and the
     right-most of the right image (:func:`covered`), clipped to the image (which
@@ -156,7 +159,7 @@ def columns(u_lo_left, u_hi_right, image_width):
     return clip_column(first, image_width - 1), clip_column(last, image_width - 1)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def sample_start(params, key, counter, target_x, target_y):
     """Rejection-samples a start for one robot from the stream ``key`` at ``counter``.
 
@@ -180,7 +183,7 @@ def sample_start(params, key, counter, target_x, target_y):
     return 0.0, 0.0, 0.0, 1.0, 0.0, counter, 1 if not seen else 2
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def sample_target(params, key, counter):
     """An episode's target ``(x, y, counter)``: uniform, ``target_margin`` away from the
     walls (2 numbers) with random targets, else the config's (no number)."""
@@ -200,7 +203,7 @@ def sample_targets(params, keys, counters, robots, rows, target):
             target[row, 0], target[row, 1], counters[run] = sample_target(params, keys[run], counters[run])
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def reset_row(params, key, counter, row, pose, target, start, steps):
     """Draws row ``row``'s target (:func:`sample_target`) and start; returns ``(counter, status)``."""
     target_x, target_y, counter = sample_target(params, key, counter)
@@ -214,7 +217,7 @@ def reset_row(params, key, counter, row, pose, target, start, steps):
     return counter, 0
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def observe_row(params, pose, target, row, physical, column_values, disparity, edges):
     """Writes row ``row``'s observation: ``physical [., 2]`` = (x_left, d'), ``column_values
     [., 3]`` = (x_left, x_right, d'), the real disparity ``f b / Z`` (float32) and the four
@@ -225,7 +228,7 @@ def observe_row(params, pose, target, row, physical, column_values, disparity, e
     return write_observation(params, seen, row, physical, column_values, disparity, edges)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def write_observation(params, seen, row, physical, column_values, disparity, edges):
     """Writes the observation of a :func:`project` result ``seen`` to row ``row`` (see
     :func:`observe_row`); returns ``(visible, caught)``."""
@@ -239,7 +242,7 @@ def write_observation(params, seen, row, physical, column_values, disparity, edg
     return visible, caught
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def step_row(params, motion, pose, target, steps, row, action, physical, column_values, disparity, edges):
     """Applies ``action`` to row ``row`` (undone when it loses the target) and writes the
     observation after it (:func:`observe_row`).
@@ -268,7 +271,7 @@ def step_row(params, motion, pose, target, steps, row, action, physical, column_
 # ----------------------------------------------------------------------------- batches
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def reset_rows(params, keys, counters, robots, rows, pose, target, start, steps):
     """Restarts the rows where ``rows`` (bool ``[N]``) is True, in row order; row ``n``
     belongs to run ``n // robots`` and draws from that run's stream (``keys``,

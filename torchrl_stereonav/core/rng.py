@@ -52,14 +52,14 @@ def stream_keys(seeds, stream: int) -> np.ndarray:
     return np.array([stream_key(s, stream) for s in seeds], dtype=np.uint64)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _mix64(z):
     z = (z ^ (z >> _S30)) * _MIX1
     z = (z ^ (z >> _S27)) * _MIX2
     return z ^ (z >> _S31)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def uniform(key, counter):
     """The number at ``counter`` of the stream ``key``: a float64 in ``[0, 1)`` (53 bits).
 
@@ -69,7 +69,7 @@ def uniform(key, counter):
     return np.float64(z >> _S11) * _TO_UNIT
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def uniform_block(key, counter, out):
     """Fills ``out`` (float64) with the numbers at ``counter, counter + 1, ...``."""
     for i in range(out.shape[0]):

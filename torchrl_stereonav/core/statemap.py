@@ -22,6 +22,9 @@ import numpy as np
 __all__ = ["cut_box", "lookup_rows", "record_rows", "split_cell"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
+# Kernels that allocate nothing skip numba's reference counting: a call passing arrays
+# would otherwise pay two atomic operations per array (measured 3x on a row's observation).
+_LEAF = dict(_KERNEL, _nrt=False)
 TURN_LEFT, TURN_RIGHT = 0, 1
 # Impurities closer than this are ties (they are sums of ratios of small counts).
 _TOLERANCE = 1e-9
@@ -34,7 +37,7 @@ COUNTER_NAMES = ("splits", "ambiguous_triggers", "loop_triggers", "mixed_trigger
 # ----------------------------------------------------------------------------- lookup
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def grid_row(pseudo_disparity, d_low, rows):
     """The grid row of a ``d'``: ``d' - d_low``, taken at the nearest row outside the grid
     (the open-ended first and last ``d'`` regions)."""
@@ -46,7 +49,7 @@ def grid_row(pseudo_disparity, d_low, rows):
     return d
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def lookup(table, run, x_left, pseudo_disparity, d_low):
     """The cell of the physical state ``(x_left, d')`` in run ``run``'s map."""
     return table[run, x_left, grid_row(pseudo_disparity, d_low, table.shape[2])]
@@ -65,7 +68,7 @@ def lookup_rows(table, run_of_row, physical, d_low):
 # ----------------------------------------------------------------------------- experience
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def record(fail, succeed, counts, run, cell, action, x, d, failed):
     """Adds grid point ``(x, d)`` to the fail (``failed``) or succeed list of ``(cell, action)``."""
     had_fail, had_succeed = fail[run, action, x, d], succeed[run, action, x, d]
@@ -80,7 +83,7 @@ def record(fail, succeed, counts, run, cell, action, x, d, failed):
         counts[run, cell, action, 2] += 1
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def record_rows(table, fail, succeed, counts, run_of_row, physical, action, failed, mask, d_low):
     """:func:`record` of every row where ``mask`` is True, in row order."""
     rows = table.shape[2]
@@ -91,7 +94,7 @@ def record_rows(table, fail, succeed, counts, run_of_row, physical, action, fail
             record(fail, succeed, counts, run, table[run, x, d], action[i], x, d, failed[i])
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def count_cell(fail, succeed, counts, boxes, run, cell):
     """Recounts the experience points of one cell from the grids."""
     x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
@@ -106,7 +109,7 @@ def count_cell(fail, succeed, counts, boxes, run, cell):
         counts[run, cell, a, 0], counts[run, cell, a, 1], counts[run, cell, a, 2] = f, s, u
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def count_all(fail, succeed, counts, boxes, cells):
     """Recounts every cell of every run (after a load)."""
     for run in range(cells.shape[0]):
@@ -114,7 +117,7 @@ def count_all(fail, succeed, counts, boxes, cells):
             count_cell(fail, succeed, counts, boxes, run, cell)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def may_split(counts, run, cell):
     """False where a split certainly finds nothing to cut: no action of the cell has
     fail and succeed points at two or more distinct physical states."""
@@ -124,7 +127,7 @@ def may_split(counts, run, cell):
     return False
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def is_mixed(counts, run, cell, action):
     """The (cell, action) has both fail and succeed points."""
     return counts[run, cell, action, 0] > 0 and counts[run, cell, action, 1] > 0
@@ -133,7 +136,7 @@ def is_mixed(counts, run, cell, action):
 # ----------------------------------------------------------------------------- the cut
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def _gini(fail, succeed):
     """Weighted Gini impurity ``2 F S / (F + S)`` (0 where a side is empty)."""
     total = fail + succeed
@@ -327,7 +330,7 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, h
 # ----------------------------------------------------------------------------- triggers
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def alternating(history, row):
     """The actions of ``history[row]`` alternate turn left / turn right (``L R L R ..`` or
     ``R L R L ..``), the paper's action loop."""
@@ -342,7 +345,7 @@ def alternating(history, row):
     return True
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def observe_row(table, fail, succeed, counts, history, states, visits, counters, options, d_low,
                 run, row, x_left, pseudo_disparity, cell, action, failed, done, ambiguous):  # fmt: skip
     """The trigger's bookkeeping of one robot's step; returns whether it asks to split ``cell``.
@@ -390,7 +393,7 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
     return enabled != 0 and trigger
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def heapsort(values, count):
     """Sorts ``values[:count]`` (int64) in place, in ``O(count log count)``."""
     for start in range(count // 2 - 1, -1, -1):
@@ -400,7 +403,7 @@ def heapsort(values, count):
         _sift(values, 0, end)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def _sift(values, root, end):
     while 2 * root + 1 < end:
         child = 2 * root + 1

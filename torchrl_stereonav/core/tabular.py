@@ -16,9 +16,12 @@ import numpy as np
 
 from torchrl_stereonav.core.rng import uniform
 
-__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_row", "qlambda_rows"]
+__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_rows"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
+# Kernels that allocate nothing skip numba's reference counting: a call passing arrays
+# would otherwise pay two atomic operations per array (measured 3x on a row's observation).
+_LEAF = dict(_KERNEL, _nrt=False)
 
 DRAWS_PER_DECISION = 3
 """Numbers one exploratory decision takes from its run's stream: the tie-break (or the
@@ -31,7 +34,7 @@ OK, NON_FINITE, TRACE_FULL = 0, 1, 2
 # ----------------------------------------------------------------------------- the action rule
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def choose(values, row, key, counter, greedy_prob, random_ambiguous):
     """The paper's rule for one state (section 2.3); returns ``(action, ambiguous, counter)``.
 
@@ -85,7 +88,7 @@ def choose(values, row, key, counter, greedy_prob, random_ambiguous):
     return greedy, ambiguous, counter
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def first_best(values, row):
     """``(action, ambiguous)`` without randomness: the best allowed action, the least bad
     one in an ambiguous state, ties to the lowest index (TorchRL's deterministic types)."""
@@ -118,7 +121,7 @@ def choose_rows(values, keys, counters, rows_per_run, active, greedy_prob, rando
 # ----------------------------------------------------------------------------- Watkins Q(lambda)
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def _step_size(alpha, alpha_visits, visits, entry):
     """``alpha``, or ``alpha * k / (k + n)`` with ``n`` the entry's earlier visits."""
     if alpha_visits == 0:
@@ -126,50 +129,11 @@ def _step_size(alpha, alpha_visits, visits, entry):
     return alpha * alpha_visits / (alpha_visits + visits[entry])
 
 
-@numba.njit(**_KERNEL)
-def qlambda_row(q, visits, trace_index, trace_value, trace_length, row, state, action, next_state, next_action,
-                reward, terminated, done, lost, settings, options):  # fmt: skip
-    """One pass of the inner loop of the paper's Figure 2 for one robot; returns ``(delta, status, entry)``.
-
-    ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
-    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
-    or 0, lost_credit is "pair", number of actions)::
-
-        a* = argmax_a Q(s', a)
-        delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
-        e(s, a) += 1                                  (accumulating; replacing: e(s, a) = 1;
-                                                       replacing_clear: also e(s, b) = 0 for b != a)
-        Q += alpha delta e                            (every live trace)
-        e = gamma lambda e  if a' is greedy, else e = 0   (a' tied for the max counts as greedy)
-        traces cleared when the episode ends (done)
-
-    With ``lost_credit="pair"`` a lost (undone) step updates only its own pair and leaves
-    the traces as they were, unless the episode ends there. With ``alpha_visits = k`` the
-    step size of an entry is ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite
-    TD error or value stops the update (status 1, ``entry`` the table entry).
-    """
-    alpha, gamma, lam = settings[0], settings[1], settings[2]
-    kind, alpha_visits, pair_credit = options[0], options[1], options[2]
-    num_actions = options[3]
-    base = next_state * num_actions
-    best = q[base]
-    for b in range(1, num_actions):
-        best = max(best, q[base + b])
-    greedy = q[base + next_action] == best
-    visited = state * num_actions + action
-    target = reward + gamma * (0.0 if terminated else best)
-    delta = target - q[visited]
-    if not math.isfinite(delta):
-        return delta, NON_FINITE, visited
-    if pair_credit and lost:
-        q[visited] += _step_size(alpha, alpha_visits, visits, visited) * delta
-        if alpha_visits:
-            visits[visited] += 1.0
-        if not math.isfinite(q[visited]):
-            return delta, NON_FINITE, visited
-        if done:  # a lost step that ends the episode (the step cap) still clears the traces
-            trace_length[row] = 0
-        return delta, OK, -1
+@numba.njit(**_LEAF)
+def _append(trace_index, trace_value, trace_length, row, state, visited, kind, num_actions):
+    """Puts the visited pair on robot ``row``'s trace (accumulating: a new slot of 1;
+    replacing: its slot set to 1; replacing_clear: also the cell's other actions to 0).
+    Returns False when the trace is full."""
     length = trace_length[row]
     slot = -1
     if kind != ACCUMULATING:
@@ -181,48 +145,137 @@ def qlambda_row(q, visits, trace_index, trace_value, trace_length, row, state, a
                 trace_value[row, j] = 0.0
     if slot < 0:
         if length >= trace_index.shape[1]:
-            return delta, TRACE_FULL, visited
-        slot, length = length, length + 1
+            return False
+        slot = length
         trace_index[row, slot] = visited
+        trace_length[row] = length + 1
     trace_value[row, slot] = 1.0
-    trace_length[row] = length
-    for j in range(length):
-        value = trace_value[row, j]
-        if value != 0.0:
-            entry = trace_index[row, j]
-            q[entry] += value * (_step_size(alpha, alpha_visits, visits, entry) * delta)
-            if not math.isfinite(q[entry]):
-                return delta, NON_FINITE, entry
-    if alpha_visits:
-        visits[visited] += 1.0
-    if greedy and not done:
-        decay = gamma * lam
-        for j in range(length):
-            trace_value[row, j] *= decay
-    else:
-        trace_length[row] = 0
-    return delta, OK, -1
+    return True
+
+
+@numba.njit(**_LEAF)
+def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, own, by):
+    """Adds ``by`` to the count of robots that update each entry robot ``row`` updates this
+    step: its live trace entries (each once, however many slots hold it), or its own pair
+    ``own`` (>= 0: a lost step with ``lost_credit="pair"``). ``marks`` holds the last
+    ``stamp`` that counted an entry."""
+    if own >= 0:
+        shares[own] += by
+        return
+    for j in range(trace_length[row]):
+        entry = trace_index[row, j]
+        if trace_value[row, j] != 0.0 and marks[entry] != stamp:
+            marks[entry] = stamp
+            shares[entry] += by
 
 
 @numba.njit(**_KERNEL)
-def qlambda_rows(q, visits, trace_index, trace_value, trace_length, state, action, next_state, next_action, reward,
-                 terminated, done, lost, active, settings, options, delta):  # fmt: skip
-    """:func:`qlambda_row` for every row where ``active``, in row order: the robots that
-    share a table take turns, each reading the table as the robots before it left it.
-    Writes ``delta`` (0 where inactive); returns ``(status, row, entry)``."""
-    for row in range(state.shape[0]):
+def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, state, action, next_state, next_action,
+                 reward, terminated, done, lost, active, settings, options, delta):  # fmt: skip
+    """One pass of the inner loop of the paper's Figure 2 for every active robot; writes
+    ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
+
+    ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
+    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
+    or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
+    scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
+    last element a call counter). Per robot::
+
+        a* = argmax_a Q(s', a)
+        delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
+        e(s, a) += 1                                  (accumulating; replacing: e(s, a) = 1;
+                                                       replacing_clear: also e(s, b) = 0 for b != a)
+        Q += alpha delta e / shares                   (every live trace)
+        e = gamma lambda e  if a' is greedy, else e = 0   (a' tied for the max counts as greedy)
+        traces cleared when the episode ends (done)
+
+    Robots that share a table take turns, in row order: each computes its TD error from
+    the table as the robots before it left it. An entry that several robots update in
+    one step moves by each one's step over their number (``shares``): the mean of their
+    updates, as a minibatch mean, so that B robots on one aliased cell cannot overshoot
+    B times (accumulating traces reach 3.6 with the paper's values, so ``alpha e > 1``
+    already for one robot; 16 robots summing such steps diverge). With one robot per
+    run ``shares`` is 1: the paper's algorithm. With ``lost_credit="pair"`` a lost
+    (undone) step updates only its own pair and leaves the traces as they were, unless
+    the episode ends there. With ``alpha_visits = k`` the step size of an entry is
+    ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite TD error or value
+    stops the update (status 1, ``entry`` the table entry).
+    """
+    alpha, gamma, lam = settings[0], settings[1], settings[2]
+    kind, alpha_visits, pair_credit, num_actions = options[0], options[1], options[2], options[3]
+    n = state.shape[0]
+    counts, marks = shares[0], shares[1]
+    generation = marks[marks.shape[0] - 1] + 2  # stamps unique to this call, row and pass
+    marks[marks.shape[0] - 1] = generation
+    own = np.full(n, -1, dtype=np.int64)
+    keep = np.zeros(n, dtype=np.bool_)
+    status, failed_row, failed_entry = OK, -1, -1
+    for row in range(n):  # the traces take this step's pairs
+        delta[row] = 0.0
         if not active[row]:
-            delta[row] = 0.0
             continue
-        delta[row], status, entry = qlambda_row(q, visits, trace_index, trace_value, trace_length, row, state[row],
-                                                action[row], next_state[row], next_action[row], reward[row],
-                                                terminated[row], done[row], lost[row], settings, options)  # fmt: skip
-        if status != OK:
-            return status, row, entry
+        visited = state[row] * num_actions + action[row]
+        if pair_credit and lost[row]:
+            own[row] = visited
+        elif not _append(trace_index, trace_value, trace_length, row, state[row], visited, kind, num_actions):
+            return TRACE_FULL, row, visited
+    for row in range(n):
+        if active[row]:
+            _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row], 1)
+    for row in range(n):  # the updates, in turn
+        if not active[row]:
+            continue
+        base = next_state[row] * num_actions
+        best = q[base]
+        for b in range(1, num_actions):
+            best = max(best, q[base + b])
+        keep[row] = q[base + next_action[row]] == best and not done[row]
+        visited = state[row] * num_actions + action[row]
+        value = reward[row] + gamma * (0.0 if terminated[row] else best) - q[visited]
+        delta[row] = value
+        if not math.isfinite(value):
+            status, failed_row, failed_entry = NON_FINITE, row, visited
+            break
+        if own[row] >= 0:
+            q[visited] += _step_size(alpha, alpha_visits, visits, visited) * value / counts[visited]
+            if not math.isfinite(q[visited]):
+                status, failed_row, failed_entry = NON_FINITE, row, visited
+                break
+        else:
+            for j in range(trace_length[row]):
+                trace = trace_value[row, j]
+                if trace != 0.0:
+                    entry = trace_index[row, j]
+                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value) / counts[entry]
+                    if not math.isfinite(q[entry]):
+                        status, failed_row, failed_entry = NON_FINITE, row, entry
+                        break
+            if status != OK:
+                break
+        if alpha_visits:
+            visits[visited] += 1.0
+    for row in range(n):  # the scratch counts back to zero
+        if active[row]:
+            _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
+                   own[row], -1)  # fmt: skip
+    if status != OK:
+        return status, failed_row, failed_entry
+    for row in range(n):  # decay, or cut after an exploratory action and at an episode end
+        if not active[row]:
+            continue
+        if own[row] >= 0:
+            if done[row]:  # a lost step that ends the episode (the step cap) still clears the traces
+                trace_length[row] = 0
+        elif keep[row]:
+            decay = gamma * lam
+            for j in range(trace_length[row]):
+                trace_value[row, j] *= decay
+        else:
+            trace_length[row] = 0
     return OK, -1, -1
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num_actions, table_rows, count):
     """Zeroes every live trace of robots ``first_row .. last_row - 1`` on the table rows
     ``table_rows[:count]`` (the cells of a split: the experience behind them is spread)."""
@@ -235,15 +288,15 @@ def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num
                     break
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def inherit(q3, run, parent, children, count, clean, forgive_clean):
     """New cells take their parent's row; with ``forgive_clean`` an inherited negative value
     of an action that succeeded and never failed in the part is reset to 0."""
     num_actions = q3.shape[2]
-    row = q3[run, parent].copy()
-    for i in range(count):
+    # The parent's row is the source: the new cells first, the parent (children[0]) last.
+    for i in range(count - 1, -1, -1):
         for a in range(num_actions):
-            value = row[a]
+            value = q3[run, parent, a]
             if forgive_clean and clean[i, a] and value < 0:
                 value = 0.0
             q3[run, children[i], a] = value

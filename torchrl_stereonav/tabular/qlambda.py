@@ -53,10 +53,12 @@ class WatkinsQLambda:
 
     Batches: ``B`` robots share one table, each with its own traces. Within a step
     they take turns, in robot order: each robot's TD error is computed from the
-    table as the robots before it left it, and its update applied before the next
-    robot's (with ``B = 1`` this is the paper's algorithm). Summing ``B`` updates
-    computed from the same table instead lets ``B`` robots at one aliased cell
-    overshoot by ``B`` times ``alpha``, and the paper preset diverges at ``B = 16``.
+    table as the robots before it left it, and an entry that several robots update
+    in the step moves by each one's step divided by their number (the mean of their
+    updates; with ``B = 1`` this is the paper's algorithm). Summing ``B`` full
+    updates instead lets ``B`` robots at one aliased cell overshoot ``B`` times, and
+    the paper preset diverged at ``B = 16`` (see
+    :func:`torchrl_stereonav.core.tabular.qlambda_rows`).
     A non-finite TD error or table value raises :class:`NonFiniteValueError` (a
     ``FloatingPointError`` and a ``ValueError``) naming the run, cell, action and
     update; it never propagates. Runs: with a table of R runs (``TabularQ(runs=R)``) the
@@ -68,7 +70,7 @@ class WatkinsQLambda:
     every trace on a split cell's rows is cleared (the experience behind them is
     now spread over several cells); visit counts of new cells start at 0.
 
-    Tables: the update is the kernel :func:`torchrl_stereonav.core.tabular.qlambda_row`
+    Tables: the update is the kernel :func:`torchrl_stereonav.core.tabular.qlambda_rows`
     (the table and traces live on the CPU). Traces are kept sparse, as (cell, action)
     entries per robot, so an update costs time proportional to the live traces, not
     to ``|cells| x |actions|``. Networks (any module writing ``action_value``):
@@ -165,6 +167,7 @@ class WatkinsQLambda:
         self._robots = 0
         self._index = self._value = self._length = None  # sparse table traces (NumPy, [robots, capacity])
         self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
+        self._shares: np.ndarray | None = None
         self._settings = np.array([self.alpha, self.gamma, self.lam], dtype=np.float64)
         kind = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
                 "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
@@ -204,7 +207,9 @@ class WatkinsQLambda:
         """``(visits, trace_index, trace_value, trace_length, settings, options)`` for the
         kernels (tables; :meth:`reserve` first)."""
         visits = self.visit_counts().numpy() if self.alpha_visits is not None else np.zeros(0)
-        return visits, self._index, self._value, self._length, self._settings, self._options
+        if self._shares is None or self._shares.shape[1] != self.q.table.numel() + 1:
+            self._shares = np.zeros((2, self.q.table.numel() + 1), dtype=np.int64)  # the kernel's scratch
+        return visits, self._index, self._value, self._length, self._shares, self._settings, self._options
 
     def reset_traces(self, robots: torch.Tensor | None = None) -> None:
         """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
@@ -307,7 +312,7 @@ class WatkinsQLambda:
         self.reserve(robots, 1)
         delta = np.zeros(robots, dtype=np.float64)
         status, _, entry = kernels.qlambda_rows(
-            q.values.detach().numpy().reshape(-1), *self.arrays()[:4], state, flat(action, np.int64), next_state,
+            q.values.detach().numpy().reshape(-1), *self.arrays()[:5], state, flat(action, np.int64), next_state,
             flat(next_action, np.int64), flat(reward, np.float64), flat(terminated, np.bool_), flat(done, np.bool_),
             np.zeros(robots, dtype=np.bool_) if lost is None else flat(lost, np.bool_),
             np.ones(robots, dtype=np.bool_) if active is None else flat(active, np.bool_),
