@@ -41,7 +41,7 @@ SMALL = {
 def interrupt_at(monkeypatch, step: int) -> None:
     """A real Ctrl-C (SIGINT to this process) at the trainer's ``step``-th step: the fused
     loop runs one step per chunk, and the signal comes with the ``step``-th chunk."""
-    from torchrl_stereonav import training
+    from torchrl_stereonav.training import loop as training
     from torchrl_stereonav.core import loop
 
     original, count = loop.train_chunk, [0]

@@ -270,7 +270,7 @@ def summarize_rows(rows: Sequence[dict], variants: Iterable[str]) -> list[dict]:
 
 def write_tables(folder: Path, rows: Sequence[dict], summary: Sequence[dict]) -> None:
     """``rows.csv`` / ``rows.json`` and ``summary.csv`` / ``summary.json`` in ``folder``."""
-    from torchrl_stereonav.cli import write_json
+    from torchrl_stereonav._io import write_json
 
     for name, table in (("rows", rows), ("summary", summary)):
         write_json(folder / f"{name}.json", {name: list(table)})

@@ -1,0 +1,22 @@
+"""Training and testing: the loop (:mod:`.loop`), checkpoints (:mod:`.checkpoint`) and the
+greedy tests (:mod:`.evaluation`)."""
+
+from torchrl_stereonav.config import AgentConfig, EvalConfig
+from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint
+from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts
+from torchrl_stereonav.training.loop import OnlineTrainer, concat_runs, log_records, select_run
+
+__all__ = [
+    "AgentConfig",
+    "EvalConfig",
+    "LOOP_TAIL",
+    "OnlineTrainer",
+    "concat_runs",
+    "evaluate",
+    "evaluation_starts",
+    "load_checkpoint",
+    "log_records",
+    "save_checkpoint",
+    "select_run",
+    "trainer_from_checkpoint",
+]
