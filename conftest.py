@@ -1,6 +1,27 @@
-"""Makes ``benchmarks`` importable from the tests (it is not part of the package)."""
+"""Makes ``benchmarks`` importable from the tests (it is not part of the package), and fills
+numba's on-disk JIT cache before the first test.
+
+Many tests start processes (recipes, collectors, ``ParallelEnv`` workers, Ray): with an empty
+cache (a fresh clone) each of them would compile the kernels again, at the same time. Compiled
+once here, in the session's process, they load from the cache everywhere.
+"""
 
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def pytest_sessionstart(session):
+    from torchrl_stereonav import StereoNavEnv
+    from torchrl_stereonav.config import PRESETS
+    from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts
+
+    for preset in ("paper", "best"):
+        for fused in (True, False):  # the fused loop, and every adapter's kernel
+            env = StereoNavEnv(batch_size=[2, 1], seed=[0, 1], max_episode_steps=20)
+            trainer = OnlineTrainer(env, PRESETS[preset])
+            trainer.run(episodes=1, fused=fused)
+    config = trainer.base_env.config
+    starts = evaluation_starts(config, 2)
+    evaluate(config, trainer.quantizer, trainer.q, starts, oracle_steps=None)
