@@ -178,7 +178,7 @@ def test_collector_workers_follow_the_learners_splits():
     policy = TensorDictSequential(CellLookup(trainer.quantizer), trainer.q,
                                   PaperExploration(generator=torch.Generator().manual_seed(0)))  # fmt: skip
     make_env = bare_env  # the bare env: the policy maps
-    collector = MultiSyncCollector([make_env, make_env], policy, frames_per_batch=200, total_frames=800,
+    collector = MultiSyncCollector([make_env, make_env], policy, frames_per_batch=200, total_frames=1600,
                                    cat_results="stack")  # fmt: skip
     try:
         batches = iter(collector)
@@ -188,11 +188,13 @@ def test_collector_workers_follow_the_learners_splits():
         assert trainer.quantizer.num_cells > cells_before
         collector.update_policy_weights_()
         next(batches)  # may still hold steps taken before the update
-        batch = next(batches)
+        later = [next(batches) for _ in range(5)]
     finally:
         collector.shutdown()
-    assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
-    assert bool((batch["state_index"] >= cells_before).any())  # cells the workers only know from the update
+    for batch in later:  # every step after the update looks its cell up in the learner's new map
+        assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
+    # and the robots reach cells that the workers only know from the update
+    assert any(bool((batch["state_index"] >= cells_before).any()) for batch in later)
 
 
 # ----------------------------------------------------------------------------- ground truth
