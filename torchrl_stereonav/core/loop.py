@@ -98,6 +98,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     table_row = np.empty(n, dtype=np.int64)
     next_table_row = np.empty(n, dtype=np.int64)
     deltas = np.empty(n, dtype=np.float64)
+    scratch = np.empty((2, n), dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
@@ -167,7 +169,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             next_table_row[row] = run * max_cells + next_cell[row]
         status, entry_row, entry = tabular.qlambda_rows(
             q, visits, trace_index, trace_value, trace_length, shares, table_row, action, next_table_row,
-            pending_action, reward, terminated, done, lost, stepping, settings, options, deltas)  # fmt: skip
+            pending_action, reward, terminated, done, lost, stepping, settings, options, deltas, scratch)  # fmt: skip
         if status == tabular.NON_FINITE:
             return step, written, stored, FAILED_VALUE, entry
         if status == tabular.TRACE_FULL:
@@ -175,11 +177,12 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         # 5. The trigger records the step (fail/succeed lists, loops) and splits.
         for row in range(n):
             failed[row] = reward[row] < 0
-        keys = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
-                                     trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,
-                                     stepping)  # sorted by (run, cell)  # fmt: skip
+        count = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
+                                      trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,
+                                      stepping, keys)  # sorted by (run, cell)  # fmt: skip
         split = False
-        for key in keys:
+        for k in range(count):
+            key = keys[k]
             run, parent = key // max_cells, key % max_cells
             if halve or statemap.may_split(counts, run, parent):
                 split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,

@@ -432,13 +432,13 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     return n
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def observe_rows(table, fail, succeed, counts, history, states, visits, counters, options, d_low, robots,
-                 physical, cell, action, failed, done, ambiguous, active):  # fmt: skip
+                 physical, cell, action, failed, done, ambiguous, active, keys):  # fmt: skip
     """:func:`observe_row` of every active row, in row order (row ``n`` in run ``n // robots``);
-    returns the sorted, unique ``run * C + cell`` keys of the cells to split."""
+    writes the sorted, unique ``run * C + cell`` keys of the cells to split to ``keys``
+    (int64 ``[N]``) and returns their number. Nothing is allocated."""
     max_cells = counts.shape[1]
-    keys = np.empty(physical.shape[0], dtype=np.int64)
     count = 0
     for row in range(physical.shape[0]):
         if active[row]:
@@ -454,7 +454,7 @@ def observe_rows(table, fail, succeed, counts, history, states, visits, counters
         if i == 0 or keys[i] != keys[unique - 1]:
             keys[unique] = keys[i]
             unique += 1
-    return keys[:unique]
+    return unique
 
 
 @numba.njit(**_KERNEL)

@@ -169,9 +169,9 @@ def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, ow
             shares[entry] += by
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, state, action, next_state, next_action,
-                 reward, terminated, done, lost, active, settings, options, delta):  # fmt: skip
+                 reward, terminated, done, lost, active, settings, options, delta, scratch):  # fmt: skip
     """One pass of the inner loop of the paper's Figure 2 for every active robot; writes
     ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
 
@@ -179,7 +179,8 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
     ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
     or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
     scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
-    last element a call counter). Per robot::
+    last element a call counter); ``scratch``: int64 ``[2, N]``. Nothing is allocated.
+    Per robot::
 
         a* = argmax_a Q(s', a)
         delta = r + gamma Q(s', a*) - Q(s, a)        (no bootstrap if s' is terminal)
@@ -207,11 +208,11 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
     counts, marks = shares[0], shares[1]
     generation = marks[marks.shape[0] - 1] + 2  # stamps unique to this call, row and pass
     marks[marks.shape[0] - 1] = generation
-    own = np.full(n, -1, dtype=np.int64)
-    keep = np.zeros(n, dtype=np.bool_)
+    own, keep = scratch[0], scratch[1]  # own pair of a lost step (-1: none); 1: the trace decays
     status, failed_row, failed_entry = OK, -1, -1
     for row in range(n):  # the traces take this step's pairs
         delta[row] = 0.0
+        own[row], keep[row] = -1, 0
         if not active[row]:
             continue
         visited = state[row] * num_actions + action[row]

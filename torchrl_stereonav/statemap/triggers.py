@@ -185,15 +185,16 @@ class SplitTrigger:
             value.reshape(rows).cpu().numpy().astype(dtype, copy=False))
         ambiguous = transition.get("ambiguous", None) if self.split_ambiguous else None
         table, _, _, _, fail, succeed, counts = self.map.arrays()
-        keys = kernels.observe_rows(
+        keys = np.empty(rows, dtype=np.int64)
+        count = kernels.observe_rows(
             table, fail, succeed, counts, *self.arrays(), self.map.d_low, rows // self.map.num_runs,
             np.ascontiguousarray(physical.reshape(rows, 2).cpu().numpy().astype(np.int64, copy=False)),
             flat(transition.get("state_index"), np.int64), flat(transition.get("action"), np.int64),
             flat(transition.get(("next", "reward")) < 0, np.bool_), flat(transition.get(("next", "done")), np.bool_),
             np.zeros(rows, dtype=np.bool_) if ambiguous is None else flat(ambiguous, np.bool_),
-            np.ones(rows, dtype=np.bool_) if active is None else flat(active, np.bool_),
+            np.ones(rows, dtype=np.bool_) if active is None else flat(active, np.bool_), keys,
         )  # fmt: skip
-        keys = torch.from_numpy(keys)
+        keys = torch.from_numpy(keys[:count].copy())
         return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
 
     def split(self, pairs: torch.Tensor) -> list[SplitResult]:

@@ -316,7 +316,7 @@ class WatkinsQLambda:
             flat(next_action, np.int64), flat(reward, np.float64), flat(terminated, np.bool_), flat(done, np.bool_),
             np.zeros(robots, dtype=np.bool_) if lost is None else flat(lost, np.bool_),
             np.ones(robots, dtype=np.bool_) if active is None else flat(active, np.bool_),
-            self._settings, self._options, delta,
+            self._settings, self._options, delta, np.empty((2, robots), dtype=np.int64),
         )  # fmt: skip
         if status == kernels.NON_FINITE:
             self.raise_non_finite(entry, self.updates)
