@@ -20,7 +20,7 @@ import numpy as np
 
 from torchrl_stereonav.core import physics, statemap, tabular
 
-__all__ = ["RECORD_FIELDS", "TRANSITION_FIELDS", "greedy_tests", "train_chunk"]
+__all__ = ["RECORD_FIELDS", "TRANSITION_FIELDS", "count_step", "greedy_tests", "train_chunk"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
 
@@ -49,6 +49,33 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
                             counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
     return n
+
+
+@numba.njit(**_KERNEL)
+def count_step(robots, active, reward, lost, done, terminated, cells, tcounters, frames, episodes, episode_steps,
+               episode_return, episode_lost, records, written):  # fmt: skip
+    """The episode bookkeeping of one step of the runs where ``active``: frames, each robot's
+    steps, return and lost steps, and one record per finished episode, in row order, to
+    ``records`` from row ``written`` (:data:`RECORD_FIELDS`). Returns the rows written."""
+    for run in range(active.shape[0]):
+        if active[run]:
+            frames[run] += robots
+    for row in range(reward.shape[0]):
+        run = row // robots
+        if not active[run]:
+            continue
+        episode_steps[row] += 1
+        episode_return[row] += reward[row]
+        episode_lost[row] += lost[row]
+        if done[row]:
+            episodes[run] += 1
+            out = records[written]
+            out[0], out[1], out[2], out[3] = run, episodes[run], frames[run], episode_steps[row]
+            out[4], out[5], out[6] = episode_return[row], episode_lost[row], terminated[row]
+            out[7], out[8] = cells[run], tcounters[run, statemap.SPLITS]
+            written += 1
+            episode_steps[row], episode_return[row], episode_lost[row] = 0, 0.0, 0
+    return written
 
 
 @numba.njit(**_KERNEL)
@@ -184,34 +211,17 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            if halve or statemap.may_split(counts, run, parent):
-                split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
-                                          trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
-                                          forgive_clean, children, clean) > 1  # fmt: skip
+            split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
+                                      trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
+                                      forgive_clean, children, clean) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(n):
                 run = row // robots
                 pending_cell[row] = statemap.lookup(table, run, pending_physical[row, 0], pending_physical[row, 1],
                                                     d_low)  # fmt: skip
         # 6. Episode bookkeeping: one record per finished episode, in row order.
-        for run in range(runs):
-            if active[run]:
-                frames[run] += robots
-        for row in range(n):
-            run = row // robots
-            if not active[run]:
-                continue
-            episode_steps[row] += 1
-            episode_return[row] += reward[row]
-            episode_lost[row] += lost[row]
-            if done[row]:
-                episodes[run] += 1
-                out = records[written]
-                out[0], out[1], out[2], out[3] = run, episodes[run], frames[run], episode_steps[row]
-                out[4], out[5], out[6] = episode_return[row], episode_lost[row], terminated[row]
-                out[7], out[8] = cells[run], tcounters[run, statemap.SPLITS]
-                written += 1
-                episode_steps[row], episode_return[row], episode_lost[row] = 0, 0.0, 0
+        written = count_step(robots, active, reward, lost, done, terminated, cells, tcounters, frames, episodes,
+                             episode_steps, episode_return, episode_lost, records, written)  # fmt: skip
     return max_steps, written, stored, STOPPED_CHUNK, 0
 
 

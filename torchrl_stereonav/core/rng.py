@@ -68,9 +68,3 @@ def uniform(key, counter):
     z = _mix64(key + (np.uint64(counter) + _ONE) * _GOLDEN)
     return np.float64(z >> _S11) * _TO_UNIT
 
-
-@numba.njit(cache=True, _nrt=False)
-def uniform_block(key, counter, out):
-    """Fills ``out`` (float64) with the numbers at ``counter, counter + 1, ...``."""
-    for i in range(out.shape[0]):
-        out[i] = uniform(key, counter + i)

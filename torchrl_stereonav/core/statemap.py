@@ -133,6 +133,15 @@ def is_mixed(counts, run, cell, action):
     return counts[run, cell, action, 0] > 0 and counts[run, cell, action, 1] > 0
 
 
+@numba.njit(**_KERNEL)
+def mixed_rows(counts, run_of_row, cells, actions):
+    """:func:`is_mixed` of every ``(run_of_row[i], cells[i], actions[i])``."""
+    out = np.empty(cells.shape[0], dtype=np.bool_)
+    for i in range(cells.shape[0]):
+        out[i] = is_mixed(counts, run_of_row[i], cells[i], actions[i])
+    return out
+
+
 # ----------------------------------------------------------------------------- the cut
 
 

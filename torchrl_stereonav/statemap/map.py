@@ -339,9 +339,9 @@ class HybridStateMap(nn.Module):
         ``cells`` and ``actions``: int64 tensors of one shape (``[R, ...]`` with runs),
         read from the per-cell counts (exact), without touching the grids.
         """
-        slots = (self._run_offsets(cells.shape, self.max_cells) + cells) * self.num_actions + actions
-        counts = self._counts.view(-1, 3)[slots.reshape(-1)].reshape(*cells.shape, 3)
-        return (counts[..., 0] > 0) & (counts[..., 1] > 0)
+        flat = lambda value: np.ascontiguousarray(value.reshape(-1).cpu().numpy().astype(np.int64))  # noqa: E731
+        mixed = kernels.mixed_rows(self._counts.numpy(), self._run_of_rows(cells.shape), flat(cells), flat(actions))
+        return torch.from_numpy(mixed).reshape(cells.shape)
 
     # ------------------------------------------------------------------ splitting
     def may_split(self, cell: int, run: int = 0) -> bool:

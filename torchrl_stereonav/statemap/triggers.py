@@ -159,6 +159,13 @@ class SplitTrigger:
     mixed_triggers = property(lambda self: self.counters[:, 3], doc="Failed mixed (cell, action) triggers, per run.")
     refused = property(lambda self: self.counters[:, 4], doc="Splits refused at the map's capacity, per run.")
 
+    def warn_full(self, refused_before: torch.Tensor) -> None:
+        """Logs, once per run, that its map is full: for the runs whose ``refused`` count
+        has left 0 since ``refused_before`` (a copy taken before some splits)."""
+        for run in ((self.refused > 0) & (refused_before == 0)).nonzero().flatten().tolist():
+            _log.warning("run %d: the map is full (max_cells=%d), splits are refused from now on", run,
+                         self.map.max_cells)  # fmt: skip
+
     def ensure_rows(self, rows: int) -> None:
         """Makes the loop windows of ``rows`` robots (they restart on a change of the robot count)."""
         window = self.loop_window or 1
@@ -208,16 +215,12 @@ class SplitTrigger:
         visits = (self.visits if self.visits is not None else self._no_visits).numpy()
         children = np.empty(self.map.max_cells, dtype=np.int64)
         clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
-        for run, cell in pairs.tolist():
-            if not (halve or self.map.may_split(cell, run)):
-                continue
-            refused = int(self.refused[run])
+        refused = self.refused.clone()
+        for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
             parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean)
-            if int(self.refused[run]) > refused and refused == 0:
-                _log.warning("run %d: the map is full (max_cells=%d), splits are refused from now on", run,
-                             self.map.max_cells)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
+        self.warn_full(refused)
         if results:
             for follower in self.followers:
                 follower.follow_split(results)

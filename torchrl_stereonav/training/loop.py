@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import logging
 from typing import Any, Callable
 
 import numpy as np
@@ -169,6 +168,7 @@ class OnlineTrainer:
         self._episode_return = torch.zeros(rows, dtype=torch.float64)
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
         self._td: TensorDictBase | None = None
+        self._no_trigger = np.zeros((runs, 5), dtype=np.int64)  # split counters of a network (it never splits)
         self._run_ids = torch.arange(runs, device=env.device).view(-1, 1).expand(runs, self.robots).reshape(
             env.batch_size)  # fmt: skip
 
@@ -309,12 +309,10 @@ class OnlineTrainer:
                 self.learner.raise_non_finite(info, self.learner.updates)
             if reason == fused_loop.FAILED_TRACE:  # pragma: no cover - reserve() rules it out
                 raise RuntimeError(f"the fused loop ran out of trace capacity at robot {info}")
-            self._fused_records(records_buffer[:written], records)
+            self._append_records(records_buffer[:written], records)
             if stored:
                 self._store(transitions[:stored])
-            for run in ((self.trigger.refused > 0) & (refused == 0)).nonzero().flatten().tolist():
-                logging.getLogger("torchrl_stereonav.statemap.triggers").warning(
-                    "run %d: the map is full (max_cells=%d), splits are refused from now on", run, agent.max_cells)
+            self.trigger.warn_full(refused)
             refused = self.trigger.refused.clone()
             if not bar.disable:
                 bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
@@ -329,8 +327,9 @@ class OnlineTrainer:
         td.set("ambiguous", ambiguous.reshape(batch).to(td.device))
         self._td = td
 
-    def _fused_records(self, rows: np.ndarray, records: list[dict]) -> None:
-        """Episode records of the fused loop's rows (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`)."""
+    def _append_records(self, rows: np.ndarray, records: list[dict]) -> None:
+        """Episode records of :func:`~torchrl_stereonav.core.loop.count_step`'s rows
+        (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`), logged."""
         fresh = []
         for row in rows.tolist():
             run = int(row[0])
@@ -398,44 +397,21 @@ class OnlineTrainer:
         self._count(transition.get("next"), None if mask is None else mask.reshape(-1).cpu(), records)
 
     def _count(self, nxt: TensorDictBase, stepped: torch.Tensor | None, records: list[dict]) -> None:
-        """Episode bookkeeping of one step; appends a record per finished episode."""
-        stepped_runs = torch.ones(self.num_runs, dtype=torch.bool) if stepped is None else (
-            stepped.view(self.num_runs, -1).any(-1))  # fmt: skip
-        self._frames += stepped_runs.long() * self.robots
-        steps = 1 if stepped is None else stepped.long()
-        self._episode_steps += steps
-        self._episode_return += nxt.get("reward").reshape(-1).double().cpu()
-        self._episode_lost += nxt.get("lost").reshape(-1).long().cpu()
-        done = nxt.get("done").reshape(-1).cpu()
-        if not bool(done.any()):
-            return
-        rows = done.nonzero().flatten()
-        terminated = nxt.get("terminated").reshape(-1).cpu()[rows].tolist()
-        steps, returns, lost = (t[rows].tolist() for t in (self._episode_steps, self._episode_return,
-                                                            self._episode_lost))  # fmt: skip
-        self._episode_steps[rows], self._episode_return[rows], self._episode_lost[rows] = 0, 0.0, 0
-        cells = self.quantizer.map.cells.tolist()
-        splits = self.trigger.splits.tolist() if self.trigger is not None else [0] * self.num_runs
-        frames, episodes = self._frames.tolist(), self._episodes.tolist()
-        for i, row in enumerate(rows.tolist()):
-            run = row // self.robots
-            episodes[run] += 1
-            record = {
-                "run": run,
-                "seed": self.seeds[run],
-                "episode": episodes[run],
-                "frame": frames[run],
-                "steps": steps[i],
-                "return": returns[i],
-                "lost": lost[i],
-                "caught": terminated[i],
-                "num_cells": cells[run],
-                "splits": splits[run],
-            }
-            records.append(record)
-        if self.logger is not None:
-            log_records(self.logger, records[-len(rows):], runs=self.runs is not None)
-        self._episodes.copy_(torch.tensor(episodes, dtype=torch.int64))  # in place: run() holds it
+        """Episode bookkeeping of one step (:func:`~torchrl_stereonav.core.loop.count_step`, the
+        fused loop's); appends a record per finished episode."""
+        rows = self.base_env.batch_size.numel()
+        flat = lambda key, dtype: np.ascontiguousarray(nxt.get(key).reshape(-1).cpu().numpy().astype(dtype))  # noqa: E731
+        active = np.ones(self.num_runs, dtype=np.bool_) if stepped is None else \
+            stepped.view(self.num_runs, -1).any(-1).numpy()  # fmt: skip
+        counters = self.trigger.counters.numpy() if self.trigger is not None else self._no_trigger
+        buffer = np.empty((rows, len(fused_loop.RECORD_FIELDS)))
+        written = fused_loop.count_step(
+            self.robots, active, flat("reward", np.float64), flat("lost", np.bool_), flat("done", np.bool_),
+            flat("terminated", np.bool_), self.quantizer.map.cells.numpy(), counters, self._frames.numpy(),
+            self._episodes.numpy(), self._episode_steps.numpy(), self._episode_return.numpy(),
+            self._episode_lost.numpy(), buffer, 0,
+        )  # fmt: skip
+        self._append_records(buffer[:written], records)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict:
