@@ -68,7 +68,9 @@ class Config(ExperimentConfig, TrainOptions):
 
 def learning_curve(records: list[dict], runs: int, path: Path) -> None:
     """Steps per learning episode: mean over seeds with a 95% band."""
-    per_run = [[r["steps"] for r in records if r["run"] == run] for run in range(runs)]
+    per_run: list[list[int]] = [[] for _ in range(runs)]
+    for record in records:  # one pass, in the records' order
+        per_run[record["run"]].append(record["steps"])
     length = min(len(steps) for steps in per_run)
     stats = [mean_ci(steps[i] for steps in per_run) for i in range(length)]
     mean = [s["mean"] for s in stats]

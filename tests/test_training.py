@@ -23,6 +23,8 @@ from torchrl_stereonav.training import (
     evaluate,
     evaluation_starts,
     load_checkpoint,
+    records_from_tensors,
+    records_to_tensors,
     save_checkpoint,
     select_run,
 )
@@ -455,3 +457,26 @@ def test_presets_are_the_agents_base_and_options_apply_on_top():
     assert parse_config(ExperimentConfig, ["--agent.lam", "0.5"]).agent == PAPER.replace(lam=0.5)
     with pytest.raises(SystemExit):
         parse_config(ExperimentConfig, ["--preset", "fast"])
+
+
+def test_episode_records_round_trip_as_columns_and_bad_columns_are_named(tmp_path):
+    t = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 2**64 - 1]))
+    records = t.run(episodes=3)
+    columns = records_to_tensors(records)
+    assert columns["seed"].dtype == torch.uint64 and columns["return"].dtype == torch.float64
+    assert columns["steps"].tolist() == [r["steps"] for r in records]
+    path = tmp_path / "records.pt"
+    torch.save(columns, path)
+    again = records_from_tensors(torch.load(path, weights_only=True))
+    assert again == records and {r["seed"] for r in again} == {0, 2**64 - 1}
+    assert all(type(r["caught"]) is bool and type(r["return"]) is float for r in again)
+    assert records_from_tensors(records_to_tensors([])) == []
+    short = dict(columns, frame=columns["frame"][:-1])
+    with pytest.raises(ValueError, match="records\\['frame'\\] has 5 rows"):
+        records_from_tensors(short)
+    with pytest.raises(ValueError, match="records\\['lost'\\] must be a 1-d torch.int64 tensor, got a torch.float32"):
+        records_from_tensors(dict(columns, lost=columns["lost"].float()))
+    with pytest.raises(ValueError, match="records\\['splits'\\] must be .* got None"):
+        records_from_tensors({k: v for k, v in columns.items() if k != "splits"})
+    with pytest.raises(ValueError, match="records must be a dict of tensors"):
+        records_from_tensors(records)

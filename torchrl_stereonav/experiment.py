@@ -18,7 +18,9 @@ from torchrl_stereonav.cli import Interrupt, RunDirectory
 from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
-from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, log_records
+from torchrl_stereonav.training import (
+    OnlineTrainer, evaluate, evaluation_starts, log_records, records_from_tensors, records_to_tensors,
+)
 
 __all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
@@ -61,9 +63,12 @@ def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) 
     cells = trainer.quantizer.map
     trigger = trainer.trigger
     frames = trainer.run_frames
+    by_run: list[list[dict]] = [[] for _ in trainer.seeds]
+    for record in records:  # one pass, in the records' order
+        by_run[record["run"]].append(record)
     rows = []
     for run, seed in enumerate(trainer.seeds):
-        mine = [r for r in records if r["run"] == run]
+        mine = by_run[run]
         last = mine[-50:]
         test = tests[run]
         rows.append({
@@ -109,8 +114,9 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     runs are wherever they are (a run's results depend only on its seed, so where the
     checkpoints fall changes nothing). After each such stop, and when Ctrl-C asks to
     stop (:class:`~torchrl_stereonav.cli.Interrupt`), it saves ``{"stage", "trainer",
-    "records", "extra"}`` to the run directory (``extra()``: the recipe's own data of
-    this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted and
+    "records", "extra"}`` to the run directory (the records as columns,
+    :func:`~torchrl_stereonav.training.records_to_tensors`; ``extra()``: the recipe's own
+    data of this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted and
     raises ``KeyboardInterrupt``.
 
     If the run directory was resumed in ``stage`` (:func:`resumed_stage`), the first
@@ -126,7 +132,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     saved = resumed_stage(run, stage)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
-        records[:] = saved["records"]
+        records[:] = records_from_tensors(saved["records"])
         if trainer.logger is not None:
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
@@ -145,7 +151,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             records.extend(new)
             bar.update(min(slowest(), episodes) - bar.n)
             records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were stepped
-            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records,
+            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
                       "extra": extra() if extra is not None else {}})  # fmt: skip
             if interrupt():
                 run.interrupted()

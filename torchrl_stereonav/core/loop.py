@@ -23,6 +23,7 @@ from torchrl_stereonav.core import physics, statemap, tabular
 __all__ = ["RECORD_FIELDS", "TRANSITION_FIELDS", "count_step", "greedy_tests", "train_chunk"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
+_LEAF = dict(_KERNEL, _nrt=False)  # allocates nothing: no reference counting on its calls
 
 RECORD_FIELDS = ("run", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
 """The columns of :func:`train_chunk`'s episode records (float64; the ints are exact)."""
@@ -51,7 +52,7 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
     return n
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(**_LEAF)
 def count_step(robots, active, reward, lost, done, terminated, cells, tcounters, frames, episodes, episode_steps,
                episode_return, episode_lost, records, written):  # fmt: skip
     """The episode bookkeeping of one step of the runs where ``active``: frames, each robot's
@@ -195,7 +196,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             table_row[row] = run * max_cells + cell[row]
             next_table_row[row] = run * max_cells + next_cell[row]
         status, entry_row, entry = tabular.qlambda_rows(
-            q, visits, trace_index, trace_value, trace_length, shares, table_row, action, next_table_row,
+            q, visits, trace_index, trace_value, trace_length, shares, robots > 1, table_row, action, next_table_row,
             pending_action, reward, terminated, done, lost, stepping, settings, options, deltas, scratch)  # fmt: skip
         if status == tabular.NON_FINITE:
             return step, written, stored, FAILED_VALUE, entry
@@ -211,6 +212,10 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
+            if not (halve or statemap.may_split(counts, run, parent)):
+                # Nothing to cut (split_cell would say so too): a leaf check, since calling
+                # split_and_follow costs a reference count per array, ~2 us per trigger.
+                continue
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
                                       forgive_clean, children, clean) > 1  # fmt: skip

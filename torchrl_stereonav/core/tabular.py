@@ -170,8 +170,8 @@ def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, ow
 
 
 @numba.njit(**_LEAF)
-def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, state, action, next_state, next_action,
-                 reward, terminated, done, lost, active, settings, options, delta, scratch):  # fmt: skip
+def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shared, state, action, next_state,
+                 next_action, reward, terminated, done, lost, active, settings, options, delta, scratch):  # fmt: skip
     """One pass of the inner loop of the paper's Figure 2 for every active robot; writes
     ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
 
@@ -179,7 +179,9 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
     ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
     or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
     scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
-    last element a call counter); ``scratch``: int64 ``[2, N]``. Nothing is allocated.
+    last element a call counter); ``shared``: whether robots may share a table (False with
+    one robot per run: every entry's count is 1, so the counting is skipped, which changes
+    no bit); ``scratch``: int64 ``[2, N]``. Nothing is allocated.
     Per robot::
 
         a* = argmax_a Q(s', a)
@@ -220,9 +222,11 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
             own[row] = visited
         elif not _append(trace_index, trace_value, trace_length, row, state[row], visited, kind, num_actions):
             return TRACE_FULL, row, visited
-    for row in range(n):
-        if active[row]:
-            _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row], 1)
+    if shared:
+        for row in range(n):
+            if active[row]:
+                _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row],
+                       1)  # fmt: skip
     for row in range(n):  # the updates, in turn
         if not active[row]:
             continue
@@ -238,7 +242,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
             status, failed_row, failed_entry = NON_FINITE, row, visited
             break
         if own[row] >= 0:
-            q[visited] += _step_size(alpha, alpha_visits, visits, visited) * value / counts[visited]
+            q[visited] += _step_size(alpha, alpha_visits, visits, visited) * value / (counts[visited] if shared else 1)
             if not math.isfinite(q[visited]):
                 status, failed_row, failed_entry = NON_FINITE, row, visited
                 break
@@ -247,7 +251,8 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
                 trace = trace_value[row, j]
                 if trace != 0.0:
                     entry = trace_index[row, j]
-                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value) / counts[entry]
+                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value) / \
+                        (counts[entry] if shared else 1)  # fmt: skip
                     if not math.isfinite(q[entry]):
                         status, failed_row, failed_entry = NON_FINITE, row, entry
                         break
@@ -255,7 +260,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, stat
                 break
         if alpha_visits:
             visits[visited] += 1.0
-    for row in range(n):  # the scratch counts back to zero
+    for row in range(n if shared else 0):  # the scratch counts back to zero
         if active[row]:
             _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
                    own[row], -1)  # fmt: skip

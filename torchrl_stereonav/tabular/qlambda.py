@@ -312,7 +312,8 @@ class WatkinsQLambda:
         self.reserve(robots, 1)
         delta = np.zeros(robots, dtype=np.float64)
         status, _, entry = kernels.qlambda_rows(
-            q.values.detach().numpy().reshape(-1), *self.arrays()[:5], state, flat(action, np.int64), next_state,
+            q.values.detach().numpy().reshape(-1), *self.arrays()[:5], robots > (q.runs or 1), state,
+            flat(action, np.int64), next_state,
             flat(next_action, np.int64), flat(reward, np.float64), flat(terminated, np.bool_), flat(done, np.bool_),
             np.zeros(robots, dtype=np.bool_) if lost is None else flat(lost, np.bool_),
             np.ones(robots, dtype=np.bool_) if active is None else flat(active, np.bool_),

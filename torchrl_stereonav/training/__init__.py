@@ -4,18 +4,23 @@ greedy tests (:mod:`.evaluation`)."""
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint
 from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts
-from torchrl_stereonav.training.loop import OnlineTrainer, concat_runs, log_records, select_run
+from torchrl_stereonav.training.loop import (
+    RECORD_KEYS, OnlineTrainer, concat_runs, log_records, records_from_tensors, records_to_tensors, select_run,
+)
 
 __all__ = [
     "AgentConfig",
     "EvalConfig",
     "LOOP_TAIL",
     "OnlineTrainer",
+    "RECORD_KEYS",
     "concat_runs",
     "evaluate",
     "evaluation_starts",
     "load_checkpoint",
     "log_records",
+    "records_from_tensors",
+    "records_to_tensors",
     "save_checkpoint",
     "select_run",
     "trainer_from_checkpoint",

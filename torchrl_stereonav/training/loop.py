@@ -49,7 +49,8 @@ from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
-__all__ = ["OnlineTrainer", "concat_runs", "log_records", "select_run"]
+__all__ = ["RECORD_KEYS", "OnlineTrainer", "concat_runs", "log_records", "records_from_tensors", "records_to_tensors",
+           "select_run"]
 
 _CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/4"
 _CHUNK_ROBOT_STEPS = 1 << 16  # robot-steps of one fused chunk: ~10 ms, then records, logs and ``stop``
@@ -557,6 +558,54 @@ class OnlineTrainer:
         check_tensor("episode", "steps", episode.get("steps"), dtype=torch.int64, shape=[rows], low=0)
         check_tensor("episode", "return", episode.get("return"), dtype=torch.float64, shape=[rows], finite=True)
         check_tensor("episode", "lost", episode.get("lost"), dtype=torch.int64, shape=[rows], low=0)
+
+
+RECORD_KEYS = ("run", "seed", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
+"""The keys of an episode record of :meth:`OnlineTrainer.run`."""
+_RECORD_DTYPES = {"seed": torch.uint64, "return": torch.float64, "caught": torch.bool}  # the others: int64
+
+
+def records_to_tensors(records: list[dict]) -> dict[str, torch.Tensor]:
+    """Episode records as one tensor per key (:data:`RECORD_KEYS`, row ``i`` = record ``i``):
+    how checkpoints hold them. ``torch.save`` writes a tensor at once, where a list of
+    dicts costs a pickle call per value (a recipe's resume checkpoints, each holding every
+    record so far, grew quadratic). :func:`records_from_tensors` is the exact inverse.
+
+    Examples:
+        >>> records = [{"run": 0, "seed": 2**64 - 1, "episode": 1, "frame": 7, "steps": 7, "return": 1000.0,
+        ...             "lost": 0, "caught": True, "num_cells": 70, "splits": 0}]
+        >>> records_from_tensors(records_to_tensors(records)) == records
+        True
+    """
+    return {key: torch.tensor([record[key] for record in records], dtype=_RECORD_DTYPES.get(key, torch.int64))
+            for key in RECORD_KEYS}  # fmt: skip
+
+
+def records_from_tensors(columns: dict) -> list[dict]:
+    """The episode records of :func:`records_to_tensors`'s columns.
+
+    Raises:
+        ValueError: naming the key, unless ``columns`` holds a 1-d tensor of the right
+            dtype for every key of :data:`RECORD_KEYS`, all of one length.
+    """
+    if not isinstance(columns, dict):
+        raise ValueError(f"records must be a dict of tensors {RECORD_KEYS}, got {type(columns).__name__}")
+    length = None
+    for key in RECORD_KEYS:
+        value, dtype = columns.get(key), _RECORD_DTYPES.get(key, torch.int64)
+        if not isinstance(value, torch.Tensor) or value.dtype != dtype or value.dim() != 1:
+            raise ValueError(f"records[{key!r}] must be a 1-d {dtype} tensor, got {_describe(value)}")
+        if length is not None and value.shape[0] != length:
+            raise ValueError(f"records[{key!r}] has {value.shape[0]} rows, records[{RECORD_KEYS[0]!r}] {length}")
+        length = value.shape[0]
+    values = [columns[key].tolist() for key in RECORD_KEYS]
+    return [dict(zip(RECORD_KEYS, row)) for row in zip(*values)]
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, torch.Tensor):
+        return f"a {value.dtype} tensor of shape {list(value.shape)}"
+    return repr(value) if value is None else type(value).__name__
 
 
 def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
