@@ -25,3 +25,14 @@ def pytest_sessionstart(session):
     config = trainer.base_env.config
     starts = evaluation_starts(config, 2)
     evaluate(config, trainer.quantizer, trainer.q, starts, oracle_steps=None)
+
+
+def pytest_configure(config):
+    # Worker processes (ParallelEnv, collectors) start from a fork server that has imported
+    # the package once, instead of each importing torch, torchrl and the package anew
+    # (about 8 s a process on 2 cores). They are still started from pickled arguments, as
+    # with TorchRL's default "spawn", so what pickles is tested the same way.
+    import multiprocessing
+
+    multiprocessing.set_forkserver_preload(["torch", "torchrl", "torchrl_stereonav", "torchrl_stereonav.training"])
+    multiprocessing.set_start_method("forkserver", force=True)

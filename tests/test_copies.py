@@ -72,3 +72,28 @@ def test_modules_and_a_relookup_buffer_copy():
         assert torch.equal(copied.table, table.table)
     for copied in [pickle.loads(pickle.dumps(buffer))]:
         assert int(copied.sample()["state_index"]) == 9
+
+
+def test_a_parallel_env_of_a_lambda_over_an_env_steps_as_that_env():
+    from torchrl.envs import ParallelEnv
+
+    def make():
+        return TransformedEnv(StereoNavEnv(seed=11), HybridStateQuantizer(10, 7))
+
+    env = make()
+    parallel = ParallelEnv(2, lambda: env)  # the captured env is cloudpickled to each worker
+    try:
+        parallel.set_seed(5)
+        out = parallel.rollout(8, break_when_any_done=False)
+    finally:
+        parallel.close()
+    twins, seed = [], 5
+    for _ in range(2):  # TorchRL seeds worker i + 1 with what worker i's set_seed returns
+        twin = make()
+        seed = twin.set_seed(seed)
+        twins.append(twin.reset())
+    assert out.batch_size == (2, 8)
+    for worker, twin in enumerate(twins):
+        assert torch.equal(out[worker, 0]["physical_state"], twin["physical_state"])
+        assert torch.equal(out[worker, 0]["state_index"], twin["state_index"])
+    assert (out["next", "state_index"] < 70).all()

@@ -173,3 +173,63 @@ def test_dqn_resume_starts_the_run_over(tmp_path):
     run_recipe("dqn_features.py", "--out", str(cut), *args, "--resume")
     assert results(cut) == results(whole)
     assert logs(cut) == logs(whole)
+
+
+def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from torchrl_stereonav import _io
+
+    whole = tmp_path / "whole"
+    run_recipe("state_map.py", "--out", str(whole), *SMALL["state_map.py"], "--no-progress")
+    out = tmp_path / "full"
+    original, saved = _io._write_all, {}
+
+    def writer_that_fills_the_disk(handle, data):  # the third resume checkpoint finds the disk full
+        checkpoints = saved.setdefault("count", 0)
+        if len(data) > 10_000:
+            saved["count"] = checkpoints + 1
+            if checkpoints == 2:
+                saved["before"] = (out / "resume.pt").read_bytes()
+                original(handle, bytes(data)[: len(data) // 2])  # part of it lands, then ENOSPC
+                raise OSError(errno.ENOSPC, "No space left on device")
+        original(handle, data)
+
+    from torchrl_stereonav.training import loop as training
+
+    monkeypatch.setattr(training, "_CHUNK_ROBOT_STEPS", 1)  # a resume checkpoint every 3 episodes
+    monkeypatch.setattr(_io, "_write_all", writer_that_fills_the_disk)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stopped:
+        run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress")
+    assert stopped.value.code == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    size = len(saved["before"])  # the checkpoints of this run have about the same size
+    assert len(lines) == 1 and lines[0].startswith(f"error: the disk is full: writing {out / 'resume.pt'} (")
+    assert "bytes) failed, and the previous file there is unchanged" in lines[0]
+    written = int(lines[0].split("(")[1].split(" bytes")[0].replace(",", ""))
+    assert abs(written - size) < size // 4
+    assert (out / "resume.pt").read_bytes() == saved["before"]  # intact, and no temporary file is left
+    assert sorted(p.name for p in out.iterdir() if p.name.endswith(".tmp")) == []
+    monkeypatch.undo()
+    run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--resume")
+    assert results(out) == results(whole)
+
+
+def test_write_json_and_save_atomic_name_the_file_and_size_on_a_full_disk(tmp_path, monkeypatch):
+    import errno
+
+    from torchrl_stereonav import _io
+
+    def full(handle, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    _io.write_json(tmp_path / "a.json", {"x": 1})
+    monkeypatch.setattr(_io, "_write_all", full)
+    with pytest.raises(_io.DiskFullError, match=r"writing .*a\.json \(14 bytes\) failed") as error:
+        _io.write_json(tmp_path / "a.json", {"x": 12})
+    assert error.value.errno == errno.ENOSPC and error.value.size == 14
+    assert json.loads((tmp_path / "a.json").read_text()) == {"x": 1}
+    with pytest.raises(_io.DiskFullError, match=r"writing .*b\.pt \([\d,]+ bytes\)"):
+        _io.save_atomic({"x": 1}, tmp_path / "b.pt")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]

@@ -26,7 +26,7 @@ import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
-from torchrl_stereonav._io import config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported for the recipes)
+from torchrl_stereonav._io import DiskFullError, config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
 
 __all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "config_to_dict", "exit_on_interrupt", "save_atomic", "parse_config", "parse_seeds", "start_run",
            "write_json"]
@@ -404,15 +404,21 @@ def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp
 
 class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers
     """A recipe's ``__main__`` guard: a ``KeyboardInterrupt`` ends the process with its
-    message and exit status 130 (the shell's for SIGINT) instead of a traceback."""
+    message and exit status 130 (the shell's for SIGINT) instead of a traceback, and a
+    full disk with one line (:class:`~torchrl_stereonav._io.DiskFullError`: the file and
+    the bytes being written; any other ``ENOSPC``: its message) and exit status 1."""
 
     def __enter__(self) -> None:
         return None
 
     def __exit__(self, kind, error, traceback) -> bool:
-        if kind is KeyboardInterrupt:
-            import sys
+        import errno
+        import sys
 
+        if kind is KeyboardInterrupt:
             sys.stderr.write(f"{error or 'interrupted'}\n")
             raise SystemExit(130) from None
+        if isinstance(error, OSError) and error.errno == errno.ENOSPC:
+            sys.stderr.write(f"error: {error if isinstance(error, DiskFullError) else f'the disk is full: {error}'}\n")
+            raise SystemExit(1) from None
         return False

@@ -390,6 +390,12 @@ class HybridStateMap(nn.Module):
                               unexpected_keys, error_msgs):  # fmt: skip
         names = ("table", "boxes", "parents", "cells", "fail", "succeed")
         missing = [prefix + n for n in names if prefix + n not in state_dict]
+        if len(missing) == len(names):
+            # Nothing of the map: torch's rule for missing keys (load_state_dict raises them
+            # when strict, and leaves the map as it is otherwise; TorchRL's EnvCreator
+            # reloads a fresh env's empty state dict with strict=False).
+            missing_keys.extend(missing)
+            return
         if missing:
             raise ValueError(f"corrupted or mismatched HybridStateMap state_dict: it lacks {missing}")
         self.check_state({n: state_dict[prefix + n] for n in names})

@@ -191,7 +191,10 @@ class HybridStateQuantizer(Transform):
 
     # ------------------------------------------------------------------ state
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
-        self.map  # build it first, so that its buffers receive the saved ones
+        if any(key.startswith(prefix + "_map.") for key in state_dict):
+            self.map  # build it first, so that its buffers receive the saved ones
+        # (an unbuilt map saves nothing, and loading nothing builds nothing: TorchRL's
+        # EnvCreator reloads a fresh env's state dict with strict=False)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def __repr__(self) -> str:
