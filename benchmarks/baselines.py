@@ -9,8 +9,10 @@ tests every seed of every variant again on a second start set
 (``recipes/evaluate.py``: 300 starts of seed 31337), and runs TorchRL's DQN on
 the features (``recipes/dqn_features.py``) for the same seeds at the best
 preset's mean number of environment steps. Writes, to ``--out``, each row's
-figures on both start sets as the mean with a 95% interval over seeds, the worst
-seed, the cells and the wall time.
+figures on both start sets as the mean with a 95% interval over seeds (and on the
+test set the IQM with its bootstrap interval), the worst seed, the cells and the
+wall time, and to ``--figure`` the performance profile of every row's per-seed
+caught fractions.
 
     python benchmarks/baselines.py --out results/baselines.json
 """
@@ -26,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 
 from recipes import dqn_features, evaluate, sweep  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.plotting import plot_performance_profile, save_figure  # noqa: E402
+from torchrl_stereonav.stats import figure_ci, iqm_ci, mean_ci  # noqa: E402
 
 FIGURES = {"eval_success_rate": "caught", "steps_ratio_to_oracle": "steps_ratio_to_oracle", "spl": "spl"}
 
@@ -44,6 +47,8 @@ class Config:
     second_seed: int = field(default=31337, metadata={"help": "seed of the second test set"})
     dqn_seeds: str = field(default="0-31", metadata={"help": "DQN seeds ('none': no DQN row)"})
     dqn_frames_of: str = field(default="best", metadata={"help": "variant whose mean env steps the DQN gets"})
+    figure: Path = field(default=ROOT / "docs" / "figures" / "baselines_profile.png",
+                         metadata={"help": "the performance profile of the rows' caught fractions"})  # fmt: skip
     resume: bool = field(default=False, metadata={"help": "continue an interrupted sweep in --sweep-out"})
     overwrite: bool = field(default=False, metadata={"help": "replace what --sweep-out holds"})
 
@@ -51,8 +56,10 @@ class Config:
 def row(runs: list[dict], seconds: float, second: dict | None) -> dict:
     """A table row: test-set figures over seeds (mean and interval), the worst seed, cells,
     environment steps, wall time and, when tested, the second set's figures."""
-    entry = {name: mean_ci(r[key] for r in runs) for key, name in FIGURES.items()}
+    entry = {name: {**figure_ci(key, [r[key] for r in runs]), **iqm_ci(r[key] for r in runs)}
+             for key, name in FIGURES.items()}  # fmt: skip
     entry["worst_seed_caught"] = min(r["eval_success_rate"] for r in runs)
+    entry["per_seed_caught"] = [r["eval_success_rate"] for r in runs]
     for key in ("new_cells", "train_frames"):
         if all(key in r for r in runs):
             entry[key] = mean_ci(r[key] for r in runs)
@@ -95,6 +102,10 @@ def main(argv: list[str] | None = None) -> dict:
                                                                          "seed": args.second_seed},
               "wall_seconds": swept["wall_seconds"], "table": table}  # fmt: skip
     write_json(args.out, result)
+    ax = plot_performance_profile({name: entry["per_seed_caught"] for name, entry in table.items()},
+                                  xlabel="fraction of the greedy tests caught (a run's score)")  # fmt: skip
+    ax.set_title(f"performance profiles over seeds {args.seeds} (test set: 100 starts of seed 2024)", fontsize="small")
+    save_figure(ax.figure, args.figure)
     return result
 
 

@@ -40,7 +40,7 @@ from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
 from torchrl_stereonav.config import PRESETS, check_int, check_seed  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci  # noqa: E402
 from torchrl_stereonav.tabular import TabularQ  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import HybridStateQuantizer  # noqa: E402
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> dict:
                 tests[f"{name}_{label}"] = {k: test[k] for k in FIGURES}
         runs.append({"seed": seed, "cells": counts[row], "searched_cells": cells, "search_mean_steps": history,
                      "changed_cells": int((found != learnt).sum()), "policy": found.tolist(), **tests})  # fmt: skip
-    summary = {f"{name}_{label}": {k: mean_ci(r[f"{name}_{label}"][k] for r in runs) for k in FIGURES}
+    summary = {f"{name}_{label}": {k: figure_ci(k, (r[f"{name}_{label}"][k] for r in runs)) for k in FIGURES}
                for name in TEST_SETS for label in ("learnt", "searched")}  # fmt: skip
     result = {"benchmark": "cell_policy_search", "seeds": list(seeds), "episodes": args.episodes,
               "split_mixed": args.split_mixed,

@@ -25,7 +25,7 @@ from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
 from torchrl_stereonav.config import EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, test_starts  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci  # noqa: E402
 
 
 @dataclass
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> dict:
                             "caught": tests[run]["success_rate"],
                             "lost_loops": tests[run]["failures"]["lost_loop"],
                             "turn_loops": tests[run]["failures"]["turn_loop"]})  # fmt: skip
-        rows.append({"lam": lam, **{k: mean_ci(r[k] for r in per_run) for k in per_run[0]}})
+        rows.append({"lam": lam, **{k: figure_ci(k, (r[k] for r in per_run)) for k in per_run[0]}})
     result = {"benchmark": "early_coverage", "preset": args.preset, "episodes": args.episodes, "seeds": list(seeds),
               "eval": {"starts": args.eval_starts, "seed": args.eval_seed}, "rows": rows}  # fmt: skip
     write_json(args.out, result)

@@ -103,9 +103,11 @@ def main(argv: list[str] | None = None) -> dict:
     best = lambda f: min(f() for _ in range(args.repeats))  # noqa: E731
     # Compile (or load) every kernel first.
     fused_runs(2, 2), big_batch_rate(8, 2), pipeline_rate(10), greedy_tests_seconds(2, 4)
-    started = time.perf_counter()
-    plain_steps = sum(plain_python.train(seed) for seed in range(args.plain_seeds))
-    plain = plain_steps / (time.perf_counter() - started)
+    plain_steps, plain = 0, 0.0
+    for _ in range(args.repeats):  # best of the windows, as for every other row
+        started = time.perf_counter()
+        plain_steps = sum(plain_python.train(seed) for seed in range(args.plain_seeds))
+        plain = max(plain, plain_steps / (time.perf_counter() - started))
     timings = [fused_runs(args.runs, args.episodes) for _ in range(args.repeats)]
     seconds, steps = min(timings)
     seconds_320 = min(fused_runs(args.runs, args.episodes, n_x=320)[0] for _ in range(args.repeats))

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 from recipes import sweep  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci  # noqa: E402
 
 FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "new_cells", "lost_loops", "turn_loops")
 
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> dict:
         for n in args.checkpoints:
             at = [r[f"after_{n}"] for r in runs]
             entry[f"after_{n}"] = {
-                **{k: mean_ci(a[k] for a in at) for k in FIGURES},
+                **{k: figure_ci(k, (a[k] for a in at)) for k in FIGURES},
                 "min_success_rate": min(a["success_rate"] for a in at),
                 "max_steps_ratio_to_oracle": max(a["steps_ratio_to_oracle"] for a in at),
                 "max_new_cells": max(a["new_cells"] for a in at),

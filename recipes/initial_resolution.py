@@ -37,7 +37,7 @@ from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig, ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, resumed_stage, test_runs, test_starts, train_episodes  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci  # noqa: E402
 
 
 @dataclass
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> dict:
         runs += [{"preset": name, "segments": segments, "seed": seed, "points": p}
                  for seed, p in zip(config.seeds, points)]  # fmt: skip
         summary.setdefault(name, {})[str(segments)] = [
-            {"episodes": n, **{key: mean_ci(p[i][key] for p in points)
+            {"episodes": n, **{key: figure_ci(key, (p[i][key] for p in points))
                                for key in ("mean_steps", "success_rate", "spl", "num_cells")}}
             for i, n in enumerate(config.episodes)
         ]  # fmt: skip

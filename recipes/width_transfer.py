@@ -32,7 +32,7 @@ from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
-from torchrl_stereonav.stats import mean_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci  # noqa: E402
 from torchrl_stereonav.training import evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> dict:
                               observation_transform=transforms[mode])  # fmt: skip
             for row, test in zip(per_seed, tests):
                 row.setdefault(f"{width:g}", {})[mode] = {k: test[k] for k in FIGURES}
-            summary[f"{width:g}"][mode] = {k: mean_ci(t[k] for t in tests) for k in FIGURES}
+            summary[f"{width:g}"][mode] = {k: figure_ci(k, (t[k] for t in tests)) for k in FIGURES}
             logger.log_scalar(f"eval/{mode}_mean_steps_w{width}", summary[f"{width:g}"][mode]["mean_steps"]["mean"],
                               step=0)  # fmt: skip
         summary[f"{width:g}"]["oracle_mean_steps"] = float(oracle.double().mean())

@@ -139,7 +139,8 @@ def test_baselines_writes_its_table(tmp_path: Path):
     tiny = {"episodes": 2, "eval.starts": 4, "env.max_episode_steps": 40}
     variants.write_text(json.dumps({"paper": {"preset": "paper", **tiny}, "best": {"preset": "best", **tiny}}))
     baselines.main(["--out", str(out), "--sweep-out", str(tmp_path / "sweep"), "--seeds", "0-1",
-                    "--variants", str(variants), "--second-starts", "5", "--dqn-seeds", "3"])  # fmt: skip
+                    "--variants", str(variants), "--second-starts", "5", "--dqn-seeds", "3",
+                    "--figure", str(tmp_path / "profile.png")])  # fmt: skip
     result = json.loads(out.read_text())
     table = result["table"]
     assert list(table) == ["paper", "best", "dqn_features"] and result["seeds"] == [0, 1]
@@ -151,6 +152,11 @@ def test_baselines_writes_its_table(tmp_path: Path):
     assert table["best"]["second_set"]["caught"] == second["summary"]["success_rate"]
     dqn = table["dqn_features"]
     assert dqn["changes"]["frames"] == round(table["best"]["train_frames"]["mean"]) and dqn["caught"]["n"] == 1
+    assert table["best"]["per_seed_caught"] == [r["eval_success_rate"] for r in best]
+    low, high = table["best"]["caught"]["ci95_low"], table["best"]["caught"]["ci95_high"]
+    assert 0.0 <= low <= table["best"]["caught"]["mean"] <= high <= 1.0  # a bounded figure's interval
+    assert table["best"]["caught"]["iqm"] == pytest.approx(sum(r["eval_success_rate"] for r in best) / 2)
+    assert (tmp_path / "profile.png").stat().st_size > 5000
 
 
 def test_early_coverage_counts_what_the_runs_visited(tmp_path: Path):

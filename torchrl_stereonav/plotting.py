@@ -1,4 +1,4 @@
-"""Figures: the hybrid state map (the paper's Figure 6).
+"""Figures: the hybrid state map (the paper's Figure 6) and performance profiles.
 
 Needs matplotlib (the ``plot`` extra). Functions draw on a given or new axes and
 return it; they never show or print.
@@ -15,7 +15,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
-__all__ = ["plot_state_map", "save_figure"]
+__all__ = ["plot_performance_profile", "plot_state_map", "save_figure"]
 
 _ACTION_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
@@ -99,6 +99,34 @@ def plot_state_map(
         names = action_names or [f"action {a}" for a in range(len(_ACTION_COLOURS))]
         handles = [Patch(facecolor=c, alpha=0.45, label=n) for c, n in zip(_ACTION_COLOURS, names)]
         ax.legend(handles=handles, loc="upper right", fontsize="small")
+    return ax
+
+
+def plot_performance_profile(scores: dict[str, Sequence[float]], ax: Axes | None = None, *,
+                             thresholds: Sequence[float] | None = None, xlabel: str = "score") -> Axes:
+    """rliable's performance profile: per method, the fraction of its runs whose score is
+    above each threshold (:func:`~torchrl_stereonav.stats.performance_profile`), a step
+    curve; ``scores`` maps a method's name to its runs' scores. Thresholds default to 101
+    points over the scores' range."""
+    import matplotlib.pyplot as plt
+
+    from torchrl_stereonav.stats import performance_profile
+
+    if not scores:
+        raise ValueError("scores must name at least one method")
+    if thresholds is None:
+        everything = [float(v) for values in scores.values() for v in values]
+        low, high = min(everything + [0.0]), max(everything + [1.0])
+        thresholds = [low + (high - low) * i / 100 for i in range(101)]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 4))
+    for name, values in scores.items():
+        ax.step(thresholds, performance_profile(values, thresholds), where="post", label=f"{name} ({len(values)} runs)")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("fraction of runs with score > threshold")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
     return ax
 
 

@@ -1,7 +1,19 @@
-"""Figures over seeds: the mean with a 95% confidence interval.
+"""Figures over seeds, as the field reports them: the mean with a 95% interval, and the
+interquartile mean (IQM) with its bootstrap interval.
 
-Seeds are the unit of evidence: every learning figure is reported over runs as
-the mean and the two-sided 95% Student-t interval ``mean +- t * s / sqrt(n)``.
+Seeds are the unit of evidence. Every learning figure is reported over runs as
+
+* the mean with a two-sided 95% interval: Student's ``mean +- t * s / sqrt(n)`` for
+  unbounded figures (steps, ratios), and for figures confined to a range (rates, SPL,
+  :data:`BOUNDS`) the percentile bootstrap of the mean, which lies inside the range by
+  construction (a normal interval of 8 runs at 99.9% caught runs past 100%);
+* the IQM, the mean of the middle 50% of runs, with its percentile-bootstrap 95%
+  interval: what rliable (Agarwal et al. 2021, "Deep RL at the Edge of the Statistical
+  Precipice") reports over seeds, robust to an outlying run. With one task the
+  stratified bootstrap is the bootstrap over runs.
+
+Student's quantiles come from scipy (``scipy.special.stdtrit``), the bootstrap's from
+numpy. Bootstraps draw from a fixed seed, so the same runs give the same intervals.
 """
 
 from __future__ import annotations
@@ -9,16 +21,29 @@ from __future__ import annotations
 import math
 from typing import Iterable, Sequence
 
-__all__ = ["mean_ci", "summarize", "t_quantile_975"]
+import numpy as np
 
-# Exact 97.5% quantiles of Student's t for 1..9 degrees of freedom; beyond, the
-# Cornish-Fisher expansion (Abramowitz & Stegun 26.7.5) is within 1e-4.
-_T975 = (12.7062, 4.3027, 3.1824, 2.7764, 2.5706, 2.4469, 2.3646, 2.3060, 2.2622)
-_Z975 = 1.959963984540054
+__all__ = ["BOUNDS", "figure_ci", "iqm_ci", "mean_ci", "performance_profile", "summarize", "t_quantile_975"]
+
+BOUNDS: dict[str, tuple[float, float]] = {
+    "eval_success_rate": (0.0, 1.0),
+    "success_rate": (0.0, 1.0),
+    "spl": (0.0, 1.0),
+    "train_success_rate_last_50": (0.0, 1.0),
+    "caught": (0.0, 1.0),
+    "positive_pairs": (0.0, 1.0),
+    "committed_cells": (0.0, 1.0),
+    "visited_pairs": (0.0, 1.0),
+    "visited_cells": (0.0, 1.0),
+}
+"""The range of the bounded figures (by name): their intervals are bootstrap intervals."""
+
+RESAMPLES = 10_000
+"""Bootstrap resamples per interval."""
 
 
 def t_quantile_975(df: int) -> float:
-    """The 97.5% quantile of Student's t with ``df`` degrees of freedom.
+    """The 97.5% quantile of Student's t with ``df`` degrees of freedom (``scipy.special.stdtrit``).
 
     Examples:
         >>> round(t_quantile_975(7), 3), round(t_quantile_975(31), 3), round(t_quantile_975(63), 3)
@@ -26,36 +51,109 @@ def t_quantile_975(df: int) -> float:
     """
     if isinstance(df, bool) or not isinstance(df, int) or df < 1:
         raise ValueError(f"df must be an int >= 1, got {df!r}")
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z = _Z975
-    g1 = (z**3 + z) / 4
-    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
-    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
-    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
-    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
+    from scipy.special import stdtrit  # scipy.special: 0.4 s to import, against 1.5 s for scipy.stats
+
+    return float(stdtrit(df, 0.975))
 
 
-def mean_ci(values: Iterable[float]) -> dict:
+def _values(values: Iterable[float], name: str) -> np.ndarray:
+    array = np.asarray([float(v) for v in values], dtype=np.float64)
+    if array.size == 0:
+        raise ValueError(f"{name} needs at least one value")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} needs finite values, got {array[~np.isfinite(array)][:3].tolist()}")
+    return array
+
+
+def _bootstrap(array: np.ndarray, statistic) -> tuple[float, float]:
+    """The 95% percentile-bootstrap interval of ``statistic`` (over the last axis) of the
+    values: :data:`RESAMPLES` resamples with replacement from a fixed seed, and the 2.5%
+    and 97.5% quantiles of their statistics (``numpy.quantile``)."""
+    if np.all(array == array[0]):  # every resample is the same: the interval is the value
+        value = float(statistic(array))
+        return value, value
+    resamples = array[np.random.default_rng(0).integers(0, array.size, size=(RESAMPLES, array.size))]
+    low, high = np.quantile(statistic(resamples), [0.025, 0.975])
+    return float(low), float(high)
+
+
+def mean_ci(values: Iterable[float], *, bounds: tuple[float, float] | None = None) -> dict:
     """``{"mean", "ci95_low", "ci95_high", "n"}`` of the values (the interval is None for n = 1).
+
+    Without ``bounds``: Student's t interval. With ``bounds=(low, high)``, the range the
+    figure lives in: the percentile bootstrap of the mean, inside the range (values
+    outside it raise ``ValueError``).
 
     Examples:
         >>> mean_ci([1.0, 2.0, 3.0])["mean"], round(mean_ci([1.0, 2.0, 3.0])["ci95_high"], 3)
         (2.0, 4.484)
+        >>> rates = [1.0] * 7 + [0.99]
+        >>> round(mean_ci(rates)["ci95_high"], 4), mean_ci(rates, bounds=(0, 1))["ci95_high"]
+        (1.0017, 1.0)
     """
-    values = [float(v) for v in values]
-    if not values:
-        raise ValueError("mean_ci needs at least one value")
-    n = len(values)
-    mean = sum(values) / n
+    array = _values(values, "mean_ci")
+    n, mean = array.size, float(array.mean())
+    if bounds is not None:
+        low, high = bounds
+        if array.min() < low or array.max() > high:
+            raise ValueError(f"mean_ci: values must lie in bounds [{low}, {high}], got [{array.min()}, {array.max()}]")
     if n == 1:
         return {"mean": mean, "ci95_low": None, "ci95_high": None, "n": 1}
-    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    if bounds is not None:
+        ci_low, ci_high = _bootstrap(array, lambda x: x.mean(axis=-1))
+        return {"mean": mean, "ci95_low": ci_low, "ci95_high": ci_high, "n": n}
+    sd = float(array.std(ddof=1))
     half = t_quantile_975(n - 1) * sd / math.sqrt(n)
     return {"mean": mean, "ci95_low": mean - half, "ci95_high": mean + half, "n": n}
 
 
+def figure_ci(name: str, values: Iterable[float]) -> dict:
+    """:func:`mean_ci` of the figure ``name``, bounded where :data:`BOUNDS` names it."""
+    return mean_ci(values, bounds=BOUNDS.get(name))
+
+
+def _iqm(x: np.ndarray) -> np.ndarray:
+    """The interquartile mean over the last axis: the mean after cutting ``int(n / 4)``
+    values from each end (what ``scipy.stats.trim_mean(x, 0.25)`` gives)."""
+    n = x.shape[-1]
+    cut = int(0.25 * n)
+    return np.sort(x, axis=-1)[..., cut : n - cut].mean(axis=-1)
+
+
+def iqm_ci(values: Iterable[float]) -> dict:
+    """``{"iqm", "iqm_ci95_low", "iqm_ci95_high"}``: the interquartile mean (the 25% trimmed
+    mean) and its 95% percentile-bootstrap interval over runs (None for n = 1).
+
+    Examples:
+        >>> iqm_ci([0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 100.0])["iqm"]
+        1.0
+    """
+    array = _values(values, "iqm_ci")
+    iqm = float(_iqm(array))
+    if array.size == 1:
+        return {"iqm": iqm, "iqm_ci95_low": None, "iqm_ci95_high": None}
+    low, high = _bootstrap(array, _iqm)
+    return {"iqm": iqm, "iqm_ci95_low": low, "iqm_ci95_high": high}
+
+
 def summarize(runs: Sequence[dict], keys: Sequence[str]) -> dict:
-    """``{key: mean_ci over runs}`` for each key (runs where the value is None are left out)."""
-    return {key: mean_ci(r[key] for r in runs if r[key] is not None) for key in keys
-            if any(r[key] is not None for r in runs)}  # fmt: skip
+    """``{key: figure_ci and iqm_ci over runs}`` for each key (runs where the value is None
+    are left out)."""
+    summary = {}
+    for key in keys:
+        values = [r[key] for r in runs if r[key] is not None]
+        if values:
+            summary[key] = {**figure_ci(key, values), **iqm_ci(values)}
+    return summary
+
+
+def performance_profile(scores: Sequence[float], thresholds: Sequence[float]) -> list[float]:
+    """The fraction of runs whose score is above each threshold (rliable's performance
+    profile, the empirical tail distribution of the runs' scores).
+
+    Examples:
+        >>> performance_profile([0.2, 0.5, 0.9, 1.0], [0.0, 0.5, 0.95])
+        [1.0, 0.5, 0.25]
+    """
+    array = _values(scores, "performance_profile")
+    return [float((array > t).mean()) for t in thresholds]

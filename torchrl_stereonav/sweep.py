@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
-from torchrl_stereonav.stats import mean_ci
+from torchrl_stereonav.stats import figure_ci
 
 __all__ = [
     "Cell", "InProcessEngine", "RayEngine", "cell_rows", "load_variants", "override_args", "plan_cells", "run_cell",
@@ -261,7 +261,7 @@ def summarize_rows(rows: Sequence[dict], variants: Iterable[str]) -> list[dict]:
         for key in keys:
             values = [r[key] for r in mine if isinstance(r.get(key), (int, float))]
             if len(values) == len(mine) and values:
-                stats = mean_ci(values)
+                stats = figure_ci(key, values)
                 row.update({key: stats["mean"], f"{key}_ci95_low": stats["ci95_low"],
                             f"{key}_ci95_high": stats["ci95_high"]})  # fmt: skip
         summary.append(row)
