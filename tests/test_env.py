@@ -331,11 +331,26 @@ def test_serial_env():
     alone = StereoNavEnv(seed=0, privileged_observations=True)
     first = alone.reset()
     assert torch.equal(td["pose"][0, 0], first["pose"]) and torch.equal(td["pose"][1, 0], first["pose"])
-    # TorchRL 0.14's batched envs return only observation and done entries from a reset,
-    # so their data lack the state-only start_pose / target_position that the fake
-    # tensordict of check_env_specs expects at the root (docs/torchrl.md).
-    with pytest.raises(AssertionError, match="start_pose"):
-        check_env_specs(SerialEnv(2, functools.partial(StereoNavEnv, seed=0)))
+
+
+@pytest.mark.parametrize("kind", [SerialEnv, ParallelEnv])
+def test_batched_envs_without_buffers_pass_check_env_specs_and_carry_the_episode_state(kind):
+    # TorchRL 0.14's buffered batched envs copy back only observation and done entries from
+    # a reset, so the state-only start_pose / target_position go missing; without buffers
+    # (the configuration docs/torchrl.md recommends) every entry comes back.
+    env = kind(2, functools.partial(StereoNavEnv, seed=0), use_buffers=False)
+    try:
+        check_env_specs(env)
+        pose = torch.tensor([[1.0, 1.0, 0.6], [3.0, 1.0, 2.0]], dtype=torch.float64)
+        td = env.reset(TensorDict({"start_pose": pose}, [2]), set_state=True)  # the greedy tests' given starts
+        rollout = env.rollout(4, auto_reset=False, tensordict=td, break_when_any_done=False)
+    finally:
+        env.close()
+    assert torch.equal(rollout["start_pose"], pose.unsqueeze(1).expand(2, 4, 3))
+    assert torch.equal(rollout["target_position"], torch.full((2, 4, 2), 2.0, dtype=torch.float64))
+    for row in range(2):
+        alone = StereoNavEnv(seed=0).reset(TensorDict({"start_pose": pose[row]}, []), set_state=True)
+        assert torch.equal(rollout[row, 0]["physical_state"], alone["physical_state"])
 
 
 def test_parallel_env():

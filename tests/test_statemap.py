@@ -312,9 +312,11 @@ def test_transformed_env_specs_before_and_after_splits():
 
 def test_in_compose_and_on_the_outer_serial_env():
     check_env_specs(TransformedEnv(StereoNavEnv(batch_size=[2], seed=0), Compose(StepCounter(), HybridStateQuantizer())))
-    # (check_env_specs of a SerialEnv fails on TorchRL 0.14's batched resets: see test_env.test_serial_env.)
     q = HybridStateQuantizer()
-    env = TransformedEnv(SerialEnv(2, functools.partial(StereoNavEnv, seed=0)), Compose(StepCounter(), q))
+    # Without buffers (docs/torchrl.md): TorchRL 0.14's buffered batched resets drop state-only keys.
+    env = TransformedEnv(SerialEnv(2, functools.partial(StereoNavEnv, seed=0), use_buffers=False),
+                         Compose(StepCounter(), q))  # fmt: skip
+    check_env_specs(env)
     td = env.rollout(6)
     assert td["state_index"].shape == (2, 6)
     assert (td["next", "state_index"] == q.lookup(td["next", "physical_state"])).all()

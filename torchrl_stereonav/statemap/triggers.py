@@ -235,6 +235,39 @@ class SplitTrigger:
                      visits=None if self.visits is None else self.visits.clone())  # fmt: skip
         return state
 
+    @staticmethod
+    def select_run_state(state: dict, run: int, runs: int, robots: int) -> dict:
+        """Run ``run``'s part of a :meth:`state_dict` of ``runs`` runs of ``robots`` robots:
+        its counters and visit counts, and its robots' loop windows."""
+        rows = slice(run * robots, (run + 1) * robots)
+
+        def part(key, value):
+            if value is None:
+                return None
+            if key in ("history", "states"):  # per robot
+                return value[rows].clone()
+            return value[run : run + 1].clone() if value.dim() and value.shape[0] == runs else value
+
+        return {key: part(key, value) for key, value in state.items()}
+
+    @staticmethod
+    def concat_run_states(states: list[dict], runs: list[int], robots: int) -> dict:
+        """The inverse of :meth:`select_run_state`: the runs of ``states`` one after another
+        (state ``i`` of ``runs[i]`` runs). A run whose loop windows have not started yet gets
+        the windows its first step starts (no action, no state)."""
+        unfilled = {"history": -1, "states": 0}
+        joined = {}
+        for key in states[0]:
+            parts = [s[key] for s in states]
+            started = [p for p in parts if p is not None]
+            if started and len(started) < len(parts):
+                if key not in unfilled:
+                    raise ValueError(f"states differ in whether trigger {key!r} has started")
+                parts = [torch.full((r * robots, *started[0].shape[1:]), unfilled[key], dtype=started[0].dtype)
+                         if p is None else p for p, r in zip(parts, runs)]  # fmt: skip
+            joined[key] = None if not started else torch.cat(parts)
+        return joined
+
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict` (after validating every entry)."""
         runs = self.map.num_runs

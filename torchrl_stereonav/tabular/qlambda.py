@@ -387,6 +387,58 @@ class WatkinsQLambda:
         elif self._robots:
             self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
 
+    @staticmethod
+    def select_run_state(state: dict, run: int, robots: int, table_size: int) -> dict:
+        """Run ``run``'s part of a table learner's :meth:`state_dict` whose robots are runs
+        of ``robots`` robots each, run ``r`` on entries ``r * table_size ..`` of the table:
+        its robots' traces, shifted to its own table, and its visit counts (the state of
+        that run's learner alone)."""
+        state = dict(state)
+        rows = slice(run * robots, (run + 1) * robots)
+        if "length" in state:
+            length = state["length"][rows].clone()
+            n = max(int(length.max()), 1)
+            live = torch.arange(n, device=length.device) < length.unsqueeze(-1)
+            index = state["index"][rows, :n] - run * table_size
+            state.update(index=torch.where(live, index, 0), value=state["value"][rows, :n].clone(), length=length,
+                         robots=robots)  # fmt: skip
+        if "visits" in state:
+            state["visits"] = state["visits"][run * table_size : (run + 1) * table_size].clone()
+        return state
+
+    @staticmethod
+    def concat_run_states(states: list[dict], runs: list[int], robots: int, table_size: int,
+                          dtype: torch.dtype) -> dict:  # fmt: skip
+        """The inverse of :meth:`select_run_state`: one learner state of the runs of
+        ``states`` one after another (state ``i`` of ``runs[i]`` runs). A learner that has
+        not stepped yet holds no traces and no visit counts: as many zero-length traces and
+        zero counts, which is what its first step creates."""
+        private = ("index", "value", "length", "visits")
+        learner = {k: v for k, v in states[0].items() if k not in private}
+        if any("visits" in s for s in states):
+            learner["visits"] = torch.cat([s.get("visits", torch.zeros(r * table_size, dtype=dtype))
+                                           for s, r in zip(states, runs)])  # fmt: skip
+        traced = any("length" in s for s in states)
+        learner["robots"] = sum(runs) * robots if traced else 0
+        if traced:
+            width = max(s["index"].shape[1] for s in states if "length" in s)
+            index, value, length, offset = [], [], [], 0
+            for part, r in zip(states, runs):
+                if "length" not in part:
+                    part = {"index": torch.zeros(r * robots, 1, dtype=torch.int64),
+                            "value": torch.zeros(r * robots, 1, dtype=dtype),
+                            "length": torch.zeros(r * robots, dtype=torch.int64)}  # fmt: skip
+                pad = width - part["index"].shape[1]
+                live = torch.arange(part["index"].shape[1]) < part["length"].unsqueeze(-1)
+                # Trace entries index the table of all runs: shift them past the runs before.
+                shifted = torch.where(live, part["index"] + offset * table_size, 0)
+                index.append(torch.nn.functional.pad(shifted, (0, pad)))
+                value.append(torch.nn.functional.pad(part["value"], (0, pad)))
+                length.append(part["length"])
+                offset += r
+            learner.update(index=torch.cat(index), value=torch.cat(value), length=torch.cat(length))
+        return learner
+
     def _check_state(self, state: dict) -> None:
         """Raises ``ValueError`` unless ``state`` is a consistent learner state for this table."""
         robots = state.get("robots")

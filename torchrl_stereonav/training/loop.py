@@ -623,9 +623,11 @@ def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
 def select_run(state: dict, run: int) -> dict:
     """One run's checkpoint out of the :meth:`OnlineTrainer.state_dict` of R runs (batch ``[R, B]``).
 
-    Every per-run tensor is sliced to the run: ``[R, ...]`` ones to ``[1, ...]``,
-    per-robot rows to the run's B rows, and trace entries shifted to the run's
-    own table. The state of R runs is computed once and sliced as often as needed.
+    Every per-run tensor is sliced to the run: ``[R, ...]`` ones to ``[1, ...]`` and
+    per-robot rows to the run's B rows; the learner and the trigger slice their own
+    state (:meth:`~torchrl_stereonav.tabular.WatkinsQLambda.select_run_state`: traces
+    shifted to the run's own table; :meth:`~torchrl_stereonav.statemap.SplitTrigger.select_run_state`).
+    The state of R runs is computed once and sliced as often as needed.
     A trainer without runs (batch ``()`` or ``[B]``) has run 0 only: its state itself.
     """
     runs, b = state["batch_size"] if len(state["batch_size"]) == 2 else (1, None)
@@ -642,20 +644,9 @@ def select_run(state: dict, run: int) -> dict:
             return value[one].clone()
         return value
 
-    learner = dict(state["learner"])
     table_size = state["q"]["table"][0].numel()
-    if "length" in learner:
-        length = learner["length"][rows].clone()
-        n = max(int(length.max()), 1)
-        live = torch.arange(n, device=length.device) < length.unsqueeze(-1)
-        # Trace entries index the table of all runs: shift them to the run's own table.
-        index = learner["index"][rows, :n] - run * table_size
-        learner.update(index=torch.where(live, index, 0), value=learner["value"][rows, :n].clone(),
-                       length=length, robots=b)  # fmt: skip
-    if "visits" in learner:
-        learner["visits"] = learner["visits"][run * table_size : (run + 1) * table_size].clone()
-    trigger = {k: (v[rows].clone() if k in ("history", "states") and v is not None else leading(v))
-               for k, v in state["trigger"].items()}  # fmt: skip
+    learner = WatkinsQLambda.select_run_state(state["learner"], run, b, table_size)
+    trigger = SplitTrigger.select_run_state(state["trigger"], run, runs, b)
     return {
         **state,
         "batch_size": [1, b],
@@ -713,43 +704,9 @@ def concat_runs(states: list[dict]) -> dict:
             return {k: cat([v[k] for v in values], dim) for k in values[0]}
         return torch.cat(values, dim)
 
-    learner = {k: v for k, v in first["learner"].items() if k not in ("index", "value", "length", "visits")}
-    table = first["q"]["table"]
-    # A learner that has not stepped yet holds no traces and no visit counts: as many
-    # zero-length traces and zero counts, which is what its first step creates.
-    if any("visits" in s["learner"] for s in states):
-        learner["visits"] = torch.cat([s["learner"].get("visits", torch.zeros(r * table_size, dtype=table.dtype))
-                                       for s, r in zip(states, runs)])  # fmt: skip
-    traced = any("length" in s["learner"] for s in states)
-    learner["robots"] = sum(runs) * b if traced else 0
-    if traced:
-        width = max(s["learner"]["index"].shape[1] for s in states if "length" in s["learner"])
-        index, value, length, offset = [], [], [], 0
-        for state, r in zip(states, runs):
-            part = state["learner"]
-            if "length" not in part:
-                part = {"index": torch.zeros(r * b, 1, dtype=torch.int64), "value": torch.zeros(r * b, 1, dtype=table.dtype),
-                        "length": torch.zeros(r * b, dtype=torch.int64)}  # fmt: skip
-            pad = width - part["index"].shape[1]
-            live = torch.arange(part["index"].shape[1]) < part["length"].unsqueeze(-1)
-            # Trace entries index the table of all runs: shift them past the runs before.
-            shifted = torch.where(live, part["index"] + offset * table_size, 0)
-            index.append(torch.nn.functional.pad(shifted, (0, pad)))
-            value.append(torch.nn.functional.pad(part["value"], (0, pad)))
-            length.append(part["length"])
-            offset += r
-        learner.update(index=torch.cat(index), value=torch.cat(value), length=torch.cat(length))
-    trigger = {}
-    unfilled = {"history": -1, "states": 0}  # what the loop windows start as on a run's first step
-    for key in first["trigger"]:
-        parts = [s["trigger"][key] for s in states]
-        started = [p for p in parts if p is not None]
-        if started and len(started) < len(parts):
-            if key not in unfilled:
-                raise ValueError(f"states differ in whether trigger {key!r} has started")
-            parts = [torch.full((r * b, *started[0].shape[1:]), unfilled[key], dtype=started[0].dtype)
-                     if p is None else p for p, r in zip(parts, runs)]  # fmt: skip
-        trigger[key] = None if not started else torch.cat(parts)
+    learner = WatkinsQLambda.concat_run_states([s["learner"] for s in states], runs, b, table_size,
+                                               first["q"]["table"].dtype)  # fmt: skip
+    trigger = SplitTrigger.concat_run_states([s["trigger"] for s in states], runs, b)
     env = cat([s["env"] for s in states])
     return {
         **first,
