@@ -10,9 +10,13 @@ JSON to ``--out``: ``runs`` (one entry per seed: the test figures, the actions
 of the caught tests, how the failed ones ended, and the map's cells), ``summary``
 (mean and 95% interval over seeds), ``failures`` (the failed tests of all seeds
 by how they ended: lost loops, turn loops, other), the start set and
-``wall_seconds``.
+``wall_seconds``. ``--paths N`` also draws the first seed's greedy paths from the
+first N starts beside the oracle's shortest plans (``RUN/paths.png``), and
+``--animate K`` writes test K of the first seed, the arena and both camera images
+step by step, as ``RUN/test_K.gif``.
 
     python recipes/evaluate.py --run runs/state_map --starts 300 --starts-seed 7 --out runs/state_map/eval_7.json
+    python recipes/evaluate.py --run runs/state_map --starts 100 --starts-seed 2024 --paths 6 --animate 0
 """
 
 from __future__ import annotations
@@ -46,10 +50,21 @@ class Config:
     max_steps: int | None = field(default=None, metadata={"help": "step cap of a test (default: the run's)"})
     ties: str | None = field(default=None, metadata={"help": "tie-break of the tests: random or first "
                                                              "(default: the run's)"})
+    paths: int = field(default=0, metadata={"help": "draw the first seed's greedy paths from the first N starts, "
+                                                   "beside the oracle's, to RUN/paths.png (0: none)"})
+    animate: int | None = field(default=None, metadata={"help": "write test K of the first seed (arena and both "
+                                                                  "camera images, step by step) to RUN/test_K.gif"})
     progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
 
     def __post_init__(self) -> None:
         check_int("starts", self.starts, 1)
+        check_int("paths", self.paths, 0)
+        if self.paths > self.starts:
+            raise ValueError(f"paths must be <= starts ({self.starts}), got {self.paths}")
+        if self.animate is not None:
+            check_int("animate", self.animate, 0)
+            if self.animate >= self.starts:
+                raise ValueError(f"animate must be a test in [0, {self.starts - 1}], got {self.animate}")
         check_seed("starts_seed", self.starts_seed)
         if self.max_steps is not None:
             check_int("max_steps", self.max_steps, 1)
@@ -103,7 +118,10 @@ def main(argv: list[str] | None = None) -> dict:
         experiment = ExperimentConfig(seeds=(seed,), env=trainer.base_env.config, agent=trainer.agent, eval=tests)
         if starts is None:  # the same set for every seed (a run's task is the recipe's)
             starts, oracle = test_starts(experiment)
-        result = test_runs(trainer, experiment, starts, oracle)[0]
+        result = test_runs(trainer, experiment, starts, oracle, return_actions=True)[0]
+        actions = result.pop("actions")
+        if not runs and (config.paths or config.animate is not None):  # the first seed's figures
+            draw(config, trainer.base_env.config, starts, actions, seed, actions.shape[-1])
         cells = trainer.quantizer.map.run_cells(0)
         runs.append({"seed": seed, **{k: v for k, v in result.items() if k != "steps"}, "cells": cells,
                      "new_cells": cells - trainer.quantizer.map.initial_cells})  # fmt: skip
@@ -126,6 +144,30 @@ def main(argv: list[str] | None = None) -> dict:
           f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "
           f"{interval(results['summary']['steps_ratio_to_oracle'], '.2f')} -> {out}")  # fmt: skip
     return results
+
+
+def draw(config: Config, env_config, starts, actions, seed: int, max_steps: int) -> None:
+    """The first seed's greedy paths beside the oracle's (``--paths``) and one test as an
+    animation (``--animate``), replayed through the env from the tests' actions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from torchrl_stereonav.plotting import animate_test, plot_paths, save_figure
+    from torchrl_stereonav.training import oracle_actions, replay
+
+    target = env_config.target_position
+    if config.paths:
+        shown = starts[: config.paths]
+        greedy = replay(env_config, shown, actions[: config.paths])
+        oracle = replay(env_config, shown, oracle_actions(env_config, shown, max_steps))
+        ax = plot_paths(env_config.arena_size, target, greedy["pose"], oracle["pose"], label=f"greedy policy, seed {seed}")
+        ax.set_title(f"greedy tests of seed {seed} (solid) and the oracle's plans (dashed)", fontsize="small")
+        save_figure(ax.figure, config.run / "paths.png")
+    if config.animate is not None:
+        k = config.animate
+        path = replay(env_config.replace(max_episode_steps=max_steps), starts[k : k + 1], actions[k : k + 1],
+                      from_pixels=True)[0]  # fmt: skip
+        animate_test(env_config.arena_size, target, path, config.run / f"test_{k}.gif", title=f"seed {seed}, test {k}:")
 
 
 def interval(figure: dict, spec: str) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import runpy
 import sys
 from pathlib import Path
@@ -39,7 +40,7 @@ def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert "config:" in capsys.readouterr().out
 
 
-def test_state_map_recipe(tmp_path: Path):
+def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     out = tmp_path / "state_map"
     run_recipe("state_map.py", "--out", str(out), "--seeds", "3", "5-6", "--episodes", "3", "--eval.starts", "5",
                "--env.max_episode_steps", "40", "--agent.lam", "0.5", "--no-progress")  # fmt: skip
@@ -85,6 +86,19 @@ def test_state_map_recipe(tmp_path: Path):
     run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--ties", "first", "--no-progress")
     other = json.loads((out / "evaluate_7_9.json").read_text())
     assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"] and other["ties"] == "first"
+    # The first seed's greedy paths beside the oracle's, and one test as an animation.
+    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--paths", "3",
+               "--animate", "1", "--out", str(tmp_path / "drawn.json"), "--no-progress")  # fmt: skip
+    from PIL import Image
+
+    assert (out / "paths.png").stat().st_size > 5000
+    with Image.open(out / "test_1.gif") as gif:
+        assert 2 <= gif.n_frames <= 41 and gif.size == (1000, 420)
+    for bad, message in ((["--paths", "6"], "paths must be <= starts"), (["--animate", "5"], r"animate must be a test in \[0, 4\]")):
+        capsys.readouterr()
+        with pytest.raises(SystemExit):
+            run_recipe("evaluate.py", "--run", str(out), "--starts", "5", *bad, "--no-progress")
+        assert re.search(message, capsys.readouterr().err)
     (out / "checkpoints" / "seed5.pt").unlink()
     with pytest.raises(SystemExit, match=r"lacks the checkpoints of seeds \[5\]"):
         run_recipe("evaluate.py", "--run", str(out), "--no-progress")

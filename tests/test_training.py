@@ -23,8 +23,10 @@ from torchrl_stereonav.training import (
     evaluate,
     evaluation_starts,
     load_checkpoint,
+    oracle_actions,
     records_from_tensors,
     records_to_tensors,
+    replay,
     save_checkpoint,
     select_run,
 )
@@ -480,3 +482,33 @@ def test_episode_records_round_trip_as_columns_and_bad_columns_are_named(tmp_pat
         records_from_tensors({k: v for k, v in columns.items() if k != "splits"})
     with pytest.raises(ValueError, match="records must be a dict of tensors"):
         records_from_tensors(records)
+
+
+def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():
+    from torchrl_stereonav.oracle import plan
+
+    t = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1]))
+    t.run(episodes=30)
+    config = t.base_env.config
+    starts = evaluation_starts(config, 6)
+    results = evaluate(config, t.quantizer, t.q, starts, max_steps=40, return_actions=True)
+    for result in results:
+        steps, actions = result["steps"], result["actions"]
+        assert actions.shape == (6, 40)
+        path = replay(config, starts, actions)
+        assert torch.equal(path["pose"][:, 0], starts["start_pose"])
+        for i in range(6):
+            if steps[i] > 0:  # caught at its step, and the path ends there
+                assert (actions[i, steps[i]:] == -1).all() and (actions[i, : steps[i]] >= 0).all()
+                assert path["caught"][i].nonzero().flatten().tolist() == [int(steps[i])]
+                assert torch.isnan(path["pose"][i, steps[i] + 1 :]).all()
+                assert not torch.isnan(path["pose"][i, : steps[i] + 1]).any()
+            else:
+                assert (actions[i] >= 0).all() and not path["caught"][i].any()
+    oracle = plan(config, starts["start_pose"], starts["target_position"]).steps
+    best = oracle_actions(config, starts, 40)
+    assert ((best >= 0).sum(-1) == oracle).all()
+    retraced = replay(config, starts, best)
+    assert (retraced["caught"].long().argmax(-1) == oracle).all() and not retraced["lost"].any()
+    with pytest.raises(ValueError, match=r"actions must be \[S, T\] for the 6 starts, got \[5, 40\]"):
+        replay(config, starts, best[:5])

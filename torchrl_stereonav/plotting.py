@@ -1,10 +1,13 @@
-"""Figures: the hybrid state map (the paper's Figure 6) and performance profiles.
+"""Figures: the hybrid state map (the paper's Figure 6), performance profiles, the greedy
+paths of a learnt policy beside the oracle's, and an animation of one test episode.
 
 Needs matplotlib (the ``plot`` extra). Functions draw on a given or new axes and
 return it; they never show or print.
 """
 
 from __future__ import annotations
+
+import math
 
 from typing import TYPE_CHECKING, Sequence
 
@@ -15,7 +18,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
-__all__ = ["plot_performance_profile", "plot_state_map", "save_figure"]
+__all__ = ["animate_test", "plot_paths", "plot_performance_profile", "plot_state_map", "save_figure"]
 
 _ACTION_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
 
@@ -128,6 +131,83 @@ def plot_performance_profile(scores: dict[str, Sequence[float]], ax: Axes | None
     ax.grid(alpha=0.3)
     ax.legend(fontsize="small")
     return ax
+
+
+def _arena(ax: Axes, arena_size: float, target) -> None:
+    ax.set_xlim(0, arena_size)
+    ax.set_ylim(0, arena_size)
+    ax.set_aspect("equal")
+    ax.plot([target[0]], [target[1]], marker="s", color="black", markersize=7, label="target")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def plot_paths(arena_size: float, target, paths: torch.Tensor, oracle: torch.Tensor | None = None,
+               ax: Axes | None = None, *, label: str = "greedy policy") -> Axes:  # fmt: skip
+    """Paths ``[S, T, 3]`` of poses (x, y, heading; NaN after a path ends, as
+    :func:`~torchrl_stereonav.training.replay` gives them) over the arena, one colour
+    per start, each start's heading an arrow; ``oracle`` (the same starts) dashed."""
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5.5, 5.5))
+    _arena(ax, arena_size, target)
+    colours = plt.get_cmap("tab10")
+    for i in range(paths.shape[0]):
+        colour = colours(i % 10)
+        xy = paths[i, :, :2].numpy()
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, linewidth=1.4, marker=".", markersize=3,
+                label=label if i == 0 else None)  # fmt: skip
+        x, y, heading = (float(v) for v in paths[i, 0])
+        ax.annotate("", xy=(x + 0.25 * math.cos(heading), y + 0.25 * math.sin(heading)), xytext=(x, y),
+                    arrowprops=dict(arrowstyle="->", color=colour))  # fmt: skip
+        if oracle is not None:
+            oxy = oracle[i, :, :2].numpy()
+            ax.plot(oxy[:, 0], oxy[:, 1], "--", color=colour, linewidth=1.0, alpha=0.8,
+                    label="oracle (shortest plan)" if i == 0 else None)  # fmt: skip
+    ax.legend(fontsize="small", loc="upper right")
+    return ax
+
+
+def animate_test(arena_size: float, target, path, path_file, *, fps: int = 4, title: str = "") -> None:
+    """Writes a GIF (matplotlib's pillow writer) of one test: the arena with the robot's
+    path so far, beside the left and right camera images, one frame per step. ``path``
+    is one start's :func:`~torchrl_stereonav.training.replay` with ``from_pixels``
+    (``[T + 1]``: ``pose``, ``pixels_left``, ``pixels_right``, ``lost``, ``caught``);
+    frames stop at the catch or the last step."""
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    pose = path["pose"]
+    frames = int((~torch.isnan(pose[:, 0])).sum())
+    fig = plt.figure(figsize=(10, 4.2))
+    arena = fig.add_subplot(1, 3, 1)
+    left, right = fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)
+    _arena(arena, arena_size, target)
+    (trail,) = arena.plot([], [], "-", color="tab:blue", marker=".", markersize=3)
+    (robot,) = arena.plot([], [], marker="o", color="tab:red")
+    (facing,) = arena.plot([], [], "-", color="tab:red")
+    views = [ax.imshow(path[key][0].numpy()) for ax, key in ((left, "pixels_left"), (right, "pixels_right"))]
+    for ax, name in ((left, "left camera"), (right, "right camera")):
+        ax.set_title(name, fontsize="small")
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+    def draw(t):
+        xy = pose[: t + 1, :2].numpy()
+        trail.set_data(xy[:, 0], xy[:, 1])
+        x, y, heading = (float(v) for v in pose[t])
+        robot.set_data([x], [y])
+        facing.set_data([x, x + 0.2 * math.cos(heading)], [y, y + 0.2 * math.sin(heading)])
+        for view, key in zip(views, ("pixels_left", "pixels_right")):
+            view.set_data(path[key][t].numpy())
+        state = "caught" if bool(path["caught"][t]) else ("lost: undone" if bool(path["lost"][t]) else "")
+        arena.set_title(f"{title} step {t} {state}".strip(), fontsize="small")
+        return (trail, robot, facing, *views)
+
+    animation = FuncAnimation(fig, draw, frames=frames, blit=False)
+    animation.save(path_file, writer=PillowWriter(fps=fps))
+    plt.close(fig)
 
 
 def save_figure(figure, path) -> None:

@@ -3,7 +3,7 @@ greedy tests (:mod:`.evaluation`)."""
 
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint
-from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts
+from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts, oracle_actions, replay
 from torchrl_stereonav.training.loop import (
     RECORD_KEYS, OnlineTrainer, concat_runs, log_records, records_from_tensors, records_to_tensors, select_run,
 )
@@ -18,9 +18,11 @@ __all__ = [
     "evaluate",
     "evaluation_starts",
     "load_checkpoint",
+    "oracle_actions",
     "log_records",
     "records_from_tensors",
     "records_to_tensors",
+    "replay",
     "save_checkpoint",
     "select_run",
     "trainer_from_checkpoint",

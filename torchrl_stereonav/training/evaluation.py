@@ -21,7 +21,7 @@ from torchrl_stereonav.tabular.exploration import PaperExploration
 from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
-__all__ = ["LOOP_TAIL", "evaluate", "evaluation_starts"]
+__all__ = ["LOOP_TAIL", "evaluate", "evaluation_starts", "oracle_actions", "replay"]
 
 
 def evaluation_starts(config: StereoNavConfig, n: int = EvalConfig.starts, seed: int = EvalConfig.seed) -> TensorDict:
@@ -44,6 +44,7 @@ def evaluate(
     greedy_prob: float = 1.0,
     seed: int = 0,
     ties: str = "random",
+    return_actions: bool = False,
 ) -> dict | list[dict]:
     """Greedy tests (the paper's epsilon = 1: no exploration, no learning, no splits).
 
@@ -74,7 +75,9 @@ def evaluate(
         ``steps_ratio_to_oracle``, ``spl``, ``caught_actions`` (how often each action was
         taken per caught test), ``failures`` (the failed tests by how their last 8 steps
         went: ``lost_loop``, every step lost the target and was undone; ``turn_loop``, turn
-        left and right alternating; ``other``) and the per-start ``steps`` (-1: not caught).
+        left and right alternating; ``other``) and the per-start ``steps`` (-1: not caught);
+        with ``return_actions`` also ``actions``, int64 ``[S, max_steps]``, each test's
+        actions (-1 after its catch), which :func:`replay` turns into poses and images.
     """
     check_choice("ties", ties, TIES)
     if ties == "first" and greedy_prob != 1.0:
@@ -93,7 +96,74 @@ def evaluate(
                                               observation_transform, greedy_prob, runs)  # fmt: skip
     results = [_test_figures(row, oracle_steps.cpu(), max_steps, a, l, config.num_actions)
                for row, a, l in zip(steps.reshape(-1, n), actions, lost)]  # fmt: skip
+    if return_actions:
+        after = torch.arange(max_steps) >= torch.where(steps < 0, max_steps, steps).reshape(-1, n, 1)
+        for result, taken in zip(results, torch.where(after, -1, actions.reshape(-1, n, max_steps))):
+            result["actions"] = taken
     return results[0] if runs is None else results
+
+
+@torch.no_grad()
+def replay(config: StereoNavConfig, starts: TensorDict, actions: torch.Tensor, *, from_pixels: bool = False) -> TensorDict:
+    """The poses (and camera images) along given tests: from each start of ``starts``
+    (``[S]``), its actions ``[S, T]`` (-1: the test had ended) stepped through the env.
+
+    Returns a ``TensorDict`` of ``[S, T + 1]``: ``pose`` (float64 ``[3]``, the start
+    first; NaN once the test has ended), ``lost`` (the step before lost the target and
+    was undone), ``caught`` and, with ``from_pixels``, ``pixels_left`` / ``pixels_right``
+    (the env's renders; zero once ended).
+
+    Examples:
+        >>> config = StereoNavConfig()
+        >>> starts = evaluation_starts(config, 2)
+        >>> path = replay(config, starts, oracle_actions(config, starts, 30))
+        >>> bool(path["caught"].any(-1).all()), torch.equal(path["pose"][:, 0], starts["start_pose"])
+        (True, True)
+    """
+    if actions.dim() != 2 or actions.shape[0] != starts.batch_size.numel():
+        raise ValueError(f"actions must be [S, T] for the {starts.batch_size.numel()} starts, got {list(actions.shape)}")
+    n, length = actions.shape
+    env = StereoNavEnv(config.replace(privileged_observations=True, from_pixels=from_pixels), batch_size=[n], seed=0)
+    td = env.reset(starts.reshape(n).clone(), set_state=True)
+    keys = ("pixels_left", "pixels_right") if from_pixels else ()
+    poses, lost, caught = [td["pose"].clone()], [torch.zeros(n, dtype=torch.bool)], [torch.zeros(n, dtype=torch.bool)]
+    images = {key: [td[key].clone()] for key in keys}
+    ended = torch.zeros(n, dtype=torch.bool)
+    for t in range(length):
+        ended |= actions[:, t] < 0
+        nxt = env.step(td.set("action", actions[:, t].clamp_min(0)))["next"]
+        poses.append(torch.where(ended.unsqueeze(-1), float("nan"), nxt["pose"]))
+        lost.append(nxt["lost"].reshape(n) & ~ended)
+        caught.append(nxt["terminated"].reshape(n) & ~ended)
+        for key in keys:
+            images[key].append(torch.where(ended.view(n, 1, 1, 1), 0, nxt[key]))
+        ended |= nxt["done"].reshape(n)
+        td = nxt.exclude("reward", "done", "terminated", "truncated")
+    out = TensorDict({"pose": torch.stack(poses, 1), "lost": torch.stack(lost, 1), "caught": torch.stack(caught, 1)},
+                     batch_size=[n, length + 1])  # fmt: skip
+    for key in keys:
+        out.set(key, torch.stack(images[key], 1))
+    return out
+
+
+@torch.no_grad()
+def oracle_actions(config: StereoNavConfig, starts: TensorDict, max_steps: int) -> torch.Tensor:
+    """The oracle's actions ``[S, max_steps]`` from each start (a shortest plan, replanned
+    every step by :class:`~torchrl_stereonav.oracle.OraclePolicy`; -1 after the catch)."""
+    from torchrl_stereonav.oracle import OraclePolicy
+
+    n = starts.batch_size.numel()
+    env = StereoNavEnv(config.replace(privileged_observations=True), batch_size=[n], seed=0)
+    start = env.reset(starts.reshape(n).clone(), set_state=True)
+    rollout = env.rollout(max_steps, OraclePolicy(config, max_steps=max_steps), tensordict=start, auto_reset=False,
+                          break_when_any_done=False)  # fmt: skip
+    terminated = rollout.get(("next", "terminated")).reshape(n, -1)
+    steps = torch.where(terminated.any(-1), terminated.long().argmax(-1) + 1, terminated.shape[-1])
+    actions = torch.full((n, max_steps), -1, dtype=torch.int64)
+    taken = rollout.get("action").reshape(n, -1)
+    for row in range(n):
+        actions[row, : steps[row]] = taken[row, : steps[row]]
+    return actions
 
 
 def _greedy_tests(config, quantizer, q_module, starts, max_steps, seed, ties):
