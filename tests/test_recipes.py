@@ -88,12 +88,12 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"] and other["ties"] == "first"
     # The first seed's greedy paths beside the oracle's, and one test as an animation.
     run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--paths", "3",
-               "--animate", "1", "--out", str(tmp_path / "drawn.json"), "--no-progress")  # fmt: skip
+               "--animate", "1", "--max-steps", "6", "--out", str(tmp_path / "drawn.json"), "--no-progress")  # fmt: skip
     from PIL import Image
 
     assert (out / "paths.png").stat().st_size > 5000
-    with Image.open(out / "test_1.gif") as gif:
-        assert 2 <= gif.n_frames <= 41 and gif.size == (1000, 420)
+    with Image.open(out / "test_1.gif") as gif:  # a frame per step, the start first
+        assert 2 <= gif.n_frames <= 7 and gif.size == (720, 302)
     for bad, message in ((["--paths", "6"], "paths must be <= starts"), (["--animate", "5"], r"animate must be a test in \[0, 4\]")):
         capsys.readouterr()
         with pytest.raises(SystemExit):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import pickle
+import re
 
 import pytest
 import torch
@@ -512,3 +513,8 @@ def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():
     assert (retraced["caught"].long().argmax(-1) == oracle).all() and not retraced["lost"].any()
     with pytest.raises(ValueError, match=r"actions must be \[S, T\] for the 6 starts, got \[5, 40\]"):
         replay(config, starts, best[:5])
+    far = [i for i in range(6) if oracle[i] > 2]
+    with pytest.raises(ValueError, match=re.escape(f"starts {far} have no plan of at most 2 steps")):
+        oracle_actions(config, starts, 40, search=2)
+    short = oracle_actions(config, starts, 3)  # the first 3 actions of each plan
+    assert torch.equal(short, best[:, :3])

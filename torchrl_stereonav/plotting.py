@@ -169,12 +169,13 @@ def plot_paths(arena_size: float, target, paths: torch.Tensor, oracle: torch.Ten
     return ax
 
 
-def animate_test(arena_size: float, target, path, path_file, *, fps: int = 4, title: str = "") -> None:
+def animate_test(arena_size: float, target, path, path_file, *, fps: int = 4, dpi: int = 72, title: str = "") -> None:
     """Writes a GIF (matplotlib's pillow writer) of one test: the arena with the robot's
     path so far, beside the left and right camera images, one frame per step. ``path``
     is one start's :func:`~torchrl_stereonav.training.replay` with ``from_pixels``
     (``[T + 1]``: ``pose``, ``pixels_left``, ``pixels_right``, ``lost``, ``caught``);
-    frames stop at the catch or the last step."""
+    frames stop at the catch or the last step. Drawing takes about 0.3 s a frame on a
+    2-core CPU."""
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -184,6 +185,8 @@ def animate_test(arena_size: float, target, path, path_file, *, fps: int = 4, ti
     arena = fig.add_subplot(1, 3, 1)
     left, right = fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)
     _arena(arena, arena_size, target)
+    arena.set_xticks([0, arena_size / 2, arena_size])  # text is most of a frame's drawing time
+    arena.set_yticks([0, arena_size / 2, arena_size])
     (trail,) = arena.plot([], [], "-", color="tab:blue", marker=".", markersize=3)
     (robot,) = arena.plot([], [], marker="o", color="tab:red")
     (facing,) = arena.plot([], [], "-", color="tab:red")
@@ -206,7 +209,7 @@ def animate_test(arena_size: float, target, path, path_file, *, fps: int = 4, ti
         return (trail, robot, facing, *views)
 
     animation = FuncAnimation(fig, draw, frames=frames, blit=False)
-    animation.save(path_file, writer=PillowWriter(fps=fps))
+    animation.save(path_file, writer=PillowWriter(fps=fps), dpi=dpi)
     plt.close(fig)
 
 

@@ -147,16 +147,28 @@ def replay(config: StereoNavConfig, starts: TensorDict, actions: torch.Tensor, *
 
 
 @torch.no_grad()
-def oracle_actions(config: StereoNavConfig, starts: TensorDict, max_steps: int) -> torch.Tensor:
-    """The oracle's actions ``[S, max_steps]`` from each start (a shortest plan, replanned
-    every step by :class:`~torchrl_stereonav.oracle.OraclePolicy`; -1 after the catch)."""
+def oracle_actions(config: StereoNavConfig, starts: TensorDict, max_steps: int, *, search: int = 40) -> torch.Tensor:
+    """The oracle's actions ``[S, max_steps]`` from each start: the first ``max_steps``
+    actions of a shortest plan (searched up to ``search`` steps deep), replanned every step
+    by :class:`~torchrl_stereonav.oracle.OraclePolicy`; -1 after the catch.
+
+    Raises:
+        ValueError: naming the starts with no plan of at most ``search`` steps.
+    """
     from torchrl_stereonav.oracle import OraclePolicy
 
     n = starts.batch_size.numel()
+    best = plan(config, starts.get("start_pose").reshape(n, 3), starts.get("target_position").reshape(n, 2),
+                max_steps=search).steps  # fmt: skip
+    if bool((best < 0).any()):
+        raise ValueError(f"starts {(best < 0).nonzero().flatten().tolist()} have no plan of at most {search} steps: "
+                         "pass a larger search")  # fmt: skip
+    # A shortest plan from the next pose is one step shorter: replanning needs no deeper search.
+    depth = max(int(best.max()), 1)
     env = StereoNavEnv(config.replace(privileged_observations=True), batch_size=[n], seed=0)
     start = env.reset(starts.reshape(n).clone(), set_state=True)
-    rollout = env.rollout(max_steps, OraclePolicy(config, max_steps=max_steps), tensordict=start, auto_reset=False,
-                          break_when_any_done=False)  # fmt: skip
+    rollout = env.rollout(min(max_steps, depth), OraclePolicy(config, max_steps=depth), tensordict=start,
+                          auto_reset=False, break_when_any_done=False)  # fmt: skip
     terminated = rollout.get(("next", "terminated")).reshape(n, -1)
     steps = torch.where(terminated.any(-1), terminated.long().argmax(-1) + 1, terminated.shape[-1])
     actions = torch.full((n, max_steps), -1, dtype=torch.int64)
