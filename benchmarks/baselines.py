@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 from recipes import dqn_features, evaluate, sweep  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
 from torchrl_stereonav.plotting import plot_performance_profile, save_figure  # noqa: E402
-from torchrl_stereonav.stats import figure_ci, iqm_ci, mean_ci  # noqa: E402
+from torchrl_stereonav.stats import mean_ci, summarize  # noqa: E402
 
 FIGURES = {"eval_success_rate": "caught", "steps_ratio_to_oracle": "steps_ratio_to_oracle", "spl": "spl"}
 
@@ -56,8 +56,8 @@ class Config:
 def row(runs: list[dict], seconds: float, second: dict | None) -> dict:
     """A table row: test-set figures over seeds (mean and interval), the worst seed, cells,
     environment steps, wall time and, when tested, the second set's figures."""
-    entry = {name: {**figure_ci(key, [r[key] for r in runs]), **iqm_ci(r[key] for r in runs)}
-             for key, name in FIGURES.items()}  # fmt: skip
+    summary = summarize(runs, tuple(FIGURES))
+    entry = {name: summary[key] for key, name in FIGURES.items()}
     entry["worst_seed_caught"] = min(r["eval_success_rate"] for r in runs)
     entry["per_seed_caught"] = [r["eval_success_rate"] for r in runs]
     for key in ("new_cells", "train_frames"):

@@ -260,10 +260,11 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
                 break
         if alpha_visits:
             visits[visited] += 1.0
-    for row in range(n if shared else 0):  # the scratch counts back to zero
-        if active[row]:
-            _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
-                   own[row], -1)  # fmt: skip
+    if shared:  # the scratch counts back to zero
+        for row in range(n):
+            if active[row]:
+                _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
+                       own[row], -1)  # fmt: skip
     if status != OK:
         return status, failed_row, failed_entry
     for row in range(n):  # decay, or cut after an exploratory action and at an episode end

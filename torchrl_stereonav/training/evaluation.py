@@ -97,8 +97,8 @@ def evaluate(
     results = [_test_figures(row, oracle_steps.cpu(), max_steps, a, l, config.num_actions)
                for row, a, l in zip(steps.reshape(-1, n), actions, lost)]  # fmt: skip
     if return_actions:
-        after = torch.arange(max_steps) >= torch.where(steps < 0, max_steps, steps).reshape(-1, n, 1)
-        for result, taken in zip(results, torch.where(after, -1, actions.reshape(-1, n, max_steps))):
+        for result, taken in zip(results, _until_caught(actions.reshape(-1, n, max_steps), steps.reshape(-1, n),
+                                                        max_steps)):  # fmt: skip
             result["actions"] = taken
     return results[0] if runs is None else results
 
@@ -169,13 +169,23 @@ def oracle_actions(config: StereoNavConfig, starts: TensorDict, max_steps: int, 
     start = env.reset(starts.reshape(n).clone(), set_state=True)
     rollout = env.rollout(min(max_steps, depth), OraclePolicy(config, max_steps=depth), tensordict=start,
                           auto_reset=False, break_when_any_done=False)  # fmt: skip
-    terminated = rollout.get(("next", "terminated")).reshape(n, -1)
-    steps = torch.where(terminated.any(-1), terminated.long().argmax(-1) + 1, terminated.shape[-1])
-    actions = torch.full((n, max_steps), -1, dtype=torch.int64)
-    taken = rollout.get("action").reshape(n, -1)
-    for row in range(n):
-        actions[row, : steps[row]] = taken[row, : steps[row]]
-    return actions
+    steps = _caught_at(rollout.get(("next", "terminated")).reshape(n, -1))
+    return _until_caught(rollout.get("action").reshape(n, -1), steps, max_steps)
+
+
+def _caught_at(terminated: torch.Tensor) -> torch.Tensor:
+    """The steps each test took to catch the target (over the last axis; -1: never)."""
+    return torch.where(terminated.any(-1), terminated.long().argmax(-1) + 1, -1)
+
+
+def _until_caught(actions: torch.Tensor, steps: torch.Tensor, length: int) -> torch.Tensor:
+    """``actions [..., T]`` as ``[..., length]``, -1 from each test's catch (``steps``; -1:
+    never caught, all kept) and past ``T``."""
+    out = torch.full((*actions.shape[:-1], length), -1, dtype=torch.int64)
+    kept = min(length, actions.shape[-1])
+    out[..., :kept] = actions[..., :kept]
+    end = torch.where(steps < 0, length, steps).unsqueeze(-1)
+    return torch.where(torch.arange(length) >= end, -1, out)
 
 
 def _greedy_tests(config, quantizer, q_module, starts, max_steps, seed, ties):
@@ -220,8 +230,7 @@ def _rollout_tests(test_config, quantizer, q_module, starts, max_steps, seed, ti
     with set_exploration_type(ExplorationType.DETERMINISTIC) if ties == "first" else contextlib.nullcontext():
         rollout = env.rollout(max_steps, policy, tensordict=start, auto_reset=False, break_when_any_done=False)
     terminated = rollout.get(("next", "terminated")).reshape(*batch, -1).cpu()
-    caught = terminated.any(-1)
-    steps = torch.where(caught, terminated.long().argmax(-1) + 1, -1)
+    steps = _caught_at(terminated)
     length = terminated.shape[-1]
     actions = rollout.get("action").reshape(-1, n, length).cpu()
     lost = rollout.get(("next", "lost")).reshape(-1, n, length).cpu()
