@@ -20,7 +20,13 @@ __all__ = ["DiskFullError", "config_to_dict", "save_atomic", "write_json"]
 
 class DiskFullError(OSError):
     """A file could not be written because its disk is full (``errno.ENOSPC``). The message
-    names the file and the bytes being written; the previous file is left as it was."""
+    names the file and the bytes being written; the previous file is left as it was.
+
+    Examples:
+        >>> error = DiskFullError(Path("runs/x/resume.pt"), 54208)
+        >>> error.errno == errno.ENOSPC, str(error).startswith("the disk is full: writing runs/x/resume.pt (54,208 bytes)")
+        (True, True)
+    """
 
     def __init__(self, path: Path, size: int) -> None:
         super().__init__(errno.ENOSPC, f"the disk is full: writing {path} ({size:,} bytes) failed, and the previous "
