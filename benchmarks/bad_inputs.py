@@ -75,7 +75,7 @@ class _Hang(BaseException):
 
 
 class RecipeRefused(Exception):
-    """A recipe exited (argparse or its own refusal) with this message."""
+    """A recipe exited (a refused option or its own refusal) with this message."""
 
     def __init__(self, message: str, wrote: bool) -> None:
         super().__init__(message)
@@ -95,9 +95,11 @@ def recipe(name: str, *args: str, out_name: str = "run", expect_exit: bool = Tru
                 runpy.run_path(str(RECIPES / name), run_name="__main__")
         except SystemExit as error:
             text = f"{error.code if isinstance(error.code, str) else ''}\n{err.getvalue()}"
-            lines = [line.strip() for line in text.splitlines() if line.strip()]
-            # argparse prints its usage first: keep the error lines (or the last one).
-            message = " ".join([line for line in lines if "error" in line.lower()] or lines[-1:])
+            # tyro's refusals are a box: its text without the frame, up to the pointer to --help.
+            lines = [line.strip(" \u2502\u256d\u256e\u2570\u256f\u2500") for line in text.splitlines()]
+            lines = [line for line in lines if line]
+            cut = next((i for i, line in enumerate(lines) if line.startswith("For full helptext")), len(lines))
+            message = " ".join(lines[:cut] or lines[-1:])
             after = sorted(p.name for p in out.iterdir()) if out.exists() else None
             raise RecipeRefused(message, wrote=after != before) from None
         finally:
@@ -113,7 +115,8 @@ def tiny(*extra: str) -> tuple[str, ...]:
 
 
 def dqn(*extra: str) -> tuple[str, ...]:
-    return ("--frames", "128", "--envs", "2", "--batch_size", "16", "--eval_starts", "2", "--no-progress", *extra)
+    return ("--seeds", "0", "--dqn.frames", "128", "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
+            "--no-progress", *extra)  # fmt: skip
 
 
 def env_reset(batch=(), **overrides):
@@ -480,11 +483,11 @@ def cases() -> list[Case]:
           recipe("initial_resolution.py", "--seeds", "0", "--episodes", "5", "2", "--no-progress"), ("episodes",)),
         c("recipe", "initial_resolution --preset fast",
           recipe("initial_resolution.py", "--seeds", "0", "--preset", "fast", "--no-progress"), ("preset",)),
-        c("recipe", "dqn_features --eval_starts 0", recipe("dqn_features.py", *dqn("--eval_starts", "0")),
-          ("eval_starts",)),  # fmt: skip
-        c("recipe", "dqn_features --frames 0", recipe("dqn_features.py", *dqn("--frames", "0")), ("frames",)),
+        c("recipe", "dqn_features --eval.starts 0", recipe("dqn_features.py", *dqn("--eval.starts", "0")),
+          ("starts",)),  # fmt: skip
+        c("recipe", "dqn_features --dqn.frames 0", recipe("dqn_features.py", *dqn("--dqn.frames", "0")), ("frames",)),
         c("recipe", "dqn_features --device cuda", recipe("dqn_features.py", *dqn("--device", "cuda")), ("device",)),
-        c("recipe", "dqn_pixels --buffer_size 0", recipe("dqn_pixels.py", *dqn("--buffer_size", "0")),
+        c("recipe", "dqn_pixels --dqn.buffer_size 0", recipe("dqn_pixels.py", *dqn("--dqn.buffer_size", "0")),
           ("buffer_size",)),  # fmt: skip
         c("recipe", "demo_rollout --starts 0", recipe("demo_rollout.py", "--starts", "0", "--no-progress"),
           ("starts",)),  # fmt: skip

@@ -90,13 +90,11 @@ def main(argv: list[str] | None = None) -> dict:
         table[name] = {"changes": changes, **row(runs, cell["seconds"], second)}
     if args.dqn_seeds != "none":
         frames = round(table[args.dqn_frames_of]["train_frames"]["mean"])
-        runs, seconds = [], 0.0
-        for seed in parse_seeds(args.dqn_seeds):
-            result = dqn_features.main(["--out", str(args.sweep_out / "dqn_features" / f"seed{seed}"), "--seed",
-                                        str(seed), "--frames", str(frames), "--no-progress", "--overwrite"])  # fmt: skip
-            runs.append(result)
-            seconds += result["wall_seconds"]
-        table["dqn_features"] = {"changes": {"recipe": "dqn_features", "frames": frames}, **row(runs, seconds, None)}
+        seeds_arg = [str(s) for s in parse_seeds(args.dqn_seeds)]
+        result = dqn_features.main(["--out", str(args.sweep_out / "dqn_features"), "--seeds", *seeds_arg,
+                                    "--dqn.frames", str(frames), "--no-progress", "--overwrite"])  # fmt: skip
+        table["dqn_features"] = {"changes": {"recipe": "dqn_features", "frames": frames},
+                                 **row(result["runs"], result["wall_seconds"], None)}  # fmt: skip
     result = {"benchmark": "baselines", "sweep": str(args.sweep_out), "seeds": list(seeds),
               "test_set": {"starts": 100, "seed": 2024}, "second_set": {"starts": args.second_starts,
                                                                          "seed": args.second_seed},

@@ -17,7 +17,7 @@ import torch
 from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
-from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json
 from torchrl_stereonav.config import check_int, check_seed
 from torchrl_stereonav.oracle import plan
@@ -30,11 +30,10 @@ class Config(RunOptions):
     out: Path = field(default=Path("runs/demo"), metadata={"help": "output directory"})
     starts: int = field(default=100, metadata={"help": "number of random start poses"})
     seed: int = field(default=0, metadata={"help": "seed of the starts and the random policy"})
-    max_episode_steps: int = field(default=200, metadata={"help": "step cap per episode"})
+    env: StereoNavConfig = field(default_factory=StereoNavConfig, metadata={"help": "the task"})
 
     def __post_init__(self) -> None:
         check_int("starts", self.starts, 1)
-        check_int("max_episode_steps", self.max_episode_steps, 1)
         check_seed("seed", self.seed)
 
 
@@ -44,15 +43,14 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
 
-    env = StereoNavEnv(batch_size=[config.starts], seed=config.seed,
-                       max_episode_steps=config.max_episode_steps)  # fmt: skip
+    env = StereoNavEnv(config.env, batch_size=[config.starts], seed=config.seed)
     td = env.reset()
     oracle = plan(env.config, td["start_pose"], td["target_position"]).steps
 
     generator = torch.Generator().manual_seed(config.seed)
     caught_at = torch.full((config.starts,), -1)
     lost = torch.zeros(config.starts, dtype=torch.long)
-    for t in tqdm(range(config.max_episode_steps), disable=not config.progress, desc="random policy"):
+    for t in tqdm(range(env.config.max_episode_steps), disable=not config.progress, desc="random policy"):
         td["action"] = torch.randint(0, env.config.num_actions, env.batch_size, generator=generator)
         stepped = env.step(td)
         out = stepped["next"]
@@ -78,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
             round(float(caught_at[success].double().mean()), 4) if bool(success.any()) else None
         ),
         "random_mean_lost_events": round(float(lost.double().mean()), 4),
-        "max_episode_steps": config.max_episode_steps,
+        "max_episode_steps": env.config.max_episode_steps,
         "wall_seconds": time.perf_counter() - started,
     }
     write_json(config.out / "results.json", results)

@@ -6,10 +6,11 @@ x_left and d'), a replay buffer, ``DQNLoss`` with a delayed target network and
 ``SoftUpdate``. Rewards are scaled by 1/1000 (``RewardScaling``) for the network.
 Tested like the paper recipes: greedy tests from the same fixed, seeded start set,
 against the oracle, at a budget of environment steps comparable to the Figure 6
-run. Writes config.json, results.json, the TorchRL CSV logs and
-learning_curve.png to ``--out``.
+run, for each of ``--seeds`` (8 by default) one after another, then the mean, 95%
+interval and IQM over seeds. Writes config.json, results.json, seeds/seed{s}.json,
+the TorchRL CSV logs and learning_curve.png to ``--out``.
 
-    python recipes/dqn_features.py --out runs/dqn_features
+    python recipes/dqn_features.py --out runs/dqn_features --seeds 0-7
 """
 
 from __future__ import annotations
@@ -28,16 +29,15 @@ from torchrl.envs import Compose, InitTracker, RewardScaling, TransformedEnv  # 
 from torchrl.modules import MLP  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
-from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, run_seeds, train_dqn  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 
 
 @dataclass
-class Config(DQNRecipeConfig):
-    """DQN settings (each field is a command-line option)."""
+class Config(DQNRecipeConfig, RunOptions):
+    """DQN settings (each field is a command-line option; env/dqn/eval ones dotted)."""
 
     out: Path = field(default=Path("runs/dqn_features"), metadata={"help": "output directory"})
     hidden: int = field(default=64, metadata={"help": "MLP width (two hidden layers)"})
@@ -60,47 +60,40 @@ class Features(nn.Module):
         return torch.stack((x, d), dim=-1)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    # No resume checkpoints (TorchRL's collector cannot be restored mid-run): --resume
-    # of an interrupted run starts it over, which gives the same result.
-    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_features",
-                                        resumable=False)  # fmt: skip
-    print(f"config: {config_to_dict(config)}")
+def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float]:
+    """One seed: DQN for ``config.dqn.frames`` steps, then the greedy tests."""
     started = time.perf_counter()
-    torch.manual_seed(config.seed)  # the network's initial weights and EGreedy's draws
+    torch.manual_seed(seed)  # the network's initial weights and EGreedy's draws
     device = torch.device(config.device)
-    base = StereoNavEnv(batch_size=[config.envs], seed=config.seed, device=device,
-                        max_episode_steps=config.max_episode_steps)  # fmt: skip
+    base = StereoNavEnv(config.env, batch_size=[config.envs], seed=seed, device=device)
     # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
     env = TransformedEnv(base, Compose(InitTracker(), RewardScaling(loc=0.0, scale=1e-3)))
     value_net = nn.Sequential(
         Features(base.config.image_width),
         MLP(in_features=2, out_features=base.config.num_actions, num_cells=[config.hidden] * 2),
     ).to(device)
-    settings = config.settings()
-    q_module, curve = train_dqn(env, value_net, ["physical_state"], settings, logger=logger,
-                                progress=config.progress)  # fmt: skip
+    q_module, curve = train_dqn(env, value_net, ["physical_state"], config.dqn, logger=logger,
+                                progress=config.progress, prefix=f"seed{seed}/")  # fmt: skip
     train_seconds = time.perf_counter() - started
-
-    starts = evaluation_starts(base.config, config.eval_starts, config.eval_seed)
+    starts = evaluation_starts(base.config, config.eval.starts, config.eval.seed)
     with torch.no_grad():
-        result = evaluate(base.config, None, q_module.cpu(), starts)
-    save_figure(learning_curve_figure(curve, "DQN on (x_left, d') features"), config.out / "learning_curve.png")
-    results = dqn_results(
-        "torchrl DQNLoss + QValueActor, MLP on (x_left, d')",
-        curve,
-        result,
-        train_seconds=train_seconds,
-        wall_seconds=time.perf_counter() - started,
-        seed=config.seed,
-        device=str(device),
-    )
-    for key in ("eval_mean_steps", "eval_success_rate", "steps_ratio_to_oracle"):
-        logger.log_scalar(f"eval/{key[5:] if key.startswith('eval_') else key}", results[key],
-                          step=results["train_frames"])  # fmt: skip
-    write_json(config.out / "results.json", results)
-    run_dir.complete()
-    print(f"results: {results}")
+        result = evaluate(base.config, None, q_module.cpu(), starts, max_steps=config.eval.max_steps,
+                          ties=config.eval.ties)  # fmt: skip
+    return result, curve, train_seconds
+
+
+METHOD = "torchrl DQNLoss + QValueActor, MLP on (x_left, d')"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    # Each seed's results are kept as it finishes; --resume trains the unfinished seeds
+    # (TorchRL's collector cannot be restored mid-run, so an unfinished seed starts over).
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_features",
+                                        keep_on_resume=True, replays_logs=False)  # fmt: skip
+    print(f"config: {config_to_dict(config)}")
+    results = run_seeds(config, run_dir, lambda seed: train_and_test(config, seed, logger), method=METHOD,
+                        title="DQN on (x_left, d') features", logger=logger)  # fmt: skip
+    print(f"summary: {results['summary']}")
     return results
 
 

@@ -5,10 +5,11 @@ The images go through TorchRL transforms (``ToTensorImage``, ``GrayScale``), a
 which this torch build cannot install beside it) and ``CatTensors`` into one
 ``[2, 60, 80]`` observation, left and right image as two channels, so the network
 can see the disparity. Everything else is the DQN of ``recipes/dqn_features.py``
-(``torchrl_stereonav.dqn``). Writes config.json, results.json, the TorchRL CSV
-logs and learning_curve.png to ``--out``.
+(``torchrl_stereonav.dqn``), for each of ``--seeds`` (8 by default). Writes
+config.json, results.json, seeds/seed{s}.json, the TorchRL CSV logs and
+learning_curve.png to ``--out``.
 
-    python recipes/dqn_pixels.py --out runs/dqn_pixels
+    python recipes/dqn_pixels.py --out runs/dqn_pixels --seeds 0-7
 """
 
 from __future__ import annotations
@@ -26,11 +27,10 @@ from torch import nn  # noqa: E402
 from torchrl.envs import CatTensors, Compose, GrayScale, InitTracker, RewardScaling, ToTensorImage, TransformedEnv  # noqa: E402
 from torchrl.modules import MLP, ConvNet  # noqa: E402
 
-from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav import StereoNavEnv  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, dqn_results, learning_curve_figure, train_dqn  # noqa: E402
-from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, run_seeds, train_dqn  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
 
@@ -38,19 +38,18 @@ IMAGES = ["pixels_left", "pixels_right"]
 
 
 @dataclass
-class Config(DQNRecipeConfig):
-    """DQN-on-pixels settings (each field is a command-line option)."""
+class Config(DQNRecipeConfig, RunOptions):
+    """DQN-on-pixels settings (each field is a command-line option; env/dqn/eval ones dotted)."""
 
     out: Path = field(default=Path("runs/dqn_pixels"), metadata={"help": "output directory"})
-    batch_size: int = field(default=64, metadata={"help": "replay sample size"})
-    buffer_size: int = field(default=20_000, metadata={"help": "replay capacity (38 KB a frame)"})
-    lr: float = field(default=5e-4, metadata={"help": "Adam learning rate"})
+    # A smaller replay sample and capacity (38 KB a frame) and a smaller step size for the CNN.
+    dqn: DQNSettings = field(default_factory=lambda: DQNSettings(batch_size=64, buffer_size=20_000, lr=5e-4))
     downsample: int = field(default=4, metadata={"help": "block size of the image average"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_int("downsample", self.downsample, 1)
-        height, width = StereoNavConfig().image_height, StereoNavConfig().image_width
+        height, width = self.env.image_height, self.env.image_width
         if height % self.downsample or width % self.downsample:
             raise ValueError(f"downsample must divide the {height} x {width} images, got {self.downsample}")
 
@@ -64,17 +63,12 @@ def image_pipeline(factor: int) -> Compose:
     )
 
 
-def main(argv: list[str] | None = None) -> dict:
-    # No resume checkpoints (TorchRL's collector cannot be restored mid-run): --resume
-    # of an interrupted run starts it over, which gives the same result.
-    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_pixels",
-                                        resumable=False)  # fmt: skip
-    print(f"config: {config_to_dict(config)}")
+def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float]:
+    """One seed: DQN on the images for ``config.dqn.frames`` steps, then the greedy tests."""
     started = time.perf_counter()
-    torch.manual_seed(config.seed)
+    torch.manual_seed(seed)
     device = torch.device(config.device)
-    base = StereoNavEnv(batch_size=[config.envs], seed=config.seed, device=device, from_pixels=True,
-                        max_episode_steps=config.max_episode_steps)  # fmt: skip
+    base = StereoNavEnv(config.env.replace(from_pixels=True), batch_size=[config.envs], seed=seed, device=device)
     # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
     env = TransformedEnv(base, Compose(InitTracker(), image_pipeline(config.downsample), RewardScaling(0.0, 1e-3)))
     value_net = nn.Sequential(
@@ -82,29 +76,28 @@ def main(argv: list[str] | None = None) -> dict:
         MLP(out_features=base.config.num_actions, num_cells=[128], device=device),
     )
     value_net(env.reset()["pixels"])  # materialise the lazy layers before the target copy
-    settings = config.settings()
-    q_module, curve = train_dqn(env, value_net, ["pixels"], settings, logger=logger, progress=config.progress)
+    q_module, curve = train_dqn(env, value_net, ["pixels"], config.dqn, logger=logger, progress=config.progress,
+                                prefix=f"seed{seed}/")  # fmt: skip
     train_seconds = time.perf_counter() - started
-
-    pixel_config = base.config
-    starts = evaluation_starts(pixel_config.replace(from_pixels=False), config.eval_starts, config.eval_seed)
+    starts = evaluation_starts(base.config.replace(from_pixels=False), config.eval.starts, config.eval.seed)
     pipeline = image_pipeline(config.downsample)
     with torch.no_grad():
-        result = evaluate(pixel_config, None, q_module.cpu(), starts,
-                          observation_transform=lambda td: pipeline(td))  # fmt: skip
-    save_figure(learning_curve_figure(curve, "DQN on stereo pixels"), config.out / "learning_curve.png")
-    results = dqn_results(
-        "torchrl DQNLoss + QValueActor, CNN on both images (2 x 60 x 80)",
-        curve,
-        result,
-        train_seconds=train_seconds,
-        wall_seconds=time.perf_counter() - started,
-        seed=config.seed,
-        device=str(device),
-    )
-    write_json(config.out / "results.json", results)
-    run_dir.complete()
-    print(f"results: {results}")
+        result = evaluate(base.config, None, q_module.cpu(), starts, max_steps=config.eval.max_steps,
+                          ties=config.eval.ties, observation_transform=lambda td: pipeline(td))  # fmt: skip
+    return result, curve, train_seconds
+
+
+METHOD = "torchrl DQNLoss + QValueActor, CNN on both images (2 x 60 x 80)"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    # --resume trains the unfinished seeds, as in dqn_features.py.
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_pixels",
+                                        keep_on_resume=True, replays_logs=False)  # fmt: skip
+    print(f"config: {config_to_dict(config)}")
+    results = run_seeds(config, run_dir, lambda seed: train_and_test(config, seed, logger), method=METHOD,
+                        title="DQN on stereo pixels", logger=logger)  # fmt: skip
+    print(f"summary: {results['summary']}")
     return results
 
 

@@ -13,7 +13,9 @@ by how they ended: lost loops, turn loops, other), the start set and
 ``wall_seconds``. ``--paths N`` also draws the first seed's greedy paths from the
 first N starts beside the oracle's shortest plans (``RUN/paths.png``), and
 ``--animate K`` writes test K of the first seed, the arena and both camera images
-step by step, as ``RUN/test_K.gif``.
+step by step, as ``RUN/test_K.gif``. ``--seeds`` tests some of the run's seeds only;
+each seed's figures are also logged through ``--logger`` into ``RUN``
+(experiment ``evaluate_N_S``).
 
     python recipes/evaluate.py --run runs/state_map --starts 300 --starts-seed 7 --out runs/state_map/eval_7.json
     python recipes/evaluate.py --run runs/state_map --starts 100 --starts-seed 2024 --paths 6 --animate 0
@@ -30,7 +32,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from torchrl_stereonav.cli import config_to_dict, parse_config, write_json
+from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, start_logger, write_json
 from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_choice, check_int, check_seed
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
@@ -54,10 +56,18 @@ class Config:
                                                    "beside the oracle's, to RUN/paths.png (0: none)"})
     animate: int | None = field(default=None, metadata={"help": "write test K of the first seed (arena and both "
                                                                   "camera images, step by step) to RUN/test_K.gif"})
+    seeds: tuple[int, ...] | None = field(default=None, metadata={"help": "the run's seeds to test, e.g. 0-7 "
+                                                                        "(default: all of them)"})
     progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+    logger: str = field(default="csv", metadata={"help": "csv, tensorboard, wandb or mlflow: each seed's figures, "
+                                                         "logged into RUN"})
 
     def __post_init__(self) -> None:
         check_int("starts", self.starts, 1)
+        if self.seeds is not None:
+            self.seeds = tuple(self.seeds)
+            if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+                raise ValueError(f"seeds must name distinct seeds of the run, got {self.seeds!r}")
         check_int("paths", self.paths, 0)
         if self.paths > self.starts:
             raise ValueError(f"paths must be <= starts ({self.starts}), got {self.paths}")
@@ -98,13 +108,21 @@ def checkpoints(run: Path, seeds: list[int]) -> list[tuple[int, Path]]:
 
 def main(argv: list[str] | None = None) -> dict:
     config = parse_config(Config, argv, description=__doc__.splitlines()[0])
+    check_logger(config.logger)
     started = time.perf_counter()
     saved = run_config(config.run)
     try:
         found = checkpoints(config.run, saved.get("seeds", []))
     except ValueError as error:
         sys.exit(f"evaluate.py: error: {error}")
+    if config.seeds is not None:
+        missing = sorted(set(config.seeds) - {seed for seed, _ in found})
+        if missing:
+            sys.exit(f"evaluate.py: error: --seeds {missing} are not seeds of the run in {config.run} "
+                     f"(it has {[seed for seed, _ in found]})")  # fmt: skip
+        found = [(seed, path) for seed, path in found if seed in config.seeds]
     out = config.out or config.run / f"evaluate_{config.starts}_{config.starts_seed}.json"
+    logger = start_logger(config.logger, config.run, f"evaluate_{config.starts}_{config.starts_seed}")
     # The run's own test step cap unless one is given.
     max_steps = config.max_steps if config.max_steps is not None else saved.get("eval", {}).get("max_steps")
     ties = config.ties if config.ties is not None else saved.get("eval", {}).get("ties", "random")
@@ -125,6 +143,9 @@ def main(argv: list[str] | None = None) -> dict:
         cells = trainer.quantizer.map.run_cells(0)
         runs.append({"seed": seed, **{k: v for k, v in result.items() if k != "steps"}, "cells": cells,
                      "new_cells": cells - trainer.quantizer.map.initial_cells})  # fmt: skip
+        for key in FIGURES:
+            if runs[-1][key] is not None:
+                logger.log_scalar(f"evaluate/{key}", float(runs[-1][key]), step=seed)
     results = {
         "run": str(config.run),
         "config": config_to_dict(config),

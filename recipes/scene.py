@@ -25,7 +25,7 @@ import torch  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from torchrl_stereonav import StereoNavEnv  # noqa: E402
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import check_seed  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
@@ -39,13 +39,14 @@ class Config(RunOptions):
     out: Path = field(default=Path("runs/scene"), metadata={"help": "output directory"})
     pose: tuple[float, ...] = field(default=(1.1, 1.4, 0.45), metadata={"help": "robot x y heading"})
     seed: int = field(default=0, metadata={"help": "env seed (unused with a given pose)"})
+    env: StereoNavConfig = field(default_factory=StereoNavConfig, metadata={"help": "the task"})
 
     def __post_init__(self) -> None:
         check_seed("seed", self.seed)
         if len(self.pose) != 3:
             raise ValueError(f"pose must be three numbers (x y heading), got {self.pose}")
         # The env says whether the target is wholly in view from it (before anything is written).
-        StereoNavEnv(seed=self.seed).reset(TensorDict({"start_pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
+        StereoNavEnv(self.env, seed=self.seed).reset(TensorDict({"start_pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
                                            set_state=True)  # fmt: skip
 
 
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"config: {config_to_dict(config)}")
     started = time.perf_counter()
 
-    env = StereoNavEnv(seed=config.seed, from_pixels=True)
+    env = StereoNavEnv(config.env.replace(from_pixels=True), seed=config.seed)
     pose = torch.tensor(config.pose, dtype=torch.float64)
     td = env.reset(TensorDict({"start_pose": pose}, []), set_state=True)
     cfg, rig = env.config, env.rig

@@ -54,7 +54,10 @@ class Config(ExperimentConfig, TrainOptions):
         if not self.widths:
             raise ValueError("widths must name at least one test width")
         for width in self.widths:  # each must make a valid task (StereoNavConfig says why not)
-            self.env.replace(target_width=width)
+            try:
+                self.env.replace(target_width=width)
+            except ValueError as error:
+                raise ValueError(f"widths: {width!r} is not a test width this task takes: {error}") from None
 
 
 MODES = ("raw", "given_width", "estimated_width")

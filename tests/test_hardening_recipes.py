@@ -142,11 +142,11 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("initial_resolution.py", ["--episodes", "5", "2"]),
         ("initial_resolution.py", ["--segments", "400"]),
         ("initial_resolution.py", ["--agent.n_x", "20"]),  # segments set n_x: refused, not overridden
-        ("dqn_features.py", ["--eval_starts", "0"]),
-        ("dqn_features.py", ["--frames", "0"]),
-        ("dqn_features.py", ["--lr", "nan"]),
+        ("dqn_features.py", ["--eval.starts", "0"]),
+        ("dqn_features.py", ["--dqn.frames", "0"]),
+        ("dqn_features.py", ["--dqn.lr", "nan"]),
         ("dqn_features.py", ["--device", "cuda:7"]),
-        ("dqn_pixels.py", ["--buffer_size", "0"]),
+        ("dqn_pixels.py", ["--dqn.buffer_size", "0"]),
         ("dqn_pixels.py", ["--downsample", "7"]),
         ("demo_rollout.py", ["--starts", "0"]),
         ("scene.py", ["--pose", "0.1", "0.1", "3.1"]),
@@ -163,15 +163,35 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, re
     assert not out.exists()
 
 
-def test_dqn_resume_starts_the_run_over(tmp_path):
-    args = ["--frames", "256", "--envs", "4", "--batch_size", "32", "--eval_starts", "4", "--no-progress"]
+def test_dqn_resume_trains_only_the_unfinished_seeds(tmp_path, monkeypatch):
+    args = ["--seeds", "0-2", "--dqn.frames", "256", "--envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
+            "--no-progress"]  # fmt: skip
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     run_recipe("dqn_features.py", "--out", str(whole), *args)
-    run_recipe("dqn_features.py", "--out", str(cut), *args)
+    import recipes.dqn_features as recipe
+
+    trained, real = [], recipe.train_and_test
+
+    def interrupted_at_seed_1(config, seed, logger):
+        trained.append(seed)
+        if seed == 1:  # halfway: some of seed 1's rows are logged, then Ctrl-C
+            logger.log_scalar("seed1/train/loss", 1.0, step=64)
+            raise KeyboardInterrupt("interrupted")
+        return real(config, seed, logger)
+
+    monkeypatch.setattr(recipe, "train_and_test", interrupted_at_seed_1)
+    with pytest.raises(KeyboardInterrupt):
+        recipe.main(["--out", str(cut), *args])
+    monkeypatch.undo()
+    assert trained == [0, 1] and sorted(p.name for p in (cut / "seeds").iterdir()) == ["seed0.json"]
     (cut / "status.json").write_text(json.dumps({"complete": False, "interrupted": True}))
-    (cut / "results.json").unlink()
-    run_recipe("dqn_features.py", "--out", str(cut), *args, "--resume")
-    assert results(cut) == results(whole)
+    trained.clear()
+    monkeypatch.setattr(recipe, "train_and_test", lambda c, s, lg: (trained.append(s), real(c, s, lg))[1])
+    recipe.main(["--out", str(cut), *args, "--resume"])
+    assert trained == [1, 2]  # seed 0 is not trained again
+    drop = ("wall_seconds", "train_seconds")
+    clean = lambda r: {k: v for k, v in r.items() if k not in drop}  # noqa: E731
+    assert [clean(r) for r in results(cut)["runs"]] == [clean(r) for r in results(whole)["runs"]]
     assert logs(cut) == logs(whole)
 
 

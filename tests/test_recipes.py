@@ -27,11 +27,11 @@ def run_recipe(name: str, *args: str) -> None:
 
 def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
     out = tmp_path / "demo"
-    run_recipe("demo_rollout.py", "--out", str(out), "--starts", "12", "--max_episode_steps", "30",
+    run_recipe("demo_rollout.py", "--out", str(out), "--starts", "12", "--env.max_episode_steps", "30",
                "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     config = json.loads((out / "config.json").read_text())
-    assert config["starts"] == 12 and config["max_episode_steps"] == 30
+    assert config["starts"] == 12 and config["env"]["max_episode_steps"] == 30
     assert results["starts"] == 12
     assert 1 <= results["oracle_min_steps"] <= results["oracle_mean_steps"] <= results["oracle_max_steps"]
     assert 0.0 <= results["random_success_rate"] <= 1.0
@@ -83,6 +83,13 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     for mine in same["runs"]:
         assert sum(mine["failures"].values()) == round(5 * (1 - mine["success_rate"]))
     assert same["failures"] == {k: sum(r["failures"][k] for r in same["runs"]) for k in ("lost_loop", "turn_loop", "other")}
+    logged = (out / "evaluate_5_2024" / "scalars" / "evaluate" / "spl.csv").read_text().split()
+    assert logged == [f"{r['seed']},{float(r['spl'])}" for r in same["runs"]]  # each seed's figures, by seed
+    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--seeds", "5-6",
+               "--out", str(tmp_path / "some.json"), "--no-progress")  # fmt: skip
+    assert json.loads((tmp_path / "some.json").read_text())["runs"] == same["runs"][1:]
+    with pytest.raises(SystemExit, match=r"--seeds \[4\] are not seeds of the run"):
+        run_recipe("evaluate.py", "--run", str(out), "--seeds", "4-5", "--no-progress")
     run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--ties", "first", "--no-progress")
     other = json.loads((out / "evaluate_7_9.json").read_text())
     assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"] and other["ties"] == "first"
@@ -167,21 +174,26 @@ def test_width_transfer_recipe(tmp_path: Path):
 
 def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
     out = tmp_path / "dqn"
-    run_recipe("dqn_features.py", "--out", str(out), "--frames", "512", "--envs", "4", "--batch_size", "32",
-               "--eval_starts", "4", "--no-progress")  # fmt: skip
+    run_recipe("dqn_features.py", "--out", str(out), "--seeds", "0-1", "--dqn.frames", "512", "--envs", "4",
+               "--dqn.batch_size", "32", "--eval.starts", "4", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    for key in ("train_frames", "eval_mean_steps", "eval_success_rate", "oracle_mean_steps",
-                "steps_ratio_to_oracle", "wall_seconds", "seed"):  # fmt: skip
-        assert key in results, key
-    assert results["train_frames"] == 512
+    runs = results["runs"]
+    assert [r["seed"] for r in runs] == [0, 1] and all(r["train_frames"] == 512 for r in runs)
+    for key in ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl"):
+        values = [r[key] for r in runs]
+        assert results["summary"][key]["mean"] == pytest.approx(sum(values) / 2), key
+        assert results["summary"][key]["ci95_low"] <= results["summary"][key]["mean"] <= results["summary"][key]["ci95_high"]
+    curves = [json.loads((out / "seeds" / f"seed{s}.json").read_text())["curve"] for s in (0, 1)]
+    assert curves[0][-1][0] == curves[1][-1][0] == 512 and curves[0] != curves[1]  # each seed its own run
     assert (out / "learning_curve.png").stat().st_size > 5000
     assert any(out.rglob("loss.csv")), "DQNLoss values were not logged"
 
 
 def test_dqn_pixels_recipe(tmp_path: Path):
     out = tmp_path / "dqn_pixels"
-    run_recipe("dqn_pixels.py", "--out", str(out), "--frames", "256", "--envs", "4", "--batch_size", "16",
-               "--eval_starts", "2", "--max_episode_steps", "20", "--no-progress")  # fmt: skip
+    run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "256", "--envs", "4",
+               "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    assert results["train_frames"] == 256 and "eval_success_rate" in results
+    (run,) = results["runs"]
+    assert run["train_frames"] == 256 and results["summary"]["eval_success_rate"]["mean"] == run["eval_success_rate"]
     assert any(out.rglob("loss.csv"))

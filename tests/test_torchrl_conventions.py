@@ -7,6 +7,7 @@ import copy
 import json
 import pickle
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
@@ -143,11 +144,45 @@ def test_replayed_cells_follow_the_splits():
             assert torch.equal(sample[(*prefix, "state_index")], expected)
 
 
+def _torchrl_extension_loads() -> bool:
+    import importlib
+
+    try:
+        importlib.import_module("torchrl._torchrl")  # the C++ segment trees of the prioritized sampler
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _torchrl_extension_loads(),
+                    reason="torchrl's C++ extension does not load against this torch (docs/torchrl.md, "
+                           "'Prioritized replay': torchrl 0.14.1 needs torch 2.14)")  # fmt: skip
+def test_a_prioritized_buffer_samples_by_priority_and_relooks_up_cells():
+    from torchrl.data import TensorDictPrioritizedReplayBuffer
+
+    buffer = TensorDictPrioritizedReplayBuffer(alpha=1.0, beta=0.5, priority_key="td_error",
+                                               storage=LazyTensorStorage(20_000), batch_size=256)  # fmt: skip
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[2], seed=0), replay_buffer=buffer)
+    trainer.run(frames=3000)
+    assert int(trainer.trigger.splits.sum()) > 10 and len(buffer) == 3000
+    buffer.append_transform(StateIndexRelookup(trainer.quantizer))
+    sample = buffer.sample()
+    for prefix in ((), ("next",)):
+        assert torch.equal(sample[(*prefix, "state_index")], trainer.quantizer.lookup(sample[(*prefix, "physical_state")]))
+    # every stored row gets priority 1e-6 except row 7 (priority 1): alpha 1 samples it ~all the time
+    everything = buffer[torch.arange(len(buffer))]
+    everything.set("td_error", torch.full((len(buffer),), 1e-6))
+    everything["td_error"][7] = 1.0
+    buffer.update_tensordict_priority(everything)
+    picked = buffer.sample()["index"]
+    assert (picked == 7).float().mean() > 0.9
+
+
 def test_the_dqn_recipe_gives_its_collector_an_init_tracker(tmp_path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        run_recipe("dqn_features.py", "--out", str(tmp_path / "dqn"), "--frames", "128", "--envs", "2",
-                   "--batch_size", "16", "--eval_starts", "2", "--no-progress")  # fmt: skip
+        run_recipe("dqn_features.py", "--out", str(tmp_path / "dqn"), "--seeds", "0", "--dqn.frames", "128",
+                   "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2", "--no-progress")  # fmt: skip
     assert not [w for w in caught if "InitTracker" in str(w.message)]
 
 
@@ -163,6 +198,30 @@ def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
     run_recipe("state_map.py", "--out", str(tmp_path / "c"), "--logger", "csv", *args)
     assert any((tmp_path / "c").rglob("episode_steps.csv"))
     assert json.loads((tmp_path / "c" / "config.json").read_text())["logger"] == "csv"
+
+
+def test_a_logger_that_cannot_start_writes_nothing_and_blocks_no_rerun(tmp_path, monkeypatch, capsys):
+    import torchrl.record.loggers as loggers
+
+    def no_api_key(kind, logger_name, experiment_name, **kwargs):  # as wandb.init fails without a key
+        (Path(logger_name) / "wandb").mkdir(parents=True)
+        (Path(logger_name) / "wandb" / "debug.log").write_text("...")
+        raise RuntimeError("api_key not configured (no-tty). call wandb.login(key=[your_api_key])\nmore lines")
+
+    monkeypatch.setattr(loggers, "get_logger", no_api_key)
+    monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: object())  # "wandb is installed"
+    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress"]
+    fresh, kept = tmp_path / "fresh", tmp_path / "kept"
+    for out in (fresh, kept):
+        with pytest.raises(SystemExit) as stopped:
+            run_recipe("state_map.py", "--out", str(out), "--logger", "wandb", *args)
+        assert str(stopped.value) == (f"error: --logger wandb could not start (RuntimeError: api_key not configured "
+                                      f"(no-tty). call wandb.login(key=[your_api_key])); nothing was written to {out}")  # fmt: skip
+        kept.mkdir(exist_ok=True)
+    assert not fresh.exists() and list(kept.iterdir()) == []  # nothing left, so a rerun is not refused
+    monkeypatch.undo()
+    run_recipe("state_map.py", "--out", str(fresh), "--logger", "csv", *args)
+    assert json.loads((fresh / "status.json").read_text())["complete"]
 
 
 def test_batched_torchrl_envs_are_refused_with_what_to_use():

@@ -1,13 +1,15 @@
-"""Command-line options for recipe configs: every field, nested ones as dotted names.
+"""Command-line options for recipe configs, with tyro: every field, nested ones as dotted names.
 
 A recipe's config is a dataclass whose fields may themselves be config
 dataclasses (``env: StereoNavConfig``, ``agent: AgentConfig``, ``eval:
 EvalConfig``). Every leaf field becomes an option: ``--episodes 20``,
 ``--agent.lam 0``, ``--env.max_episode_steps 100`` (dashes also accepted:
-``--agent.alpha-visits 10``). Booleans take ``--progress``, ``--no-progress``,
-``--env.no-column-features`` or ``--agent.split false``. Integer tuples accept
-ranges: ``--seeds 0-31``, ``--seeds 0 3 5-7``. Library code never prints; recipes print the resolved
-config themselves.
+``--agent.alpha-visits 10``; Hydra's ``agent.lam=0`` too). Booleans are flags:
+``--progress`` / ``--no-progress``, ``--env.no-column-features``, ``--agent.no-split``.
+Optional fields take ``None``. Integer tuples accept ranges: ``--seeds 0-31``,
+``--seeds 0 3 5-7``. ``--help`` shows every option with its help text and default, and
+a misspelt option is refused with the nearest ones. Library code never prints; recipes
+print the resolved config themselves.
 
 :func:`start_run` also takes the run's output folder (:class:`RunDirectory`): a
 non-empty ``--out`` is refused unless ``--overwrite`` or ``--resume``, and
@@ -18,18 +20,20 @@ turns Ctrl-C into a stop at the next learning step (then a checkpoint), and
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
-import types
+import sys
 import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
+import tyro
+from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec
+
 from torchrl_stereonav._io import DiskFullError, config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
 
-__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "config_to_dict", "exit_on_interrupt", "save_atomic", "parse_config", "parse_seeds", "start_run",
-           "write_json"]
+__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt",
+           "option_names", "parse_config", "parse_seeds", "save_atomic", "start_logger", "start_run", "write_json"]
 
 T = TypeVar("T")
 
@@ -63,63 +67,94 @@ def parse_seeds(tokens: Sequence[str] | str) -> tuple[int, ...]:
     return tuple(values)
 
 
-def _parse_bool(text: str) -> bool:
-    value = text.strip().lower()
-    if value in ("1", "true", "yes", "on"):
-        return True
-    if value in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+def _int_tuples(info):
+    """tyro rule: ``tuple[int, ...]`` options (``--seeds``) take ints and ranges (:func:`parse_seeds`)."""
+    if info.type != tuple[int, ...]:
+        return None
+    return PrimitiveConstructorSpec(
+        nargs="*", metavar="INT|A-B", instance_from_str=parse_seeds,
+        is_instance=lambda value: isinstance(value, tuple) and all(isinstance(v, int) for v in value),
+        str_from_instance=lambda value: [str(v) for v in value],
+    )  # fmt: skip
 
 
-class _NoneValue:
-    """What ``--x none`` parses to for an optional field (argparse's None means "not given")."""
-
-    def __repr__(self) -> str:
-        return "None"
-
-
-NONE = _NoneValue()
+def _registry() -> ConstructorRegistry:
+    registry = ConstructorRegistry()
+    registry.primitive_rule(_int_tuples)
+    return registry
 
 
-def _or_none(kind: Any):
-    def parse(text: str):
-        return NONE if text.strip().lower() in ("none", "null") else kind(text)
-
-    parse.__name__ = getattr(kind, "__name__", "value")  # argparse names the type in its errors
-    return parse
-
-
-def _option_type(annotation: Any) -> tuple[Any, dict]:
-    origin = typing.get_origin(annotation)
-    args = [a for a in typing.get_args(annotation) if a is not type(None)]
-    if origin in (list, tuple, Sequence) and args:
-        return args[0], {"nargs": "+"}
-    if origin in (typing.Union, types.UnionType) and args:  # Optional[X] and X | None: "none" too
-        kind, extra = _option_type(args[0])
-        if type(None) in typing.get_args(annotation) and not extra and kind is not bool:
-            return _or_none(kind), extra
-        return kind, extra
-    if annotation is bool:
-        return bool, {"action": argparse.BooleanOptionalAction}
-    return annotation, {}
-
-
-def _leaves(cls: type, prefix: str = ""):
-    """``(dotted name, field, type hint)`` of every init field, nested dataclasses expanded."""
+def _options(cls: type, prefix: str = "") -> dict[str, Any]:
+    """``{dotted name: type hint}`` of every init field of ``cls``, nested dataclasses expanded."""
     hints = typing.get_type_hints(cls)
+    options: dict[str, Any] = {}
     for field in dataclasses.fields(cls):
         if not field.init:
             continue
-        hint = hints[field.name]
-        if dataclasses.is_dataclass(hint):
-            yield from _leaves(hint, f"{prefix}{field.name}.")
+        if dataclasses.is_dataclass(hints[field.name]):
+            options.update(_options(hints[field.name], f"{prefix}{field.name}."))
         else:
-            yield f"{prefix}{field.name}", field, hint
+            options[f"{prefix}{field.name}"] = hints[field.name]
+    return options
+
+
+def option_names(cls: type) -> list[str]:
+    """The dotted name of every option of the config dataclass ``cls`` (nested ones expanded).
+
+    Examples:
+        >>> from torchrl_stereonav.config import ExperimentConfig
+        >>> names = option_names(ExperimentConfig)
+        >>> names[:2], "agent.lam" in names, "env.max_episode_steps" in names
+        (['seeds', 'preset'], True, True)
+    """
+    return list(_options(cls))
+
+
+def _normalized(argv: Sequence[str], options: dict[str, Any]) -> list[str]:
+    """Two spellings tyro does not take, as tyro's: Hydra's ``agent.lam=0`` as ``--agent.lam 0``
+    (for the config's own option names only, so that a value such as sweep's ``--common
+    episodes=10`` stays as it is), and ``none`` / ``null`` for an optional field as ``None``."""
+    known = {name.replace("-", "_"): hint for name, hint in options.items()}
+    optional = {name for name, hint in known.items() if type(None) in typing.get_args(hint)}
+    out: list[str] = []
+    for i, token in enumerate(argv):
+        key, sep, value = token.partition("=")
+        follows_option = i > 0 and argv[i - 1].startswith("--") and "=" not in argv[i - 1]
+        if sep and not token.startswith("-") and key.replace("-", "_") in known and not follows_option:
+            out += [f"--{key}", value]
+        elif sep and token.startswith("--") and key[2:].replace("-", "_") in known:
+            out += [key, value]
+        else:
+            out.append(token)
+    for i in range(1, len(out)):
+        if out[i].lower() in ("none", "null") and out[i - 1][2:].replace("-", "_") in optional:
+            out[i] = "None"
+    return out
+
+
+def _peek(argv: Sequence[str], option: str) -> str | None:
+    """The last value given to ``option`` (``--preset best`` or ``--preset=best``)."""
+    value = None
+    for i, token in enumerate(argv):
+        if token == option and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif token.startswith(option + "="):
+            value = token.partition("=")[2]
+    return value
 
 
 def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: str = "") -> T:
-    """Builds ``cls`` (a dataclass, nested ones allowed) from its defaults and options.
+    """Builds ``cls`` (a dataclass, nested ones allowed) from its defaults and options, with
+    `tyro <https://brentyi.github.io/tyro/>`_.
+
+    Every field is an option, nested ones dotted (``--agent.lam 0``, ``--env.max_episode_steps
+    100``; dashes and underscores alike), with the help text of the field's docstring entry or
+    ``metadata["help"]`` and its default in ``--help``. Booleans are flags (``--agent.split`` /
+    ``--agent.no-split``), optional fields take ``None`` (or ``none``, ``null``), int tuples take ranges (``--seeds 0-31``,
+    ``--seeds 0 3 5-7``), and Hydra's spelling works too (``agent.lam=0``). A misspelt option
+    is refused with the nearest ones. With a ``preset`` field beside ``agent``, ``--agent.*``
+    options apply on top of the chosen preset. Invalid values exit with status 2 and the
+    config's own message (its ``__post_init__`` checks), before a recipe writes anything.
 
     Examples:
         >>> from torchrl_stereonav.config import PRESETS, ExperimentConfig
@@ -127,72 +162,24 @@ def parse_config(cls: type[T], argv: Sequence[str] | None = None, description: s
         ...                                          "--env.max-episode-steps", "100"])
         >>> config.seeds, config.agent.lam, config.env.max_episode_steps, config.agent.alpha
         ((0, 1, 2, 5), 0.0, 100, 0.6)
-        >>> parse_config(ExperimentConfig, ["--env.no-column-features", "--agent.split", "false"]).agent.split
+        >>> parse_config(ExperimentConfig, ["--env.no-column-features", "--agent.no-split"]).agent.split
         False
-        >>> parse_config(ExperimentConfig, ["--agent.loop_window", "none"]).agent.loop_window is None
+        >>> parse_config(ExperimentConfig, ["--agent.loop_window", "None"]).agent.loop_window is None
         True
-        >>> best = parse_config(ExperimentConfig, ["--preset", "best", "--agent.alpha", "0.5"])
+        >>> best = parse_config(ExperimentConfig, ["--preset", "best", "agent.alpha=0.5"])
         >>> best.agent == PRESETS["best"].replace(alpha=0.5)
         True
     """
-    parser = argparse.ArgumentParser(description=description)
-    leaves = list(_leaves(cls))
-    for name, field, hint in leaves:
-        kind, extra = _option_type(hint)
-        names = [f"--{name}"]
-        if "_" in name:
-            names.append(f"--{name.replace('_', '-')}")
-        help_text = field.metadata.get("help", "")
-        if "action" in extra:  # --x, --x false, and --no-x (--env.no-x for a nested one)
-            parser.add_argument(*names, dest=name, default=None, help=help_text, nargs="?", const=True,
-                                type=_parse_bool)  # fmt: skip
-            head, _, leaf = name.rpartition(".")
-            negated = f"--{head + '.' if head else ''}no-{leaf}"
-            parser.add_argument(*{negated, negated.replace("_", "-")}, dest=name, action="store_const", const=False,
-                                help=argparse.SUPPRESS)  # fmt: skip
-        elif kind is int and extra.get("nargs") == "+":  # int tuples take ranges
-            parser.add_argument(*names, dest=name, default=None, help=help_text, nargs="+")
-        else:
-            parser.add_argument(*names, dest=name, type=kind, default=None, help=help_text, **extra)
-    given = {k: v for k, v in vars(parser.parse_args(argv)).items() if v is not None}
-    for name, _, hint in leaves:
-        kind, extra = _option_type(hint)
-        if name in given and extra.get("nargs") == "+":
-            try:
-                given[name] = parse_seeds(given[name]) if kind is int else tuple(given[name])
-            except ValueError as error:
-                parser.error(f"--{name}: {error}")
-    try:
-        default = None
-        names = {f.name for f in dataclasses.fields(cls)}
-        if {"preset", "agent"} <= names:  # --agent.* options apply on top of the chosen preset
-            default = cls(**({"preset": given["preset"]} if "preset" in given else {}))
-        return _build(cls, given, default=default)
-    except (TypeError, ValueError) as error:
-        parser.error(str(error))
-
-
-def _build(cls: type, given: dict, prefix: str = "", default: Any = None):
-    hints = typing.get_type_hints(cls)
-    values = {}
-    for field in dataclasses.fields(cls):
-        if not field.init:
-            continue
-        name = f"{prefix}{field.name}"
-        if dataclasses.is_dataclass(hints[field.name]):
-            if any(k.startswith(name + ".") for k in given):
-                if default is not None:
-                    base = getattr(default, field.name)
-                elif field.default_factory is not dataclasses.MISSING:
-                    base = field.default_factory()
-                else:
-                    base = None if field.default is dataclasses.MISSING else field.default
-                values[field.name] = _build(hints[field.name], given, name + ".", base)
-        elif name in given:
-            values[field.name] = None if given[name] is NONE else given[name]
-    if default is not None:
-        return dataclasses.replace(default, **values)
-    return cls(**values)
+    argv = _normalized(list(sys.argv[1:] if argv is None else argv), _options(cls))
+    default: dict[str, Any] = {}  # tyro.cli(default=...) only for a preset; tyro.MISSING means "required"
+    if {"preset", "agent"} <= {f.name for f in dataclasses.fields(cls)}:
+        preset = _peek(argv, "--preset")
+        try:
+            default["default"] = cls(**({} if preset is None else {"preset": preset}))
+        except (TypeError, ValueError) as error:
+            sys.stderr.write(f"error: --preset: {error}\n")
+            raise SystemExit(2) from None
+    return tyro.cli(cls, args=argv, description=description or None, registry=_registry(), **default)
 
 
 @dataclasses.dataclass
@@ -237,7 +224,9 @@ class RunDirectory:
     until :meth:`complete`). A folder that is not empty is refused unless
     ``overwrite`` (it is emptied) or ``resume`` (it must hold an incomplete run of
     the same config; :attr:`state` is then its last checkpoint, or None if it had
-    none yet, and the folder is emptied; with ``keep_on_resume`` it is kept as it is). Checkpoints (:meth:`save`) are written atomically to ``resume.pt``
+    none yet, and the folder is emptied; with ``keep_on_resume`` it is kept as it is).
+    ``before_write(run)`` is called once the folder may be used and before anything is
+    written to it (:func:`start_run` opens the logger there). Checkpoints (:meth:`save`) are written atomically to ``resume.pt``
     and read back with ``torch.load(weights_only=True)``.
 
     Raises:
@@ -257,7 +246,8 @@ class RunDirectory:
         {'complete': True, 'interrupted': False}
     """
 
-    def __init__(self, config: Any, *, resumable: bool = True, keep_on_resume: bool = False) -> None:
+    def __init__(self, config: Any, *, resumable: bool = True, keep_on_resume: bool = False,
+                 before_write: Any = None) -> None:  # fmt: skip
         self.path = Path(config.out)
         self.config = config_to_dict(config)
         self.state: dict | None = None
@@ -301,6 +291,8 @@ class RunDirectory:
                     "continue an interrupted run there"
                 )
             self._empty()
+        if before_write is not None:  # what must work before the run writes anything (its logger)
+            before_write(self)
         self.path.mkdir(parents=True, exist_ok=True)
         write_json(self.path / "config.json", self.config)
         self._status(complete=False)
@@ -370,7 +362,7 @@ class Interrupt:
 
 
 def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp_name: str,
-              resumable: bool = True, keep_on_resume: bool = False):  # fmt: skip
+              resumable: bool = True, keep_on_resume: bool = False, replays_logs: bool = True):  # fmt: skip
     """The start every recipe shares: parse and validate the config (nothing is written
     for invalid options), take the run directory (:class:`RunDirectory`: refuses a
     non-empty ``--out`` unless ``--overwrite`` or ``--resume``), and open the TorchRL
@@ -379,27 +371,64 @@ def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp
     rebuilt exactly; the other loggers keep what they had and get the replayed
     records again. With ``resumable=False`` (a recipe without checkpoints)
     ``--resume`` restarts the run from scratch, which gives the same result; with
-    ``keep_on_resume`` (a sweep) the folder is kept as the state to continue from.
+    ``keep_on_resume`` (a sweep) the folder is kept as the state to continue from. A recipe
+    that does not replay what it logged before (``replays_logs=False``: the DQN recipes, whose
+    finished seeds keep their logs) keeps its CSV logs on resume.
 
     Returns:
         ``(config, logger, run_directory)``. (Printing the config is the recipe's job.)
     """
-    import importlib.util
-
-    from torchrl.record.loggers import get_logger
-
     config = parse_config(cls, argv, description=description)
     kind = getattr(config, "logger", "csv")
+    check_logger(kind)
+    opened = []
+
+    def open_logger(run: RunDirectory) -> None:
+        if run.resumed and kind == "csv" and replays_logs:  # the replayed records rebuild the CSV logs exactly
+            import shutil
+
+            shutil.rmtree(run.path / exp_name, ignore_errors=True)
+        opened.append(start_logger(kind, run.path, exp_name))
+
+    run = RunDirectory(config, resumable=resumable, keep_on_resume=keep_on_resume, before_write=open_logger)
+    return config, opened[0], run
+
+
+def check_logger(kind: str) -> None:
+    """Refuses (``SystemExit``, one line) a ``--logger`` that is not one of :data:`LOGGERS` or
+    whose package is not installed."""
+    import importlib.util
+
     if kind not in LOGGERS:
         raise SystemExit(f"error: --logger must be one of {sorted(LOGGERS)}, got {kind!r}")
     if LOGGERS[kind] is not None and importlib.util.find_spec(LOGGERS[kind]) is None:
         raise SystemExit(f"error: --logger {kind} needs the {LOGGERS[kind]} package: pip install {LOGGERS[kind]}")
-    run = RunDirectory(config, resumable=resumable, keep_on_resume=keep_on_resume)
-    if run.resumed and kind == "csv":  # the replayed records rebuild the CSV logs exactly
-        import shutil
 
-        shutil.rmtree(run.path / exp_name, ignore_errors=True)
-    return config, get_logger(kind, logger_name=str(config.out), experiment_name=exp_name), run
+
+def start_logger(kind: str, folder: Path, exp_name: str):
+    """TorchRL's ``get_logger(kind)`` logging into ``folder``; a logger that cannot start
+    (wandb without an API key, say) leaves nothing behind: what it created in ``folder`` is
+    removed (``folder`` too, if it did not exist) and the recipe ends with one line
+    (``SystemExit``) naming the logger and its error."""
+    import shutil
+
+    from torchrl.record.loggers import get_logger
+
+    check_logger(kind)
+    folder = Path(folder)
+    existed = folder.exists()
+    before = set(folder.iterdir()) if existed else set()
+    try:
+        return get_logger(kind, logger_name=str(folder), experiment_name=exp_name)
+    except Exception as error:  # noqa: BLE001 - every logger fails its own way
+        if not existed:
+            shutil.rmtree(folder, ignore_errors=True)
+        else:
+            for path in set(folder.iterdir()) - before:
+                shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)
+        message = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise SystemExit(f"error: --logger {kind} could not start ({type(error).__name__}: {message}); "
+                         f"nothing was written to {folder}") from None
 
 
 class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers

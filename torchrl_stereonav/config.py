@@ -61,7 +61,9 @@ class AgentConfig:
     Attributes:
         n_x: uniform ``x_left`` segments of the static map (paper: 10).
         n_d: logarithmic ``d'`` regions (paper: 7).
-        alpha, gamma, lam: Q(lambda) step size, discount, trace decay (paper: 0.6, 0.9, 0.8).
+        alpha: Q(lambda) step size (paper: 0.6).
+        gamma: discount (paper: 0.9).
+        lam: trace decay lambda (paper: 0.8).
         greedy_prob: probability of the greedy action (the paper's epsilon, 0.8).
         trace: ``"accumulating"`` (paper), ``"replacing"`` or ``"replacing_clear"``
             (Singh and Sutton: replacing, and the other actions of the visited cell

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -21,22 +21,31 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 from tqdm import tqdm
 
-from torchrl_stereonav.cli import RunOptions
-from torchrl_stereonav.config import check_device, check_int, check_real, check_seed
+from torchrl_stereonav._checks import is_seed
+from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["DQNRecipeConfig", "DQNSettings", "dqn_results", "learning_curve_figure", "train_dqn"]
+__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "dqn_results", "run_seeds", "train_dqn"]
 
 
 @dataclass(frozen=True)
 class DQNSettings:
-    """Attributes:
-    frames: environment steps. frames_per_batch: collector batch.
-    updates_per_batch: gradient steps per batch. batch_size: replay sample.
-    buffer_size: replay capacity. lr: Adam. gamma: discount.
-    target_eps: SoftUpdate decay. eps_init / eps_end: exploration, annealed over half the frames.
+    """TorchRL's DQN as the recipes run it.
+
+    Attributes:
+        frames: environment steps (the paper preset's Figure 6 run takes about 17,400).
+        frames_per_batch: collector batch.
+        updates_per_batch: gradient steps per collector batch.
+        batch_size: replay sample size.
+        buffer_size: replay capacity.
+        lr: Adam's learning rate.
+        gamma: discount (the paper's 0.9).
+        target_eps: ``SoftUpdate`` decay of the target network.
+        eps_init: exploration epsilon at the start, annealed linearly over half the frames.
+        eps_end: exploration epsilon after half the frames.
     """
 
-    frames: int = 20_000
+    frames: int = 17_408
     frames_per_batch: int = 64
     updates_per_batch: int = 4
     batch_size: int = 128
@@ -59,35 +68,120 @@ class DQNSettings:
 
 
 @dataclass
-class DQNRecipeConfig(RunOptions):
-    """What the DQN recipes share (each field is a command-line option); each recipe
-    subclasses it with its own defaults and fields. Validated on construction."""
+class DQNRecipeConfig:
+    """What the DQN recipes share (each field is a command-line option, the nested ones
+    dotted: ``--dqn.lr``, ``--env.max_episode_steps``, ``--eval.starts``); each recipe mixes
+    it with ``RunOptions`` and its own fields. Validated on construction.
 
-    out: Path = field(default=Path("runs/dqn"), metadata={"help": "output directory"})
-    frames: int = field(default=17_408, metadata={"help": "environment steps (Figure 6 used 17,400)"})
-    envs: int = field(default=8, metadata={"help": "robots stepped together by the collector"})
-    batch_size: int = field(default=128, metadata={"help": "replay sample size"})
-    buffer_size: int = field(default=DQNSettings.buffer_size, metadata={"help": "replay capacity"})
-    lr: float = field(default=1e-3, metadata={"help": "Adam learning rate"})
-    gamma: float = field(default=0.9, metadata={"help": "discount (the paper's 0.9)"})
-    seed: int = field(default=0, metadata={"help": "seed of env, network and exploration"})
-    max_episode_steps: int = field(default=200, metadata={"help": "episode / test step cap"})
-    eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
-    eval_seed: int = field(default=2024, metadata={"help": "seed of the fixed test starts"})
-    device: str = field(default="cpu", metadata={"help": "torch device"})
+    Attributes:
+        seeds: the runs, trained one after another (each seeds the env, the network and
+            the exploration).
+        envs: robots stepped together by the collector.
+        device: torch device of the env, the network and the replay buffer.
+        env: the task (:class:`~torchrl_stereonav.envs.StereoNavConfig`).
+        dqn: the learner (:class:`DQNSettings`).
+        eval: the greedy tests (:class:`~torchrl_stereonav.config.EvalConfig`).
+    """
+
+    seeds: tuple[int, ...] = tuple(range(8))
+    envs: int = 8
+    device: str = "cpu"
+    env: StereoNavConfig = field(default_factory=StereoNavConfig)
+    dqn: DQNSettings = field(default_factory=DQNSettings)
+    eval: EvalConfig = field(default_factory=EvalConfig)
 
     def __post_init__(self) -> None:
-        for name in ("frames", "envs", "max_episode_steps", "eval_starts"):
-            check_int(name, getattr(self, name), 1)
-        check_seed("seed", self.seed)
-        check_seed("eval_seed", self.eval_seed)
+        seeds = tuple(self.seeds) if isinstance(self.seeds, (tuple, list)) else ()
+        if not seeds or not all(is_seed(s) for s in seeds) or len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds must be distinct ints in [0, 2**64 - 1], at least one, got {self.seeds!r}")
+        self.seeds = seeds
+        check_int("envs", self.envs, 1)
         check_device("device", self.device)
-        self.settings()  # the DQN's own checks (batch and buffer sizes, lr, gamma)
+        for name, kind in (("env", StereoNavConfig), ("dqn", DQNSettings), ("eval", EvalConfig)):
+            if not isinstance(getattr(self, name), kind):
+                raise TypeError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
+        after = getattr(super(), "__post_init__", None)  # a mixed-in config's checks
+        if after is not None:
+            after()
 
-    def settings(self) -> DQNSettings:
-        """The :class:`DQNSettings` of these options."""
-        return DQNSettings(frames=self.frames, batch_size=self.batch_size, buffer_size=self.buffer_size,
-                           lr=self.lr, gamma=self.gamma)  # fmt: skip
+
+SUMMARY_KEYS = ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "train_catches")
+"""The per-seed figures a DQN recipe summarizes over seeds (mean, 95% interval, IQM)."""
+
+
+def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int], tuple[dict, list, float]], *,
+              method: str, title: str, logger: Any | None = None) -> dict:  # fmt: skip
+    """A DQN recipe's seeds, one after another, with their summary over seeds, written to
+    ``run``'s ``results.json`` (``run`` is the recipe's ``RunDirectory``, then marked complete).
+
+    Each finished seed's results are written to ``out/seeds/seed{s}.json`` at once, and a
+    seed found there already is not trained again: ``--resume`` after an interrupt trains
+    only the seeds that had not finished (a collector cannot be restored mid-run, so an
+    unfinished seed starts over; its partial CSV logs are removed first, so the logs of a
+    resumed run equal an uninterrupted run's). Each seed's test figures are logged as
+    ``seed{s}/eval/*`` at its last frame.
+
+    Args:
+        config: the recipe's config (its ``seeds``).
+        run: the recipe's run directory (``path``, ``complete()``).
+        train_and_test: ``seed -> (evaluation, curve, train_seconds)``: the greedy tests'
+            figures (:func:`~torchrl_stereonav.training.evaluate`), :func:`train_dqn`'s curve
+            and the training time; each seed's entry is their :func:`dqn_results`.
+        method: a description of the learner.
+        title: the learning-curve figure's title (``out/learning_curve.png``).
+        logger: the recipe's TorchRL logger.
+
+    Returns:
+        ``{"method", "seeds", "summary": {key: mean, 95% interval, IQM}, "runs": [per seed],
+        "wall_seconds"}``.
+    """
+    import json
+    import shutil
+    import time
+
+    import matplotlib.pyplot as plt
+
+    from torchrl_stereonav._io import write_json
+    from torchrl_stereonav.plotting import save_figure
+    from torchrl_stereonav.stats import summarize
+
+    started = time.perf_counter()
+    out, seeds = Path(run.path), config.seeds
+    runs, curves = [], {}
+    for seed in seeds:
+        path = out / "seeds" / f"seed{seed}.json"
+        if path.exists():
+            saved = json.loads(path.read_text())
+            curves[seed] = saved.pop("curve")
+            runs.append(saved)
+            continue
+        log_dir = getattr(getattr(logger, "experiment", None), "log_dir", None)
+        if log_dir is not None:  # a CSV logger: an unfinished seed's rows go before it runs again
+            shutil.rmtree(Path(log_dir) / "scalars" / f"seed{seed}", ignore_errors=True)
+        begun = time.perf_counter()
+        evaluation, curve, train_seconds = train_and_test(seed)
+        result = dqn_results(method, curve, evaluation, train_seconds=train_seconds,
+                             wall_seconds=time.perf_counter() - begun, seed=seed, device=config.device)  # fmt: skip
+        if logger is not None:
+            for key in ("eval_mean_steps", "eval_success_rate", "steps_ratio_to_oracle", "spl"):
+                logger.log_scalar(f"seed{seed}/eval/{key.removeprefix('eval_')}", result[key], step=result["train_frames"])
+        write_json(path, {**result, "curve": [list(c) for c in curve]})
+        runs.append(result)
+        curves[seed] = curve
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for seed, curve in curves.items():
+        ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("catches so far (training)")
+    ax.set_title(title)
+    if len(curves) <= 10:
+        ax.legend(fontsize="small")
+    save_figure(fig, out / "learning_curve.png")
+    results = {"method": method, "seeds": list(seeds), "summary": summarize(runs, SUMMARY_KEYS), "runs": runs,
+               "wall_seconds": time.perf_counter() - started}  # fmt: skip
+    write_json(out / "results.json", results)
+    run.complete()
+    return results
 
 
 def train_dqn(
@@ -98,6 +192,7 @@ def train_dqn(
     *,
     logger: Any | None = None,
     progress: bool = False,
+    prefix: str = "",
 ) -> tuple[TensorDictModule, list[tuple[int, float]]]:
     """Trains ``value_net`` (observation -> action values) with TorchRL's DQN on ``env``.
 
@@ -107,8 +202,8 @@ def train_dqn(
 
     Returns:
         ``(q_module, curve)``: a module writing ``action_value`` from ``in_keys``, and
-        ``(frames, catches in that batch)`` pairs. Logs ``train/loss`` and
-        ``train/catches_per_batch`` to ``logger``.
+        ``(frames, catches in that batch)`` pairs. Logs ``{prefix}train/loss`` and
+        ``{prefix}train/catches_per_batch`` to ``logger``.
     """
     spec = env.action_spec_unbatched  # one robot's action spec
     actor = QValueActor(value_net, in_keys=list(in_keys), spec=spec)
@@ -137,26 +232,14 @@ def train_dqn(
                 optimiser.step()
                 target.step()
             if logger is not None:
-                logger.log_scalar("train/loss", values["loss"].item(), step=frames)
+                logger.log_scalar(f"{prefix}train/loss", values["loss"].item(), step=frames)
         caught = float(data["next", "terminated"].float().sum())
         curve.append((frames, caught))
         if logger is not None:
-            logger.log_scalar("train/catches_per_batch", caught, step=frames)
+            logger.log_scalar(f"{prefix}train/catches_per_batch", caught, step=frames)
     bar.close()
     collector.shutdown()
     return TensorDictModule(value_net, in_keys=list(in_keys), out_keys=["action_value"]), curve
-
-
-def learning_curve_figure(curve: list[tuple[int, float]], title: str):
-    """Cumulative training catches against environment steps (a matplotlib figure)."""
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist())
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("catches so far (training)")
-    ax.set_title(title)
-    return fig
 
 
 def dqn_results(method: str, curve: list[tuple[int, float]], evaluation: dict, **extra) -> dict:

@@ -101,19 +101,22 @@ def load_variants(path: str | Path) -> dict[str, dict[str, Any]]:
 
 
 def override_args(overrides: dict[str, Any]) -> list[str]:
-    """Command-line options of dotted overrides.
+    """Command-line options of dotted overrides (booleans as tyro's flags, None as ``None``).
 
     Examples:
-        >>> override_args({"agent.lam": 0, "agent.split": False, "agent.loop_window": None, "seeds": [0, 2]})
-        ['--agent.lam', '0', '--agent.split', 'false', '--agent.loop_window', 'none', '--seeds', '0', '2']
+        >>> override_args({"agent.lam": 0, "agent.split": False, "progress": True, "agent.loop_window": None,
+        ...                "seeds": [0, 2]})
+        ['--agent.lam', '0', '--agent.no-split', '--progress', '--agent.loop_window', 'None', '--seeds', '0', '2']
     """
     args: list[str] = []
     for key, value in overrides.items():
-        args.append(f"--{key}")
         if isinstance(value, bool):
-            args.append("true" if value else "false")
-        elif value is None:
-            args.append("none")
+            head, dot, leaf = key.rpartition(".")
+            args.append(f"--{key}" if value else f"--{head}{dot}no-{leaf}")
+            continue
+        args.append(f"--{key}")
+        if value is None:
+            args.append("None")
         elif isinstance(value, (list, tuple)):
             args.extend(str(v) for v in value)
         else:

@@ -58,14 +58,16 @@ class StereoNavConfig:
             wholly in the image rows down to 0.3 m. Rows never enter the state.
         turn_deg: heading change of actions 0 (left) and 1 (right), degrees (paper: 3).
         forward_inches: distances of the forward actions 2, 3, 4 (paper: 6, 12, 24 in).
-        catch_min_distance, catch_max_distance, catch_half_width: the gripper's
-            catch zone, a box in the rig frame that the target's centre must be in:
-            ``min <= Z <= max`` ahead of the baseline and ``|X| <= half_width``
+        catch_min_distance: nearest depth ``Z`` of the gripper's catch zone, metres
+            (0.10). The zone is a box in the rig frame that the target's centre must
+            be in: ``min <= Z <= max`` ahead of the baseline and ``|X| <= half_width``
             sideways. Not in the paper. Defaults: 0.10-0.30 m ahead, +-5 cm, i.e.
             jaws opening to 16 cm around a 6-cm target, reaching 30 cm. The zone is
             deeper (20 cm) than the shortest move (15.24 cm) and closer than
             30 cm needs the target within ~1 degree of the axis; together with the
             visibility rule this leaves no dead ends (see :class:`StereoNavEnv`).
+        catch_max_distance: farthest depth ``Z`` of the catch zone, metres (0.30).
+        catch_half_width: half width ``|X|`` of the catch zone, metres (0.05).
         catch_reward: reward for catching (paper: +1000); the episode terminates.
         lost_reward: reward when the target leaves either image (paper: -1000);
             the action is undone and the episode goes on.
@@ -90,7 +92,8 @@ class StereoNavConfig:
             not learn from it; the oracle policy and ground-truth plots turn it on.
             The episode's ``start_pose`` and ``target_position`` are always in the
             data, as the env's settable state (see :class:`StereoNavEnv`).
-        background, foreground: grey levels (0-255) of the background and target.
+        background: grey level (0-255) of the rendered background.
+        foreground: grey level (0-255) of the rendered target.
     """
 
     arena_size: float = 4.0
