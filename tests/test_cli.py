@@ -96,3 +96,19 @@ def test_the_dqn_recipes_take_the_shared_names(tmp_path):
     assert config.dqn.lr == 0.01 and parse_config(recipe("dqn_features").Config, []).seeds == tuple(range(8))
     pixels = parse_config(recipe("dqn_pixels").Config, [])
     assert (pixels.dqn.batch_size, pixels.dqn.buffer_size, pixels.dqn.lr) == (64, 20_000, 5e-4)
+
+
+def test_library_modules_import_nothing_from_the_cli():
+    import ast
+
+    package = Path(__file__).resolve().parent.parent / "torchrl_stereonav"
+    importers = []
+    for path in package.rglob("*.py"):
+        if path.name == "cli.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else \
+                [a.name for a in node.names] if isinstance(node, ast.Import) else []  # fmt: skip
+            if any(n == "torchrl_stereonav.cli" or n.endswith(".cli") for n in names):
+                importers.append(path.relative_to(package).as_posix())
+    assert importers == []

@@ -14,7 +14,7 @@ from typing import Any, Callable
 import torch
 from tqdm import tqdm
 
-from torchrl_stereonav.cli import Interrupt, RunDirectory
+from torchrl_stereonav.rundir import Interrupt, RunDirectory
 from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
@@ -113,7 +113,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     the slowest run reaches the next multiple of ``every`` episodes, while the faster
     runs are wherever they are (a run's results depend only on its seed, so where the
     checkpoints fall changes nothing). After each such stop, and when Ctrl-C asks to
-    stop (:class:`~torchrl_stereonav.cli.Interrupt`), it saves ``{"stage", "trainer",
+    stop (:class:`~torchrl_stereonav.rundir.Interrupt`), it saves ``{"stage", "trainer",
     "records", "extra"}`` to the run directory (the records as columns,
     :func:`~torchrl_stereonav.training.records_to_tensors`; ``extra()``: the recipe's own
     data of this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted and
