@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed"]
+__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
 LOST_CREDITS = ("traces", "pair")
@@ -39,6 +39,29 @@ def check_seed(name: str, value) -> None:
     # What a torch.Generator takes (and Generator.seed() draws): [0, 2**64 - 1].
     if not is_seed(value):
         raise ValueError(f"{name} must be an int in [0, 2**64 - 1], got {value!r}")
+
+
+def check_seeds(name: str, value) -> tuple[int, ...]:
+    """``value`` as a tuple of run seeds; ``ValueError`` naming ``name`` unless it is at least one
+    seed a ``torch.Generator`` takes, none repeated (a repeated seed is the same run).
+
+    Examples:
+        >>> check_seeds("seeds", [3, 1])
+        (3, 1)
+        >>> check_seeds("seeds", (1, 1))
+        Traceback (most recent call last):
+        ...
+        ValueError: seeds must not repeat (a repeated seed is the same run), got (1, 1)
+    """
+    try:
+        seeds = tuple(value)
+    except TypeError:
+        seeds = ()
+    if not seeds or not all(is_seed(s) for s in seeds):
+        raise ValueError(f"{name} must be ints in [0, 2**64 - 1], at least one, got {value!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{name} must not repeat (a repeated seed is the same run), got {value!r}")
+    return seeds
 
 
 def check_device(name: str, value) -> None:
@@ -188,15 +211,7 @@ class ExperimentConfig:
             raise ValueError(f"preset must be one of {tuple(PRESETS)}, got {self.preset!r}")
         if self.agent is None:
             self.agent = PRESETS[self.preset]
-        try:
-            seeds = tuple(self.seeds)
-        except TypeError:
-            seeds = ()
-        if not seeds or not all(is_seed(s) for s in seeds):
-            raise ValueError(f"seeds must be ints in [0, 2**64 - 1], at least one, got {self.seeds!r}")
-        if len(set(seeds)) != len(seeds):
-            raise ValueError(f"seeds must not repeat (a repeated seed is the same run), got {self.seeds!r}")
-        self.seeds = seeds
+        self.seeds = seeds = check_seeds("seeds", self.seeds)
         for name, kind in (("env", StereoNavConfig), ("agent", AgentConfig), ("eval", EvalConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")

@@ -21,8 +21,7 @@ from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, SoftUpdate
 from tqdm import tqdm
 
-from torchrl_stereonav._checks import is_seed
-from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real
+from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real, check_seeds
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
 __all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "dqn_results", "run_seeds", "train_dqn"]
@@ -91,10 +90,7 @@ class DQNRecipeConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def __post_init__(self) -> None:
-        seeds = tuple(self.seeds) if isinstance(self.seeds, (tuple, list)) else ()
-        if not seeds or not all(is_seed(s) for s in seeds) or len(set(seeds)) != len(seeds):
-            raise ValueError(f"seeds must be distinct ints in [0, 2**64 - 1], at least one, got {self.seeds!r}")
-        self.seeds = seeds
+        self.seeds = check_seeds("seeds", self.seeds)
         check_int("envs", self.envs, 1)
         check_device("device", self.device)
         for name, kind in (("env", StereoNavConfig), ("dqn", DQNSettings), ("eval", EvalConfig)):
@@ -140,6 +136,7 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
     import time
 
     import matplotlib.pyplot as plt
+    from torchrl.record.loggers import CSVLogger
 
     from torchrl_stereonav._io import write_json
     from torchrl_stereonav.plotting import save_figure
@@ -155,9 +152,8 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
             curves[seed] = saved.pop("curve")
             runs.append(saved)
             continue
-        log_dir = getattr(getattr(logger, "experiment", None), "log_dir", None)
-        if log_dir is not None:  # a CSV logger: an unfinished seed's rows go before it runs again
-            shutil.rmtree(Path(log_dir) / "scalars" / f"seed{seed}", ignore_errors=True)
+        if isinstance(logger, CSVLogger):  # an unfinished seed's rows go before it runs again
+            shutil.rmtree(Path(logger.experiment.log_dir) / "scalars" / f"seed{seed}", ignore_errors=True)
         begun = time.perf_counter()
         evaluation, curve, train_seconds = train_and_test(seed)
         result = dqn_results(method, curve, evaluation, train_seconds=train_seconds,
