@@ -77,3 +77,24 @@ def test_the_iqm_and_the_quantile_are_scipys():
     values = np.random.default_rng(5).random(37)
     assert iqm_ci(values)["iqm"] == pytest.approx(float(stats.trim_mean(values, 0.25)), abs=1e-12)
     assert t_quantile_975(12) == pytest.approx(float(stats.t.ppf(0.975, 12)), abs=1e-12)
+
+
+def test_difference_ci_welch_and_bounded_bootstrap():
+    from torchrl_stereonav.stats import difference_ci
+
+    # Welch: unequal variances and sizes (hand-computed: se^2 = 1/3 + 4.5/2, df = 1.236...)
+    d = difference_ci([1.0, 2.0, 3.0], [0.0, 3.0])
+    se = math.sqrt(1 / 3 + 4.5 / 2)
+    df = (1 / 3 + 2.25) ** 2 / ((1 / 3) ** 2 / 2 + 2.25**2 / 1)
+    from scipy.special import stdtrit
+
+    assert d["difference"] == 0.5
+    assert d["ci95_high"] - 0.5 == pytest.approx(float(stdtrit(df, 0.975)) * se)
+    # Bounded figures: the bootstrap of the difference stays within [low - high, high - low]
+    # and tells a real difference from none.
+    same = difference_ci([1.0, 0.9, 1.0, 0.95], [0.95, 1.0, 1.0, 0.9], bounds=(0.0, 1.0))
+    assert same["difference"] == pytest.approx(0.0, abs=1e-12) and same["ci95_low"] < 0.0 < same["ci95_high"]
+    apart = difference_ci([1.0, 0.99, 1.0, 0.98], [0.5, 0.6, 0.55, 0.52], bounds=(0.0, 1.0))
+    assert 0.0 < apart["ci95_low"] <= apart["difference"] <= apart["ci95_high"] <= 1.0
+    with pytest.raises(ValueError, match="at least 2 values in each set, got 1 and 2"):
+        difference_ci([1.0], [1.0, 2.0])

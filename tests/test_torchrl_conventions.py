@@ -21,7 +21,8 @@ from torchrl.objectives import DQNLoss
 
 from test_recipes import run_recipe
 from torchrl_stereonav import StereoNavEnv
-from torchrl_stereonav.tabular import PaperExploration, TabularQ, WatkinsQLambda
+from torchrl_stereonav.statemap import SplitTrigger
+from torchrl_stereonav.tabular import PaperExploration, QLambdaLoss, TabularQ, WatkinsQLambda
 from torchrl_stereonav.training import OnlineTrainer
 from torchrl_stereonav.transforms import CellLookup, HybridStateQuantizer, StateIndexRelookup
 
@@ -254,6 +255,12 @@ def test_collector_workers_follow_the_learners_splits():
         assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
     # and the robots reach cells that the workers only know from the update
     assert any(bool((batch["state_index"] >= cells_before).any()) for batch in later)
+    # The stacked batches ([workers, T], one robot per worker) train Q(lambda) through the
+    # loss: each row runs on from the previous batch (the loss checks the trajectory ids).
+    learner = WatkinsQLambda(trainer.q)
+    loss = QLambdaLoss(learner, trigger=SplitTrigger(trainer.quantizer, [trainer.q, learner]))
+    assert [int(loss(batch)["steps"]) for batch in later] == [2 * 99] + [2 * 100] * 4
+    assert later[0].batch_size == (2, 100) and learner.updates == 5 * 100 - 1
 
 
 # ----------------------------------------------------------------------------- ground truth

@@ -23,7 +23,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["BOUNDS", "figure_ci", "iqm_ci", "mean_ci", "performance_profile", "summarize", "t_quantile_975"]
+__all__ = ["BOUNDS", "difference_ci", "figure_ci", "iqm_ci", "mean_ci", "performance_profile", "summarize",
+           "t_quantile_975"]
 
 BOUNDS: dict[str, tuple[float, float]] = {
     "eval_success_rate": (0.0, 1.0),
@@ -105,6 +106,41 @@ def mean_ci(values: Iterable[float], *, bounds: tuple[float, float] | None = Non
     sd = float(array.std(ddof=1))
     half = t_quantile_975(n - 1) * sd / math.sqrt(n)
     return {"mean": mean, "ci95_low": mean - half, "ci95_high": mean + half, "n": n}
+
+
+def difference_ci(values: Iterable[float], reference: Iterable[float], *,
+                  bounds: tuple[float, float] | None = None) -> dict:  # fmt: skip
+    """``{"difference", "ci95_low", "ci95_high"}``: the mean of ``values`` minus the mean of
+    ``reference`` (two independent sets of runs) with its 95% interval.
+
+    Without ``bounds``: Welch's t interval (Welch-Satterthwaite degrees of freedom,
+    ``scipy.special.stdtrit``). With ``bounds``: the percentile bootstrap of the difference,
+    each set resampled on its own (:data:`RESAMPLES`, fixed seed). Two sets of runs reach
+    "the same figure" at the 95% level when the interval holds 0.
+
+    Examples:
+        >>> d = difference_ci([1.0, 2.0, 3.0], [2.0, 3.0, 4.0])
+        >>> d["difference"], round(d["ci95_low"], 3), round(d["ci95_high"], 3)
+        (-1.0, -3.267, 1.267)
+    """
+    a, b = _values(values, "difference_ci"), _values(reference, "difference_ci")
+    if a.size < 2 or b.size < 2:
+        raise ValueError(f"difference_ci needs at least 2 values in each set, got {a.size} and {b.size}")
+    difference = float(a.mean() - b.mean())
+    if bounds is not None:
+        rng = np.random.default_rng(0)
+        draws = (a[rng.integers(0, a.size, size=(RESAMPLES, a.size))].mean(axis=-1)
+                 - b[rng.integers(0, b.size, size=(RESAMPLES, b.size))].mean(axis=-1))  # fmt: skip
+        low, high = np.quantile(draws, [0.025, 0.975])
+        return {"difference": difference, "ci95_low": float(low), "ci95_high": float(high)}
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    if va + vb == 0:
+        return {"difference": difference, "ci95_low": difference, "ci95_high": difference}
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    from scipy.special import stdtrit
+
+    half = float(stdtrit(df, 0.975)) * math.sqrt(va + vb)
+    return {"difference": difference, "ci95_low": difference - half, "ci95_high": difference + half}
 
 
 def figure_ci(name: str, values: Iterable[float]) -> dict:
