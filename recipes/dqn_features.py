@@ -31,7 +31,7 @@ from torchrl.modules import MLP  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, run_seeds, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, StateFeatures, run_seeds, train_dqn  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 
 
@@ -47,19 +47,6 @@ class Config(DQNRecipeConfig, RunOptions):
         check_int("hidden", self.hidden, 1)
 
 
-class Features(nn.Module):
-    """``(x_left, d')`` int64 -> float features: x_left to [-1, 1], d' / 32."""
-
-    def __init__(self, image_width: int) -> None:
-        super().__init__()
-        self.image_width = image_width
-
-    def forward(self, physical_state: torch.Tensor) -> torch.Tensor:
-        x = physical_state[..., 0].float() / (self.image_width - 1) * 2 - 1
-        d = physical_state[..., 1].float() / 32
-        return torch.stack((x, d), dim=-1)
-
-
 def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float]:
     """One seed: DQN for ``config.dqn.frames`` steps, then the greedy tests."""
     started = time.perf_counter()
@@ -69,7 +56,7 @@ def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float
     # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
     env = TransformedEnv(base, Compose(InitTracker(), RewardScaling(loc=0.0, scale=1e-3)))
     value_net = nn.Sequential(
-        Features(base.config.image_width),
+        StateFeatures(base.config.image_width),
         MLP(in_features=2, out_features=base.config.num_actions, num_cells=[config.hidden] * 2),
     ).to(device)
     q_module, curve = train_dqn(env, value_net, ["physical_state"], config.dqn, logger=logger,

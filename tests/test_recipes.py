@@ -189,6 +189,22 @@ def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
     assert any(out.rglob("loss.csv")), "DQNLoss values were not logged"
 
 
+def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_path: Path):
+    out = tmp_path / "qlambda_network"
+    run_recipe("qlambda_network.py", "--out", str(out), "--seeds", "0-1", "--episodes", "3", "--eval.starts", "3",
+               "--env.max_episode_steps", "30", "--no-progress")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    runs = results["runs"]
+    assert [r["seed"] for r in runs] == [0, 1] and results["summary"]["eval_success_rate"]["n"] == 2
+    curves = [json.loads((out / "seeds" / f"seed{s}.json").read_text())["curve"] for s in (0, 1)]
+    assert [len(c) for c in curves] == [3, 3]  # one (frame, caught) point per episode
+    assert all(c[0][0] < c[1][0] < c[2][0] for c in curves)
+    assert all(r["train_frames"] == c[-1][0] <= 90 for r, c in zip(runs, curves))
+    config = json.loads((out / "config.json").read_text())
+    assert config["agent"]["alpha"] == 1e-3 and config["agent"]["lost_credit"] == "pair"
+    assert (out / "learning_curve.png").stat().st_size > 5000
+
+
 def test_dqn_pixels_recipe(tmp_path: Path):
     out = tmp_path / "dqn_pixels"
     run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "256", "--envs", "4",

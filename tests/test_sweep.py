@@ -32,12 +32,19 @@ def run_sweep(out: Path, variants: Path, *extra: str) -> None:
                "--no-progress", *extra)  # fmt: skip
 
 
-def test_engines_and_chunks_give_the_same_rows(tmp_path):
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory) -> Path:
+    """The in-process sweep of :data:`VARIANTS` on seeds 0-2 (read by several tests, run once)."""
+    folder = tmp_path_factory.mktemp("whole")
+    run_sweep(folder / "sweep", variants_file(folder))
+    return folder / "sweep"
+
+
+def test_engines_and_chunks_give_the_same_rows(tmp_path, whole):
     pytest.importorskip("ray")
     file = variants_file(tmp_path)
-    run_sweep(tmp_path / "inprocess", file)
     run_sweep(tmp_path / "ray", file, "--engine", "ray", "--num-cpus", "2", "--chunk", "2")
-    first, second = rows(tmp_path / "inprocess"), rows(tmp_path / "ray")
+    first, second = rows(whole), rows(tmp_path / "ray")
     assert first == second and len(first) == 9
     assert [(r["variant"], r["seed"]) for r in first] == [(v, s) for v in VARIANTS for s in (0, 1, 2)]
     # Each row is the recipe's own row for that seed, run alone.
@@ -58,9 +65,8 @@ def test_engines_and_chunks_give_the_same_rows(tmp_path):
     assert len(cells) == 6 and all(c["seconds"] > 0 for c in cells)
 
 
-def test_an_interrupted_sweep_resumes_without_rerunning_finished_cells(tmp_path, monkeypatch):
+def test_an_interrupted_sweep_resumes_without_rerunning_finished_cells(tmp_path, monkeypatch, whole):
     file = variants_file(tmp_path)
-    run_sweep(tmp_path / "whole", file)
     out = tmp_path / "cut"
     interrupt_at(monkeypatch, 230)  # in the second variant's cell (the first takes 160 steps)
     with pytest.raises(SystemExit) as stopped:
@@ -75,7 +81,7 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_cells(tmp_path,
     stamp = (first / "results.json").stat().st_mtime_ns
     run_sweep(out, file, "--resume")
     assert (first / "results.json").stat().st_mtime_ns == stamp  # read back, not rerun
-    assert rows(out) == rows(tmp_path / "whole")
+    assert rows(out) == rows(whole)
 
 
 def test_a_figure_7_sweep_has_a_row_per_seed_with_its_test_points(tmp_path):

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real, check_seeds
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "dqn_results", "run_seeds", "train_dqn"]
+__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "StateFeatures", "dqn_results", "run_seeds", "train_dqn"]
 
 
 @dataclass(frozen=True)
@@ -99,6 +99,24 @@ class DQNRecipeConfig:
         after = getattr(super(), "__post_init__", None)  # a mixed-in config's checks
         if after is not None:
             after()
+
+
+class StateFeatures(nn.Module):
+    """``(x_left, d')`` int64 -> float features for a network: x_left to [-1, 1], d' / 32
+    (the recipes' MLPs on ``physical_state``).
+
+    Examples:
+        >>> StateFeatures(320)(torch.tensor([[0, 32], [319, -16]])).tolist()
+        [[-1.0, 1.0], [1.0, -0.5]]
+    """
+
+    def __init__(self, image_width: int) -> None:
+        super().__init__()
+        self.image_width = image_width
+
+    def forward(self, physical_state: torch.Tensor) -> torch.Tensor:
+        x = physical_state[..., 0].float() / (self.image_width - 1) * 2 - 1
+        return torch.stack((x, physical_state[..., 1].float() / 32), dim=-1)
 
 
 SUMMARY_KEYS = ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "train_catches")

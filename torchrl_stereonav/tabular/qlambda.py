@@ -93,8 +93,9 @@ class WatkinsQLambda:
             accumulating trace on a self-looping cell grows to ``1 / (1 - gamma lambda)``
             (3.6 with the paper's values), so ``alpha e > 1``: the overshoot behind the
             oscillating values the paper warns of.
-        lost_credit: ``"traces"`` (the paper's Figure 2) or ``"pair"`` (tables only; an
-            experiment, not the paper). A step that loses the target is undone: the
+        lost_credit: ``"traces"`` (the paper's Figure 2) or ``"pair"`` (an experiment, not
+            the paper; a network: the lost step's gradient alone, ``theta += alpha delta
+            grad Q(s, a)``, traces untouched). A step that loses the target is undone: the
             robot is where it was and nothing earlier in the episode led to the loss
             but the undone action itself. With ``"pair"`` such a step's TD error
             updates only that (cell, action) pair (with its step size), and the traces
@@ -154,8 +155,6 @@ class WatkinsQLambda:
                              "gradients (trace='accumulating')")  # fmt: skip
         if lost_credit not in LOST_CREDITS:
             raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {lost_credit!r}")
-        if lost_credit != "traces" and not isinstance(q_module, TabularQ):
-            raise ValueError("lost_credit='pair' updates one table entry; it needs a TabularQ")
         self.lost_credit = lost_credit
         self.alpha_visits = alpha_visits
         self._visits: torch.Tensor | None = None  # [num_cells * A] update counts
@@ -300,7 +299,7 @@ class WatkinsQLambda:
             return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active, lost)
         if active is not None:
             raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
-        return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done)
+        return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done, lost)
 
     def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active, lost):
         q = self.q
@@ -323,7 +322,7 @@ class WatkinsQLambda:
             self.raise_non_finite(entry, self.updates)
         return torch.from_numpy(delta)
 
-    def _update_network(self, td, nxt, action, next_action, reward, terminated, done):
+    def _update_network(self, td, nxt, action, next_action, reward, terminated, done, lost):
         params = [p for p in self.q.parameters() if p.requires_grad]
         with torch.no_grad():
             next_values = self.q(nxt.clone(False)).get(self.value_key)
@@ -331,19 +330,24 @@ class WatkinsQLambda:
             best = next_values.amax(dim=-1)
             greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
             target = reward.to(best.dtype) + self.gamma * best * ~terminated
-        deltas = []
+        deltas, own = [], []  # own: a lost step's gradient (lost_credit="pair": it updates only its pair)
         for b in range(td.batch_size.numel()):
             value = self.q(td[b : b + 1].clone(False)).get(self.value_key).reshape(-1)[action[b]]
             grads = torch.autograd.grad(value, params)
             deltas.append((target[b] - value).detach())
-            for trace, grad in zip(self._param_traces[b], grads):
-                trace.add_(grad)
+            pair = lost is not None and bool(lost[b])
+            own.append(grads if pair else None)
+            if not pair:
+                for trace, grad in zip(self._param_traces[b], grads):
+                    trace.add_(grad)
         delta = torch.stack(deltas)
         with torch.no_grad():
             for b, traces in enumerate(self._param_traces):
-                for p, trace in zip(params, traces):
-                    p.add_(trace, alpha=self.alpha * float(delta[b]))
+                for p, step in zip(params, own[b] if own[b] is not None else traces):
+                    p.add_(step, alpha=self.alpha * float(delta[b]))
             for b, traces in enumerate(self._param_traces):
+                if own[b] is not None:
+                    continue  # the undone step leaves the traces as they were
                 keep = bool(greedy[b]) and not bool(done[b])
                 for trace in traces:
                     trace.mul_(self.gamma * self.lam) if keep else trace.zero_()
