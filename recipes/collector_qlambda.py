@@ -3,8 +3,8 @@
 The TorchRL way to train the table: a ``Collector`` steps the bare ``StereoNavEnv``
 (batch ``[R, 1]``: one robot per seed, all seeds in one env) with the policy
 ``TensorDictSequential(CellLookup, TabularQ, PaperExploration)``
-(:func:`~torchrl_stereonav.tabular.collector_policy`), and
-:class:`~torchrl_stereonav.tabular.QLambdaLoss` learns from each ``[R, 1, T]`` batch:
+(:meth:`~torchrl_stereonav.tabular.TabularAgent.collector_policy`), and
+:class:`~torchrl_stereonav.tabular.QLambdaLoss` (``agent.loss()``) learns from each ``[R, 1, T]`` batch:
 the cells looked up in the current map, a' from each robot's next step (carried over
 to the next batch), Watkins Q(lambda) with every robot's traces kept across batches,
 and the split trigger. The same seeds also train through the project's own loop
@@ -45,7 +45,6 @@ from torchrl_stereonav.envs import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, run_results, test_runs, test_starts  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.stats import BOUNDS, difference_ci, summarize  # noqa: E402
-from torchrl_stereonav.tabular import QLambdaLoss, collector_policy  # noqa: E402
 
 COMPARED = ("eval_success_rate", "steps_ratio_to_oracle", "spl")
 """The greedy-test figures the two loops are compared on."""
@@ -76,11 +75,10 @@ class Config(ExperimentConfig, TrainOptions):
 def train_collector(config: Config, logger, progress: bool):
     """The components of a trainer of ``config``'s seeds, trained from Collector batches
     through :class:`QLambdaLoss`; returns the trainer (its counters are not the loop's)."""
-    holder = build_trainer(config)  # the map, table, exploration, learner and trigger
-    runs = len(config.seeds)
+    holder = build_trainer(config)  # its tabular agent learns; the trainer's tests and figures read it
+    agent, runs = holder.tabular_agent, len(config.seeds)
     env = StereoNavEnv(config.env, batch_size=[runs, 1], seed=list(config.seeds))
-    policy = collector_policy(env, holder.quantizer, holder.q, holder.exploration)
-    loss = QLambdaLoss(holder.learner, trigger=holder.trigger)
+    policy, loss = agent.collector_policy(env), agent.loss()
     batch_frames = runs * config.frames_per_robot
     collector = Collector(env, policy, frames_per_batch=batch_frames, total_frames=runs * config.frames,
                           auto_register_policy_transforms=False)  # fmt: skip

@@ -144,3 +144,17 @@ def test_collector_qlambda_recipe_agrees_with_the_own_loop_over_eight_seeds(tmp_
     assert own != collected  # four steps per batch: not the own loop's runs, the same figures
     assert (out / "comparison.png").stat().st_size > 0
     assert (out / "collector_qlambda").is_dir()  # the CSV logger's folder
+
+
+def test_a_tabular_agent_wires_every_split_to_its_table_and_learner_and_checks_its_runs():
+    from torchrl_stereonav.tabular import TabularAgent
+
+    agent = TabularAgent(seeds=[3, 4], runs=2, image_width=160)
+    assert agent.trigger.followers == [agent.q, agent.learner] and agent.trigger.map is agent.quantizer.map
+    assert agent.quantizer.map.image_width == 160 and agent.exploration.keys.numel() == 2
+    with pytest.raises(ValueError, match=r"one seed per run \(2\), got 1"):
+        TabularAgent(seeds=[3], runs=2)
+    with pytest.raises(ValueError, match="runs must be None or an int >= 1, got 0"):
+        TabularAgent(seeds=[3], runs=0)
+    with pytest.raises(TypeError, match="agent must be an AgentConfig"):
+        TabularAgent({"alpha": 0.5})

@@ -44,8 +44,7 @@ from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.statemap import SplitTrigger
-from torchrl_stereonav.tabular.exploration import PaperExploration
-from torchrl_stereonav.tabular.q_table import TabularQ
+from torchrl_stereonav.tabular.agent import TabularAgent, make_exploration, make_learner
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
@@ -59,8 +58,10 @@ _CHUNK_ROBOT_STEPS = 1 << 16  # robot-steps of one fused chunk: ~10 ms, then rec
 class OnlineTrainer:
     """Online tabular Watkins Q(lambda) with the hybrid map, for R runs of B robots.
 
-    Builds the map, table, exploration rule, learner and split trigger from an
-    :class:`~torchrl_stereonav.config.AgentConfig` and runs :meth:`run`. The env
+    Trains a :class:`~torchrl_stereonav.tabular.TabularAgent` built from an
+    :class:`~torchrl_stereonav.config.AgentConfig` (``trainer.tabular_agent``: the map,
+    table, exploration rule, learner and split trigger, also as ``trainer.quantizer``,
+    ``.q``, ``.exploration``, ``.learner``, ``.trigger``) through :meth:`run`. The env
     defines the runs: batch ``()`` or ``[B]`` is one run (``runs`` is None and
     counters are ints), ``[R, B]`` is R runs (``runs == R``; counters are per run),
     seeded with ``env.seeds``. Run ``r``'s starts and exploration come from its own
@@ -141,26 +142,22 @@ class OnlineTrainer:
         self.tabular = q_module is None
         if not self.tabular and self.runs is not None:
             raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
-        self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=self.runs, max_cells=agent.max_cells)
+        num_actions = env.config.num_actions
+        if self.tabular:  # the map, table, exploration, learner and trigger, wired (the env holds none of it)
+            self.tabular_agent = TabularAgent(agent, seeds=self.seeds, runs=self.runs, num_actions=num_actions,
+                                              image_width=env.config.image_width)  # fmt: skip
+            parts = self.tabular_agent
+            self.quantizer, self.q, self.exploration = parts.quantizer, parts.q, parts.exploration
+            self.learner, self.trigger = parts.learner, parts.trigger
+        else:  # a network: the same exploration rule and learner; the map only labels cells
+            self.tabular_agent = None
+            self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=self.runs, max_cells=agent.max_cells)
+            self.q, self.exploration = q_module, make_exploration(agent, self.seeds, self.runs)
+            self.learner, self.trigger = make_learner(agent, q_module), None
         transform = self.quantizer if observation_transform is None else Compose(observation_transform, self.quantizer)
         self.env = TransformedEnv(env, transform)
         self.observation_transform = observation_transform
-        num_actions = env.config.num_actions
-        self.q = TabularQ(agent.max_cells, num_actions, runs=self.runs,
-                          forgive_clean=agent.forgive_clean) if self.tabular else q_module  # fmt: skip
-        if self.runs is None:
-            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seed=self.seeds[0])
-        else:
-            self.exploration = PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(self.seeds))
         self.policy = TensorDictSequential(self.q, self.exploration)
-        self.learner = WatkinsQLambda(self.q, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam,
-                                      trace=agent.trace, alpha_visits=agent.alpha_visits,
-                                      lost_credit=agent.lost_credit)  # fmt: skip
-        self.trigger = SplitTrigger(
-            self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
-            loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits,
-            split_mixed=agent.split_mixed,
-        ) if self.tabular else None  # fmt: skip
         runs, rows = self.num_runs, env.batch_size.numel()
         self._frames = torch.zeros(runs, dtype=torch.int64)
         self._episodes = torch.zeros(runs, dtype=torch.int64)
@@ -383,11 +380,10 @@ class OnlineTrainer:
             del td_next["_step"]
             transition.set("_step", mask)
         transition.set(("next", "action"), td_next.get("action"))
-        self.learner.update(transition)
-        if self.trigger is not None:
-            pairs = self.trigger.observe(transition, mask)
-            if pairs.numel() and self.trigger.split(pairs):
-                td_next.set("state_index", self.quantizer.lookup(td_next.get("physical_state")))
+        if self.tabular_agent is None:
+            self.learner.update(transition)
+        elif self.tabular_agent.learn(transition, mask):
+            self.tabular_agent.relookup(td_next)  # the pending states' cells in the split map
         if self.replay_buffer is not None:
             stored = transition.exclude("_step")
             if self.runs is not None:  # so that StateIndexRelookup can look cells up in their run's map
