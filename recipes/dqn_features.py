@@ -31,7 +31,7 @@ from torchrl.modules import MLP  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, StateFeatures, run_seeds, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, StateFeatures, run_seeds, train_dqn  # noqa: E402
 from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
 
 
@@ -40,6 +40,9 @@ class Config(DQNRecipeConfig, RunOptions):
     """DQN settings (each field is a command-line option; env/dqn/eval ones dotted)."""
 
     out: Path = field(default=Path("runs/dqn_features"), metadata={"help": "output directory"})
+    # 22,016 steps: the budget the tabular paper preset is compared at (about 22k), checked on
+    # the validation starts (seed 7) over seeds 0-7 before the tests: 98% caught, worst seed 84%.
+    dqn: DQNSettings = field(default_factory=lambda: DQNSettings(frames=22_016))
     hidden: int = field(default=64, metadata={"help": "MLP width (two hidden layers)"})
 
     def __post_init__(self) -> None:
