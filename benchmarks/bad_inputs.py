@@ -3,7 +3,8 @@
 Every case calls the public API (env, configs, trainer, checkpoints, recipes) with
 one bad input, under a time limit, and is classified:
 
-- ``clear``: a ValueError / TypeError (or a recipe's exit with its message) that
+- ``clear``: a ValueError / TypeError, a KeyError naming missing keys (TorchRL's way), or a
+  recipe's exit with its message, that
   names what is wrong (the case's words are all in the message);
 - ``late``: a clear error, but only after the recipe wrote to its output folder;
 - ``obscure``: any other exception, or one whose message does not name the input;
@@ -299,6 +300,32 @@ def _infinite_reward(folder):
     WatkinsQLambda(TabularQ(4, 2)).update(step)
 
 
+def _collector_batch(batch_size=(1, 6)):
+    """A ``[1, 6]`` batch of a TorchRL Collector for a tabular agent's loss."""
+    from torchrl.collectors import Collector
+
+    from torchrl_stereonav.tabular import TabularAgent
+
+    agent = TabularAgent()
+    env = StereoNavEnv(batch_size=batch_size[:-1], seed=0)
+    collector = Collector(env, agent.collector_policy(env), frames_per_batch=batch_size[0] * batch_size[-1],
+                          total_frames=batch_size[0] * batch_size[-1], auto_register_policy_transforms=False)  # fmt: skip
+    return agent, next(iter(collector))
+
+
+def _loss_missing_keys(folder):
+    # A batch without the reward and the exploration's flag: the loss names both.
+    agent, batch = _collector_batch()
+    agent.loss()(batch.exclude(("next", "reward"), "ambiguous"))
+
+
+def _loss_broken_trajectory(folder):
+    # A row whose trajectory id changes without a done: not one robot's steps.
+    agent, batch = _collector_batch()
+    batch["collector", "traj_ids"][0, 3:] += 5
+    agent.loss()(batch)
+
+
 def _serial_env(folder):
     from torchrl.envs import SerialEnv
 
@@ -436,6 +463,10 @@ def cases() -> list[Case]:
             OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[0])).state_dict(),
             OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[1])).state_dict()]), ("B",)),  # fmt: skip
         c("learner", "an infinite reward", _infinite_reward, ("non-finite", "run", "cell")),
+        c("learner", "QLambdaLoss on a batch without reward and ambiguous", _loss_missing_keys,
+          ("'next', 'reward'", "ambiguous")),  # fmt: skip
+        c("learner", "QLambdaLoss on a row that changes trajectory without a done", _loss_broken_trajectory,
+          ("trajectory", "without ending")),  # fmt: skip
         # --- checkpoints
         c("checkpoint", "a text file", junk(b"epoch 3, loss 0.1\n" * 20), ("checkpoint",)),
         c("checkpoint", "an empty file", junk(b""), ("checkpoint",)),
@@ -489,6 +520,16 @@ def cases() -> list[Case]:
         c("recipe", "dqn_features --device cuda", recipe("dqn_features.py", *dqn("--device", "cuda")), ("device",)),
         c("recipe", "dqn_pixels --dqn.buffer_size 0", recipe("dqn_pixels.py", *dqn("--dqn.buffer_size", "0")),
           ("buffer_size",)),  # fmt: skip
+        c("recipe", "collector_qlambda --frames 100 (not a multiple of 8 steps per batch)",
+          recipe("collector_qlambda.py", "--seeds", "0", "--frames", "100", "--no-progress"), ("frames_per_robot",)),
+        c("recipe", "collector_qlambda --frames-per-robot 0",
+          recipe("collector_qlambda.py", "--seeds", "0", "--frames-per-robot", "0", "--no-progress"),
+          ("frames_per_robot",)),  # fmt: skip
+        c("recipe", "qlambda_network --reward-scale 0",
+          recipe("qlambda_network.py", "--seeds", "0", "--reward-scale", "0", "--no-progress"), ("reward_scale",)),
+        c("recipe", "qlambda_network --agent.alpha_visits 10",
+          recipe("qlambda_network.py", "--seeds", "0", "--agent.alpha_visits", "10", "--no-progress"),
+          ("alpha_visits",)),  # fmt: skip
         c("recipe", "demo_rollout --starts 0", recipe("demo_rollout.py", "--starts", "0", "--no-progress"),
           ("starts",)),  # fmt: skip
         c("recipe", "--out holding another run", _existing_out, ("--overwrite",)),
@@ -522,8 +563,8 @@ def classify(case: Case, timeout: int) -> tuple[str, str]:
         message = str(error)
         named = all(w.lower() in message.lower() for w in case.words)
         return ("late" if error.wrote else "clear") if named and not case.idiom else "obscure", message
-    except (ValueError, TypeError) as error:
-        message = f"{type(error).__name__}: {error}"
+    except (ValueError, TypeError, KeyError) as error:  # a KeyError naming the missing keys: TorchRL's convention
+        message = f"{type(error).__name__}: {error.args[0] if isinstance(error, KeyError) and error.args else error}"
         named = all(w.lower() in message.lower() for w in case.words)
         return "clear" if named and not case.idiom else "obscure", message
     except BaseException as error:  # noqa: BLE001 - anything else is what this counts
