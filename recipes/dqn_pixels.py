@@ -80,18 +80,32 @@ def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float
                                 prefix=f"seed{seed}/")  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts = evaluation_starts(base.config.replace(from_pixels=False), config.eval.starts, config.eval.seed)
-    pipeline = image_pipeline(config.downsample)
-    with torch.no_grad():
+    with torch.no_grad():  # a fresh image pipeline: the tests keep its 2 x 60 x 80 observations, not the images
         result = evaluate(base.config, None, q_module.cpu(), starts, max_steps=config.eval.max_steps,
-                          ties=config.eval.ties, observation_transform=lambda td: pipeline(td))  # fmt: skip
+                          ties=config.eval.ties, observation_transform=image_pipeline(config.downsample))  # fmt: skip
     return result, curve, train_seconds
 
 
 METHOD = "torchrl DQNLoss + QValueActor, CNN on both images (2 x 60 x 80)"
 
 
+def fixed_mmap_threshold() -> None:
+    """Lets glibc give the images' memory back: the greedy tests render 100 starts' images,
+    about 100 MB a step, and glibc's dynamic mmap threshold then keeps every freed block on
+    its heap. One seed's 200-step tests grew to 24 GB and were killed for memory on this
+    24-GB machine; with a fixed 1-MiB threshold (``mallopt(M_MMAP_THRESHOLD)``) the same
+    rollout peaks at 3.1 GB. Elsewhere than glibc this does nothing."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6").mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD = -3
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> dict:
     # --resume trains the unfinished seeds, as in dqn_features.py.
+    fixed_mmap_threshold()
     config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="dqn_pixels",
                                         keep_on_resume=True, replays_logs=False)  # fmt: skip
     print(f"config: {config_to_dict(config)}")

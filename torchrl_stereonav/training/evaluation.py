@@ -215,10 +215,12 @@ def _rollout_tests(test_config, quantizer, q_module, starts, max_steps, seed, ti
     device = torch.device("cpu")
     batch = [n] if runs is None else [runs, n]
     transforms = [t for t in (observation_transform, None if quantizer is None else quantizer.clone()) if t is not None]
-    if config.from_pixels:  # a rollout would keep every image of every step
-        transforms.append(ExcludeTransform("pixels_left", "pixels_right"))
     base = StereoNavEnv(test_config, batch_size=batch, seed=0, device=device)
     env = TransformedEnv(base, Compose(*transforms)) if transforms else base
+    if config.from_pixels:  # a rollout would keep every image of every step: drop those still there
+        images = [key for key in ("pixels_left", "pixels_right") if key in env.observation_spec.keys()]
+        if images:
+            env = TransformedEnv(env, ExcludeTransform(*images))
     ambiguous = "greedy" if greedy_prob == 1.0 else "random"
     if runs is None:
         rule = PaperExploration(greedy_prob=greedy_prob, ambiguous=ambiguous, seed=seed, stream=TEST_STREAM)
