@@ -300,16 +300,16 @@ def _infinite_reward(folder):
     WatkinsQLambda(TabularQ(4, 2)).update(step)
 
 
-def _collector_batch(batch_size=(1, 6)):
-    """A ``[1, 6]`` batch of a TorchRL Collector for a tabular agent's loss."""
+def _collector_batch():
+    """A ``[1, 6]`` batch (one robot, 6 steps) of a TorchRL Collector for a tabular agent's loss."""
     from torchrl.collectors import Collector
 
     from torchrl_stereonav.tabular import TabularAgent
 
     agent = TabularAgent()
-    env = StereoNavEnv(batch_size=batch_size[:-1], seed=0)
-    collector = Collector(env, agent.collector_policy(env), frames_per_batch=batch_size[0] * batch_size[-1],
-                          total_frames=batch_size[0] * batch_size[-1], auto_register_policy_transforms=False)  # fmt: skip
+    env = StereoNavEnv(batch_size=[1], seed=0)
+    collector = Collector(env, agent.collector_policy(env), frames_per_batch=6, total_frames=6,
+                          auto_register_policy_transforms=False)  # fmt: skip
     return agent, next(iter(collector))
 
 

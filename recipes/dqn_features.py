@@ -31,8 +31,7 @@ from torchrl.modules import MLP  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, StateFeatures, run_seeds, train_dqn  # noqa: E402
-from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, StateFeatures, run_seeds, test_network, train_dqn  # noqa: E402
 
 
 @dataclass
@@ -65,11 +64,7 @@ def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float
     q_module, curve = train_dqn(env, value_net, ["physical_state"], config.dqn, logger=logger,
                                 progress=config.progress, prefix=f"seed{seed}/")  # fmt: skip
     train_seconds = time.perf_counter() - started
-    starts = evaluation_starts(base.config, config.eval.starts, config.eval.seed)
-    with torch.no_grad():
-        result = evaluate(base.config, None, q_module.cpu(), starts, max_steps=config.eval.max_steps,
-                          ties=config.eval.ties)  # fmt: skip
-    return result, curve, train_seconds
+    return test_network(base.config, q_module, config.eval), curve, train_seconds
 
 
 METHOD = "torchrl DQNLoss + QValueActor, MLP on (x_left, d')"

@@ -30,8 +30,7 @@ from torchrl.modules import MLP, ConvNet  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, run_seeds, train_dqn  # noqa: E402
-from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, run_seeds, test_network, train_dqn  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
 
 IMAGES = ["pixels_left", "pixels_right"]
@@ -79,10 +78,8 @@ def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float
     q_module, curve = train_dqn(env, value_net, ["pixels"], config.dqn, logger=logger, progress=config.progress,
                                 prefix=f"seed{seed}/")  # fmt: skip
     train_seconds = time.perf_counter() - started
-    starts = evaluation_starts(base.config.replace(from_pixels=False), config.eval.starts, config.eval.seed)
-    with torch.no_grad():  # a fresh image pipeline: the tests keep its 2 x 60 x 80 observations, not the images
-        result = evaluate(base.config, None, q_module.cpu(), starts, max_steps=config.eval.max_steps,
-                          ties=config.eval.ties, observation_transform=image_pipeline(config.downsample))  # fmt: skip
+    # A fresh image pipeline: the tests keep its 2 x 60 x 80 observations, not the images.
+    result = test_network(base.config, q_module, config.eval, observation_transform=image_pipeline(config.downsample))
     return result, curve, train_seconds
 
 

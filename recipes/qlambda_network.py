@@ -36,8 +36,8 @@ from torchrl.envs import RewardScaling  # noqa: E402
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
 from torchrl_stereonav.config import BEST, AgentConfig, EvalConfig, check_device, check_int, check_real, check_seeds  # noqa: E402
-from torchrl_stereonav.dqn import StateFeatures, run_seeds  # noqa: E402
-from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.dqn import StateFeatures, run_seeds, test_network  # noqa: E402
+from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
 NETWORK = BEST.replace(alpha=1e-3, alpha_visits=None)
 """The best preset's learner for a network: alpha 1e-3 (a table's 0.6 would be a huge
@@ -83,9 +83,7 @@ def train_and_test(config: Config, seed: int) -> tuple[dict, list, float]:
                             observation_transform=RewardScaling(loc=0.0, scale=config.reward_scale))  # fmt: skip
     records = trainer.run(episodes=config.episodes, progress=config.progress)
     train_seconds = time.perf_counter() - started
-    starts = evaluation_starts(env.config, config.eval.starts, config.eval.seed)
-    with torch.no_grad():
-        result = evaluate(env.config, None, q.cpu(), starts, max_steps=config.eval.max_steps, ties=config.eval.ties)
+    result = test_network(env.config, q, config.eval)
     curve = [(int(r["frame"]), float(r["caught"])) for r in records]  # (frame, caught) per episode
     return result, curve, train_seconds
 

@@ -24,7 +24,8 @@ from tqdm import tqdm
 from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real, check_seeds
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "StateFeatures", "dqn_results", "run_seeds", "train_dqn"]
+__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "StateFeatures", "dqn_results", "run_seeds", "test_network",
+           "train_dqn"]
 
 
 @dataclass(frozen=True)
@@ -254,6 +255,20 @@ def train_dqn(
     bar.close()
     collector.shutdown()
     return TensorDictModule(value_net, in_keys=list(in_keys), out_keys=["action_value"]), curve
+
+
+def test_network(config: StereoNavConfig, q_module: nn.Module, eval_config: EvalConfig, *,
+                 observation_transform: Any | None = None) -> dict:
+    """A network recipe's greedy tests: :func:`~torchrl_stereonav.training.evaluate` of
+    ``q_module`` (moved to the CPU) from the fixed starts of ``eval_config`` in the task
+    ``config``, without gradients. ``observation_transform``: a fresh TorchRL transform
+    that turns the env's outputs into the network's input (e.g. an image pipeline)."""
+    from torchrl_stereonav.training import evaluate, evaluation_starts
+
+    starts = evaluation_starts(config.replace(from_pixels=False), eval_config.starts, eval_config.seed)
+    with torch.no_grad():
+        return evaluate(config, None, q_module.cpu(), starts, max_steps=eval_config.max_steps, ties=eval_config.ties,
+                        observation_transform=observation_transform)  # fmt: skip
 
 
 def dqn_results(method: str, curve: list[tuple[int, float]], evaluation: dict, **extra) -> dict:

@@ -92,11 +92,6 @@ class TabularAgent:
             loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits, split_mixed=agent.split_mixed,
         )  # fmt: skip
 
-    @property
-    def policy(self) -> TensorDictSequential:
-        """``TensorDictSequential(q, exploration)``: the policy of ``TransformedEnv(env, quantizer)``."""
-        return TensorDictSequential(self.q, self.exploration)
-
     def collector_policy(self, env: EnvBase) -> TensorDictSequential:
         """The policy of a TorchRL collector of the bare ``env``, the map lookup first
         (:func:`~torchrl_stereonav.tabular.collector_policy`)."""
@@ -106,14 +101,7 @@ class TabularAgent:
         """A :class:`QLambdaLoss` of this agent's learner and trigger, for collector batches."""
         return QLambdaLoss(self.learner, trigger=self.trigger)
 
-    def learn(self, transition: TensorDictBase, active: torch.Tensor | None = None) -> bool:
-        """One step of every robot: Watkins Q(lambda), then the trigger and its splits;
-        True when a cell was split (the cells of pending states are then stale:
-        :meth:`relookup`). ``active`` leaves the other rows out (runs that stand still)."""
-        self.learner.update(transition)
-        pairs = self.trigger.observe(transition, active)
-        return bool(pairs.numel()) and bool(self.trigger.split(pairs))
-
     def relookup(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Writes ``state_index`` of ``tensordict``'s ``physical_state`` in the current map."""
+        """Writes ``state_index`` of ``tensordict``'s ``physical_state`` in the current map
+        (after a split of :func:`~torchrl_stereonav.tabular.loss.learn_step`)."""
         return tensordict.set("state_index", self.quantizer.lookup(tensordict.get("physical_state")))

@@ -19,7 +19,23 @@ from torchrl_stereonav.tabular.q_table import TabularQ
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 from torchrl_stereonav.transforms.quantizer import CellLookup
 
-__all__ = ["QLambdaLoss", "collector_policy"]
+__all__ = ["QLambdaLoss", "collector_policy", "learn_step"]
+
+
+def learn_step(learner: WatkinsQLambda, trigger: SplitTrigger | None, transition: TensorDictBase,
+               active: torch.Tensor | None = None) -> tuple[torch.Tensor, bool]:  # fmt: skip
+    """One step of every robot: Watkins Q(lambda), then the trigger (if any) and its splits.
+
+    Returns ``(delta, split)``: the TD errors and whether a cell was split (the cells of
+    pending states are then stale). ``active`` leaves the other rows out of the trigger
+    (runs that stand still; the learner reads the transition's ``"_step"``). What
+    :class:`QLambdaLoss` and the step-by-step loop of
+    :class:`~torchrl_stereonav.training.OnlineTrainer` both do."""
+    delta = learner.update(transition)
+    if trigger is None:
+        return delta, False
+    pairs = trigger.observe(transition, active)
+    return delta, bool(pairs.numel()) and bool(trigger.split(pairs))
 
 
 class QLambdaLoss(LossModule):
@@ -273,13 +289,9 @@ class QLambdaLoss(LossModule):
             if self.trigger is not None and self.trigger.split_ambiguous:
                 entries["ambiguous"] = step.get(keys.ambiguous)
             transition = TensorDict(entries, step.batch_size)
-        delta = self.learner.update(transition)
+        delta, _ = learn_step(self.learner, self.trigger, transition)
         totals[0] += float(delta.abs().sum())
         totals[1] += delta.numel()
-        if self.trigger is not None:
-            pairs = self.trigger.observe(transition)
-            if pairs.numel():
-                self.trigger.split(pairs)
 
     # ------------------------------------------------------------------ state
     def get_extra_state(self) -> dict:

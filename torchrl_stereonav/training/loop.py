@@ -45,6 +45,7 @@ from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.statemap import SplitTrigger
 from torchrl_stereonav.tabular.agent import TabularAgent, make_exploration, make_learner
+from torchrl_stereonav.tabular.loss import learn_step
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
@@ -380,9 +381,7 @@ class OnlineTrainer:
             del td_next["_step"]
             transition.set("_step", mask)
         transition.set(("next", "action"), td_next.get("action"))
-        if self.tabular_agent is None:
-            self.learner.update(transition)
-        elif self.tabular_agent.learn(transition, mask):
+        if learn_step(self.learner, self.trigger, transition, mask)[1]:  # a split (tables only)
             self.tabular_agent.relookup(td_next)  # the pending states' cells in the split map
         if self.replay_buffer is not None:
             stored = transition.exclude("_step")
