@@ -34,5 +34,10 @@ def pytest_configure(config):
     # with TorchRL's default "spawn", so what pickles is tested the same way.
     import multiprocessing
 
+    import multiprocessing.forkserver
+
     multiprocessing.set_forkserver_preload(["torch", "torchrl", "torchrl_stereonav", "torchrl_stereonav.training"])
     multiprocessing.set_start_method("forkserver", force=True)
+    # Started now, the server imports those (about 5 s) on the other core while the tests
+    # are collected and the first ones run, not when the first worker is asked for.
+    multiprocessing.forkserver.ensure_running()

@@ -29,7 +29,6 @@ import json
 import math
 import os
 import pickle
-import runpy
 import signal
 import sys
 import tempfile
@@ -48,6 +47,7 @@ from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
+from torchrl_stereonav.sweep import run_script  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, concat_runs, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -89,11 +89,10 @@ def recipe(name: str, *args: str, out_name: str = "run", expect_exit: bool = Tru
     def call(folder: Path):
         out = folder / out_name
         before = sorted(p.name for p in out.iterdir()) if out.exists() else None
-        argv, err = sys.argv, io.StringIO()
-        sys.argv = [str(RECIPES / name), "--out", str(out), *args]
+        err = io.StringIO()
         try:
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-                runpy.run_path(str(RECIPES / name), run_name="__main__")
+                run_script(RECIPES / name, ["--out", str(out), *args])
         except SystemExit as error:
             text = f"{error.code if isinstance(error.code, str) else ''}\n{err.getvalue()}"
             # tyro's refusals are a box: its text without the frame, up to the pointer to --help.
@@ -103,8 +102,6 @@ def recipe(name: str, *args: str, out_name: str = "run", expect_exit: bool = Tru
             message = " ".join(lines[:cut] or lines[-1:])
             after = sorted(p.name for p in out.iterdir()) if out.exists() else None
             raise RecipeRefused(message, wrote=after != before) from None
-        finally:
-            sys.argv = argv
         return None
 
     return call
@@ -112,12 +109,12 @@ def recipe(name: str, *args: str, out_name: str = "run", expect_exit: bool = Tru
 
 def tiny(*extra: str) -> tuple[str, ...]:
     return ("--seeds", "0", "--episodes", "2", "--eval.starts", "3", "--env.max_episode_steps", "30",
-            "--no-progress", *extra)  # fmt: skip
+            "--no-progress", "--no-figures", *extra)  # fmt: skip
 
 
 def dqn(*extra: str) -> tuple[str, ...]:
     return ("--seeds", "0", "--dqn.frames", "128", "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
-            "--no-progress", *extra)  # fmt: skip
+            "--no-progress", "--no-figures", *extra)  # fmt: skip
 
 
 def env_reset(batch=(), **overrides):
@@ -254,7 +251,7 @@ def _interrupted_save_keeps_the_old(folder):
 
 def _ctrl_c_then_resume(folder):
     args = ("--seeds", "0-1", "--episodes", "8", "--eval.starts", "3", "--env.max_episode_steps", "40",
-            "--no-progress")  # fmt: skip
+            "--no-progress", "--no-figures")  # fmt: skip
     with contextlib.suppress(RecipeRefused):
         recipe("state_map.py", *args, out_name="whole")(folder)
     original, count = OnlineTrainer._step, [0]

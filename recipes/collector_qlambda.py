@@ -138,7 +138,8 @@ def main(argv: list[str] | None = None) -> dict:
         difference[key] = difference_ci([r[key] for r in figures["collector"]["runs"]],
                                         [r[key] for r in figures["own"]["runs"]], bounds=BOUNDS.get(key))  # fmt: skip
         agree[key] = difference[key]["ci95_low"] <= 0.0 <= difference[key]["ci95_high"]
-    comparison_figure(figures["own"]["runs"], figures["collector"]["runs"], config.out / "comparison.png")
+    if config.figures:
+        comparison_figure(figures["own"]["runs"], figures["collector"]["runs"], config.out / "comparison.png")
     results = {**figures, "difference": difference, "agree": agree, "frames": config.frames, "frames_per_robot": config.frames_per_robot}
     write_json(config.out / "results.json", results)
     run_dir.complete()

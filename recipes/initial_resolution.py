@@ -90,6 +90,33 @@ class Config(ExperimentConfig, TrainOptions):
         return {name: PRESETS[name].replace(**changes) for name in names}
 
 
+def figure(config: Config, agents: dict, curves: list, summary: dict, oracle_mean: float) -> None:
+    """Mean greedy-test steps against learning episodes, one curve per preset and start
+    resolution, with 95% bands and the oracle's mean (``initial_resolution.png``)."""
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    width = config.env.image_width
+    for name, segments in curves:
+        curve = [point["mean_steps"] for point in summary[name][str(segments)]]
+        widths = {width * (i + 1) // segments - width * i // segments for i in range(segments)}
+        step = f"{min(widths)}" if len(widths) == 1 else f"{min(widths)}-{max(widths)}"
+        n_d = agents[name].n_d
+        color = f"C{config.segments.index(segments)}"
+        style = ("-", "--", ":", "-.")[list(agents).index(name) % 4]
+        ax.plot(config.episodes, [c["mean"] for c in curve], marker="o", color=color, linestyle=style,
+                label=f"{name}: x step {step} px ({segments} x {n_d} = {n_d * segments} cells)")  # fmt: skip
+        if len(config.seeds) > 1:
+            ax.fill_between(config.episodes, [c["ci95_low"] for c in curve], [c["ci95_high"] for c in curve],
+                            color=color, alpha=0.15)  # fmt: skip
+    ax.axhline(oracle_mean, color="k", linestyle=":", label=f"oracle ({oracle_mean:.2f})")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("learning episodes")
+    ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
+    ax.set_title(f"initial resolution, {len(config.seeds)} seeds, mean and 95% interval")
+    ax.legend(fontsize="small")
+    save_figure(fig, config.out / "initial_resolution.png")
+
+
 def main(argv: list[str] | None = None) -> dict:
     config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0],
                                         exp_name="initial_resolution")  # fmt: skip
@@ -152,28 +179,8 @@ def main(argv: list[str] | None = None) -> dict:
         ]  # fmt: skip
     bar.close()
 
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    width = config.env.image_width
-    for name, segments in curves:
-        curve = [point["mean_steps"] for point in summary[name][str(segments)]]
-        widths = {width * (i + 1) // segments - width * i // segments for i in range(segments)}
-        step = f"{min(widths)}" if len(widths) == 1 else f"{min(widths)}-{max(widths)}"
-        n_d = agents[name].n_d
-        color = f"C{config.segments.index(segments)}"
-        style = ("-", "--", ":", "-.")[list(agents).index(name) % 4]
-        ax.plot(config.episodes, [c["mean"] for c in curve], marker="o", color=color, linestyle=style,
-                label=f"{name}: x step {step} px ({segments} x {n_d} = {n_d * segments} cells)")  # fmt: skip
-        if len(config.seeds) > 1:
-            ax.fill_between(config.episodes, [c["ci95_low"] for c in curve], [c["ci95_high"] for c in curve],
-                            color=color, alpha=0.15)  # fmt: skip
-    ax.axhline(oracle_mean, color="k", linestyle=":", label=f"oracle ({oracle_mean:.2f})")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("learning episodes")
-    ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
-    ax.set_title(f"initial resolution, {len(config.seeds)} seeds, mean and 95% interval")
-    ax.legend(fontsize="small")
-    save_figure(fig, config.out / "initial_resolution.png")
+    if config.figures:
+        figure(config, agents, curves, summary, oracle_mean)
 
     results = {
         "presets": {name: dataclasses.asdict(agent) for name, agent in agents.items()},

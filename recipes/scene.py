@@ -94,7 +94,10 @@ def main(argv: list[str] | None = None) -> dict:
         axi.axvline(int(td[column]), color="tab:red", linewidth=0.8)
         axi.set_title(f"{title}: {column} = {int(td[column])}")
         axi.set_xlabel("column (px)")
-    save_figure(fig, config.out / "scene.png")
+    if config.figures:
+        save_figure(fig, config.out / "scene.png")
+    else:
+        plt.close(fig)
 
     depth = rig.focal * rig.baseline / float(td["disparity"])
     results = {

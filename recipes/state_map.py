@@ -103,13 +103,13 @@ def main(argv: list[str] | None = None) -> dict:
     for key, figure in summary.items():
         logger.log_scalar(f"eval/{key}", figure["mean"], step=config.episodes)
 
-    # The first seed's map; cells never updated (all values 0) are left unfilled.
-    table = trainer.q.values[0, : trainer.quantizer.map.run_cells(0)]
-    greedy = torch.where((table == 0).all(dim=1), -1, table.argmax(dim=1))
-    ax = plot_state_map(trainer.quantizer, greedy_action=greedy, action_names=ACTION_NAMES, run=0)
-    ax.set_title(ax.get_title() + f" (seed {config.seeds[0]})")
-    save_figure(ax.figure, config.out / "state_map.png")
-    learning_curve(records, len(config.seeds), config.out / "learning_curve.png")
+    if config.figures:  # the first seed's map; cells never updated (all values 0) are left unfilled
+        table = trainer.q.values[0, : trainer.quantizer.map.run_cells(0)]
+        greedy = torch.where((table == 0).all(dim=1), -1, table.argmax(dim=1))
+        ax = plot_state_map(trainer.quantizer, greedy_action=greedy, action_names=ACTION_NAMES, run=0)
+        ax.set_title(ax.get_title() + f" (seed {config.seeds[0]})")
+        save_figure(ax.figure, config.out / "state_map.png")
+        learning_curve(records, len(config.seeds), config.out / "learning_curve.png")
     state = trainer.state_dict()  # once; every seed's checkpoint is a slice of it
     for run, seed in enumerate(config.seeds):
         save_checkpoint(state, config.out / "checkpoints" / f"seed{seed}.pt", run=run)

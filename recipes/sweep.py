@@ -10,8 +10,9 @@ recipe itself, so every per-seed row is what the recipe gives for that seed.
 ``--engine ray`` makes each cell a Ray task (a local cluster of ``--num-cpus``, or
 ``--address`` to join one). Writes, to ``--out``: rows.csv / rows.json (one row per
 variant and seed), summary.csv / summary.json (mean and 95% interval per variant),
-sweep.png, sweep.json (timings), and cells/ (every cell's recipe folder). ``--resume``
-continues an interrupted sweep: finished cells are not rerun.
+sweep.png, sweep.json (timings), and cells/ (every cell's recipe folder; the cells
+draw no figures unless ``--cell-figures``). ``--resume`` continues an interrupted sweep:
+finished cells are not rerun.
 
     python recipes/sweep.py --variants benchmarks/variants/baselines.json --seeds 0-31 --out runs/sweep
     python recipes/sweep.py --recipe initial_resolution --variants FILE --common segments=10 --engine ray
@@ -58,6 +59,8 @@ class Config(RunOptions):
     address: str | None = field(default=None, metadata={"help": "Ray cluster to join (default: a local one)"})
     num_cpus: int | None = field(default=None, metadata={"help": "CPUs of the local Ray cluster (default: all)"})
     metrics: tuple[str, ...] = field(default=(), metadata={"help": "summary fields to plot (default: the recipe's)"})
+    cell_figures: bool = field(default=False, metadata={"help": "each cell draws its recipe's figures too "
+                                                                "(default: --no-figures; the sweep draws sweep.png)"})
 
     def __post_init__(self) -> None:
         if not (RECIPES / f"{self.recipe}.py").is_file() or self.recipe == "sweep":
@@ -117,7 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
                                             keep_on_resume=True)  # fmt: skip
         print(f"config: {config_to_dict(config)}")
         started = time.perf_counter()
-        cells = plan_cells(variants, config.seeds, chunk=config.chunk, out=run_dir.path, common=config.common_args())
+        cells = plan_cells(variants, config.seeds, chunk=config.chunk, out=run_dir.path, common=config.common_args(),
+                           figures=config.cell_figures)  # fmt: skip
         rows, timings = [], []
         bar = tqdm(total=len(cells), disable=not config.progress, desc=f"cells ({engine.name})")
         try:
@@ -139,8 +143,9 @@ def main(argv: list[str] | None = None) -> dict:
     summary = summarize_rows(rows, variants)
     write_tables(run_dir.path, rows, summary)
     metrics = config.metrics or DEFAULT_METRICS.get(config.recipe, ())
-    fig = plot_summary(summary, metrics, f"{config.recipe}: {len(config.seeds)} seeds per variant, mean and 95%")
-    save_figure(fig, run_dir.path / "sweep.png")
+    if config.figures:
+        fig = plot_summary(summary, metrics, f"{config.recipe}: {len(config.seeds)} seeds per variant, mean and 95%")
+        save_figure(fig, run_dir.path / "sweep.png")
     results = {
         "recipe": config.recipe,
         "engine": engine.name,

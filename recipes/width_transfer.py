@@ -96,21 +96,22 @@ def main(argv: list[str] | None = None) -> dict:
                               step=0)  # fmt: skip
         summary[f"{width:g}"]["oracle_mean_steps"] = float(oracle.double().mean())
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    offsets = {"raw": -0.25, "given_width": 0.0, "estimated_width": 0.25}
-    for mode in MODES:
-        stats = [summary[f"{w:g}"][mode]["mean_steps"] for w in config.widths]
-        errors = [[s["mean"] - (s["ci95_low"] or s["mean"]) for s in stats],
-                  [(s["ci95_high"] or s["mean"]) - s["mean"] for s in stats]]  # fmt: skip
-        ax.bar([i + offsets[mode] for i in range(len(config.widths))], [s["mean"] for s in stats], width=0.25,
-               yerr=errors, capsize=2, label=mode)  # fmt: skip
-    ax.plot(range(len(config.widths)), [summary[f"{w:g}"]["oracle_mean_steps"] for w in config.widths],
-            "k:", marker="x", label="oracle")  # fmt: skip
-    ax.set_xticks(range(len(config.widths)), [f"{w * 100:g} cm" for w in config.widths])
-    ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
-    ax.set_title(f"learnt on {train_width * 100:g} cm, tested on other widths ({len(config.seeds)} seeds, 95%)")
-    ax.legend(fontsize="small")
-    save_figure(fig, config.out / "width_transfer.png")
+    if config.figures:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        offsets = {"raw": -0.25, "given_width": 0.0, "estimated_width": 0.25}
+        for mode in MODES:
+            stats = [summary[f"{w:g}"][mode]["mean_steps"] for w in config.widths]
+            errors = [[s["mean"] - (s["ci95_low"] or s["mean"]) for s in stats],
+                      [(s["ci95_high"] or s["mean"]) - s["mean"] for s in stats]]  # fmt: skip
+            ax.bar([i + offsets[mode] for i in range(len(config.widths))], [s["mean"] for s in stats], width=0.25,
+                   yerr=errors, capsize=2, label=mode)  # fmt: skip
+        ax.plot(range(len(config.widths)), [summary[f"{w:g}"]["oracle_mean_steps"] for w in config.widths],
+                "k:", marker="x", label="oracle")  # fmt: skip
+        ax.set_xticks(range(len(config.widths)), [f"{w * 100:g} cm" for w in config.widths])
+        ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
+        ax.set_title(f"learnt on {train_width * 100:g} cm, tested on other widths ({len(config.seeds)} seeds, 95%)")
+        ax.legend(fontsize="small")
+        save_figure(fig, config.out / "width_transfer.png")
 
     results = {
         "train_width": train_width,

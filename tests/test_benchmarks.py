@@ -112,7 +112,7 @@ def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):
 
 def test_the_bad_input_probe_tells_the_outcomes_apart(tmp_path: Path):
     def case(call, words=("x_name",), idiom=False):
-        return bad_inputs.classify(bad_inputs.Case("g", "n", call, words, idiom), timeout=2)[0]
+        return bad_inputs.classify(bad_inputs.Case("g", "n", call, words, idiom), timeout=1)[0]
 
     def hang(folder):
         while True:

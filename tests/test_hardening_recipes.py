@@ -61,9 +61,10 @@ def interrupt_at(monkeypatch, step: int) -> None:
 @pytest.mark.parametrize("recipe, steps", [("state_map.py", (150, 200)), ("width_transfer.py", (40, 200)),
                                            ("initial_resolution.py", (30, 400))])  # fmt: skip
 def test_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, recipe, steps):
-    args = [*SMALL[recipe], "--no-progress"]
+    args = [*SMALL[recipe], "--no-progress", "--no-figures"]
     whole = tmp_path / "whole"
     run_recipe(recipe, "--out", str(whole), *args)
+    assert not list(whole.glob("*.png"))  # --no-figures
     out = tmp_path / "cut"
     for step in steps:  # interrupted twice, resumed twice
         interrupt_at(monkeypatch, step)
@@ -93,14 +94,16 @@ def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
     args = ["--out", str(out), *SMALL["state_map.py"], "--episodes", "2", "--no-progress"]
     run_recipe("state_map.py", *args)
     first = results(out)
+    assert sorted(p.name for p in out.glob("*.png")) == ["learning_curve.png", "state_map.png"]
     rows = {k: len(v.splitlines()) for k, v in logs(out).items()}
     (out / "stray.txt").write_text("from another run")
     with pytest.raises(SystemExit, match="not empty: pass --overwrite"):
         run_recipe("state_map.py", *args)
     assert (out / "stray.txt").exists() and results(out) == first
+    args.append("--no-figures")  # the same results without the figures
     run_recipe("state_map.py", *args, "--overwrite")
     assert not (out / "stray.txt").exists()  # emptied first: nothing of the old run is mixed in
-    assert results(out) == first
+    assert results(out) == first and not list(out.glob("*.png"))
     assert {k: len(v.splitlines()) for k, v in logs(out).items()} == rows  # CSVs not appended to
     with pytest.raises(SystemExit, match="is complete"):
         run_recipe("state_map.py", *args, "--resume")
@@ -112,7 +115,7 @@ def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
 
 def test_resume_refuses_another_config(tmp_path, monkeypatch):
     out = tmp_path / "run"
-    args = ["--out", str(out), *SMALL["state_map.py"], "--no-progress"]
+    args = ["--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures"]
     interrupt_at(monkeypatch, 100)
     with pytest.raises(SystemExit):
         run_recipe("state_map.py", *args)
@@ -165,7 +168,7 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, re
 
 def test_dqn_resume_trains_only_the_unfinished_seeds(tmp_path, monkeypatch):
     args = ["--seeds", "0-2", "--dqn.frames", "256", "--envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
-            "--no-progress"]  # fmt: skip
+            "--no-progress", "--no-figures"]  # fmt: skip
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     run_recipe("dqn_features.py", "--out", str(whole), *args)
     import recipes.dqn_features as recipe
@@ -201,7 +204,7 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     from torchrl_stereonav import _io
 
     whole = tmp_path / "whole"
-    run_recipe("state_map.py", "--out", str(whole), *SMALL["state_map.py"], "--no-progress")
+    run_recipe("state_map.py", "--out", str(whole), *SMALL["state_map.py"], "--no-progress", "--no-figures")
     out = tmp_path / "full"
     original, saved = _io._write_all, {}
 
@@ -221,7 +224,7 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     monkeypatch.setattr(_io, "_write_all", writer_that_fills_the_disk)
     capsys.readouterr()
     with pytest.raises(SystemExit) as stopped:
-        run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress")
+        run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures")
     assert stopped.value.code == 1
     lines = capsys.readouterr().err.strip().splitlines()
     size = len(saved["before"])  # the checkpoints of this run have about the same size
@@ -232,7 +235,7 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     assert (out / "resume.pt").read_bytes() == saved["before"]  # intact, and no temporary file is left
     assert sorted(p.name for p in out.iterdir() if p.name.endswith(".tmp")) == []
     monkeypatch.undo()
-    run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--resume")
+    run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures", "--resume")
     assert results(out) == results(whole)
 
 

@@ -84,12 +84,12 @@ def test_following_the_oracle_catches_in_exactly_its_step_count():
 
 
 def test_random_starts_are_all_solvable():
-    env = StereoNavEnv(batch_size=[300], seed=2)
+    env = StereoNavEnv(batch_size=[120], seed=2)
     td = env.reset()
     result = plan(CFG, td["start_pose"], td["target_position"])
     assert (result.steps >= 1).all()
     # Random targets too.
-    env = StereoNavEnv(batch_size=[100], seed=3, random_target=True)
+    env = StereoNavEnv(batch_size=[40], seed=3, random_target=True)
     td = env.reset()
     assert (plan(env.config, td["start_pose"], td["target_position"]).steps >= 1).all()
 

@@ -5,24 +5,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
-import runpy
-import sys
 from pathlib import Path
 
 import pytest
 
 from torchrl_stereonav.config import PRESETS
+from torchrl_stereonav.sweep import run_script
 
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
 
 def run_recipe(name: str, *args: str) -> None:
-    argv = sys.argv
-    sys.argv = [str(RECIPES / name), *args]
-    try:
-        runpy.run_path(str(RECIPES / name), run_name="__main__")
-    finally:
-        sys.argv = argv
+    """``python recipes/name args``, in this process (:func:`torchrl_stereonav.sweep.run_script`)."""
+    run_script(RECIPES / name, args)
 
 
 def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):

@@ -183,12 +183,13 @@ def test_the_dqn_recipe_gives_its_collector_an_init_tracker(tmp_path):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         run_recipe("dqn_features.py", "--out", str(tmp_path / "dqn"), "--seeds", "0", "--dqn.frames", "128",
-                   "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2", "--no-progress")  # fmt: skip
+                   "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2", "--no-progress", "--no-figures")  # fmt: skip
     assert not [w for w in caught if "InitTracker" in str(w.message)]
 
 
 def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
-    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress"]
+    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress",
+            "--no-figures"]  # fmt: skip
     with pytest.raises(SystemExit, match="--logger must be one of"):
         run_recipe("state_map.py", "--out", str(tmp_path / "a"), "--logger", "nonsense", *args)
     assert not (tmp_path / "a").exists()
@@ -211,7 +212,8 @@ def test_a_logger_that_cannot_start_writes_nothing_and_blocks_no_rerun(tmp_path,
 
     monkeypatch.setattr(loggers, "get_logger", no_api_key)
     monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: object())  # "wandb is installed"
-    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress"]
+    args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress",
+            "--no-figures"]  # fmt: skip
     fresh, kept = tmp_path / "fresh", tmp_path / "kept"
     for out in (fresh, kept):
         with pytest.raises(SystemExit) as stopped:

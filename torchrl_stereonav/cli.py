@@ -29,8 +29,8 @@ from typing import Any, Sequence, TypeVar
 import tyro
 from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec
 
-from torchrl_stereonav._io import DiskFullError, config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
-from torchrl_stereonav.rundir import Interrupt, RunDirectory
+from torchrl_stereonav._io import config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
+from torchrl_stereonav.rundir import Interrupt, RunDirectory, exit_on_interrupt  # noqa: F401  (re-exported)
 
 __all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt",
            "option_names", "parse_config", "parse_seeds", "save_atomic", "start_logger", "start_run", "write_json"]
@@ -194,6 +194,10 @@ class RunOptions:
         progress: tqdm progress bars.
         logger: the TorchRL logger (``get_logger``) the run logs to, in ``out``:
             ``csv`` (default), ``tensorboard``, ``wandb`` or ``mlflow``.
+        figures: draw the recipe's PNG figures (if it draws any); ``--no-figures`` writes
+            the same JSON, logs and checkpoints without them. A sweep's cells run so (the
+            sweep draws its own): one figure takes about 0.2 s to render on a 2-core CPU,
+            more than a small cell's training.
     """
 
     out: Path = dataclasses.field(default=Path("runs/run"), metadata={"help": "output directory"})
@@ -201,6 +205,7 @@ class RunOptions:
     resume: bool = dataclasses.field(default=False, metadata={"help": "continue the interrupted run in --out"})
     progress: bool = dataclasses.field(default=True, metadata={"help": "tqdm progress bars"})
     logger: str = dataclasses.field(default="csv", metadata={"help": "csv, tensorboard, wandb or mlflow"})
+    figures: bool = dataclasses.field(default=True, metadata={"help": "draw the PNG figures (--no-figures: none)"})
 
 
 @dataclasses.dataclass
@@ -281,25 +286,3 @@ def start_logger(kind: str, folder: Path, exp_name: str):
         message = str(error).strip().splitlines()[0] if str(error).strip() else ""
         raise SystemExit(f"error: --logger {kind} could not start ({type(error).__name__}: {message}); "
                          f"nothing was written to {folder}") from None
-
-
-class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers
-    """A recipe's ``__main__`` guard: a ``KeyboardInterrupt`` ends the process with its
-    message and exit status 130 (the shell's for SIGINT) instead of a traceback, and a
-    full disk with one line (:class:`~torchrl_stereonav._io.DiskFullError`: the file and
-    the bytes being written; any other ``ENOSPC``: its message) and exit status 1."""
-
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, kind, error, traceback) -> bool:
-        import errno
-        import sys
-
-        if kind is KeyboardInterrupt:
-            sys.stderr.write(f"{error or 'interrupted'}\n")
-            raise SystemExit(130) from None
-        if isinstance(error, OSError) and error.errno == errno.ENOSPC:
-            sys.stderr.write(f"error: {error if isinstance(error, DiskFullError) else f'the disk is full: {error}'}\n")
-            raise SystemExit(1) from None
-        return False

@@ -137,7 +137,7 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
     ``seed{s}/eval/*`` at its last frame.
 
     Args:
-        config: the recipe's config (its ``seeds``).
+        config: the recipe's config (its ``seeds``, and ``figures`` of its ``RunOptions``).
         run: the recipe's run directory (``path``, ``complete()``).
         train_and_test: ``seed -> (evaluation, curve, train_seconds)``: the greedy tests'
             figures (:func:`~torchrl_stereonav.training.evaluate`), :func:`train_dqn`'s curve
@@ -183,15 +183,16 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
         write_json(path, {**result, "curve": [list(c) for c in curve]})
         runs.append(result)
         curves[seed] = curve
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for seed, curve in curves.items():
-        ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel("catches so far (training)")
-    ax.set_title(title)
-    if len(curves) <= 10:
-        ax.legend(fontsize="small")
-    save_figure(fig, out / "learning_curve.png")
+    if config.figures:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for seed, curve in curves.items():
+            ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("catches so far (training)")
+        ax.set_title(title)
+        if len(curves) <= 10:
+            ax.legend(fontsize="small")
+        save_figure(fig, out / "learning_curve.png")
     results = {"method": method, "seeds": list(seeds), "summary": summarize(runs, SUMMARY_KEYS), "runs": runs,
                "wall_seconds": time.perf_counter() - started}  # fmt: skip
     write_json(out / "results.json", results)

@@ -3,7 +3,8 @@ and :mod:`torchrl_stereonav.experiment` share.
 
 :class:`RunDirectory` keeps one run's results in one folder (a non-empty folder is refused
 unless overwritten or resumed, checkpoints are written atomically); :class:`Interrupt`
-turns Ctrl-C into a stop at the next learning step.
+turns Ctrl-C into a stop at the next learning step; :class:`exit_on_interrupt` is a recipe's
+``__main__`` guard (exit status 130 on Ctrl-C, 1 on a full disk).
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from torchrl_stereonav._io import config_to_dict, save_atomic, write_json
+from torchrl_stereonav._io import DiskFullError, config_to_dict, save_atomic, write_json
 
-__all__ = ["CHECKPOINT", "STATUS", "Interrupt", "RunDirectory"]
+__all__ = ["CHECKPOINT", "STATUS", "Interrupt", "RunDirectory", "exit_on_interrupt"]
 
 
 # Options that change how a run is carried out, not what it computes.
@@ -166,3 +167,25 @@ class Interrupt:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+
+class exit_on_interrupt:  # noqa: N801 - used like contextlib's lower-case managers
+    """A recipe's ``__main__`` guard: a ``KeyboardInterrupt`` ends the process with its
+    message and exit status 130 (the shell's for SIGINT) instead of a traceback, and a
+    full disk with one line (:class:`~torchrl_stereonav._io.DiskFullError`: the file and
+    the bytes being written; any other ``ENOSPC``: its message) and exit status 1."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind, error, traceback) -> bool:
+        import errno
+        import sys
+
+        if kind is KeyboardInterrupt:
+            sys.stderr.write(f"{error or 'interrupted'}\n")
+            raise SystemExit(130) from None
+        if isinstance(error, OSError) and error.errno == errno.ENOSPC:
+            sys.stderr.write(f"error: {error if isinstance(error, DiskFullError) else f'the disk is full: {error}'}\n")
+            raise SystemExit(1) from None
+        return False

@@ -26,12 +26,12 @@ import contextlib
 import csv
 import io
 import json
-import runpy
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
+from torchrl_stereonav.rundir import exit_on_interrupt
 from torchrl_stereonav.stats import figure_ci
 
 __all__ = [
@@ -139,8 +139,10 @@ class Cell:
 
 
 def plan_cells(variants: dict[str, dict], seeds: Sequence[int], *, chunk: int, out: Path,
-               common: Sequence[str] = ()) -> list[Cell]:  # fmt: skip
-    """Every variant's seeds cut into chunks of ``chunk`` (0: all in one cell), in variant order."""
+               common: Sequence[str] = (), figures: bool = False) -> list[Cell]:  # fmt: skip
+    """Every variant's seeds cut into chunks of ``chunk`` (0: all in one cell), in variant order.
+
+    The cells run with ``--no-figures`` (the sweep draws its own summary) unless ``figures``."""
     seeds = tuple(seeds)
     size = len(seeds) if chunk == 0 else chunk
     cells = []
@@ -148,7 +150,8 @@ def plan_cells(variants: dict[str, dict], seeds: Sequence[int], *, chunk: int, o
         for start in range(0, len(seeds), size):
             part = seeds[start : start + size]
             label = f"seeds_{part[0]}-{part[-1]}" if len(part) > 1 else f"seed_{part[0]}"
-            args = (*common, *override_args(overrides), "--seeds", *map(str, part), "--no-progress")
+            args = (*common, *override_args(overrides), "--seeds", *map(str, part), "--no-progress",
+                    *(() if figures else ("--no-figures",)))  # fmt: skip
             cells.append(Cell(name, part, args, out / "cells" / name / label))
     return cells
 
@@ -158,6 +161,42 @@ def _status(folder: Path) -> dict:
         return json.loads((folder / "status.json").read_text())
     except (OSError, ValueError):
         return {}
+
+
+_SCRIPTS: dict[Path, Any] = {}
+
+
+def run_script(path: str | Path, args: Sequence[str]) -> None:
+    """Runs the recipe script at ``path`` with the command-line ``args`` in this process, as
+    ``python path args`` does: its ``main(args)`` under
+    :class:`~torchrl_stereonav.rundir.exit_on_interrupt`, so that it ends in a
+    ``SystemExit`` as a process would (2 refused options, 130 Ctrl-C, 1 a full disk) or
+    returns.
+
+    The script is loaded once per process and kept (as the module ``_recipe_<name>``): a
+    second run reuses its module and tyro's parse of its config's help, which would cost
+    30-60 ms a run on a 2-core CPU. Recipes keep no state between runs in their modules.
+    """
+    import importlib.util
+
+    path = Path(path).resolve()
+    module = _SCRIPTS.get(path)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(f"_recipe_{path.stem}", path)
+        if path.suffix != ".py" or not path.is_file() or spec is None or spec.loader is None:
+            raise ValueError(f"path must name a recipe script (a .py file), got {str(path)!r}")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # dataclasses and tyro resolve its annotations there
+        try:
+            spec.loader.exec_module(module)
+            if not callable(getattr(module, "main", None)):
+                raise ValueError(f"path must name a recipe script with a main(argv) function, got {str(path)!r}")
+        except BaseException:
+            del sys.modules[spec.name]
+            raise
+        _SCRIPTS[path] = module
+    with exit_on_interrupt():
+        module.main(list(args))
 
 
 def run_cell(recipe: str | Path, cell: Cell) -> list[dict]:
@@ -175,18 +214,16 @@ def run_cell(recipe: str | Path, cell: Cell) -> list[dict]:
         elif cell.out.exists():
             args.append("--overwrite")  # a cell that never started its run: nothing to keep
         cell.out.parent.mkdir(parents=True, exist_ok=True)
-        argv, log = sys.argv, io.StringIO()
-        sys.argv = [str(recipe), *args]
+        log = io.StringIO()
         try:
             with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-                runpy.run_path(str(recipe), run_name="__main__")
+                run_script(recipe, args)
         except SystemExit as error:
             if error.code == 130:  # the recipe saved its checkpoint on Ctrl-C: the sweep stops too
                 raise KeyboardInterrupt(f"cell {cell.name} interrupted; continue the sweep with --resume") from None
             if error.code not in (0, None):
                 raise RuntimeError(f"cell {cell.name} failed (exit {error.code}): {log.getvalue()[-2000:]}") from None
         finally:
-            sys.argv = argv
             if cell.out.exists():
                 (cell.out / "log.txt").write_text(log.getvalue())
     return cell_rows(recipe.stem, cell)
