@@ -50,6 +50,7 @@ import torch
 from torch import nn
 
 from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.statemap.edges import log_edges, uniform_edges
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitResult
@@ -223,6 +224,21 @@ class HybridStateMap(nn.Module):
         return offsets
 
     # ------------------------------------------------------------------ lookup
+    @staticmethod
+    def _check_states(physical_state) -> None:
+        """The dtype and shape of physical states (an integer tensor ``[..., 2]``)."""
+        if not isinstance(physical_state, torch.Tensor) or physical_state.dtype not in (
+            torch.int64, torch.int32, torch.int16, torch.uint8,
+        ):  # fmt: skip
+            raise TypeError(
+                "physical_state must be an integer tensor [..., 2] of (x_left, pseudo_disparity), "
+                f"got {getattr(physical_state, 'dtype', type(physical_state).__name__)}"
+            )
+        if physical_state.shape[-1:] != (2,):
+            raise ValueError(
+                f"physical_state must have a last dimension of 2, got shape {tuple(physical_state.shape)}"
+            )
+
     def grid_index(self, physical_state: torch.Tensor, *, validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """Grid coordinates ``(x, d' - d_low)`` of ``[..., 2]`` physical states.
 
@@ -231,17 +247,8 @@ class HybridStateMap(nn.Module):
         ``validate=False`` skips the dtype, shape and range checks, for states that
         were checked already (the split trigger's: the quantizer looked them up).
         """
-        if validate and (not isinstance(physical_state, torch.Tensor) or physical_state.dtype not in (
-            torch.int64, torch.int32, torch.int16, torch.uint8,
-        )):  # fmt: skip
-            raise TypeError(
-                "physical_state must be an integer tensor [..., 2] of (x_left, pseudo_disparity), "
-                f"got {getattr(physical_state, 'dtype', type(physical_state).__name__)}"
-            )
-        if validate and physical_state.shape[-1:] != (2,):
-            raise ValueError(
-                f"physical_state must have a last dimension of 2, got shape {tuple(physical_state.shape)}"
-            )
+        if validate:
+            self._check_states(physical_state)
         physical_state = physical_state.to(self.table.device)
         x = physical_state[..., 0].long()
         if validate and x.numel():
@@ -270,9 +277,12 @@ class HybridStateMap(nn.Module):
 
     def lookup(self, physical_state: torch.Tensor) -> torch.Tensor:
         """Cell ids (int64, shape ``[...]``) of ``[..., 2]`` physical states (``[R, ..., 2]`` with runs)."""
-        self.grid_index(physical_state)  # validates
+        self._check_states(physical_state)
         shape = physical_state.shape[:-1]
-        flat = np.ascontiguousarray(physical_state.detach().reshape(-1, 2).cpu().numpy().astype(np.int64, copy=False))
+        flat = as_array(physical_state, np.int64, -1, 2)
+        if flat.shape[0] and (flat[:, 0].min() < 0 or flat[:, 0].max() >= self.image_width):
+            raise ValueError(f"x_left must lie in [0, {self.image_width - 1}], got values in "
+                             f"[{int(flat[:, 0].min())}, {int(flat[:, 0].max())}]")  # fmt: skip
         cells = kernels.lookup_rows(self.table.numpy(), self._run_of_rows(shape), flat, self.d_low)
         return torch.from_numpy(cells).reshape(shape)
 

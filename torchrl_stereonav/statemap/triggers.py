@@ -10,6 +10,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import SplitFollower, SplitResult
@@ -188,18 +189,16 @@ class SplitTrigger:
         physical = transition.get("physical_state")
         rows = physical.shape[:-1].numel()
         self.ensure_rows(rows)
-        flat = lambda value, dtype: np.ascontiguousarray(  # noqa: E731
-            value.reshape(rows).cpu().numpy().astype(dtype, copy=False))
         ambiguous = transition.get("ambiguous", None) if self.split_ambiguous else None
         table, _, _, _, fail, succeed, counts = self.map.arrays()
         keys = np.empty(rows, dtype=np.int64)
         count = kernels.observe_rows(
             table, fail, succeed, counts, *self.arrays(), self.map.d_low, rows // self.map.num_runs,
-            np.ascontiguousarray(physical.reshape(rows, 2).cpu().numpy().astype(np.int64, copy=False)),
-            flat(transition.get("state_index"), np.int64), flat(transition.get("action"), np.int64),
-            flat(transition.get(("next", "reward")) < 0, np.bool_), flat(transition.get(("next", "done")), np.bool_),
-            np.zeros(rows, dtype=np.bool_) if ambiguous is None else flat(ambiguous, np.bool_),
-            np.ones(rows, dtype=np.bool_) if active is None else flat(active, np.bool_), keys,
+            as_array(physical, np.int64, rows, 2), as_array(transition.get("state_index"), np.int64),
+            as_array(transition.get("action"), np.int64), as_array(transition.get(("next", "reward")), np.float64) < 0,
+            as_array(transition.get(("next", "done")), np.bool_),
+            np.zeros(rows, dtype=np.bool_) if ambiguous is None else as_array(ambiguous, np.bool_),
+            np.ones(rows, dtype=np.bool_) if active is None else as_array(active, np.bool_), keys,
         )  # fmt: skip
         keys = torch.from_numpy(keys[:count].copy())
         return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)

@@ -11,6 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import tabular as kernels
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, stream_keys
 
@@ -126,10 +127,10 @@ class PaperExploration(TensorDictModuleBase):
                 f"a rule of {self.runs} runs takes {self.in_keys[0]} with a leading dimension of "
                 f"{self.runs}, got shape {tuple(values.shape)}"
             )
-        flat = np.ascontiguousarray(values.detach().reshape(-1, values.shape[-1]).to("cpu", torch.float64).numpy())
+        flat = as_array(values, np.float64, -1, values.shape[-1])
         stepping = tensordict.get("_step", None)
         active = np.ones(runs, dtype=np.bool_) if stepping is None else \
-            stepping.reshape(runs, -1).any(-1).cpu().numpy()  # fmt: skip
+            as_array(stepping, np.bool_, runs, -1).any(-1)  # fmt: skip
         deterministic = exploration_type() not in (ExplorationType.RANDOM, None)
         action, ambiguous = kernels.choose_rows(
             flat, self.keys.numpy().view(np.uint64), self.counters.numpy(), max(flat.shape[0] // runs, 1), active,

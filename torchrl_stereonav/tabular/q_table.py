@@ -128,11 +128,10 @@ class TabularQ(TensorDictModuleBase):
         if index.dtype != torch.int64:
             raise TypeError(f"{self.in_keys[0]} must be int64 cell ids, got {index.dtype}")
         if index.numel():
-            low, high = torch.aminmax(index)
-            if int(low) < 0 or int(high) >= self.max_cells:
-                raise IndexError(
-                    f"{self.in_keys[0]} must lie in [0, {self.max_cells - 1}], got values in [{int(low)}, {int(high)}]"
-                )
+            flat = index.detach().cpu().numpy()
+            low, high = int(flat.min()), int(flat.max())
+            if low < 0 or high >= self.max_cells:
+                raise IndexError(f"{self.in_keys[0]} must lie in [0, {self.max_cells - 1}], got values in [{low}, {high}]")
         rows = self.flat_index(index)
         # index_select copies for any index shape (a 0-dim index would give a view of
         # the row, and the learner's next update would change a stored value).

@@ -9,6 +9,7 @@ from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import LOST_CREDITS, PAPER, TRACES
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import tabular as kernels
 from torchrl_stereonav.tabular.q_table import TabularQ
 
@@ -281,41 +282,36 @@ class WatkinsQLambda:
         device = self.q.table.device if self.tabular else next(self.q.parameters()).device
         self._ensure(robots, device)
         nxt = tensordict.get("next")
-        action = tensordict.get("action").reshape(-1).long()
-        next_action = nxt.get("action").reshape(-1).long()
-        reward = nxt.get("reward").reshape(-1)
-        terminated = nxt.get("terminated").reshape(-1)
-        done = nxt.get("done").reshape(-1)
-        stepping = tensordict.get("_step", None)
-        active = None if stepping is None else stepping.reshape(-1).to(device)
+        action, next_action = tensordict.get("action"), nxt.get("action")
+        reward, terminated, done = nxt.get("reward"), nxt.get("terminated"), nxt.get("done")
+        active = tensordict.get("_step", None)
         lost = None
         if self.lost_credit == "pair":
             lost = nxt.get("lost", None)
             if lost is None:
                 raise KeyError("lost_credit='pair' reads the env's ('next', 'lost') entry")
-            lost = lost.reshape(-1).to(device)
         self.updates += 1
-        if self.tabular:
+        if self.tabular:  # (flat NumPy arrays for the kernel)
             return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active, lost)
         if active is not None:
             raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
-        return self._update_network(tensordict, nxt, action, next_action, reward, terminated, done, lost)
+        flat = lambda value: value.reshape(-1).to(device)  # noqa: E731
+        return self._update_network(tensordict, nxt, flat(action).long(), flat(next_action).long(), flat(reward),
+                                    flat(terminated), flat(done), None if lost is None else flat(lost))  # fmt: skip
 
     def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active, lost):
         q = self.q
         robots = action.numel()
-        flat = lambda value, dtype: np.ascontiguousarray(  # noqa: E731
-            value.detach().reshape(-1).cpu().numpy().astype(dtype, copy=False))
-        state = flat(q.flat_index(td.get(self.state_key)), np.int64)
-        next_state = flat(q.flat_index(nxt.get(self.state_key)), np.int64)
+        state = as_array(q.flat_index(td.get(self.state_key)), np.int64)
+        next_state = as_array(q.flat_index(nxt.get(self.state_key)), np.int64)
         self.reserve(robots, 1)
         delta = np.zeros(robots, dtype=np.float64)
         status, _, entry = kernels.qlambda_rows(
             q.values.detach().numpy().reshape(-1), *self.arrays()[:5], robots > (q.runs or 1), state,
-            flat(action, np.int64), next_state,
-            flat(next_action, np.int64), flat(reward, np.float64), flat(terminated, np.bool_), flat(done, np.bool_),
-            np.zeros(robots, dtype=np.bool_) if lost is None else flat(lost, np.bool_),
-            np.ones(robots, dtype=np.bool_) if active is None else flat(active, np.bool_),
+            as_array(action, np.int64), next_state, as_array(next_action, np.int64), as_array(reward, np.float64),
+            as_array(terminated, np.bool_), as_array(done, np.bool_),
+            np.zeros(robots, dtype=np.bool_) if lost is None else as_array(lost, np.bool_),
+            np.ones(robots, dtype=np.bool_) if active is None else as_array(active, np.bool_),
             self._settings, self._options, delta, np.empty((2, robots), dtype=np.int64),
         )  # fmt: skip
         if status == kernels.NON_FINITE:

@@ -41,6 +41,7 @@ from tqdm import tqdm
 from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav._io import config_to_dict
 from torchrl_stereonav.config import AgentConfig
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.statemap import SplitTrigger
@@ -396,7 +397,7 @@ class OnlineTrainer:
         """Episode bookkeeping of one step (:func:`~torchrl_stereonav.core.loop.count_step`, the
         fused loop's); appends a record per finished episode."""
         rows = self.base_env.batch_size.numel()
-        flat = lambda key, dtype: np.ascontiguousarray(nxt.get(key).reshape(-1).cpu().numpy().astype(dtype))  # noqa: E731
+        flat = lambda key, dtype: as_array(nxt.get(key), dtype)  # noqa: E731
         active = np.ones(self.num_runs, dtype=np.bool_) if stepped is None else \
             stepped.view(self.num_runs, -1).any(-1).numpy()  # fmt: skip
         counters = self.trigger.counters.numpy() if self.trigger is not None else self._no_trigger
