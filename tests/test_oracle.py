@@ -102,3 +102,26 @@ def test_max_steps_cutoff_and_bad_arguments():
         plan(CFG, far, max_steps=-1)
     with pytest.raises(ValueError, match="pose"):
         plan(CFG, torch.zeros(4, 2))
+
+
+def test_plans_are_memoized_by_task_depth_and_starts_and_handed_out_as_copies(monkeypatch):
+    import torchrl_stereonav.oracle as oracle
+
+    searches = []
+    real = oracle._search
+    monkeypatch.setattr(oracle, "_search", lambda *a: searches.append(1) or real(*a))
+    monkeypatch.setattr(oracle, "_CACHE", type(oracle._CACHE)())
+    far = torch.tensor([[1.0, 2.0, 0.0], [0.6, 2.0, 0.0]], dtype=torch.float64)
+    first = plan(CFG, far)
+    first.steps.fill_(99)  # a caller's copy: the memo keeps the searched plan
+    again = plan(CFG, far)
+    assert again.steps.tolist() == [2, 2] and again.first_action.tolist() == [2, 4] and len(searches) == 1
+    assert plan(CFG, far, max_steps=1).steps.tolist() == [-1, -1]  # another depth: searched
+    nearer = far.clone()
+    nearer[1, 0] = 1.0
+    assert plan(CFG, nearer).steps.tolist() == [2, 2] and plan(CFG.replace(turn_deg=6.0), far) is not None
+    assert len(searches) == 4  # new starts and a new task are searched too
+    monkeypatch.setattr(oracle, "_CACHE_SIZE", 2)
+    for k in range(3):
+        plan(CFG, far[:1] + k * 0.01)
+    assert len(oracle._CACHE) == 2

@@ -10,11 +10,17 @@ An action that loses sight of the target is undone by the env at the cost of a
 step, so it is never part of a shortest plan; the search drops it. Poses are
 merged when they agree on the turn count since the start and on the position to
 1 micrometre, which only ever merges poses the dynamics cannot tell apart.
+
+Plans are memoized: the last :data:`_CACHE_SIZE` calls' results are kept by task,
+depth and the exact bits of the starts, so the same test starts (every run of an
+experiment, every cell of a sweep, tests against the oracle) are searched once per
+process. Each call gets its own copy of the result.
 """
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import torch
@@ -29,6 +35,8 @@ __all__ = ["OraclePlan", "OraclePolicy", "plan"]
 
 _POSITION_QUANTUM = 1e-6  # metres: poses closer than this are merged
 _MAX_STARTS_PER_SEARCH = 2048  # starts searched together (bounded by the merge keys' range too)
+_CACHE_SIZE = 64  # plans kept (a few KB each for a hundred starts)
+_CACHE: OrderedDict[tuple, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -98,13 +106,20 @@ def plan(
     per_search = min(_MAX_STARTS_PER_SEARCH, (2**63 - 1) // ((2 * max_steps + 1) * cells * cells))
     if per_search < 1:
         raise ValueError(f"max_steps={max_steps} in a {arena}-m arena is too deep for the oracle's merge keys")
-    results = [
-        _search(config, pose[i : i + per_search], target_position[i : i + per_search], max_steps)
-        for i in range(0, pose.shape[0], per_search)
-    ]
-    return OraclePlan(
-        steps=torch.cat([r[0] for r in results]), first_action=torch.cat([r[1] for r in results])
-    )
+    key = (repr(config), max_steps, pose.shape[0], pose.cpu().numpy().tobytes(),
+           target_position.cpu().contiguous().numpy().tobytes())  # fmt: skip
+    found = _CACHE.get(key)
+    if found is None:
+        results = [
+            _search(config, pose[i : i + per_search], target_position[i : i + per_search], max_steps)
+            for i in range(0, pose.shape[0], per_search)
+        ]
+        found = _CACHE[key] = (torch.cat([r[0].cpu() for r in results]), torch.cat([r[1].cpu() for r in results]))
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    else:
+        _CACHE.move_to_end(key)
+    return OraclePlan(steps=found[0].to(device, copy=True), first_action=found[1].to(device, copy=True))
 
 
 def _position_cells(arena_size: float) -> int:

@@ -93,6 +93,8 @@ def check_settings(n_x, n_d, *, runs, d_edges, image_width, d_range, num_actions
     return x_edges, d_edges
 
 
+_KERNEL_ARRAYS = ("table", "boxes", "parents", "cells", "fail", "succeed", "_counts")
+
 class HybridStateMap(nn.Module):
     """Cells over the physical grid ``(x_left, d')``, one map per run.
 
@@ -264,13 +266,13 @@ class HybridStateMap(nn.Module):
         """NumPy views of ``(table, boxes, parents, cells, fail, succeed, counts)``, the
         arrays the kernels of :mod:`torchrl_stereonav.core.statemap` work on (the map lives
         on the CPU)."""
-        return tuple(getattr(self, name).numpy() for name in ("table", "boxes", "parents", "cells", "fail",
-                                                                "succeed", "_counts"))  # fmt: skip
+        buffers = self._buffers  # (a dict lookup: nn.Module's attribute path costs more, every step)
+        return tuple([buffers[name].numpy() for name in _KERNEL_ARRAYS])
 
     def _run_of_rows(self, shape: torch.Size) -> np.ndarray:
         """The run of every entry of ``shape`` (leading dim = runs), flat."""
         self._run_offsets(shape, 1)  # checks the leading dimension
-        rows = int(np.prod(shape))
+        rows = torch.Size(shape).numel()
         if self.runs is None:
             return np.zeros(rows, dtype=np.int64)
         return np.repeat(np.arange(self.runs, dtype=np.int64), rows // self.runs)

@@ -200,8 +200,8 @@ class SplitTrigger:
             np.zeros(rows, dtype=np.bool_) if ambiguous is None else as_array(ambiguous, np.bool_),
             np.ones(rows, dtype=np.bool_) if active is None else as_array(active, np.bool_), keys,
         )  # fmt: skip
-        keys = torch.from_numpy(keys[:count].copy())
-        return torch.stack((keys // self.map.max_cells, keys % self.map.max_cells), dim=-1)
+        keys = keys[:count]
+        return torch.from_numpy(np.stack((keys // self.map.max_cells, keys % self.map.max_cells), axis=-1))
 
     def split(self, pairs: torch.Tensor) -> list[SplitResult]:
         """Splits each ``(run, cell)`` of ``pairs`` and tells the followers.
