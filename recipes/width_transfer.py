@@ -2,10 +2,13 @@
 
 Every seed learns on the 6-cm target (the Figure 6 run; all seeds as one batch),
 then runs greedy tests with targets of other widths from one fixed start set
-(valid for the widest target, hence for all), three ways: the raw d' of the new
+(valid for the widest target, hence for all), five ways: the raw d' of the new
 object fed to the learnt map; d' mapped to the physically equivalent d' of the
-6-cm target with the width given (WidthEquivalence, eq. 5); and with the width
-estimated online from the real and pseudo disparities (eq. 6). Writes
+6-cm target with the width given (WidthEquivalence, eq. 5); with the width
+estimated online from the real and pseudo disparities (eq. 6); and both of these
+with x_left shifted too, by half the imaged width difference
+(``WidthEquivalence(shift_x_left=True)``: the target widens about its centre, where
+the paper keeps x_left). Writes
 config.json, results.json (``runs``: every seed's table; ``summary``: mean and
 95% interval over seeds per width and mode; ``wall_seconds``), the TorchRL CSV
 logs, width_transfer.png and status.json to ``--out`` (resumable: see
@@ -60,7 +63,7 @@ class Config(ExperimentConfig, TrainOptions):
                 raise ValueError(f"widths: {width!r} is not a test width this task takes: {error}") from None
 
 
-MODES = ("raw", "given_width", "estimated_width")
+MODES = ("raw", "given_width", "estimated_width", "given_width_shifted", "estimated_width_shifted")
 FIGURES = ("mean_steps", "success_rate", "steps_ratio_to_oracle", "spl")
 
 
@@ -83,6 +86,9 @@ def main(argv: list[str] | None = None) -> dict:
             "raw": None,
             "given_width": WidthEquivalence(train_width, width=width, baseline=test_config.baseline),
             "estimated_width": WidthEquivalence(train_width, baseline=test_config.baseline),
+            "given_width_shifted": WidthEquivalence(train_width, width=width, baseline=test_config.baseline,
+                                                    shift_x_left=True),  # fmt: skip
+            "estimated_width_shifted": WidthEquivalence(train_width, baseline=test_config.baseline, shift_x_left=True),
         }
         oracle = plan(test_config, starts["start_pose"], starts["target_position"]).steps
         summary[f"{width:g}"] = {}
@@ -98,12 +104,12 @@ def main(argv: list[str] | None = None) -> dict:
 
     if config.figures:
         fig, ax = plt.subplots(figsize=(7, 4))
-        offsets = {"raw": -0.25, "given_width": 0.0, "estimated_width": 0.25}
+        offsets = {mode: (k - (len(MODES) - 1) / 2) * 0.16 for k, mode in enumerate(MODES)}
         for mode in MODES:
             stats = [summary[f"{w:g}"][mode]["mean_steps"] for w in config.widths]
             errors = [[s["mean"] - (s["ci95_low"] or s["mean"]) for s in stats],
                       [(s["ci95_high"] or s["mean"]) - s["mean"] for s in stats]]  # fmt: skip
-            ax.bar([i + offsets[mode] for i in range(len(config.widths))], [s["mean"] for s in stats], width=0.25,
+            ax.bar([i + offsets[mode] for i in range(len(config.widths))], [s["mean"] for s in stats], width=0.16,
                    yerr=errors, capsize=2, label=mode)  # fmt: skip
         ax.plot(range(len(config.widths)), [summary[f"{w:g}"]["oracle_mean_steps"] for w in config.widths],
                 "k:", marker="x", label="oracle")  # fmt: skip

@@ -157,11 +157,13 @@ def test_width_transfer_recipe(tmp_path: Path):
     summary = results["summary"]
     assert set(summary) == {"0.03", "0.06"}
     for row in summary.values():
-        assert set(row) == {"raw", "given_width", "estimated_width", "oracle_mean_steps"}
+        assert set(row) == {"raw", "given_width", "estimated_width", "given_width_shifted", "estimated_width_shifted",
+                            "oracle_mean_steps"}  # fmt: skip
     # On the training width the given-width mapping is the identity, seed by seed; the tests run
     # on each width's own target.
     for run in results["runs"]:
-        assert run["table"]["0.06"]["raw"] == run["table"]["0.06"]["given_width"]
+        assert run["table"]["0.06"]["raw"] == run["table"]["0.06"]["given_width"] == \
+            run["table"]["0.06"]["given_width_shifted"]  # fmt: skip
         assert run["table"]["0.03"]["raw"] != run["table"]["0.06"]["raw"]
     assert [r["seed"] for r in results["runs"]] == [0, 1]
     assert (out / "width_transfer.png").stat().st_size > 5000

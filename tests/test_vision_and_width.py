@@ -88,6 +88,39 @@ def test_given_width_maps_to_the_reference_within_quantisation():
     assert (mapped["pseudo_disparity"] - reference["pseudo_disparity"]).abs().max() <= 2
 
 
+def test_shift_x_left_maps_a_centred_target_to_the_reference_within_quantisation():
+    """With shift_x_left the equivalent x_left is x2 + (W2 - W1) d'2 / (2 (b - W2)): for 3 cm
+    seen and 6 cm learnt that is x2 - 0.3 d'2 (hand-computed: 0.015 / 0.05), and both the
+    mapped x_left and d' then agree with what the 6-cm target shows from the same poses
+    (within rounding of the two one-pixel measurements), where the paper's x_left is off by
+    0.3 d'."""
+    narrow, reference = at_pose(0.03, POSES), at_pose(0.06, POSES)
+    mapped = WidthEquivalence(0.06, width=0.03, shift_x_left=True, image_width=320)(narrow.clone())
+    expected_x = torch.round(narrow["x_left"].double() - 0.3 * narrow["pseudo_disparity"].double()).long()
+    assert torch.equal(mapped["x_left"], expected_x) and torch.equal(mapped["physical_state"][:, 0], expected_x)
+    assert torch.equal(mapped["pseudo_disparity"], torch.round(0.4 * narrow["pseudo_disparity"].double()).long())
+    assert (mapped["x_left"] - reference["x_left"]).abs().max() <= 1
+    paper = WidthEquivalence(0.06, width=0.03)(narrow.clone())
+    assert (paper["x_left"] - reference["x_left"]).abs().max() >= 3  # the paper's x_left: the narrow edge
+    wide = at_pose(0.07, POSES)  # wider than the reference: the edge moves right, + 0.005 / 0.01 d'
+    mapped = WidthEquivalence(0.06, width=0.07, shift_x_left=True, image_width=320)(wide.clone())
+    assert torch.equal(mapped["x_left"], torch.round(wide["x_left"].double() + 0.5 * wide["pseudo_disparity"]).long())
+    assert (mapped["x_left"] - reference["x_left"]).abs().max() <= 2
+    # In an env the image width comes from the x_left spec; a shift off the image keeps its edge column.
+    env = TransformedEnv(StereoNavEnv(target_width=0.07), WidthEquivalence(0.06, width=0.07, shift_x_left=True))
+    edge = env.reset(TensorDict({"start_pose": torch.tensor([1.5, 2.0, -0.2], dtype=torch.float64)}, []),
+                     set_state=True)  # fmt: skip
+    raw = StereoNavEnv(target_width=0.07).reset(TensorDict({"start_pose": torch.tensor([1.5, 2.0, -0.2],
+                                                 dtype=torch.float64)}, []), set_state=True)  # fmt: skip
+    assert int(edge["x_left"]) == min(319, round(int(raw["x_left"]) + 0.5 * int(raw["pseudo_disparity"])))
+    with pytest.raises(ValueError, match="needs image_width"):
+        WidthEquivalence(0.06, width=0.03, shift_x_left=True)(narrow.clone())
+    with pytest.raises(ValueError, match="image_width must be an int"):
+        WidthEquivalence(0.06, width=0.03, shift_x_left=True, image_width=0)
+    with pytest.raises(TypeError, match="shift_x_left must be a bool"):
+        WidthEquivalence(0.06, width=0.03, shift_x_left="yes")
+
+
 def test_round_trip_between_widths():
     d = torch.arange(0, 60)
     td = TensorDict({"pseudo_disparity": d, "x_left": torch.zeros_like(d)}, [60])

@@ -54,6 +54,7 @@ __all__ = [
     "columns",
     "covered_columns",
     "equivalent_pseudo_disparity",
+    "equivalent_x_left",
     "estimate_width",
     "pseudo_disparity_model",
     "real_disparity",
@@ -329,3 +330,39 @@ def equivalent_pseudo_disparity(
     if pseudo_disparity.is_floating_point():
         gap = gap.to(pseudo_disparity.dtype)
     return (baseline - reference_width) * pseudo_disparity / gap
+
+
+def equivalent_x_left(
+    x_left: torch.Tensor,
+    pseudo_disparity: torch.Tensor,
+    *,
+    width: float | torch.Tensor,
+    reference_width: float,
+    baseline: float,
+    min_gap: float = 1e-3,
+) -> torch.Tensor:
+    """The ``x_left`` a reference object would show from the same pose, for a target that
+    stands centred where it is (a shift the paper's eqs. 5-6 leave out).
+
+    The left image sees the target's left edge at ``u = cx + (X + b/2 - W/2) f / Z``
+    (eq. 8), so at one pose the edges of widths ``W_2`` and ``W_1`` lie
+    ``(W_2 - W_1) / 2 * f / Z`` pixels apart, and ``f / Z = d'_2 / (b - W_2)`` (eq. 4):
+    ``x_1 = x_2 + (W_2 - W_1) d'_2 / (2 (b - W_2))``. The paper keeps ``x_left``
+    (``x_1 = x_2``), which holds only where the object is imaged at its left edge
+    wherever its width; here the width changes about its centre. Returns float64 (the
+    caller rounds to its grid).
+
+    Examples:
+        >>> x2, d2 = torch.tensor([100.0]), torch.tensor([27.0])  # a 3-cm target, 0.5 m ahead
+        >>> equivalent_x_left(x2, d2, width=0.03, reference_width=0.06, baseline=0.08).tolist()  # 100 - 0.3 * 27
+        [91.9]
+    """
+    gap = baseline - torch.as_tensor(width, dtype=torch.float64)
+    if bool((gap.abs() < min_gap).any()):
+        raise ValueError(
+            f"width must differ from the baseline {baseline} m by at least {min_gap} m "
+            f"(pseudo-disparity is 0 at every distance when W = b), got width={width!r}"
+        )
+    shift = (torch.as_tensor(width, dtype=torch.float64) - reference_width) / (2 * gap)
+    shift = shift.to(device=pseudo_disparity.device)
+    return x_left.double() + shift * pseudo_disparity.double()

@@ -7,7 +7,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_stereonav.geometry import equivalent_pseudo_disparity
+from torchrl_stereonav.geometry import equivalent_pseudo_disparity, equivalent_x_left
 
 __all__ = ["WidthEquivalence"]
 
@@ -20,6 +20,16 @@ class WidthEquivalence(Transform):
     grid a map and policy were learnt on. ``x_left`` is unchanged (the paper:
     it does not depend on the width). Writes ``pseudo_disparity`` and
     ``physical_state``.
+
+    With ``shift_x_left`` the target is taken to stand centred where it is, so its
+    left edge moves by half the imaged width difference:
+    ``x_1 = x_2 + (W2 - W1) d'_2 / (2 (b - W2))``
+    (:func:`~torchrl_stereonav.geometry.equivalent_x_left`), rounded like ``d'`` and
+    kept inside the image (``[0, image_width - 1]``: an equivalent edge off the image is
+    a state the map never saw; its nearest column is the nearest state it did); it
+    also writes ``x_left``. The paper's equivalence leaves ``x_left``, which maps a
+    narrower target's states to the reference's as if it had grown to the right
+    (``docs/reproduction.md``, width transfer, measures both).
 
     ``W2`` is either given, or estimated online per robot from the real
     disparity and ``d'`` of every observation of the episode so far (eq. 6):
@@ -35,6 +45,9 @@ class WidthEquivalence(Transform):
         width: ``W2`` in metres; ``None`` estimates it online.
         baseline: stereo baseline ``b`` in metres (paper: 0.08).
         min_gap: smallest allowed ``|b - W|``; at ``W = b`` ``d'`` carries no distance (eq. 4).
+        shift_x_left: map ``x_left`` too (the centred target above); False: the paper's.
+        image_width: the image's columns, for ``shift_x_left``; ``None`` reads them from the
+            env's ``x_left`` spec (the transform must then sit in a ``TransformedEnv``).
 
     Raises:
         ValueError: if a given or estimated width is within ``min_gap`` of the baseline.
@@ -61,6 +74,8 @@ class WidthEquivalence(Transform):
         width: float | None = None,
         baseline: float = 0.08,
         min_gap: float = 1e-3,
+        shift_x_left: bool = False,
+        image_width: int | None = None,
     ) -> None:
         if not baseline > 0:
             raise ValueError(f"baseline must be > 0, got {baseline!r}")
@@ -76,11 +91,17 @@ class WidthEquivalence(Transform):
                 f"width must be > 0 and differ from the baseline {baseline} by at least "
                 f"{min_gap} m, got {width!r}"
             )
+        if not isinstance(shift_x_left, bool):
+            raise TypeError(f"shift_x_left must be a bool, got {shift_x_left!r}")
+        if image_width is not None and (isinstance(image_width, bool) or not isinstance(image_width, int)
+                                        or image_width < 1):  # fmt: skip
+            raise ValueError(f"image_width must be an int >= 1 or None, got {image_width!r}")
         in_keys = ["pseudo_disparity", "x_left"] + ([] if width is not None else ["disparity"])
         out_keys = ["pseudo_disparity", "physical_state"] + ([] if width is not None else ["width_estimate"])
-        super().__init__(in_keys=in_keys, out_keys=out_keys)
+        super().__init__(in_keys=in_keys, out_keys=out_keys + (["x_left"] if shift_x_left else []))
         self.reference_width, self.width = reference_width, width
         self.baseline, self.min_gap = baseline, min_gap
+        self.shift_x_left, self.image_width = shift_x_left, image_width
         self._sums: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def _width(
@@ -112,12 +133,26 @@ class WidthEquivalence(Transform):
             )
         except ValueError as error:
             raise ValueError(f"WidthEquivalence: {error}") from None
+        x_left = next_tensordict.get("x_left")
+        if self.shift_x_left:
+            shifted = equivalent_x_left(x_left, pseudo_disparity, width=width, reference_width=self.reference_width,
+                                        baseline=self.baseline, min_gap=self.min_gap)  # fmt: skip
+            x_left = torch.round(shifted).long().clamp(0, self._last_column()).to(x_left.dtype)
+            next_tensordict.set("x_left", x_left)
         mapped = torch.round(mapped).long()
         next_tensordict.set("pseudo_disparity", mapped)
-        next_tensordict.set(
-            "physical_state", torch.stack((next_tensordict.get("x_left"), mapped), dim=-1)
-        )
+        next_tensordict.set("physical_state", torch.stack((x_left.long(), mapped), dim=-1))
         return next_tensordict
+
+    def _last_column(self) -> int:
+        """The last image column: ``image_width - 1``, or the parent env's ``x_left`` bound."""
+        if self.image_width is None:
+            parent = self.parent
+            if parent is None:
+                raise ValueError("WidthEquivalence(shift_x_left=True) outside an env needs image_width (the image's "
+                                 "columns)")  # fmt: skip
+            self.image_width = int(parent.observation_spec["x_left"].space.high.max()) + 1
+        return self.image_width - 1
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self._call(tensordict)
