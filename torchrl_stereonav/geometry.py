@@ -285,6 +285,17 @@ def estimate_width(
     return baseline * (disparity - pseudo_disparity) / disparity
 
 
+def _width_gap(width: float | torch.Tensor, baseline: float, min_gap: float) -> torch.Tensor:
+    """``b - W`` (float64), refused where ``|b - W| < min_gap``."""
+    gap = baseline - torch.as_tensor(width, dtype=torch.float64)
+    if bool((gap.abs() < min_gap).any()):
+        raise ValueError(
+            f"width must differ from the baseline {baseline} m by at least {min_gap} m "
+            f"(pseudo-disparity is 0 at every distance when W = b), got width={width!r}"
+        )
+    return gap
+
+
 def equivalent_pseudo_disparity(
     pseudo_disparity: torch.Tensor,
     *,
@@ -315,12 +326,7 @@ def equivalent_pseudo_disparity(
         >>> equivalent_pseudo_disparity(d2, width=0.03, reference_width=0.06, baseline=0.08)
         tensor([1.6000])
     """
-    gap = baseline - torch.as_tensor(width, dtype=torch.float64)
-    if bool((gap.abs() < min_gap).any()):
-        raise ValueError(
-            f"width must differ from the baseline {baseline} m by at least {min_gap} m "
-            f"(pseudo-disparity is 0 at every distance when W = b), got width={width!r}"
-        )
+    gap = _width_gap(width, baseline, min_gap)
     if abs(baseline - reference_width) < min_gap:
         raise ValueError(
             f"reference_width must differ from the baseline {baseline} m by at least "
@@ -357,12 +363,7 @@ def equivalent_x_left(
         >>> equivalent_x_left(x2, d2, width=0.03, reference_width=0.06, baseline=0.08).tolist()  # 100 - 0.3 * 27
         [91.9]
     """
-    gap = baseline - torch.as_tensor(width, dtype=torch.float64)
-    if bool((gap.abs() < min_gap).any()):
-        raise ValueError(
-            f"width must differ from the baseline {baseline} m by at least {min_gap} m "
-            f"(pseudo-disparity is 0 at every distance when W = b), got width={width!r}"
-        )
+    gap = _width_gap(width, baseline, min_gap)
     shift = (torch.as_tensor(width, dtype=torch.float64) - reference_width) / (2 * gap)
     shift = shift.to(device=pseudo_disparity.device)
     return x_left.double() + shift * pseudo_disparity.double()
