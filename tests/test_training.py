@@ -14,6 +14,7 @@ from torchrl.envs import Compose
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.config import BEST
 from torchrl_stereonav.envs import StereoNavConfig
 from torchrl_stereonav.transforms import HybridStateQuantizer
 from torchrl_stereonav.tabular import PaperExploration, TabularQ
@@ -114,7 +115,7 @@ def test_same_seed_identical_q_and_map(batch):
 OPTIONS = [
     {}, {"trace": "replacing"}, {"loop_as_failure": True}, {"greedy_prob": 1.0}, {"n_x": 320},
     {"split": False}, {"loop_window": None}, {"alpha_visits": 10}, {"lam": 0.0}, {"forgive_clean": False},
-    {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95}, {"trace": "replacing_clear", "lost_credit": "pair"},
+    {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95, "initial_value": 50.0}, {"trace": "replacing_clear", "lost_credit": "pair"},
     {"lost_credit": "pair", "alpha_visits": 10}, {"split_visits": 30, "loop_window": None},
     {"split_mixed": True, "lost_credit": "pair", "alpha_visits": 10, "loop_window": None},
 ]  # fmt: skip
@@ -518,3 +519,30 @@ def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():
         oracle_actions(config, starts, 40, search=2)
     short = oracle_actions(config, starts, 3)  # the first 3 actions of each plan
     assert torch.equal(short, best[:, :3])
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_an_optimistic_table_starts_at_its_initial_value_and_its_first_updates_are_hand_computed(fused):
+    """initial_value=100 on the best preset (alpha 0.6, gamma 0.9, lost steps update only
+    their pair, alpha_visits: the first visit's step is alpha): each first update of a
+    pair is Q = 100 + 0.6 (r + 0.9 * 100 - 100), a loss 100 + 0.6 (-1000 - 10) = -506;
+    the untouched entries keep 100."""
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+    agent = BEST.replace(initial_value=100.0)
+    t = OnlineTrainer(StereoNavEnv(seed=0, max_episode_steps=60), agent, replay_buffer=buffer)
+    assert bool((t.q.table == 100.0).all())
+    t.run(frames=3, fused=fused)
+    steps = buffer[:3]
+    cells, actions, rewards = steps["state_index"], steps["action"], steps["next", "reward"].flatten()
+    assert len({(int(c), int(a)) for c, a in zip(cells, actions)}) == 3  # three first visits
+    expected = 100 + 0.6 * (rewards.double() + 0.9 * 100 - 100)  # no step reaches a catch here
+    assert not bool(steps["next", "terminated"].any())
+    changed = (t.q.table != 100.0).nonzero().tolist()
+    assert sorted(changed) == sorted([[int(c), int(a)] for c, a in zip(cells, actions)])
+    # accumulating traces: a later step's update also moves the earlier pairs it keeps on its trace,
+    # unless the step was lost (its own pair only) or exploratory (the trace was cut)
+    assert float(t.q.table[int(cells[-1]), int(actions[-1])]) == pytest.approx(float(expected[-1]))
+    with pytest.raises(ValueError, match="initial_value"):
+        BEST.replace(initial_value=-1.0)
+    with pytest.raises(ValueError, match="initial_value"):
+        TabularQ(4, 2, initial_value=float("nan"))

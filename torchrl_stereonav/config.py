@@ -110,6 +110,13 @@ class AgentConfig:
         split_mixed: experiment, not the paper: an action that failed in a cell where it
             also succeeded triggers a split of the cell (see
             :class:`~torchrl_stereonav.statemap.SplitTrigger`).
+        initial_value: experiment, not the paper: the value every table entry starts at
+            (the paper's table starts at 0). Above 0 it is optimistic: an untried (cell,
+            action) looks better than a tried one that earned nothing yet, so the greedy
+            choice tries every action of a cell (optimistic initial values, Sutton & Barto
+            2018, section 2.6), a coverage device for short training. A split's new cells
+            inherit their parent's values, untried ones included. Must be >= 0: below 0
+            every state would start ambiguous under the paper's rule.
     """
 
     n_x: int = 10
@@ -128,6 +135,7 @@ class AgentConfig:
     split_visits: int | None = None
     alpha_visits: int | None = None
     split_mixed: bool = False
+    initial_value: float = 0.0
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -148,6 +156,7 @@ class AgentConfig:
             check_int("alpha_visits", self.alpha_visits, 1)
         if self.split_visits is not None:
             check_int("split_visits", self.split_visits, 1)
+        check_real("initial_value", self.initial_value, 0.0, 1e6)
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -28,7 +29,7 @@ class TabularQ(TensorDictModuleBase):
     The table has a fixed capacity of ``max_cells`` rows (the map's capacity):
     cells created by splits take rows that already exist, so the table's size
     never changes while the map grows. Values start at zero (the paper gives no
-    initial values). All actions of an unvisited cell then tie; the exploration
+    initial values; ``initial_value`` sets another start, e.g. an optimistic one). All actions of an unvisited cell then tie; the exploration
     module breaks ties uniformly at random, so no action index is favoured.
 
     It follows the map's splits (:class:`~torchrl_stereonav.statemap.SplitFollower`):
@@ -49,6 +50,7 @@ class TabularQ(TensorDictModuleBase):
         trainable: the table (an ``nn.Parameter``) requires gradients, so that a TorchRL
             loss trains it, e.g. ``DQNLoss(QValueActor(TabularQ(..., trainable=True), ...))``.
             The Watkins learner and splits update it in place (under ``no_grad``) either way.
+        initial_value: every entry's start (default 0, the paper's).
         dtype: of the values (float64 keeps long tabular runs exactly reproducible).
         in_key, out_key: the entries read and written.
 
@@ -72,6 +74,7 @@ class TabularQ(TensorDictModuleBase):
         runs: int | None = None,
         forgive_clean: bool = True,
         trainable: bool = False,
+        initial_value: float = 0.0,
         dtype: torch.dtype = torch.float64,
         in_key: str = "state_index",
         out_key: str = "action_value",
@@ -85,13 +88,16 @@ class TabularQ(TensorDictModuleBase):
         for name, flag in (("forgive_clean", forgive_clean), ("trainable", trainable)):
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
+        if isinstance(initial_value, bool) or not isinstance(initial_value, (int, float)) or \
+                not math.isfinite(initial_value):  # fmt: skip
+            raise ValueError(f"initial_value must be a finite number, got {initial_value!r}")
         self.runs, self.forgive_clean = runs, forgive_clean
         self.in_keys, self.out_keys = [in_key], [out_key]
         shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
         # A parameter, so that TorchRL losses (DQNLoss on QValueActor(TabularQ)) find and
         # train it; frozen unless ``trainable``. The Watkins learner and splits write it in
         # place under no_grad either way.
-        self.table = nn.Parameter(torch.zeros(shape, dtype=dtype), requires_grad=trainable)
+        self.table = nn.Parameter(torch.full(shape, float(initial_value), dtype=dtype), requires_grad=trainable)
         self._offsets: dict = {}  # cached run offsets of flat_index
 
     @property
