@@ -1,11 +1,13 @@
-"""Training and testing: the loop (:mod:`.loop`), checkpoints (:mod:`.checkpoint`) and the
-greedy tests (:mod:`.evaluation`)."""
+"""Training and testing: the loop (:mod:`.loop`), checkpoints (:mod:`.checkpoint`; what they
+hold beside the components' state, records and per-run slices: :mod:`.state`) and the greedy
+tests (:mod:`.evaluation`)."""
 
 from torchrl_stereonav.config import AgentConfig, EvalConfig
 from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint
 from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts, oracle_actions, replay
-from torchrl_stereonav.training.loop import (
-    RECORD_KEYS, OnlineTrainer, concat_runs, log_records, records_from_tensors, records_to_tensors, select_run,
+from torchrl_stereonav.training.loop import OnlineTrainer
+from torchrl_stereonav.training.state import (
+    RECORD_KEYS, concat_runs, log_records, records_from_tensors, records_to_tensors, select_run,
 )
 
 __all__ = [

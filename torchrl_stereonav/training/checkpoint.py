@@ -14,7 +14,8 @@ from torchrl_stereonav._io import save_atomic
 from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 
-from torchrl_stereonav.training.loop import OnlineTrainer, select_run
+from torchrl_stereonav.training.loop import OnlineTrainer
+from torchrl_stereonav.training.state import select_run
 
 __all__ = ["load_checkpoint", "save_checkpoint", "trainer_from_checkpoint"]
 

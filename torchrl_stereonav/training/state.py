@@ -1,0 +1,186 @@
+"""What a checkpoint holds beside the components' own state: the episode records as
+tensors, and one run's slice of a batch of runs' state (and the join of such slices).
+
+A trainer of R runs (batch ``[R, B]``) checkpoints once; :func:`select_run` slices one
+run out of that state (a per-seed checkpoint) and :func:`concat_runs` joins runs into one
+batch again. The learner and the trigger slice and join their own state
+(``select_run_state`` / ``concat_run_states``); the other per-run entries are ``[R, ...]``
+tensors (or per-robot rows) sliced here by position.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from torchrl_stereonav.statemap import SplitTrigger
+from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
+
+__all__ = ["RECORD_KEYS", "concat_runs", "log_records", "records_from_tensors", "records_to_tensors", "select_run"]
+
+
+RECORD_KEYS = ("run", "seed", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
+"""The keys of an episode record of :meth:`~torchrl_stereonav.training.OnlineTrainer.run`."""
+_RECORD_DTYPES = {"seed": torch.uint64, "return": torch.float64, "caught": torch.bool}  # the others: int64
+
+
+def records_to_tensors(records: list[dict]) -> dict[str, torch.Tensor]:
+    """Episode records as one tensor per key (:data:`RECORD_KEYS`, row ``i`` = record ``i``):
+    how checkpoints hold them. ``torch.save`` writes a tensor at once, where a list of
+    dicts costs a pickle call per value (a recipe's resume checkpoints, each holding every
+    record so far, grew quadratic). :func:`records_from_tensors` is the exact inverse.
+
+    Examples:
+        >>> records = [{"run": 0, "seed": 2**64 - 1, "episode": 1, "frame": 7, "steps": 7, "return": 1000.0,
+        ...             "lost": 0, "caught": True, "num_cells": 70, "splits": 0}]
+        >>> records_from_tensors(records_to_tensors(records)) == records
+        True
+    """
+    return {key: torch.tensor([record[key] for record in records], dtype=_RECORD_DTYPES.get(key, torch.int64))
+            for key in RECORD_KEYS}  # fmt: skip
+
+
+def records_from_tensors(columns: dict) -> list[dict]:
+    """The episode records of :func:`records_to_tensors`'s columns.
+
+    Raises:
+        ValueError: naming the key, unless ``columns`` holds a 1-d tensor of the right
+            dtype for every key of :data:`RECORD_KEYS`, all of one length.
+    """
+    if not isinstance(columns, dict):
+        raise ValueError(f"records must be a dict of tensors {RECORD_KEYS}, got {type(columns).__name__}")
+    length = None
+    for key in RECORD_KEYS:
+        value, dtype = columns.get(key), _RECORD_DTYPES.get(key, torch.int64)
+        if not isinstance(value, torch.Tensor) or value.dtype != dtype or value.dim() != 1:
+            raise ValueError(f"records[{key!r}] must be a 1-d {dtype} tensor, got {_describe(value)}")
+        if length is not None and value.shape[0] != length:
+            raise ValueError(f"records[{key!r}] has {value.shape[0]} rows, records[{RECORD_KEYS[0]!r}] {length}")
+        length = value.shape[0]
+    values = [columns[key].tolist() for key in RECORD_KEYS]
+    return [dict(zip(RECORD_KEYS, row)) for row in zip(*values)]
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, torch.Tensor):
+        return f"a {value.dtype} tensor of shape {list(value.shape)}"
+    return repr(value) if value is None else type(value).__name__
+
+
+def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
+    """Logs episode records as the trainer does while it learns: ``train/episode_steps``,
+    ``train/episode_return``, ``train/lost``, ``map/num_cells`` and ``map/splits`` against
+    the run's frame count, prefixed ``seed{s}/`` when ``runs`` (a trainer of batch ``[R, B]``).
+    A resumed recipe replays its checkpointed records with it."""
+    for record in records:
+        prefix = f"seed{record['seed']}/" if runs else ""
+        for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
+                          ("lost", "train/lost"), ("num_cells", "map/num_cells"), ("splits", "map/splits")):  # fmt: skip
+            logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
+
+
+def select_run(state: dict, run: int) -> dict:
+    """One run's checkpoint out of the :meth:`~torchrl_stereonav.training.OnlineTrainer.state_dict` of R runs (batch ``[R, B]``).
+
+    Every per-run tensor is sliced to the run: ``[R, ...]`` ones to ``[1, ...]`` and
+    per-robot rows to the run's B rows; the learner and the trigger slice their own
+    state (:meth:`~torchrl_stereonav.tabular.WatkinsQLambda.select_run_state`: traces
+    shifted to the run's own table; :meth:`~torchrl_stereonav.statemap.SplitTrigger.select_run_state`).
+    The state of R runs is computed once and sliced as often as needed.
+    A trainer without runs (batch ``()`` or ``[B]``) has run 0 only: its state itself.
+    """
+    runs, b = state["batch_size"] if len(state["batch_size"]) == 2 else (1, None)
+    if isinstance(run, bool) or not isinstance(run, int) or not 0 <= run < runs:
+        raise ValueError(f"run must be an int in [0, {runs - 1}], got {run!r}")
+    if b is None:
+        return state
+    one, rows = slice(run, run + 1), slice(run * b, (run + 1) * b)
+
+    def leading(value):  # the run's slice of every [R, ...] tensor of a nested dict
+        if isinstance(value, dict):
+            return {k: leading(v) for k, v in value.items()}
+        if isinstance(value, torch.Tensor) and value.dim() and value.shape[0] == runs:
+            return value[one].clone()
+        return value
+
+    table_size = state["q"]["table"][0].numel()
+    learner = WatkinsQLambda.select_run_state(state["learner"], run, b, table_size)
+    trigger = SplitTrigger.select_run_state(state["trigger"], run, runs, b)
+    return {
+        **state,
+        "batch_size": [1, b],
+        "seeds": [state["seeds"][run]],
+        "transform": leading(state["transform"]),
+        "q": leading(state["q"]),
+        "learner": learner,
+        "trigger": trigger,
+        "exploration": leading(state["exploration"]),
+        "env": leading(state["env"]),
+        "td": leading(state["td"]),
+        "counters": leading(state["counters"]),
+        "episode": {k: v[rows].clone() for k, v in state["episode"].items()},
+    }
+
+
+def concat_runs(states: list[dict]) -> dict:
+    """The :meth:`~torchrl_stereonav.training.OnlineTrainer.state_dict` of the runs of ``states``, one after another.
+
+    The inverse of :func:`select_run`: ``concat_runs([select_run(state, r) for r in
+    range(R)])`` equals ``state``. Each state is a trainer of runs (batch ``[R_i, B]``,
+    the same agent, env config and ``B``); the result is that of a trainer of batch
+    ``[sum R_i, B]`` and the seeds in the same order, which loads into such a trainer
+    and continues every run exactly as it would have gone on alone.
+
+    Examples:
+        >>> from torchrl_stereonav import StereoNavEnv
+        >>> from torchrl_stereonav.training import OnlineTrainer
+        >>> batch = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[3, 4]))
+        >>> _ = batch.run(episodes=1)
+        >>> state = batch.state_dict()
+        >>> joined = concat_runs([select_run(state, 1), select_run(state, 0)])
+        >>> joined["seeds"], joined["batch_size"]
+        ([4, 3], [2, 1])
+        >>> swapped = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[4, 3]))
+        >>> swapped.load_state_dict(joined)
+        >>> torch.equal(swapped.q.values[0], batch.q.values[1])
+        True
+    """
+    if not isinstance(states, (list, tuple)) or not states or not all(isinstance(s, dict) for s in states):
+        raise ValueError("states must be a non-empty list of OnlineTrainer state dicts")
+    first = states[0]
+    for state in states:
+        for key in ("format", "agent", "env_config"):
+            if state.get(key) != first.get(key):
+                raise ValueError(f"states differ in {key!r}: {state.get(key)!r} vs {first.get(key)!r}")
+        if len(state.get("batch_size", ())) != 2 or state["batch_size"][1] != first["batch_size"][1]:
+            raise ValueError(f"states must be of runs with one B (batch [R, B]), got {state.get('batch_size')}")
+    if len(states) == 1:
+        return states[0]
+    b = first["batch_size"][1]
+    runs = [s["batch_size"][0] for s in states]
+    table_size = first["q"]["table"][0].numel()
+
+    def cat(values, dim=0):  # dicts (nested) of tensors, run-major along ``dim``
+        if isinstance(values[0], dict):
+            return {k: cat([v[k] for v in values], dim) for k in values[0]}
+        return torch.cat(values, dim)
+
+    learner = WatkinsQLambda.concat_run_states([s["learner"] for s in states], runs, b, table_size,
+                                               first["q"]["table"].dtype)  # fmt: skip
+    trigger = SplitTrigger.concat_run_states([s["trigger"] for s in states], runs, b)
+    env = cat([s["env"] for s in states])
+    return {
+        **first,
+        "batch_size": [sum(runs), b],
+        "seeds": [seed for s in states for seed in s["seeds"]],
+        "transform": cat([s["transform"] for s in states]),
+        "q": cat([s["q"] for s in states]),
+        "learner": learner,
+        "trigger": trigger,
+        "exploration": cat([s["exploration"] for s in states]),
+        "env": env,
+        "td": cat([s["td"] for s in states]),
+        "counters": cat([s["counters"] for s in states]),
+        "episode": cat([s["episode"] for s in states]),
+    }
