@@ -108,6 +108,7 @@ def test_shift_x_left_maps_a_centred_target_to_the_reference_within_quantisation
     assert (mapped["x_left"] - reference["x_left"]).abs().max() <= 2
     # In an env the image width comes from the x_left spec; a shift off the image keeps its edge column.
     env = TransformedEnv(StereoNavEnv(target_width=0.07), WidthEquivalence(0.06, width=0.07, shift_x_left=True))
+    check_env_specs(env)  # the shifted x_left keeps the env's x_left spec
     edge = env.reset(TensorDict({"start_pose": torch.tensor([1.5, 2.0, -0.2], dtype=torch.float64)}, []),
                      set_state=True)  # fmt: skip
     raw = StereoNavEnv(target_width=0.07).reset(TensorDict({"start_pose": torch.tensor([1.5, 2.0, -0.2],
