@@ -39,6 +39,8 @@ class Config:
     lams: tuple[float, ...] = field(default=(0.8, 0.0), metadata={"help": "trace decays to compare"})
     eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
     eval_seed: int = field(default=7, metadata={"help": "seed of the start set (7: validation)"})
+    initial_value: float = field(default=0.0, metadata={"help": "the table's start value (agent.initial_value; "
+                                                                 "> 0: optimistic, positive_pairs then counts untried ones)"})
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
         if base.agent.alpha_visits is None:
             raise SystemExit(f"early_coverage.py: error: preset {args.preset!r} has no alpha_visits: no visit counts")
         config = ExperimentConfig(seeds=seeds, preset=args.preset, env=StereoNavConfig(column_features=False),
-                                  agent=base.agent.replace(lam=lam),
+                                  agent=base.agent.replace(lam=lam, initial_value=args.initial_value),
                                   eval=EvalConfig(starts=args.eval_starts, seed=args.eval_seed))  # fmt: skip
         trainer = build_trainer(config)
         trainer.run(episodes=args.episodes)
@@ -71,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
                             "lost_loops": tests[run]["failures"]["lost_loop"],
                             "turn_loops": tests[run]["failures"]["turn_loop"]})  # fmt: skip
         rows.append({"lam": lam, **{k: figure_ci(k, (r[k] for r in per_run)) for k in per_run[0]}})
-    result = {"benchmark": "early_coverage", "preset": args.preset, "episodes": args.episodes, "seeds": list(seeds),
+    result = {"benchmark": "early_coverage", "preset": args.preset, "initial_value": args.initial_value,
+              "episodes": args.episodes, "seeds": list(seeds),
               "eval": {"starts": args.eval_starts, "seed": args.eval_seed}, "rows": rows}  # fmt: skip
     write_json(args.out, result)
     return result
