@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchrl_stereonav.core import physics
+from torchrl_stereonav.core import as_array, physics
 
 __all__ = [
     "INCH",
@@ -135,7 +135,7 @@ def _is_number(value: object) -> bool:
 
 def _rows(tensor: torch.Tensor, width: int) -> np.ndarray:
     """``[M, width]`` contiguous float64 NumPy rows of a ``[..., width]`` tensor."""
-    return np.ascontiguousarray(tensor.detach().to("cpu", torch.float64).reshape(-1, width).numpy())
+    return as_array(tensor, np.float64, -1, width)
 
 
 def relative_target_position(pose: torch.Tensor, target_position: torch.Tensor) -> torch.Tensor:

@@ -16,7 +16,7 @@ from torchrl.envs import EnvBase
 
 from torchrl_stereonav import geometry
 from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
-from torchrl_stereonav.core import physics
+from torchrl_stereonav.core import as_array, physics
 from torchrl_stereonav.core.rng import START_STREAM, stream_keys
 from torchrl_stereonav.envs.render import StereoRenderer
 
@@ -557,7 +557,7 @@ class StereoNavEnv(EnvBase):
                 f"action must have shape {tuple(self.batch_size)} (the env's batch_size), "
                 f"got {tuple(action.shape)}"
             )
-        values = action.reshape(-1).cpu().numpy().astype(np.int64, copy=False)
+        values = as_array(action, np.int64)
         if values.min() < 0 or values.max() >= n:
             raise ValueError(
                 f"action values must lie in [0, {n - 1}] ({', '.join(ACTION_NAMES[:n])}), "
@@ -571,7 +571,7 @@ class StereoNavEnv(EnvBase):
             raise RuntimeError("StereoNavEnv.step called before reset")
         action = self._check_action(tensordict.get("action", None))
         stepping = tensordict.get("_step", None)
-        stepping = self._all_rows if stepping is None else stepping.reshape(-1).cpu().numpy()
+        stepping = self._all_rows if stepping is None else as_array(stepping, np.bool_)
         physical, column_values, disparity, edges, reward, lost, terminated, truncated = physics.step_rows(
             self._params, self._motion, sim.pose, sim.target, sim.steps, action, stepping
         )
@@ -670,7 +670,7 @@ class StereoNavEnv(EnvBase):
         elif mask is None:
             rows = self._all_rows
         else:
-            rows = mask.reshape(self._num_rows).cpu().numpy().astype(np.bool_)
+            rows = as_array(mask, np.bool_, self._num_rows)
         if set_state:
             pose, target = self._given_starts(tensordict, rows)
             sim.pose[rows] = physics.with_direction(np.ascontiguousarray(pose[rows]))
@@ -700,7 +700,7 @@ class StereoNavEnv(EnvBase):
         sim = self._sim
         if sim.pose is None:
             raise RuntimeError("the env has no state before its first reset")
-        lost = np.zeros(self._num_rows, dtype=np.bool_) if lost is None else lost.reshape(-1).cpu().numpy()
+        lost = np.zeros(self._num_rows, dtype=np.bool_) if lost is None else as_array(lost, np.bool_)
         physical, column_values, disparity, edges, _, _ = physics.observe_rows(self._params, sim.pose, sim.target)
         out = self._observation(physical, column_values, disparity, edges, lost.copy())
         flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)

@@ -326,11 +326,11 @@ class HybridStateMap(nn.Module):
             if int(low) < 0 or int(high) >= self.num_actions:
                 raise ValueError(f"action must lie in [0, {self.num_actions - 1}]")
         rows = x.numel()
-        keep = np.ones(rows, dtype=np.bool_) if mask is None else mask.reshape(-1).cpu().numpy().astype(np.bool_)
+        keep = np.ones(rows, dtype=np.bool_) if mask is None else as_array(mask, np.bool_)
         table, _, _, _, fail, succeed, counts = self.arrays()
-        flat = np.ascontiguousarray(physical_state.detach().reshape(-1, 2).cpu().numpy().astype(np.int64, copy=False))
-        kernels.record_rows(table, fail, succeed, counts, self._run_of_rows(x.shape), flat,
-                            action.reshape(-1).cpu().numpy(), failed.reshape(-1).cpu().numpy(), keep, self.d_low)  # fmt: skip
+        kernels.record_rows(table, fail, succeed, counts, self._run_of_rows(x.shape),
+                            as_array(physical_state, np.int64, -1, 2), as_array(action, np.int64),
+                            as_array(failed, np.bool_), keep, self.d_low)  # fmt: skip
 
     def _box(self, cell: int, run: int) -> tuple[int, int, int, int]:
         return tuple(self.boxes[run, cell].tolist())
@@ -351,8 +351,8 @@ class HybridStateMap(nn.Module):
         ``cells`` and ``actions``: int64 tensors of one shape (``[R, ...]`` with runs),
         read from the per-cell counts (exact), without touching the grids.
         """
-        flat = lambda value: np.ascontiguousarray(value.reshape(-1).cpu().numpy().astype(np.int64))  # noqa: E731
-        mixed = kernels.mixed_rows(self._counts.numpy(), self._run_of_rows(cells.shape), flat(cells), flat(actions))
+        mixed = kernels.mixed_rows(self._counts.numpy(), self._run_of_rows(cells.shape), as_array(cells, np.int64),
+                                   as_array(actions, np.int64))  # fmt: skip
         return torch.from_numpy(mixed).reshape(cells.shape)
 
     # ------------------------------------------------------------------ splitting

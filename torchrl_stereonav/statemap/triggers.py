@@ -30,7 +30,7 @@ def alternating_turns(actions: torch.Tensor) -> torch.Tensor:
         >>> alternating_turns(torch.tensor([[0, 1, 0, 1], [1, 0, 1, 0], [0, 1, 1, 0], [0, 1, 0, 2]])).tolist()
         [True, True, False, False]
     """
-    flat = np.ascontiguousarray(actions.reshape(-1, actions.shape[-1]).cpu().numpy().astype(np.int64))
+    flat = as_array(actions, np.int64, -1, actions.shape[-1])
     return torch.from_numpy(kernels.alternating_rows(flat)).reshape(actions.shape[:-1])
 
 

@@ -12,6 +12,7 @@ from torchrl.envs import Compose, ExcludeTransform, Transform, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_stereonav.config import TIES, EvalConfig, check_choice
+from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.core.rng import TEST_STREAM, stream_keys
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv, motion_table
@@ -196,8 +197,8 @@ def _greedy_tests(config, quantizer, q_module, starts, max_steps, seed, ties):
     cells = quantizer.map
     values = q_module.array()
     runs, n = values.shape[0], starts.batch_size.numel()
-    pose = np.ascontiguousarray(starts.get("start_pose").reshape(n, 3).cpu().numpy().astype(np.float64))
-    target = np.ascontiguousarray(starts.get("target_position").reshape(n, 2).cpu().numpy().astype(np.float64))
+    pose = as_array(starts.get("start_pose"), np.float64, n, 3)
+    target = as_array(starts.get("target_position"), np.float64, n, 2)
     steps = np.empty((runs, n), dtype=np.int64)
     actions = np.empty((runs, n, max_steps), dtype=np.int64)
     lost = np.empty((runs, n, max_steps), dtype=np.bool_)

@@ -276,7 +276,7 @@ class OnlineTrainer:
         """:meth:`run` through :func:`torchrl_stereonav.core.loop.train_chunk`, chunk by chunk."""
         env, rows, robots = self.base_env, self.base_env.batch_size.numel(), self.robots
         td = self._td
-        pending = [np.ascontiguousarray(td.get(key).reshape(rows, *shape).cpu().numpy().astype(dtype))
+        pending = [as_array(td.get(key), dtype, rows, *shape).copy()  # copies: the kernel steps them in place
                    for key, shape, dtype in (("physical_state", (2,), np.int64), ("state_index", (), np.int64),
                                              ("action", (), np.int64), ("ambiguous", (), np.bool_),
                                              ("lost", (), np.bool_), ("action_value", (-1,), np.float64))]  # fmt: skip
