@@ -241,6 +241,11 @@ class HybridStateMap(nn.Module):
                 f"physical_state must have a last dimension of 2, got shape {tuple(physical_state.shape)}"
             )
 
+    def _check_x_range(self, low: int, high: int) -> None:
+        """Refuses ``x_left`` values (their least and greatest) outside the image's columns."""
+        if low < 0 or high >= self.image_width:
+            raise ValueError(f"x_left must lie in [0, {self.image_width - 1}], got values in [{low}, {high}]")
+
     def grid_index(self, physical_state: torch.Tensor, *, validate: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """Grid coordinates ``(x, d' - d_low)`` of ``[..., 2]`` physical states.
 
@@ -255,10 +260,7 @@ class HybridStateMap(nn.Module):
         x = physical_state[..., 0].long()
         if validate and x.numel():
             low, high = torch.aminmax(x)
-            if int(low) < 0 or int(high) >= self.image_width:
-                raise ValueError(
-                    f"x_left must lie in [0, {self.image_width - 1}], got values in [{int(low)}, {int(high)}]"
-                )
+            self._check_x_range(int(low), int(high))
         d = (physical_state[..., 1].long() - self.d_low).clamp(0, self.d_high - self.d_low)
         return x, d
 
@@ -282,9 +284,8 @@ class HybridStateMap(nn.Module):
         self._check_states(physical_state)
         shape = physical_state.shape[:-1]
         flat = as_array(physical_state, np.int64, -1, 2)
-        if flat.shape[0] and (flat[:, 0].min() < 0 or flat[:, 0].max() >= self.image_width):
-            raise ValueError(f"x_left must lie in [0, {self.image_width - 1}], got values in "
-                             f"[{int(flat[:, 0].min())}, {int(flat[:, 0].max())}]")  # fmt: skip
+        if flat.shape[0]:
+            self._check_x_range(int(flat[:, 0].min()), int(flat[:, 0].max()))
         cells = kernels.lookup_rows(self.table.numpy(), self._run_of_rows(shape), flat, self.d_low)
         return torch.from_numpy(cells).reshape(shape)
 
