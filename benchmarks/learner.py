@@ -5,8 +5,10 @@ One run of this script writes one JSON with, on this machine:
 * ``plain_python``: the same task and learner written plainly in Python
   (``benchmarks/plain_python.py``, one seed after another): the row to beat;
 * ``fused_runs``: 64 runs of B = 1 x 400 episodes, best preset, through the fused loop
-  (``OnlineTrainer.run``): training time and aggregate learning steps/s, and its
-  ratio to the plain-Python row;
+  (``OnlineTrainer.run``, its default threads: one per CPU, here 2): training time and
+  aggregate learning steps/s, and its ratio to the plain-Python row;
+* ``fused_runs_one_thread``: the same on one thread (``threads=1``), the plain-Python
+  row's one core;
 * ``fused_big_batch``: one run of B = 4096, learning steps/s;
 * ``pipeline_b1``: one run of B = 1 stepped through the TorchRL pipeline
   (``run(fused=False)``: env step, quantizer, policy modules, learner, trigger);
@@ -24,6 +26,7 @@ makes later processes skip it). Each rate is the best of ``--repeats`` windows.
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -62,12 +65,12 @@ class Config:
     figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
 
 
-def fused_runs(runs: int, episodes: int, n_x: int = 10) -> tuple[float, int]:
+def fused_runs(runs: int, episodes: int, n_x: int = 10, threads: int | None = None) -> tuple[float, int]:
     """Seconds and learning steps of ``runs`` seeds x ``episodes`` episodes (best preset)."""
     trainer = OnlineTrainer(StereoNavEnv(batch_size=[runs, 1], seed=list(range(runs))),
                             PRESETS["best"].replace(n_x=n_x))  # fmt: skip
     started = time.perf_counter()
-    trainer.run(episodes=episodes)
+    trainer.run(episodes=episodes, threads=threads)
     return time.perf_counter() - started, sum(trainer.frames)
 
 
@@ -110,6 +113,7 @@ def main(argv: list[str] | None = None) -> dict:
         plain = max(plain, plain_steps / (time.perf_counter() - started))
     timings = [fused_runs(args.runs, args.episodes) for _ in range(args.repeats)]
     seconds, steps = min(timings)
+    one_thread = min(fused_runs(args.runs, args.episodes, threads=1)[0] for _ in range(args.repeats))
     seconds_320 = min(fused_runs(args.runs, args.episodes, n_x=320)[0] for _ in range(args.repeats))
     steps_320 = fused_runs(args.runs, args.episodes, n_x=320)[1]
     big = max(big_batch_rate(args.big_batch, args.big_steps) for _ in range(args.repeats))
@@ -119,7 +123,10 @@ def main(argv: list[str] | None = None) -> dict:
         "targets": TARGETS,
         "plain_python": {"seeds": args.plain_seeds, "episodes": 400, "steps": plain_steps, "steps_per_s": plain},
         "fused_runs": {"runs": args.runs, "episodes": args.episodes, "preset": "best", "seconds": seconds,
-                       "steps": steps, "steps_per_s": steps / seconds, "ratio_to_plain_python": steps / seconds / plain},
+                       "steps": steps, "steps_per_s": steps / seconds, "ratio_to_plain_python": steps / seconds / plain,
+                       "threads": len(os.sched_getaffinity(0))},
+        "fused_runs_one_thread": {"seconds": one_thread, "steps_per_s": steps / one_thread,
+                                  "ratio_to_plain_python": steps / one_thread / plain},
         "fused_big_batch": {"robots": args.big_batch, "steps_per_s": big},
         "pipeline_b1": {"steps_per_s": max(pipeline_rate(args.pipeline_steps) for _ in range(args.repeats))},
         "greedy_tests": {"runs": args.test_runs, "starts": args.test_starts,

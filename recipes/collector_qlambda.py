@@ -39,7 +39,7 @@ from torchrl.collectors import Collector  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.envs import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, run_results, test_runs, test_starts  # noqa: E402
@@ -154,5 +154,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

@@ -18,7 +18,7 @@ from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
-from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json
+from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run, write_json
 from torchrl_stereonav.config import check_int, check_seed
 from torchrl_stereonav.oracle import plan
 
@@ -86,4 +86,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

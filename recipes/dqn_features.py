@@ -29,7 +29,7 @@ from torchrl.envs import Compose, InitTracker, RewardScaling, TransformedEnv  # 
 from torchrl.modules import MLP  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
 from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, StateFeatures, run_seeds, test_network, train_dqn  # noqa: E402
 
@@ -83,5 +83,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

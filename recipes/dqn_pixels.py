@@ -28,7 +28,7 @@ from torchrl.envs import CatTensors, Compose, GrayScale, InitTracker, RewardScal
 from torchrl.modules import MLP, ConvNet  # noqa: E402
 
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
 from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, run_seeds, test_network, train_dqn  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
@@ -113,5 +113,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, start_logger, write_json
+from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, run_main, start_logger, write_json
 from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_choice, check_int, check_seed
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
@@ -199,4 +199,4 @@ def interval(figure: dict, spec: str) -> str:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -34,7 +34,7 @@ from torch import nn  # noqa: E402
 from torchrl.envs import RewardScaling  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, start_run  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import BEST, AgentConfig, EvalConfig, check_device, check_int, check_real, check_seeds  # noqa: E402
 from torchrl_stereonav.dqn import StateFeatures, run_seeds, test_network  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
@@ -102,5 +102,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

@@ -26,7 +26,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
-from torchrl_stereonav.cli import RunOptions, config_to_dict, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import check_seed  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.geometry import estimate_width, pseudo_disparity_model  # noqa: E402
@@ -125,4 +125,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_main(main)

@@ -37,7 +37,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import (  # noqa: E402
     SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts, train_episodes,
@@ -129,5 +129,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

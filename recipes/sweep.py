@@ -33,7 +33,7 @@ matplotlib.use("Agg")
 
 from tqdm import tqdm  # noqa: E402
 
-from torchrl_stereonav.cli import RunOptions, config_to_dict, exit_on_interrupt, parse_config, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import RunOptions, config_to_dict, parse_config, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.sweep import (  # noqa: E402
@@ -166,5 +166,4 @@ def read_seconds(folder: Path) -> float:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

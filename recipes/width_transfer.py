@@ -30,7 +30,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, exit_on_interrupt, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
@@ -136,5 +136,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    with exit_on_interrupt():
-        main()
+    run_main(main)

@@ -39,6 +39,8 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     runs, plain = result["fused_runs"], result["plain_python"]
     assert runs["steps"] >= 3 * 4 and runs["steps_per_s"] == pytest.approx(runs["steps"] / runs["seconds"])
     assert runs["ratio_to_plain_python"] == pytest.approx(runs["steps_per_s"] / plain["steps_per_s"])
+    one = result["fused_runs_one_thread"]
+    assert one["steps_per_s"] == pytest.approx(runs["steps"] / one["seconds"])
     assert plain["steps"] >= 400 and result["pipeline_b1"]["steps_per_s"] > 0
     assert result["fused_big_batch"]["steps_per_s"] > 0 and result["greedy_tests"]["seconds"] > 0
     assert set(result["cost_ratio_320_over_70"]) == {"runs_b1", "big_batch"}

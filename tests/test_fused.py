@@ -45,6 +45,24 @@ def test_any_chunk_size_gives_the_same_run():
     assert runs[0].quantizer.num_cells != [70] * 3  # the runs split
 
 
+@pytest.mark.parametrize("robots", [1, 2])
+def test_any_thread_count_gives_the_same_runs(robots):
+    """Groups of runs stepped in threads: every run, record order, map, table, trace and
+    stream as one kernel call over all runs gives (threads 1 to 5 over 4 runs, 3 cuts)."""
+    runs = [trainer([4, robots], [3, 0, 7, 1], **PRESETS["paper"].__dict__) for _ in range(4)]
+    records = [t.run(episodes=9, chunk=11, threads=threads) for t, threads in zip(runs, (1, 2, 3, 5))]
+    assert len(records[0]) == 36 and all(r == records[0] for r in records[1:])
+    assert [r["run"] for r in records[0]] != sorted(r["run"] for r in records[0])  # interleaved, in step order
+    for t in runs[1:]:
+        assert_same_state(t.state_dict(), runs[0].state_dict())
+    assert runs[0].quantizer.num_cells != [70] * 4  # the runs split
+
+
+def test_a_thread_count_is_checked():
+    with pytest.raises(ValueError, match="threads must be an int >= 1"):
+        trainer([2, 1], [0, 1]).run(episodes=1, threads=0)
+
+
 def test_stopped_mid_run_checkpointed_and_resumed_equals_uninterrupted(tmp_path):
     straight = trainer([2, 2], [0, 1])
     straight_records = straight.run(episodes=10, chunk=5)
@@ -76,9 +94,9 @@ def test_robots_sharing_a_table_take_turns_and_stay_finite():
     assert tests["success_rate"] >= 0.5
 
 
-@pytest.mark.parametrize("fused", [True, False])
-def test_a_non_finite_value_raises_naming_the_run_cell_and_update(fused):
+@pytest.mark.parametrize("fused, threads", [(True, 1), (True, 2), (False, None)])
+def test_a_non_finite_value_raises_naming_the_run_cell_and_update(fused, threads):
     t = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1]), PRESETS["paper"])
     t.q.table.data[1] = math.inf  # run 1's table
-    with pytest.raises(FloatingPointError, match=r"run 1, cell \d+, action \d at update \d+"):
-        t.run(episodes=2, fused=fused)
+    with pytest.raises(FloatingPointError, match=r"run 1, cell \d+, action \d at update 1\b"):
+        t.run(episodes=2, fused=fused, threads=threads)

@@ -46,9 +46,9 @@ def interrupt_at(monkeypatch, step: int) -> None:
 
     original, count = loop.train_chunk, [0]
 
-    def chunk_and_maybe_interrupt(*args):
-        count[0] += 1
-        if count[0] == step:
+    def chunk_and_maybe_interrupt(*args):  # counts chunks: the call of the group of run 0 (args[-2], first_run)
+        count[0] += args[-2] == 0
+        if count[0] == step and args[-2] == 0:
             os.kill(os.getpid(), signal.SIGINT)
         return original(*args)
 

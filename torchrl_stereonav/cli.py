@@ -30,9 +30,9 @@ import tyro
 from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec
 
 from torchrl_stereonav._io import config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
-from torchrl_stereonav.rundir import Interrupt, RunDirectory, exit_on_interrupt  # noqa: F401  (re-exported)
+from torchrl_stereonav.rundir import Interrupt, RunDirectory, exit_on_interrupt, run_main  # noqa: F401  (re-exported)
 
-__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt",
+__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt", "run_main",
            "option_names", "parse_config", "parse_seeds", "save_atomic", "start_logger", "start_run", "write_json"]
 
 T = TypeVar("T")

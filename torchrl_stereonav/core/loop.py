@@ -79,7 +79,7 @@ def count_step(robots, active, reward, lost, done, terminated, cells, tcounters,
     return written
 
 
-@numba.njit(**_KERNEL)
+@numba.njit(nogil=True, **_KERNEL)  # nogil: groups of runs step in threads (OnlineTrainer)
 def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_counters,
                 d_low, table, boxes, parents, cells, fail, succeed, counts,
                 q, q3, explore_keys, explore_counters, greedy_prob,
@@ -87,8 +87,14 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 history, states, tvisits, tcounters, trigger_options, halve, forgive_clean,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
-                robots, max_steps, records, transitions):  # fmt: skip
-    """Up to ``max_steps`` steps of every run that has not reached its ``goal``.
+                robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
+    """Up to ``max_steps`` steps of every run of ``first_run .. last_run - 1`` that has not
+    reached its ``goal``.
+
+    Only those runs' rows (robots ``first_run * robots .. last_run * robots - 1``) and
+    per-run entries are read or written, besides the scratch ``shares`` (one per caller):
+    calls on disjoint groups of runs may run at the same time (the kernel releases the
+    GIL), and runs never interact, so the groups give what one call on all runs gives.
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
@@ -104,6 +110,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     """
     runs = env_keys.shape[0]
     n = pose.shape[0]
+    lo, hi = first_run * robots, last_run * robots  # the group's rows
     num_actions = motion.shape[0]
     max_cells = boxes.shape[1]
     store = transitions.shape[0] > 0
@@ -131,22 +138,23 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
+    active[:] = False
     written = stored = 0
     for step in range(max_steps):
         any_active = False
-        for r in range(runs):
+        for r in range(first_run, last_run):
             active[r] = (frames[r] if count_frames else episodes[r]) < goal[r]
             any_active |= active[r]
         if not any_active:
             return step, written, stored, STOPPED_DONE, 0
-        if written + n > records.shape[0] or (store and stored + n > transitions.shape[0]):
+        if written + hi - lo > records.shape[0] or (store and stored + hi - lo > transitions.shape[0]):
             return step, written, stored, STOPPED_RECORDS, 0
-        for row in range(n):
+        for row in range(lo, hi):
             physical[row, 0], physical[row, 1] = pending_physical[row, 0], pending_physical[row, 1]
             cell[row], action[row], ambiguous[row] = pending_cell[row], pending_action[row], pending_ambiguous[row]
         # 1. The env steps the pending actions; the next cells are looked up in the map as
         #    it is before this step's splits.
-        for row in range(n):
+        for row in range(lo, hi):
             run = row // robots
             if not active[run]:
                 continue
@@ -164,7 +172,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 t[9], t[10], t[11], t[12] = reward[row], terminated[row], truncated, lost[row]
                 stored += 1
         # 2. Robots whose episode ended restart (TorchRL's step_and_maybe_reset).
-        for row in range(n):
+        for row in range(lo, hi):
             run = row // robots
             if active[run] and done[row]:
                 env_counters[run], status = physics.reset_row(params, env_keys[run], env_counters[run], row, pose,
@@ -172,7 +180,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 if status != 0:
                     return step, written, stored, FAILED_START, status
         # 3. The policy acts at the new observations (table values before this step's update).
-        for row in range(n):
+        for row in range(lo, hi):
             run = row // robots
             if not active[run]:
                 continue
@@ -190,7 +198,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
                 pending_values, row, explore_keys[run], explore_counters[run], greedy_prob, True)
         # 4. Watkins Q(lambda), the robots of a run in turn.
-        for row in range(n):
+        for row in range(lo, hi):
             run = row // robots
             stepping[row] = active[run]
             table_row[row] = run * max_cells + cell[row]
@@ -203,7 +211,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         if status == tabular.TRACE_FULL:
             return step, written, stored, FAILED_TRACE, entry_row
         # 5. The trigger records the step (fail/succeed lists, loops) and splits.
-        for row in range(n):
+        for row in range(lo, hi):
             failed[row] = reward[row] < 0
         count = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
                                       trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,
@@ -220,7 +228,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
                                       forgive_clean, children, clean) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
-            for row in range(n):
+            for row in range(lo, hi):
                 run = row // robots
                 pending_cell[row] = statemap.lookup(table, run, pending_physical[row, 0], pending_physical[row, 1],
                                                     d_low)  # fmt: skip

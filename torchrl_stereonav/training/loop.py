@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable
 
 import numpy as np
@@ -53,6 +55,7 @@ __all__ = ["OnlineTrainer"]
 
 _CHECKPOINT_FORMAT = "torchrl_stereonav.trainer/4"
 _CHUNK_ROBOT_STEPS = 1 << 16  # robot-steps of one fused chunk: ~10 ms, then records, logs and ``stop``
+_GROUP_STEPS = 4096  # the most steps of a chunk whose records buffer holds every episode end
 
 
 class OnlineTrainer:
@@ -216,7 +219,7 @@ class OnlineTrainer:
 
     def run(self, *, episodes: int | None = None, frames: int | None = None,
             progress: bool = False, stop: Callable[[], bool] | None = None, fused: bool | None = None,
-            chunk: int | None = None) -> list[dict]:  # fmt: skip
+            chunk: int | None = None, threads: int | None = None) -> list[dict]:  # fmt: skip
         """Learns until every run has finished ``episodes`` more episodes (or taken ``frames`` more steps).
 
         ``stop`` (e.g. a Ctrl-C flag) is asked before every step (every chunk of the fused
@@ -226,7 +229,10 @@ class OnlineTrainer:
 
         ``fused``: None (the default) takes the fused loop where :attr:`can_fuse`, True
         insists on it, False steps through TorchRL. ``chunk``: steps per fused kernel call
-        (default: about 65,536 robot-steps); no chunk size changes a result.
+        (default: about 65,536 robot-steps); no chunk size changes a result. ``threads``:
+        how many threads the fused loop steps groups of runs in (default: the CPUs this
+        process may use, at most one per run; one with a replay buffer, whose transitions
+        keep the order of one step after another); no thread count changes a result.
 
         Returns one record per finished episode, in the order they ended: ``run``,
         ``seed``, ``episode``, ``frame``, ``steps``, ``return``, ``lost``, ``caught``,
@@ -246,6 +252,10 @@ class OnlineTrainer:
                              "steps through TorchRL: fused=False)")  # fmt: skip
         if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
             raise ValueError(f"chunk must be an int >= 1 (steps per fused kernel call), got {chunk!r}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise ValueError(f"threads must be an int >= 1 (threads of the fused loop), got {threads!r}")
+        if threads is None:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
         if self._td is None:
             self._start()
         if episodes is not None:
@@ -257,7 +267,7 @@ class OnlineTrainer:
         bar = tqdm(total=total, disable=not progress, desc="episodes" if episodes is not None else "frames")
         records: list[dict] = []
         if fused:
-            self._run_fused(target, counter, frames is not None, bar, stop, records, chunk)
+            self._run_fused(target, counter, frames is not None, bar, stop, records, chunk, threads)
         while not fused:
             before = counter.clone() if not bar.disable else counter
             active = counter < target
@@ -272,8 +282,13 @@ class OnlineTrainer:
         return records
 
     def _run_fused(self, target: torch.Tensor, counter: torch.Tensor, count_frames: bool, bar, stop,
-                   records: list[dict], chunk: int | None) -> None:  # fmt: skip
-        """:meth:`run` through :func:`torchrl_stereonav.core.loop.train_chunk`, chunk by chunk."""
+                   records: list[dict], chunk: int | None, threads: int) -> None:  # fmt: skip
+        """:meth:`run` through :func:`torchrl_stereonav.core.loop.train_chunk`, chunk by chunk.
+
+        With ``threads > 1`` (and no replay buffer) the runs are cut into that many
+        contiguous groups, one kernel call each per chunk, in threads (the kernel releases
+        the GIL). Runs never interact, so every run steps exactly as in one call; the
+        groups' records are put back in the order one call writes them, (step, row)."""
         env, rows, robots = self.base_env, self.base_env.batch_size.numel(), self.robots
         td = self._td
         pending = [as_array(td.get(key), dtype, rows, *shape).copy()  # copies: the kernel steps them in place
@@ -283,39 +298,62 @@ class OnlineTrainer:
         steps = chunk if chunk is not None else max(1, _CHUNK_ROBOT_STEPS // rows)
         self.learner.reserve(rows, env.config.max_episode_steps)  # traces end with their episodes
         self.trigger.ensure_rows(rows)
-        records_buffer = np.empty((max(2 * rows, min(steps, 4096) * rows), len(fused_loop.RECORD_FIELDS)))
         store = self.replay_buffer is not None
+        num_groups = 1 if store else max(1, min(threads, self.num_runs))
+        if num_groups > 1:
+            steps = min(steps, _GROUP_STEPS)  # no group's records buffer can fill: all take the same steps
+        bounds = np.linspace(0, self.num_runs, num_groups + 1).round().astype(np.int64)
+        groups = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+        group_records = [np.empty((max(2 * rows, min(steps, _GROUP_STEPS) * (last - first) * robots),
+                                   len(fused_loop.RECORD_FIELDS))) for first, last in groups]  # fmt: skip
         transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
         agent = self.agent
         halve, goal = agent.split_visits is not None, target.numpy()
         refused = self.trigger.refused.clone()
-        while not (stop is not None and stop()):
-            before = counter.clone()
-            q = self.q.array()
-            taken, written, stored, reason, info = fused_loop.train_chunk(
-                *env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
-                self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(), agent.greedy_prob,
-                *self.learner.arrays(), *self.trigger.arrays(), halve, agent.forgive_clean, *pending,
-                self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
-                self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps, records_buffer,
-                transitions,
-            )  # fmt: skip
-            self.learner.updates += taken
-            if reason == fused_loop.FAILED_START:
-                raise env._no_start_error(info)
-            if reason == fused_loop.FAILED_VALUE:
-                self.learner.raise_non_finite(info, self.learner.updates)
-            if reason == fused_loop.FAILED_TRACE:  # pragma: no cover - reserve() rules it out
-                raise RuntimeError(f"the fused loop ran out of trace capacity at robot {info}")
-            self._append_records(records_buffer[:written], records)
-            if stored:
-                self._store(transitions[:stored])
-            self.trigger.warn_full(refused)
-            refused = self.trigger.refused.clone()
-            if not bar.disable:
-                bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
-            if reason == fused_loop.STOPPED_DONE:
-                break
+        learner_arrays = self.learner.arrays()
+        shares = [learner_arrays[4]] + self._thread_shares(learner_arrays[4], num_groups - 1)
+        pool = ThreadPoolExecutor(num_groups - 1) if num_groups > 1 else None
+        try:
+            while not (stop is not None and stop()):
+                before = counter.clone()
+                frames_before = self._frames.numpy().copy()
+                q = self.q.array()
+                head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
+                        self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
+                        agent.greedy_prob, *learner_arrays[:4])  # fmt: skip
+                tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, *pending,
+                        self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
+                        self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
+
+                def call(g: int) -> tuple:
+                    first, last = groups[g]
+                    return fused_loop.train_chunk(*head, shares[g], *tail, group_records[g], transitions, first, last)
+
+                futures = [pool.submit(call, g) for g in range(1, num_groups)] if pool is not None else []
+                results = [call(0)] + [f.result() for f in futures]
+                failures = [r for r in results if r[3] >= fused_loop.FAILED_START]
+                if failures:  # the first to fail in (step, group) order, named at its step
+                    taken, _, _, reason, info = min(failures, key=lambda r: r[0])
+                    self.learner.updates += taken
+                    if reason == fused_loop.FAILED_START:
+                        raise env._no_start_error(info)
+                    if reason == fused_loop.FAILED_VALUE:  # counted as the pipeline counts it: update n of n
+                        self.learner.updates += 1
+                        self.learner.raise_non_finite(info, self.learner.updates)
+                    raise RuntimeError(f"the fused loop ran out of trace capacity at robot {info}")  # pragma: no cover
+                self.learner.updates += max(r[0] for r in results)
+                self._append_records(self._merge_records(group_records, results, frames_before), records)
+                if results[0][2]:
+                    self._store(transitions[: results[0][2]])
+                self.trigger.warn_full(refused)
+                refused = self.trigger.refused.clone()
+                if not bar.disable:
+                    bar.update(int((torch.minimum(counter, target) - torch.minimum(before, target)).sum()))
+                if all(r[3] == fused_loop.STOPPED_DONE for r in results):
+                    break
+        finally:
+            if pool is not None:
+                pool.shutdown()
         # The pending step as a TensorDict, as the step-by-step loop leaves it.
         physical, cell, action, ambiguous, lost, values = (torch.from_numpy(a) for a in pending)
         batch = env.batch_size
@@ -325,15 +363,35 @@ class OnlineTrainer:
         td.set("ambiguous", ambiguous.reshape(batch).to(td.device))
         self._td = td
 
+    def _thread_shares(self, shares: np.ndarray, count: int) -> list[np.ndarray]:
+        """The learner's scratch (:func:`~torchrl_stereonav.core.tabular.qlambda_rows`'s
+        ``shares``) for ``count`` more threads, kept between calls (its marks stay unique)."""
+        kept = [a for a in getattr(self, "_shares", []) if a.shape == shares.shape]
+        while len(kept) < count:
+            kept.append(np.zeros_like(shares))
+        self._shares = kept
+        return kept[:count]
+
+    def _merge_records(self, buffers: list[np.ndarray], results: list[tuple], frames_before: np.ndarray) -> np.ndarray:
+        """The groups' records in the order one kernel call writes them: by step, then row
+        (a record's step is its run's frame count: ``B`` frames a step since the chunk began)."""
+        parts = [buffer[: result[1]] for buffer, result in zip(buffers, results)]
+        if len(parts) == 1:
+            return parts[0]
+        rows = np.concatenate(parts)
+        run = rows[:, 0].astype(np.int64)
+        step = (rows[:, 2].astype(np.int64) - frames_before[run]) // self.robots
+        return rows[np.lexsort((run, step))]  # stable: a run's robots keep their row order
+
     def _append_records(self, rows: np.ndarray, records: list[dict]) -> None:
         """Episode records of :func:`~torchrl_stereonav.core.loop.count_step`'s rows
         (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`), logged."""
-        fresh = []
-        for row in rows.tolist():
-            run = int(row[0])
-            fresh.append({"run": run, "seed": self.seeds[run], "episode": int(row[1]), "frame": int(row[2]),
-                          "steps": int(row[3]), "return": row[4], "lost": int(row[5]), "caught": bool(row[6]),
-                          "num_cells": int(row[7]), "splits": int(row[8])})  # fmt: skip
+        ints = rows[:, [0, 1, 2, 3, 5, 7, 8]].astype(np.int64).T.tolist()  # run, episode, frame, steps, lost, cells, splits
+        seeds = self.seeds
+        fresh = [{"run": run, "seed": seeds[run], "episode": episode, "frame": frame, "steps": steps, "return": ret,
+                  "lost": lost, "caught": caught, "num_cells": cells, "splits": splits}
+                 for run, episode, frame, steps, lost, cells, splits, ret, caught in
+                 zip(*ints, rows[:, 4].tolist(), (rows[:, 6] != 0).tolist())]  # fmt: skip
         records.extend(fresh)
         if self.logger is not None and fresh:
             log_records(self.logger, fresh, runs=self.runs is not None)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 from torchrl_stereonav.statemap import SplitTrigger
@@ -23,6 +24,7 @@ __all__ = ["RECORD_KEYS", "concat_runs", "log_records", "records_from_tensors", 
 RECORD_KEYS = ("run", "seed", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
 """The keys of an episode record of :meth:`~torchrl_stereonav.training.OnlineTrainer.run`."""
 _RECORD_DTYPES = {"seed": torch.uint64, "return": torch.float64, "caught": torch.bool}  # the others: int64
+_NUMPY_DTYPES = {torch.uint64: np.uint64, torch.float64: np.float64, torch.bool: np.bool_, torch.int64: np.int64}
 
 
 def records_to_tensors(records: list[dict]) -> dict[str, torch.Tensor]:
@@ -37,8 +39,12 @@ def records_to_tensors(records: list[dict]) -> dict[str, torch.Tensor]:
         >>> records_from_tensors(records_to_tensors(records)) == records
         True
     """
-    return {key: torch.tensor([record[key] for record in records], dtype=_RECORD_DTYPES.get(key, torch.int64))
-            for key in RECORD_KEYS}  # fmt: skip
+    columns = {}
+    for key in RECORD_KEYS:  # through NumPy: about 10x faster than torch.tensor on a list here
+        dtype = _RECORD_DTYPES.get(key, torch.int64)
+        values = np.array([record[key] for record in records], dtype=_NUMPY_DTYPES[dtype])
+        columns[key] = torch.from_numpy(values)
+    return columns
 
 
 def records_from_tensors(columns: dict) -> list[dict]:
