@@ -454,3 +454,82 @@ def test_a_failure_where_the_action_also_succeeded_triggers_a_split():
     assert twin.mixed_triggers.tolist() == [2]
     with pytest.raises(ValueError, match="split_mixed must be a bool"):
         SplitTrigger(cells, split_mixed=1)
+
+
+def test_boundary_cut_finds_where_the_halves_prefer_different_actions():
+    """Hand-computed: a 4 x 2 box, one target per point and action; action 0 earns 100
+    left of x = 2 and 0 right of it, action 1 the reverse. The cut at x offset 2 scores
+    min(100 - 0, 100 - 0) = 100; offsets 1 and 3 score min(100 - 0, 66.7 - 33.3) = 33.3;
+    the d' cut leaves both halves at 50 / 50 (one best action): no boundary."""
+    import numpy as np
+
+    from torchrl_stereonav.core.statemap import boundary_cut
+
+    sums, counts = np.zeros((2, 4, 2)), np.ones((2, 4, 2), dtype=np.int64)
+    sums[0, :2], sums[1, 2:] = 100.0, 100.0
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 50.0, 1) == (0, 2)
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 99.0, 4) == (0, 2)
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 100.0, 1) == (-1, 0)  # the margin is strict
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 30.0, 5) == (-1, 0)  # 4 targets per half and action < 5
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 30.0, 4) == (0, 2)
+    # Equal scores: the most equal halves win. Nothing at x 2..3 of a 6-wide box, so cuts
+    # at offsets 2, 3 and 4 all separate x 0..1 from x 4..5 (score 100): offset 3.
+    wide_sums, wide_counts = np.zeros((2, 6, 1)), np.ones((2, 6, 1), dtype=np.int64)
+    wide_counts[:, 2:4] = 0
+    wide_sums[0, :2], wide_sums[1, 4:] = 100.0, 100.0
+    assert boundary_cut(wide_sums, wide_counts, 0, 6, 0, 1, 10.0, 1) == (0, 3)
+
+
+def test_the_boundary_trigger_records_td_targets_and_cuts_at_the_boundary():
+    """Four steps from cell 9 (x_left 32..63, d' 3): the targets r + 0.9 max Q(s') are
+    45 (action 0 at x 40, next cell 20 worth [10, 50, 0, 0, 0]), -1000 (action 1 lost at
+    x 40), -1000 (action 0 lost at x 50) and 1000 (action 1 catches at x 50, no
+    bootstrap). The fourth step asks for a check; the halves x < c and x >= c (40 < c <=
+    50) prefer actions 0 and 1 by min(45 + 1000, 1000 + 1000) = 1045, every such c alike:
+    the most equal halves, c = 48."""
+    cells = HybridStateMap(10, 7)
+    values = TabularQ(cells.max_cells, 5)
+    values.table.data[20] = torch.tensor([10.0, 50.0, 0.0, 0.0, 0.0])
+    trigger = SplitTrigger(cells, loop_window=None, boundary_visits=4, boundary_margin=500.0, boundary_min=1,
+                           values=values, gamma=0.9)  # fmt: skip
+
+    def step(action, x, reward, next_cell, terminated=False):
+        return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),
+                           "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
+                           "next": {"reward": torch.tensor([[reward]]), "done": torch.tensor([[terminated]]),
+                                    "terminated": torch.tensor([[terminated]]),
+                                    "state_index": torch.tensor([next_cell])}}, [1])  # fmt: skip
+
+    steps = [(0, 40, 0.0, 20), (1, 40, -1000.0, 9), (0, 50, -1000.0, 9), (1, 50, 1000.0, 9, True)]
+    assert [trigger.observe(step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]]]
+    row = 3 - cells.d_low
+    assert trigger.target_sum[0, :2, [40, 50], row].tolist() == [[45.0, -1000.0], [-1000.0, 1000.0]]
+    assert int(trigger.target_count.sum()) == 4 and trigger.visits[0, 9].item() == 4
+    (result,) = trigger.split(torch.tensor([[0, 9]]))
+    assert result.boxes.tolist() == [[32, 48, 34, 36], [48, 64, 34, 36]] and trigger.visits[0, 9].item() == 0
+    # A margin above 1045 finds no boundary: the check restarts the count and cuts nothing.
+    strict = SplitTrigger(HybridStateMap(10, 7), loop_window=None, boundary_visits=4, boundary_margin=1045.5,
+                          boundary_min=1, values=values, gamma=0.9)  # fmt: skip
+    assert [strict.observe(step(*s)).tolist() for s in steps][-1] == [[0, 9]]
+    assert strict.split(torch.tensor([[0, 9]])) == [] and strict.map.num_cells == 70 and strict.visits[0, 9] == 0
+    # The targets round-trip, and a trigger without them refuses them.
+    twin = SplitTrigger(HybridStateMap(10, 7), loop_window=None, boundary_visits=4, values=values)
+    twin.load_state_dict(trigger.state_dict())
+    assert torch.equal(twin.target_sum, trigger.target_sum) and torch.equal(twin.target_count, trigger.target_count)
+    with pytest.raises(ValueError, match=r"'visits' must be None \(split_visits=None, boundary_visits=None\)"):
+        SplitTrigger(HybridStateMap(10, 7), loop_window=None).load_state_dict(trigger.state_dict())
+    counted = SplitTrigger(HybridStateMap(10, 7), loop_window=None, split_visits=4)  # visits, no targets
+    with pytest.raises(ValueError, match="'target_sum' must be absent"):
+        counted.load_state_dict(trigger.state_dict())
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"boundary_visits": 0}, "boundary_visits must be an int >= 1"),
+    ({"boundary_visits": 5}, "boundary_visits needs values"),
+    ({"boundary_visits": 5, "split_visits": 5, "values": TabularQ(4096, 5)}, "give at most one"),
+    ({"boundary_margin": 0.0}, "boundary_margin must be a finite number > 0"),
+    ({"boundary_min": 0}, "boundary_min must be an int >= 1"),
+])  # fmt: skip
+def test_bad_boundary_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SplitTrigger(HybridStateMap(10, 7), **kwargs)

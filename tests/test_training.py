@@ -118,6 +118,8 @@ OPTIONS = [
     {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95, "initial_value": 50.0}, {"trace": "replacing_clear", "lost_credit": "pair"},
     {"lost_credit": "pair", "alpha_visits": 10}, {"split_visits": 30, "loop_window": None},
     {"split_mixed": True, "lost_credit": "pair", "alpha_visits": 10, "loop_window": None},
+    {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 1, "lost_credit": "pair", "loop_window": None},
+    {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 2, "boundary_values": True, "loop_window": None},
 ]  # fmt: skip
 
 

@@ -117,6 +117,16 @@ class AgentConfig:
             2018, section 2.6), a coverage device for short training. A split's new cells
             inherit their parent's values, untried ones included. Must be >= 0: below 0
             every state would start ambiguous under the paper's rule.
+        boundary_visits: experiment, not the paper: decision-boundary splits
+            (Reynolds 2000): every this many steps from a cell, it is cut in two where
+            its halves prefer different actions by the mean TD targets recorded per
+            physical state (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
+            None (the paper) never checks. Not with ``split_visits``.
+        boundary_margin: the least preference of both halves for their own best action
+            (mean TD target, reward units) for a decision-boundary cut.
+        boundary_min: the fewest TD targets of an action in a half for it to count.
+        boundary_values: experiment: the parts of a decision-boundary cut start at their
+            own mean TD targets instead of their parent's values.
     """
 
     n_x: int = 10
@@ -136,6 +146,10 @@ class AgentConfig:
     alpha_visits: int | None = None
     split_mixed: bool = False
     initial_value: float = 0.0
+    boundary_visits: int | None = None
+    boundary_margin: float = 100.0
+    boundary_min: int = 5
+    boundary_values: bool = False
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -148,7 +162,7 @@ class AgentConfig:
         check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
-        for name in ("split", "forgive_clean", "loop_as_failure", "split_mixed"):
+        for name in ("split", "forgive_clean", "loop_as_failure", "split_mixed", "boundary_values"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)
@@ -157,6 +171,12 @@ class AgentConfig:
         if self.split_visits is not None:
             check_int("split_visits", self.split_visits, 1)
         check_real("initial_value", self.initial_value, 0.0, 1e6)
+        if self.boundary_visits is not None:
+            check_int("boundary_visits", self.boundary_visits, 1)
+            if self.split_visits is not None:
+                raise ValueError("boundary_visits and split_visits both count a cell's steps: give at most one")
+        check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
+        check_int("boundary_min", self.boundary_min, 1)
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""

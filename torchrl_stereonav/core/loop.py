@@ -37,16 +37,21 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 
 @numba.njit(**_KERNEL)
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
-                     tvisits, tcounters, robots, run, cell, halve, forgive_clean, children, clean):  # fmt: skip
+                     tvisits, tcounters, robots, run, cell, halve, forgive_clean, children, clean, target_sum,
+                     target_count, trigger_options, trigger_settings):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
     traces do about it: the new cells inherit their parent's values
-    (:func:`tabular.inherit`), and every trace on the split cells is cleared
+    (:func:`tabular.inherit`; after a decision-boundary cut with ``boundary_values``, their
+    own mean targets: :func:`tabular.start_at_targets`), and every trace on the split cells is cleared
     (:func:`tabular.clear_cells`). Returns the number of parts (0: refused)."""
+    boundary = trigger_options[6] > 0 and tvisits[run, cell] >= trigger_options[6]  # a decision-boundary check
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
-                            children, clean)  # fmt: skip
+                            children, clean, target_sum, target_count, trigger_options, trigger_settings)  # fmt: skip
     if n > 1:
         max_cells = boxes.shape[1]
         tabular.inherit(q3, run, cell, children, n, clean, forgive_clean)
+        if boundary and trigger_options[8]:
+            tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
                             counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
     return n
@@ -84,7 +89,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 d_low, table, boxes, parents, cells, fail, succeed, counts,
                 q, q3, explore_keys, explore_counters, greedy_prob,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
-                history, states, tvisits, tcounters, trigger_options, halve, forgive_clean,
+                history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
+                halve, forgive_clean,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
                 robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
@@ -215,18 +221,21 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             failed[row] = reward[row] < 0
         count = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
                                       trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,
-                                      stepping, keys)  # sorted by (run, cell)  # fmt: skip
+                                      stepping, keys, target_sum, target_count, trigger_settings, q3, reward,
+                                      next_cell, terminated)  # sorted by (run, cell)  # fmt: skip
         split = False
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            if not (halve or statemap.may_split(counts, run, parent)):
+            boundary = trigger_options[6] > 0 and tvisits[run, parent] >= trigger_options[6]
+            if not (halve or boundary or statemap.may_split(counts, run, parent)):
                 # Nothing to cut (split_cell would say so too): a leaf check, since calling
                 # split_and_follow costs a reference count per array, ~2 us per trigger.
                 continue
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
-                                      forgive_clean, children, clean) > 1  # fmt: skip
+                                      forgive_clean, children, clean, target_sum, target_count, trigger_options,
+                                      trigger_settings) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):
                 run = row // robots

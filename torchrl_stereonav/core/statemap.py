@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["cut_box", "lookup_rows", "record_rows", "split_cell"]
+__all__ = ["boundary_cut", "cut_box", "lookup_rows", "record_rows", "split_cell"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
 # Kernels that allocate nothing skip numba's reference counting: a call passing arrays
@@ -153,6 +153,29 @@ def _gini(fail, succeed):
 
 
 @numba.njit(**_KERNEL)
+def _project(grid, x0, x1, d0, d1, axis):
+    """Float64 ``[A, size]``: the box's values of an ``[A, W, D]`` grid summed per slice along
+    ``axis`` (0: one slice per ``x``, 1: per ``d'`` row)."""
+    size = x1 - x0 if axis == 0 else d1 - d0
+    out = np.zeros((grid.shape[0], size))
+    for a in range(grid.shape[0]):
+        for x in range(x0, x1):
+            for d in range(d0, d1):
+                out[a, x - x0 if axis == 0 else d - d0] += grid[a, x, d]
+    return out
+
+
+@numba.njit(**_KERNEL)
+def _row_sums(slices):
+    """Float64 ``[A]``: each row of ``[A, size]`` summed in order."""
+    out = np.zeros(slices.shape[0])
+    for a in range(slices.shape[0]):
+        for i in range(slices.shape[1]):
+            out[a] += slices[a, i]
+    return out
+
+
+@numba.njit(**_KERNEL)
 def _best_cut(fail, succeed, x0, x1, d0, d1):
     """The cut of the box that best separates fail from succeed, ``(axis, offset)``;
     ``(-1, 0)`` when nothing separates (see :func:`cut_box`)."""
@@ -177,22 +200,9 @@ def _best_cut(fail, succeed, x0, x1, d0, d1):
         if size < 2:
             continue
         # Points per slice along the axis, per ambiguous action.
-        f_slices = np.zeros((num_actions, size))
-        s_slices = np.zeros((num_actions, size))
-        for a in range(num_actions):
-            if not ambiguous[a]:
-                continue
-            for x in range(x0, x1):
-                for d in range(d0, d1):
-                    i = x - x0 if axis == 0 else d - d0
-                    f_slices[a, i] += fail[a, x, d]
-                    s_slices[a, i] += succeed[a, x, d]
-        f_total = np.zeros(num_actions)
-        s_total = np.zeros(num_actions)
-        for a in range(num_actions):
-            for i in range(size):
-                f_total[a] += f_slices[a, i]
-                s_total[a] += s_slices[a, i]
+        f_slices = _project(fail, x0, x1, d0, d1, axis)
+        s_slices = _project(succeed, x0, x1, d0, d1, axis)
+        f_total, s_total = _row_sums(f_slices), _row_sums(s_slices)
         f_left = np.zeros(num_actions)
         s_left = np.zeros(num_actions)
         lowest, chosen_imbalance, chosen = np.inf, np.inf, -1
@@ -287,9 +297,74 @@ def halves(x0, x1, d0, d1):
 
 
 @numba.njit(**_KERNEL)
-def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean):
+def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
+    """The decision-boundary cut of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
+
+    Decision-boundary partitioning (Reynolds 2000), on the TD targets recorded per
+    physical state and action (``target_sum``, ``target_count``: one run's float64 /
+    int64 ``[A, W, D]`` grids of ``r + gamma max_a Q(s', a)``, see :func:`observe_row`).
+    A cut into two halves, along ``x`` or ``d'``, is a decision boundary when the
+    halves' best actions differ and each half prefers its own by more than ``margin``:
+    with ``m_h(a)`` the mean target of action ``a`` over half ``h``'s points (only
+    actions with ``min_count`` or more targets there count), ``b_h`` the best of them
+    (the lowest action on a tie), the cut's score is
+    ``min(m_L(b_L) - m_L(b_R), m_R(b_R) - m_R(b_L))``. The highest score above
+    ``margin`` wins; ties (to a tolerance) go to the most equal halves, then to ``x``,
+    then to the lower position, as in :func:`cut_box`.
+    """
+    num_actions = target_sum.shape[0]
+    best_score, best_imbalance, best_axis, best_offset = margin, np.inf, -1, 0
+    for axis in range(2):
+        size = x1 - x0 if axis == 0 else d1 - d0
+        if size < 2:
+            continue
+        sums = _project(target_sum, x0, x1, d0, d1, axis)
+        counts = _project(target_count, x0, x1, d0, d1, axis)
+        total_sum, total_count = _row_sums(sums), _row_sums(counts)
+        left_sum = np.zeros(num_actions)
+        left_count = np.zeros(num_actions)
+        right_sum = np.zeros(num_actions)
+        right_count = np.zeros(num_actions)
+        for position in range(1, size):
+            for a in range(num_actions):
+                left_sum[a] += sums[a, position - 1]
+                left_count[a] += counts[a, position - 1]
+                right_sum[a] = total_sum[a] - left_sum[a]
+                right_count[a] = total_count[a] - left_count[a]
+            best_left = _best_mean(left_sum, left_count, min_count)
+            best_right = _best_mean(right_sum, right_count, min_count)
+            if best_left < 0 or best_right < 0 or best_left == best_right:
+                continue
+            if left_count[best_right] < min_count or right_count[best_left] < min_count:
+                continue
+            score = min(left_sum[best_left] / left_count[best_left] - left_sum[best_right] / left_count[best_right],
+                        right_sum[best_right] / right_count[best_right] - right_sum[best_left] / right_count[best_left])  # fmt: skip
+            imbalance = abs(2.0 * position - size)
+            if score > best_score + _TOLERANCE or (
+                    best_axis >= 0 and score >= best_score - _TOLERANCE and imbalance < best_imbalance):  # fmt: skip
+                best_score, best_imbalance, best_axis, best_offset = max(score, best_score), imbalance, axis, position
+    return best_axis, best_offset
+
+
+@numba.njit(**_LEAF)
+def _best_mean(sums, counts, min_count):
+    """The action with the highest mean ``sums / counts`` among those with ``min_count``
+    or more samples (the lowest on a tie); -1 when none has."""
+    best, best_mean = -1, 0.0
+    for a in range(sums.shape[0]):
+        if counts[a] >= min_count:
+            mean = sums[a] / counts[a]
+            if best < 0 or mean > best_mean:
+                best, best_mean = a, mean
+    return best
+
+
+@numba.njit(**_KERNEL)
+def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean,
+               cut_axis=-1, cut_offset=0):  # fmt: skip
     """Splits ``cell`` of ``run`` by its experience lists (:func:`cut_box`), or in
-    :func:`halves` with ``halve``.
+    :func:`halves` with ``halve``, or in two at ``cut_offset`` along ``cut_axis`` (0:
+    ``x``, 1: ``d'``; a :func:`boundary_cut`) when that is >= 0.
 
     The first part (lowest ``x``, then lowest ``d'``) keeps the parent's id, the others
     get the next free ids. Writes the parts' ids to ``children`` and, per part and
@@ -298,7 +373,15 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, h
     the map's capacity (``boxes.shape[1]``) would be exceeded (nothing changes).
     """
     x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
-    if halve:
+    if cut_axis >= 0:
+        parts = np.empty((2, 4), dtype=np.int64)
+        for i in range(2):
+            parts[i, 0], parts[i, 1], parts[i, 2], parts[i, 3] = x0, x1, d0, d1
+        if cut_axis == 0:
+            parts[0, 1] = parts[1, 0] = x0 + cut_offset
+        else:
+            parts[0, 3] = parts[1, 2] = d0 + cut_offset
+    elif halve:
         parts = halves(x0, x1, d0, d1)
     elif may_split(counts, run, cell):
         parts = cut_box(fail[run], succeed[run], x0, x1, d0, d1)
@@ -356,21 +439,33 @@ def alternating(history, row):
 
 @numba.njit(**_LEAF)
 def observe_row(table, fail, succeed, counts, history, states, visits, counters, options, d_low,
-                run, row, x_left, pseudo_disparity, cell, action, failed, done, ambiguous):  # fmt: skip
+                run, row, x_left, pseudo_disparity, cell, action, failed, done, ambiguous,
+                target_sum, target_count, target):  # fmt: skip
     """The trigger's bookkeeping of one robot's step; returns whether it asks to split ``cell``.
 
     Records the step's physical state in the fail (negative reward) or succeed list,
     then asks for a split on an ambiguous state, a failed mixed (cell, action) and an
     action loop (the history restarts after a loop and at an episode end), each
     counted in ``counters[run]``. With ``split_visits`` the count of steps from the
-    cell decides instead. ``options``: int64 ``[6]`` = (split_ambiguous, split_mixed,
-    loop_window or 0, loop_as_failure, split_visits or 0, split).
+    cell decides instead. With ``boundary_visits`` the step's TD ``target`` is added to
+    ``target_sum`` / ``target_count`` ``[R, A, W, D]`` at its physical state and action,
+    and every ``boundary_visits`` steps from a cell ask for a decision-boundary split of it
+    (:func:`boundary_cut`, see :func:`split_pair`); the paper's triggers still ask too.
+    ``options``: int64 ``[9]`` = (split_ambiguous, split_mixed, loop_window or 0,
+    loop_as_failure, split_visits or 0, split, boundary_visits or 0, boundary_min,
+    boundary_values).
     """
     split_ambiguous, split_mixed, window = options[0], options[1], options[2]
     loop_as_failure, split_visits, enabled = options[3], options[4], options[5]
+    boundary_visits = options[6]
     d = grid_row(pseudo_disparity, d_low, table.shape[2])
     record(fail, succeed, counts, run, cell, action, x_left, d, failed)
     trigger = False
+    if boundary_visits > 0:
+        target_sum[run, action, x_left, d] += target
+        target_count[run, action, x_left, d] += 1
+        visits[run, cell] += 1
+        trigger = visits[run, cell] >= boundary_visits
     if split_ambiguous and ambiguous:
         trigger = True
         counters[run, AMBIGUOUS_TRIGGERS] += 1
@@ -426,13 +521,26 @@ def _sift(values, root, end):
 
 @numba.njit(**_KERNEL)
 def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
-               children, clean):  # fmt: skip
+               children, clean, target_sum, target_count, options, settings):  # fmt: skip
     """A trigger's split of ``(run, cell)`` with its counters: :func:`split_cell`, counted in
     ``splits`` when it created cells and in ``refused`` at capacity (then 0 is returned).
-    A halving split (count-based) restarts the cell's visit count, split or not."""
+    A halving split (count-based) restarts the cell's visit count, split or not. A cell
+    whose steps reached ``boundary_visits`` (``options[6]``) restarts its count and is cut
+    where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
+    ``options[7]`` targets per action and half), or stays whole."""
+    boundary_visits = options[6]
+    axis, offset = -1, 0
     if halve:
         tvisits[run, cell] = 0
-    n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean)
+    elif boundary_visits > 0 and tvisits[run, cell] >= boundary_visits:
+        tvisits[run, cell] = 0
+        x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
+        axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7])
+        if axis < 0:  # no decision boundary: the cell stays whole
+            children[0] = cell
+            return 1
+    n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean, axis,
+                   offset)  # fmt: skip
     if n < 0:
         tcounters[run, REFUSED] += 1
         return 0
@@ -443,18 +551,30 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
 
 @numba.njit(**_LEAF)
 def observe_rows(table, fail, succeed, counts, history, states, visits, counters, options, d_low, robots,
-                 physical, cell, action, failed, done, ambiguous, active, keys):  # fmt: skip
+                 physical, cell, action, failed, done, ambiguous, active, keys,
+                 target_sum, target_count, settings, q3, reward, next_cell, terminated):  # fmt: skip
     """:func:`observe_row` of every active row, in row order (row ``n`` in run ``n // robots``);
     writes the sorted, unique ``run * C + cell`` keys of the cells to split to ``keys``
-    (int64 ``[N]``) and returns their number. Nothing is allocated."""
+    (int64 ``[N]``) and returns their number. Nothing is allocated.
+
+    With ``boundary_visits`` a row's TD target is ``reward + gamma max_a q3[run,
+    next_cell, a]`` (no bootstrap where ``terminated``; ``gamma`` = ``settings[0]``),
+    read from the table as the step's update left it."""
     max_cells = counts.shape[1]
     count = 0
+    gamma = settings[0]
     for row in range(physical.shape[0]):
         if active[row]:
             run = row // robots
+            target = 0.0
+            if options[6] > 0:
+                best = q3[run, next_cell[row], 0]
+                for a in range(1, q3.shape[2]):
+                    best = max(best, q3[run, next_cell[row], a])
+                target = reward[row] + (0.0 if terminated[row] else gamma * best)
             if observe_row(table, fail, succeed, counts, history, states, visits, counters, options, d_low, run, row,
                            physical[row, 0], physical[row, 1], cell[row], action[row], failed[row], done[row],
-                           ambiguous[row]):  # fmt: skip
+                           ambiguous[row], target_sum, target_count, target):  # fmt: skip
                 keys[count] = run * max_cells + cell[row]
                 count += 1
     heapsort(keys, count)

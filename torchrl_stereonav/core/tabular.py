@@ -307,3 +307,23 @@ def inherit(q3, run, parent, children, count, clean, forgive_clean):
             if forgive_clean and clean[i, a] and value < 0:
                 value = 0.0
             q3[run, children[i], a] = value
+
+
+@numba.njit(**_LEAF)
+def start_at_targets(q3, target_sum, target_count, boxes, run, children, count, min_count):
+    """The parts of a decision-boundary cut start at their own mean TD targets: the value
+    of action ``a`` in part ``children[i]`` becomes the mean of the targets recorded for
+    ``a`` over the part's box (``target_sum`` / ``target_count`` ``[R, A, W, D]``, see
+    :func:`torchrl_stereonav.core.statemap.observe_row`), where it has ``min_count`` or
+    more of them; the others keep what the part inherited."""
+    for i in range(count):
+        child = children[i]
+        x0, x1, d0, d1 = boxes[run, child, 0], boxes[run, child, 1], boxes[run, child, 2], boxes[run, child, 3]
+        for a in range(q3.shape[2]):
+            total, n = 0.0, 0
+            for x in range(x0, x1):
+                for d in range(d0, d1):
+                    total += target_sum[run, a, x, d]
+                    n += target_count[run, a, x, d]
+            if n >= min_count:
+                q3[run, child, a] = total / n

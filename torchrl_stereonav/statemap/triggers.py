@@ -12,6 +12,7 @@ from tensordict import TensorDictBase
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
+from torchrl_stereonav.core.tabular import start_at_targets
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import SplitFollower, SplitResult
 
@@ -94,6 +95,26 @@ class SplitTrigger:
             the counts split.
         split_mixed: an experiment, off by default (not the paper): a failed action
             whose (cell, action) also has succeed points triggers a split (see above).
+        boundary_visits: an experiment, off by default (None; not the paper):
+            decision-boundary splits (Reynolds 2000). Every step's TD target
+            ``r + gamma max_a Q(s', a)`` (from ``values`` as the step's update left
+            it; no bootstrap at a catch) is summed per physical state and action
+            (``target_sum``, ``target_count``, ``[R, A, W, D]``), and every
+            ``boundary_visits`` steps from a cell it is cut in two where its halves
+            prefer different actions, each by more than ``boundary_margin``
+            (:func:`~torchrl_stereonav.core.statemap.boundary_cut`; actions with
+            fewer than ``boundary_min`` targets in a half do not count), or left
+            whole. The paper's triggers (with the lists' cut) still work beside it.
+            Not with ``split_visits`` (both count steps from a cell).
+        boundary_margin: the least preference (in reward units) of both halves, > 0.
+        boundary_min: the fewest targets of an action in a half for it to count, >= 1.
+        boundary_values: the parts of a decision-boundary cut start at their own mean
+            TD targets (per action, where they have ``boundary_min`` or more;
+            :func:`~torchrl_stereonav.core.tabular.start_at_targets`) instead of the
+            parent's values, after the followers took the split (an experiment).
+        values: the :class:`~torchrl_stereonav.tabular.TabularQ` whose values make the
+            targets (needed with ``boundary_visits``).
+        gamma: the discount of the targets (the learner's).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -121,6 +142,12 @@ class SplitTrigger:
         loop_as_failure: bool = False,
         split_visits: int | None = None,
         split_mixed: bool = False,
+        boundary_visits: int | None = None,
+        boundary_margin: float = 100.0,
+        boundary_min: int = 5,
+        boundary_values: bool = False,
+        values=None,
+        gamma: float = PAPER.gamma,
     ) -> None:
         state_map = getattr(state_map, "map", state_map)
         if not isinstance(state_map, HybridStateMap):
@@ -128,13 +155,28 @@ class SplitTrigger:
         if loop_window is not None and (isinstance(loop_window, bool) or not isinstance(loop_window, int)
                                         or loop_window < 2):  # fmt: skip
             raise ValueError(f"loop_window must be an int >= 2 or None, got {loop_window!r}")
-        for name, value in (("split_ambiguous", split_ambiguous), ("split", split),
-                            ("loop_as_failure", loop_as_failure), ("split_mixed", split_mixed)):  # fmt: skip
+        for name, value in (("split_ambiguous", split_ambiguous), ("split", split), ("loop_as_failure", loop_as_failure),
+                            ("split_mixed", split_mixed), ("boundary_values", boundary_values)):  # fmt: skip
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
         if split_visits is not None and (isinstance(split_visits, bool) or not isinstance(split_visits, int)
                                          or split_visits < 1):  # fmt: skip
             raise ValueError(f"split_visits must be an int >= 1 or None, got {split_visits!r}")
+        if boundary_visits is not None:
+            if isinstance(boundary_visits, bool) or not isinstance(boundary_visits, int) or boundary_visits < 1:
+                raise ValueError(f"boundary_visits must be an int >= 1 or None, got {boundary_visits!r}")
+            if split_visits is not None:
+                raise ValueError("boundary_visits and split_visits both count a cell's steps: give at most one")
+            if values is None or not hasattr(values, "array"):
+                raise ValueError(f"boundary_visits needs values (the TabularQ whose values make the targets), "
+                                 f"got {values!r}")  # fmt: skip
+        if isinstance(boundary_margin, bool) or not isinstance(boundary_margin, (int, float)) or not (
+                0 < boundary_margin < float("inf")):  # fmt: skip
+            raise ValueError(f"boundary_margin must be a finite number > 0, got {boundary_margin!r}")
+        if isinstance(boundary_min, bool) or not isinstance(boundary_min, int) or boundary_min < 1:
+            raise ValueError(f"boundary_min must be an int >= 1, got {boundary_min!r}")
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         for follower in followers:
             if not isinstance(follower, SplitFollower):
                 raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
@@ -142,9 +184,21 @@ class SplitTrigger:
         self.loop_window, self.split_ambiguous, self.split_enabled = loop_window, split_ambiguous, split
         self.loop_as_failure, self.split_mixed = loop_as_failure, split_mixed
         self.split_visits = split_visits
+        self.boundary_visits, self.boundary_margin, self.boundary_min = boundary_visits, boundary_margin, boundary_min
+        self.boundary_values = boundary_values
+        self.values, self.gamma = values, gamma
         runs = state_map.num_runs
-        # Steps taken from each (run, cell) since the cell was made (split_visits only).
-        self.visits = None if split_visits is None else torch.zeros(runs, state_map.max_cells, dtype=torch.int64)
+        # Steps taken from each (run, cell) since the cell was made (split_visits), or since
+        # its last decision-boundary check (boundary_visits).
+        counting = split_visits is not None or boundary_visits is not None
+        self.visits = torch.zeros(runs, state_map.max_cells, dtype=torch.int64) if counting else None
+        # The TD targets per (run, action, x_left, d' row) (boundary_visits only).
+        grid = (runs, state_map.num_actions, *state_map.table.shape[1:])
+        self.target_sum = torch.zeros(grid, dtype=torch.float64) if boundary_visits is not None else None
+        self.target_count = torch.zeros(grid, dtype=torch.int64) if boundary_visits is not None else None
+        self._no_targets = (np.zeros((1, 1, 1, 1)), np.zeros((1, 1, 1, 1), dtype=np.int64))
+        self._no_values = np.zeros((1, 1, 1))
+        self._settings = np.array([gamma, boundary_margin], dtype=np.float64)
         self.history: torch.Tensor | None = None  # [N, loop_window] last actions, -1 = none
         self.states: torch.Tensor | None = None  # [N, loop_window, 2] their physical states
         # Per run: splits that created cells, ambiguous, loop and mixed triggers, splits
@@ -152,7 +206,7 @@ class SplitTrigger:
         self.counters = torch.zeros(runs, len(_COUNTERS), dtype=torch.int64)
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
         self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
-                                  split], dtype=np.int64)  # fmt: skip
+                                  split, boundary_visits or 0, boundary_min, boundary_values], dtype=np.int64)  # fmt: skip
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
     ambiguous_triggers = property(lambda self: self.counters[:, 1], doc="Ambiguous-state triggers, per run.")
@@ -175,10 +229,16 @@ class SplitTrigger:
             self.states = torch.zeros(rows, window, 2, dtype=torch.int64)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """NumPy views of ``(history, states, visits, counters, options)`` for the kernels
-        (:meth:`ensure_rows` first)."""
+        """NumPy views of ``(history, states, visits, counters, options, target_sum,
+        target_count, settings)`` for the kernels (:meth:`ensure_rows` first)."""
         visits = self.visits if self.visits is not None else self._no_visits
-        return self.history.numpy(), self.states.numpy(), visits.numpy(), self.counters.numpy(), self._options
+        return (self.history.numpy(), self.states.numpy(), visits.numpy(), self.counters.numpy(), self._options,
+                *self._targets(), self._settings)  # fmt: skip
+
+    def _targets(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.target_sum is None:
+            return self._no_targets
+        return self.target_sum.numpy(), self.target_count.numpy()
 
     def observe(self, transition: TensorDictBase, active: torch.Tensor | None = None) -> torch.Tensor:
         """Records one step; returns the ``(run, cell)`` pairs to split, ``[K, 2]`` int64, sorted.
@@ -192,13 +252,23 @@ class SplitTrigger:
         ambiguous = transition.get("ambiguous", None) if self.split_ambiguous else None
         table, _, _, _, fail, succeed, counts = self.map.arrays()
         keys = np.empty(rows, dtype=np.int64)
+        history, states, visits, counters, options, target_sum, target_count, settings = self.arrays()
+        if self.boundary_visits is not None:
+            values = self.values.array()
+            next_cell = as_array(transition.get(("next", "state_index")), np.int64, rows)
+            terminated = as_array(transition.get(("next", "terminated")), np.bool_, rows)
+        else:
+            values, next_cell, terminated = self._no_values, np.zeros(rows, np.int64), np.zeros(rows, np.bool_)
+        reward = as_array(transition.get(("next", "reward")), np.float64, rows)
         count = kernels.observe_rows(
-            table, fail, succeed, counts, *self.arrays(), self.map.d_low, rows // self.map.num_runs,
+            table, fail, succeed, counts, history, states, visits, counters, options, self.map.d_low,
+            rows // self.map.num_runs,
             as_array(physical, np.int64, rows, 2), as_array(transition.get("state_index"), np.int64),
-            as_array(transition.get("action"), np.int64), as_array(transition.get(("next", "reward")), np.float64) < 0,
+            as_array(transition.get("action"), np.int64), reward < 0,
             as_array(transition.get(("next", "done")), np.bool_),
             np.zeros(rows, dtype=np.bool_) if ambiguous is None else as_array(ambiguous, np.bool_),
             np.ones(rows, dtype=np.bool_) if active is None else as_array(active, np.bool_), keys,
+            target_sum, target_count, settings, values, reward, next_cell, terminated,
         )  # fmt: skip
         keys = keys[:count]
         return torch.from_numpy(np.stack((keys // self.map.max_cells, keys % self.map.max_cells), axis=-1))
@@ -212,17 +282,27 @@ class SplitTrigger:
         halve = self.split_visits is not None
         arrays, counters = self.map.arrays(), self.counters.numpy()
         visits = (self.visits if self.visits is not None else self._no_visits).numpy()
+        target_sum, target_count = self._targets()
         children = np.empty(self.map.max_cells, dtype=np.int64)
         clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
         refused = self.refused.clone()
+        restart = []  # the decision-boundary cuts whose parts start at their own targets
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
-            parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean)
+            boundary = self.boundary_visits is not None and int(visits[run, cell]) >= self.boundary_visits
+            parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean, target_sum,
+                                       target_count, self._options, self._settings)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
+                if boundary and self.boundary_values:
+                    restart.append((run, children[:parts].copy()))
         self.warn_full(refused)
         if results:
             for follower in self.followers:
                 follower.follow_split(results)
+        if restart:
+            q3, boxes = self.values.array(), self.map.arrays()[1]
+            for run, parts in restart:
+                start_at_targets(q3, target_sum, target_count, boxes, run, parts, len(parts), self.boundary_min)
         return results
 
     # ------------------------------------------------------------------ state
@@ -232,6 +312,8 @@ class SplitTrigger:
         state.update(history=None if self.history is None else self.history.clone(),
                      states=None if self.states is None else self.states.clone(),
                      visits=None if self.visits is None else self.visits.clone())  # fmt: skip
+        if self.target_sum is not None:  # (absent without boundary_visits: older checkpoints load as they were)
+            state.update(target_sum=self.target_sum.clone(), target_count=self.target_count.clone())
         return state
 
     @staticmethod
@@ -293,9 +375,20 @@ class SplitTrigger:
         ):  # fmt: skip
             raise ValueError(f"SplitTrigger state 'visits' must be {'None' if self.visits is None else 'an int64 tensor '}"
                              f"{'' if self.visits is None else list(self.visits.shape)} (split_visits="
-                             f"{self.split_visits})")  # fmt: skip
+                             f"{self.split_visits}, boundary_visits={self.boundary_visits})")  # fmt: skip
+        for name, dtype in (("target_sum", torch.float64), ("target_count", torch.int64)):
+            mine, value = getattr(self, name), state.get(name)
+            if (mine is None) != (value is None) or mine is not None and not (
+                isinstance(value, torch.Tensor) and value.dtype == dtype and value.shape == mine.shape
+                and bool(torch.isfinite(value).all() if dtype == torch.float64 else (value >= 0).all())
+            ):  # fmt: skip
+                raise ValueError(f"SplitTrigger state {name!r} must be "
+                                 f"{'absent' if mine is None else f'a finite {dtype} tensor {list(mine.shape)}'} "
+                                 f"(boundary_visits={self.boundary_visits})")  # fmt: skip
         if visits is not None:
             self.visits = visits.clone()
+        if self.target_sum is not None:
+            self.target_sum, self.target_count = state["target_sum"].clone(), state["target_count"].clone()
         self.history = None if history is None else history.clone()
         self.states = None if states is None else states.clone()
         for k, name in enumerate(_COUNTERS):
