@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -100,3 +102,33 @@ def test_a_non_finite_value_raises_naming_the_run_cell_and_update(fused, threads
     t.q.table.data[1] = math.inf  # run 1's table
     with pytest.raises(FloatingPointError, match=r"run 1, cell \d+, action \d at update 1\b"):
         t.run(episodes=2, fused=fused, threads=threads)
+
+
+def test_kernel_caches_are_stamped_with_every_kernel_file(tmp_path):
+    """numba stamps a cached function with its own file only, so a cached train_chunk kept
+    an old statemap kernel after statemap.py changed. The core's locators stamp every kernel
+    with all kernel files: a change to any one of them (here a copy of statemap.py) changes
+    the stamp, and so recompiles train_chunk too; functions elsewhere keep numba's own."""
+    import shutil
+
+    import numba
+
+    from torchrl_stereonav import core
+    from torchrl_stereonav.core import loop, statemap
+
+    locator = loop.train_chunk._cache._impl.locator
+    assert isinstance(locator, core._WholeCoreStamp) and locator.get_source_stamp() == core.core_stamp()
+    copy = tmp_path / "core"
+    copy.mkdir()
+    for name in ("loop.py", "statemap.py"):
+        shutil.copy(Path(core.__file__).parent / name, copy / name)
+    before = core.core_stamp(str(copy))
+    (copy / "statemap.py").write_text(Path(statemap.__file__).read_text() + "\n# an edit\n")
+    assert core.core_stamp(str(copy)) != before and (copy / "loop.py").read_bytes() == Path(loop.__file__).read_bytes()
+    module = tmp_path / "elsewhere.py"
+    module.write_text("import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return x\n")
+    spec = importlib.util.spec_from_file_location("elsewhere", module)
+    elsewhere = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(elsewhere)
+    assert not isinstance(elsewhere.f._cache._impl.locator, core._WholeCoreStamp)
+    assert isinstance(elsewhere.f, numba.core.registry.CPUDispatcher)

@@ -120,6 +120,7 @@ OPTIONS = [
     {"split_mixed": True, "lost_credit": "pair", "alpha_visits": 10, "loop_window": None},
     {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 1, "lost_credit": "pair", "loop_window": None},
     {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 2, "boundary_values": True, "loop_window": None},
+    {"boundary_visits": 3, "boundary_margin": 5.0, "boundary_rule": "value", "lost_credit": "pair"},
 ]  # fmt: skip
 
 

@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["BEST", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
+__all__ = ["BEST", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
+BOUNDARY_RULES = ("policy", "value")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
 LOST_CREDITS = ("traces", "pair")
 TIES = ("random", "first")
 
@@ -127,6 +128,8 @@ class AgentConfig:
         boundary_min: the fewest TD targets of an action in a half for it to count.
         boundary_values: experiment: the parts of a decision-boundary cut start at their
             own mean TD targets instead of their parent's values.
+        boundary_rule: experiment: ``"policy"`` (the halves prefer different actions) or
+            ``"value"`` (the halves' state values differ by more than ``boundary_margin``).
     """
 
     n_x: int = 10
@@ -150,6 +153,7 @@ class AgentConfig:
     boundary_margin: float = 100.0
     boundary_min: int = 5
     boundary_values: bool = False
+    boundary_rule: str = "policy"
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -177,6 +181,7 @@ class AgentConfig:
                 raise ValueError("boundary_visits and split_visits both count a cell's steps: give at most one")
         check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
         check_int("boundary_min", self.boundary_min, 1)
+        check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""

@@ -29,6 +29,8 @@ TURN_LEFT, TURN_RIGHT = 0, 1
 # Impurities closer than this are ties (they are sums of ratios of small counts).
 _TOLERANCE = 1e-9
 
+POLICY_RULE, VALUE_RULE = 0, 1  # boundary_cut's criteria (SplitTrigger(boundary_rule="policy" / "value"))
+
 # trigger counters, per run: [R, 5]
 SPLITS, AMBIGUOUS_TRIGGERS, LOOP_TRIGGERS, MIXED_TRIGGERS, REFUSED = range(5)
 COUNTER_NAMES = ("splits", "ambiguous_triggers", "loop_triggers", "mixed_triggers", "refused")
@@ -297,7 +299,7 @@ def halves(x0, x1, d0, d1):
 
 
 @numba.njit(**_KERNEL)
-def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
+def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, rule=0):
     """The decision-boundary cut of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
 
     Decision-boundary partitioning (Reynolds 2000), on the TD targets recorded per
@@ -311,6 +313,10 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
     ``min(m_L(b_L) - m_L(b_R), m_R(b_R) - m_R(b_L))``. The highest score above
     ``margin`` wins; ties (to a tolerance) go to the most equal halves, then to ``x``,
     then to the lower position, as in :func:`cut_box`.
+
+    With ``rule`` = :data:`VALUE_RULE` the score is the value criterion of adaptive tile
+    coding (Whiteson, Taylor & Stone 2007) instead: how far the halves' state values
+    ``|m_L(b_L) - m_R(b_R)|`` lie apart, whatever actions they prefer.
     """
     num_actions = target_sum.shape[0]
     best_score, best_imbalance, best_axis, best_offset = margin, np.inf, -1, 0
@@ -333,12 +339,15 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
                 right_count[a] = total_count[a] - left_count[a]
             best_left = _best_mean(left_sum, left_count, min_count)
             best_right = _best_mean(right_sum, right_count, min_count)
-            if best_left < 0 or best_right < 0 or best_left == best_right:
+            if best_left < 0 or best_right < 0:
                 continue
-            if left_count[best_right] < min_count or right_count[best_left] < min_count:
-                continue
-            score = min(left_sum[best_left] / left_count[best_left] - left_sum[best_right] / left_count[best_right],
-                        right_sum[best_right] / right_count[best_right] - right_sum[best_left] / right_count[best_left])  # fmt: skip
+            if rule == VALUE_RULE:  # the halves' state values differ
+                score = abs(left_sum[best_left] / left_count[best_left] - right_sum[best_right] / right_count[best_right])
+            else:  # the halves' best actions differ, each preferred by its own half
+                if best_left == best_right or left_count[best_right] < min_count or right_count[best_left] < min_count:
+                    continue
+                score = min(left_sum[best_left] / left_count[best_left] - left_sum[best_right] / left_count[best_right],
+                            right_sum[best_right] / right_count[best_right] - right_sum[best_left] / right_count[best_left])  # fmt: skip
             imbalance = abs(2.0 * position - size)
             if score > best_score + _TOLERANCE or (
                     best_axis >= 0 and score >= best_score - _TOLERANCE and imbalance < best_imbalance):  # fmt: skip
@@ -451,9 +460,9 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
     ``target_sum`` / ``target_count`` ``[R, A, W, D]`` at its physical state and action,
     and every ``boundary_visits`` steps from a cell ask for a decision-boundary split of it
     (:func:`boundary_cut`, see :func:`split_pair`); the paper's triggers still ask too.
-    ``options``: int64 ``[9]`` = (split_ambiguous, split_mixed, loop_window or 0,
+    ``options``: int64 ``[10]`` = (split_ambiguous, split_mixed, loop_window or 0,
     loop_as_failure, split_visits or 0, split, boundary_visits or 0, boundary_min,
-    boundary_values).
+    boundary_values, boundary_rule).
     """
     split_ambiguous, split_mixed, window = options[0], options[1], options[2]
     loop_as_failure, split_visits, enabled = options[3], options[4], options[5]
@@ -535,7 +544,8 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     elif boundary_visits > 0 and tvisits[run, cell] >= boundary_visits:
         tvisits[run, cell] = 0
         x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
-        axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7])
+        axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],
+                                    options[9])  # fmt: skip
         if axis < 0:  # no decision boundary: the cell stays whole
             children[0] = cell
             return 1

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_stereonav.config import PAPER
+from torchrl_stereonav.config import BOUNDARY_RULES, PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.core.tabular import start_at_targets
@@ -108,6 +108,10 @@ class SplitTrigger:
             Not with ``split_visits`` (both count steps from a cell).
         boundary_margin: the least preference (in reward units) of both halves, > 0.
         boundary_min: the fewest targets of an action in a half for it to count, >= 1.
+        boundary_rule: ``"policy"`` (the default: the decision boundary above) or
+            ``"value"``: cut where the halves' state values (their best mean targets)
+            differ by more than ``boundary_margin``, whatever actions they prefer (the
+            value criterion of adaptive tile coding, Whiteson, Taylor & Stone 2007).
         boundary_values: the parts of a decision-boundary cut start at their own mean
             TD targets (per action, where they have ``boundary_min`` or more;
             :func:`~torchrl_stereonav.core.tabular.start_at_targets`) instead of the
@@ -146,6 +150,7 @@ class SplitTrigger:
         boundary_margin: float = 100.0,
         boundary_min: int = 5,
         boundary_values: bool = False,
+        boundary_rule: str = "policy",
         values=None,
         gamma: float = PAPER.gamma,
     ) -> None:
@@ -175,6 +180,8 @@ class SplitTrigger:
             raise ValueError(f"boundary_margin must be a finite number > 0, got {boundary_margin!r}")
         if isinstance(boundary_min, bool) or not isinstance(boundary_min, int) or boundary_min < 1:
             raise ValueError(f"boundary_min must be an int >= 1, got {boundary_min!r}")
+        if boundary_rule not in BOUNDARY_RULES:
+            raise ValueError(f"boundary_rule must be one of {BOUNDARY_RULES}, got {boundary_rule!r}")
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma <= 1:
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         for follower in followers:
@@ -185,7 +192,7 @@ class SplitTrigger:
         self.loop_as_failure, self.split_mixed = loop_as_failure, split_mixed
         self.split_visits = split_visits
         self.boundary_visits, self.boundary_margin, self.boundary_min = boundary_visits, boundary_margin, boundary_min
-        self.boundary_values = boundary_values
+        self.boundary_values, self.boundary_rule = boundary_values, boundary_rule
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -206,7 +213,8 @@ class SplitTrigger:
         self.counters = torch.zeros(runs, len(_COUNTERS), dtype=torch.int64)
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
         self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
-                                  split, boundary_visits or 0, boundary_min, boundary_values], dtype=np.int64)  # fmt: skip
+                                  split, boundary_visits or 0, boundary_min, boundary_values,
+                                  BOUNDARY_RULES.index(boundary_rule)], dtype=np.int64)  # fmt: skip
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
     ambiguous_triggers = property(lambda self: self.counters[:, 1], doc="Ambiguous-state triggers, per run.")
