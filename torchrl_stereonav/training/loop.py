@@ -386,6 +386,8 @@ class OnlineTrainer:
     def _append_records(self, rows: np.ndarray, records: list[dict]) -> None:
         """Episode records of :func:`~torchrl_stereonav.core.loop.count_step`'s rows
         (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`), logged."""
+        if not rows.shape[0]:  # most steps of the step-by-step loop end no episode
+            return
         ints = rows[:, [0, 1, 2, 3, 5, 7, 8]].astype(np.int64).T.tolist()  # run, episode, frame, steps, lost, cells, splits
         seeds = self.seeds
         fresh = [{"run": run, "seed": seeds[run], "episode": episode, "frame": frame, "steps": steps, "return": ret,
