@@ -131,6 +131,24 @@ def test_lost_credit_pair_teaches_only_the_undone_pair():
     assert learner.live_traces == 0
 
 
+def test_a_lost_trace_weight_shares_the_lost_td_error_with_the_traces():
+    """The steps above with lost_trace_weight 0.25: the lost step (delta -1000) moves its own
+    pair by 0.5 * -1000 = -500 and, along e(0, 0) = 0.72, Q(0, 0) by 0.25 * 0.72 * 0.5 * -1000
+    = -90; the traces stay as they were, so the next step (delta 10) adds 0.5 * 10 * 0.72 = 3.6."""
+    q = TabularQ(3, 2)
+    learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8, lost_credit="pair", lost_trace_weight=0.25)
+    learner.update(lost_transition(0, 0, 0.0, 1, 1, False))
+    learner.update(lost_transition(1, 1, -1000.0, 1, 0, True))
+    assert q.table[0, 0].item() == pytest.approx(-90.0) and q.table[1, 1].item() == pytest.approx(-500.0)
+    learner.update(lost_transition(1, 0, 10.0, 2, 0, False))
+    assert q.table[0, 0].item() == pytest.approx(-86.4) and q.table[1, 0].item() == pytest.approx(5.0)
+    assert learner.live_traces == 2
+    for kwargs, match in (({"lost_trace_weight": 1.5, "lost_credit": "pair"}, "must lie in"),
+                          ({"lost_trace_weight": 0.5}, "lost_credit='pair'")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            WatkinsQLambda(TabularQ(3, 2), **kwargs)
+
+
 def test_lost_credit_pair_on_a_network_steps_only_the_lost_pairs_gradient():
     """A linear network on one-hot features, hand-computed: a lost (undone) step moves only
     its own action's weights by alpha * delta * grad Q(s, a) and leaves the traces as they were."""

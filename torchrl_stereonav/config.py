@@ -128,6 +128,9 @@ class AgentConfig:
         boundary_min: the fewest TD targets of an action in a half for it to count.
         boundary_values: experiment: the parts of a decision-boundary cut start at their
             own mean TD targets instead of their parent's values.
+        lost_trace_weight: experiment: with ``lost_credit="pair"``, the share of a lost
+            step's TD error that also flows along the traces (0: ``"pair"`` itself; see
+            :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
         boundary_rule: experiment: ``"policy"`` (the halves prefer different actions) or
             ``"value"`` (the halves' state values differ by more than ``boundary_margin``).
     """
@@ -154,6 +157,7 @@ class AgentConfig:
     boundary_min: int = 5
     boundary_values: bool = False
     boundary_rule: str = "policy"
+    lost_trace_weight: float = 0.0
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -182,6 +186,9 @@ class AgentConfig:
         check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
         check_int("boundary_min", self.boundary_min, 1)
         check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
+        check_real("lost_trace_weight", self.lost_trace_weight, 0.0, 1.0)
+        if self.lost_trace_weight > 0 and self.lost_credit != "pair":
+            raise ValueError(f"lost_trace_weight > 0 needs lost_credit='pair', got lost_credit={self.lost_credit!r}")
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""

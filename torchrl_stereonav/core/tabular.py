@@ -154,14 +154,17 @@ def _append(trace_index, trace_value, trace_length, row, state, visited, kind, n
 
 
 @numba.njit(**_LEAF)
-def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, own, by):
+def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, own, by, traces_too):
     """Adds ``by`` to the count of robots that update each entry robot ``row`` updates this
     step: its live trace entries (each once, however many slots hold it), or its own pair
-    ``own`` (>= 0: a lost step with ``lost_credit="pair"``). ``marks`` holds the last
+    ``own`` (>= 0: a lost step with ``lost_credit="pair"``; with ``traces_too``, a
+    ``lost_trace_weight`` above 0, its trace entries as well). ``marks`` holds the last
     ``stamp`` that counted an entry."""
     if own >= 0:
         shares[own] += by
-        return
+        marks[own] = stamp
+        if not traces_too:
+            return
     for j in range(trace_length[row]):
         entry = trace_index[row, j]
         if trace_value[row, j] != 0.0 and marks[entry] != stamp:
@@ -176,7 +179,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
     ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
 
     ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
-    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
+    ``[4]`` = (alpha, gamma, lambda, lost_trace_weight); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
     or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
     scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
     last element a call counter); ``shared``: whether robots may share a table (False with
@@ -200,11 +203,13 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
     already for one robot; 16 robots summing such steps diverge). With one robot per
     run ``shares`` is 1: the paper's algorithm. With ``lost_credit="pair"`` a lost
     (undone) step updates only its own pair and leaves the traces as they were, unless
-    the episode ends there. With ``alpha_visits = k`` the step size of an entry is
+    the episode ends there; with ``lost_trace_weight = w > 0`` it also moves every live
+    trace entry by ``w alpha delta e`` (the traces still left as they were). With
+    ``alpha_visits = k`` the step size of an entry is
     ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite TD error or value
     stops the update (status 1, ``entry`` the table entry).
     """
-    alpha, gamma, lam = settings[0], settings[1], settings[2]
+    alpha, gamma, lam, lost_weight = settings[0], settings[1], settings[2], settings[3]
     kind, alpha_visits, pair_credit, num_actions = options[0], options[1], options[2], options[3]
     n = state.shape[0]
     counts, marks = shares[0], shares[1]
@@ -226,7 +231,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row],
-                       1)  # fmt: skip
+                       1, lost_weight > 0)  # fmt: skip
     for row in range(n):  # the updates, in turn
         if not active[row]:
             continue
@@ -241,17 +246,19 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         if not math.isfinite(value):
             status, failed_row, failed_entry = NON_FINITE, row, visited
             break
+        weight = 1.0  # of the TD error along the traces
         if own[row] >= 0:
             q[visited] += _step_size(alpha, alpha_visits, visits, visited) * value / (counts[visited] if shared else 1)
             if not math.isfinite(q[visited]):
                 status, failed_row, failed_entry = NON_FINITE, row, visited
                 break
-        else:
+            weight = lost_weight
+        if weight > 0.0:
             for j in range(trace_length[row]):
                 trace = trace_value[row, j]
                 if trace != 0.0:
                     entry = trace_index[row, j]
-                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value) / \
+                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value * weight) / \
                         (counts[entry] if shared else 1)  # fmt: skip
                     if not math.isfinite(q[entry]):
                         status, failed_row, failed_entry = NON_FINITE, row, entry
@@ -264,7 +271,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
-                       own[row], -1)  # fmt: skip
+                       own[row], -1, lost_weight > 0)  # fmt: skip
     if status != OK:
         return status, failed_row, failed_entry
     for row in range(n):  # decay, or cut after an exploratory action and at an episode end

@@ -30,7 +30,8 @@ def make_exploration(agent: AgentConfig, seeds: Sequence[int], runs: int | None)
 def make_learner(agent: AgentConfig, q_module: torch.nn.Module) -> WatkinsQLambda:
     """Watkins Q(lambda) with ``agent``'s settings on a table or a network."""
     return WatkinsQLambda(q_module, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam, trace=agent.trace,
-                          alpha_visits=agent.alpha_visits, lost_credit=agent.lost_credit)  # fmt: skip
+                          alpha_visits=agent.alpha_visits, lost_credit=agent.lost_credit,
+                          lost_trace_weight=agent.lost_trace_weight)  # fmt: skip
 
 
 class TabularAgent:
