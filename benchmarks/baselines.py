@@ -7,8 +7,8 @@ tests from the fixed starts of seed 2024) as a sweep over
 AdaQL with the paper's learner, the best preset and two of its neighbours),
 tests every seed of every variant again on a second start set
 (``recipes/evaluate.py``: 300 starts of seed 31337), and runs TorchRL's DQN on
-the features (``recipes/dqn_features.py``) for the same seeds at the best
-preset's mean number of environment steps. Writes, to ``--out``, each row's
+the features (``recipes/dqn_features.py``) for the same seeds at the best and the
+paper preset's mean numbers of environment steps (``--dqn-frames-of``). Writes, to ``--out``, each row's
 figures on both start sets as the mean with a 95% interval over seeds (and on the
 test set the IQM with its bootstrap interval), the worst seed, the cells and the
 wall time, and to ``--figure`` the performance profile of every row's per-seed
@@ -46,7 +46,8 @@ class Config:
     second_starts: int = field(default=300, metadata={"help": "starts of the second test set"})
     second_seed: int = field(default=31337, metadata={"help": "seed of the second test set"})
     dqn_seeds: str = field(default="0-31", metadata={"help": "DQN seeds ('none': no DQN row)"})
-    dqn_frames_of: str = field(default="best", metadata={"help": "variant whose mean env steps the DQN gets"})
+    dqn_frames_of: tuple[str, ...] = field(default=("best", "paper"), metadata={
+        "help": "variants whose mean env steps a DQN row gets (the first: dqn_features; then dqn_features_<name>)"})
     figure: Path = field(default=ROOT / "docs" / "figures" / "baselines_profile.png",
                          metadata={"help": "the performance profile of the rows' caught fractions"})  # fmt: skip
     resume: bool = field(default=False, metadata={"help": "continue an interrupted sweep in --sweep-out"})
@@ -88,13 +89,17 @@ def main(argv: list[str] | None = None) -> dict:
         second = evaluate.main(["--run", str(args.sweep_out / "cells" / cell["cell"]), "--starts",
                                 str(args.second_starts), "--starts-seed", str(args.second_seed), "--no-progress"])
         table[name] = {"changes": changes, **row(runs, cell["seconds"], second)}
-    if args.dqn_seeds != "none":
-        frames = round(table[args.dqn_frames_of]["train_frames"]["mean"])
+    for k, budget_of in enumerate(args.dqn_frames_of if args.dqn_seeds != "none" else ()):
+        if budget_of not in table:
+            raise SystemExit(f"error: --dqn-frames-of {budget_of!r} is not a variant of {args.variants} "
+                             f"({', '.join(table)})")  # fmt: skip
+        name = "dqn_features" if k == 0 else f"dqn_features_{budget_of}"
+        frames = round(table[budget_of]["train_frames"]["mean"])
         seeds_arg = [str(s) for s in parse_seeds(args.dqn_seeds)]
-        result = dqn_features.main(["--out", str(args.sweep_out / "dqn_features"), "--seeds", *seeds_arg,
+        result = dqn_features.main(["--out", str(args.sweep_out / name), "--seeds", *seeds_arg,
                                     "--dqn.frames", str(frames), "--no-progress", "--overwrite"])  # fmt: skip
-        table["dqn_features"] = {"changes": {"recipe": "dqn_features", "frames": frames},
-                                 **row(result["runs"], result["wall_seconds"], None)}  # fmt: skip
+        table[name] = {"changes": {"recipe": "dqn_features", "frames": frames, "budget_of": budget_of},
+                       **row(result["runs"], result["wall_seconds"], None)}  # fmt: skip
     result = {"benchmark": "baselines", "sweep": str(args.sweep_out), "seeds": list(seeds),
               "test_set": {"starts": 100, "seed": 2024}, "second_set": {"starts": args.second_starts,
                                                                          "seed": args.second_seed},

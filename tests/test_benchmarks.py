@@ -145,7 +145,9 @@ def test_baselines_writes_its_table(tmp_path: Path):
                     "--figure", str(tmp_path / "profile.png")])  # fmt: skip
     result = json.loads(out.read_text())
     table = result["table"]
-    assert list(table) == ["paper", "best", "dqn_features"] and result["seeds"] == [0, 1]
+    assert list(table) == ["paper", "best", "dqn_features", "dqn_features_paper"] and result["seeds"] == [0, 1]
+    for name, budget_of in (("dqn_features", "best"), ("dqn_features_paper", "paper")):  # each row its variant's steps
+        assert table[name]["changes"]["frames"] == round(table[budget_of]["train_frames"]["mean"])
     rows = json.loads((tmp_path / "sweep" / "rows.json").read_text())["rows"]
     best = [r for r in rows if r["variant"] == "best"]
     assert table["best"]["caught"]["mean"] == pytest.approx(sum(r["eval_success_rate"] for r in best) / 2)
