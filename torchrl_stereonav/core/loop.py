@@ -44,7 +44,7 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
     (:func:`tabular.inherit`; after a decision-boundary cut with ``boundary_values``, their
     own mean targets: :func:`tabular.start_at_targets`), and every trace on the split cells is cleared
     (:func:`tabular.clear_cells`). Returns the number of parts (0: refused)."""
-    boundary = trigger_options[6] > 0 and tvisits[run, cell] >= trigger_options[6]  # a decision-boundary check
+    boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts the count
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
                             children, clean, target_sum, target_count, trigger_options, trigger_settings)  # fmt: skip
     if n > 1:
@@ -227,8 +227,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            boundary = trigger_options[6] > 0 and tvisits[run, parent] >= trigger_options[6]
-            if not (halve or boundary or statemap.may_split(counts, run, parent)):
+            if not (halve or statemap.boundary_due(tvisits, trigger_options, run, parent)
+                    or statemap.may_split(counts, run, parent)):  # fmt: skip
                 # Nothing to cut (split_cell would say so too): a leaf check, since calling
                 # split_and_follow costs a reference count per array, ~2 us per trigger.
                 continue

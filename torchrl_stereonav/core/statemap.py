@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["boundary_cut", "cut_box", "lookup_rows", "record_rows", "split_cell"]
+__all__ = ["boundary_cut", "boundary_due", "cut_box", "lookup_rows", "record_rows", "split_cell"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
 # Kernels that allocate nothing skip numba's reference counting: a call passing arrays
@@ -528,6 +528,13 @@ def _sift(values, root, end):
         root = child
 
 
+@numba.njit(**_LEAF)
+def boundary_due(tvisits, options, run, cell):
+    """Whether ``(run, cell)`` is due a decision-boundary check: ``boundary_visits``
+    (``options[6]``) is on and the cell's steps since its last check reached it."""
+    return options[6] > 0 and tvisits[run, cell] >= options[6]
+
+
 @numba.njit(**_KERNEL)
 def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
                children, clean, target_sum, target_count, options, settings):  # fmt: skip
@@ -537,11 +544,10 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     whose steps reached ``boundary_visits`` (``options[6]``) restarts its count and is cut
     where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
     ``options[7]`` targets per action and half), or stays whole."""
-    boundary_visits = options[6]
     axis, offset = -1, 0
     if halve:
         tvisits[run, cell] = 0
-    elif boundary_visits > 0 and tvisits[run, cell] >= boundary_visits:
+    elif boundary_due(tvisits, options, run, cell):
         tvisits[run, cell] = 0
         x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
         axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],

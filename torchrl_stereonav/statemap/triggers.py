@@ -296,7 +296,7 @@ class SplitTrigger:
         refused = self.refused.clone()
         restart = []  # the decision-boundary cuts whose parts start at their own targets
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
-            boundary = self.boundary_visits is not None and int(visits[run, cell]) >= self.boundary_visits
+            boundary = kernels.boundary_due(visits, self._options, run, cell)  # before split_pair restarts the count
             parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean, target_sum,
                                        target_count, self._options, self._settings)  # fmt: skip
             if parts > 1:

@@ -169,6 +169,7 @@ class OnlineTrainer:
         self._episode_return = torch.zeros(rows, dtype=torch.float64)
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
         self._td: TensorDictBase | None = None
+        self._shares: list[np.ndarray] = []  # the learner's scratch for the fused loop's other threads
         self._no_trigger = np.zeros((runs, 5), dtype=np.int64)  # split counters of a network (it never splits)
         self._run_ids = torch.arange(runs, device=env.device).view(-1, 1).expand(runs, self.robots).reshape(
             env.batch_size)  # fmt: skip
@@ -366,7 +367,7 @@ class OnlineTrainer:
     def _thread_shares(self, shares: np.ndarray, count: int) -> list[np.ndarray]:
         """The learner's scratch (:func:`~torchrl_stereonav.core.tabular.qlambda_rows`'s
         ``shares``) for ``count`` more threads, kept between calls (its marks stay unique)."""
-        kept = [a for a in getattr(self, "_shares", []) if a.shape == shares.shape]
+        kept = [a for a in self._shares if a.shape == shares.shape]
         while len(kept) < count:
             kept.append(np.zeros_like(shares))
         self._shares = kept
