@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import logging
+import math
 from typing import Sequence
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_stereonav.config import BOUNDARY_RULES, PAPER
+from torchrl_stereonav.config import BOUNDARY_RULES, PAPER, check_choice, check_int, check_real
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.core.tabular import start_at_targets
@@ -168,22 +169,18 @@ class SplitTrigger:
                                          or split_visits < 1):  # fmt: skip
             raise ValueError(f"split_visits must be an int >= 1 or None, got {split_visits!r}")
         if boundary_visits is not None:
-            if isinstance(boundary_visits, bool) or not isinstance(boundary_visits, int) or boundary_visits < 1:
-                raise ValueError(f"boundary_visits must be an int >= 1 or None, got {boundary_visits!r}")
+            check_int("boundary_visits", boundary_visits, 1)
             if split_visits is not None:
                 raise ValueError("boundary_visits and split_visits both count a cell's steps: give at most one")
             if values is None or not hasattr(values, "array"):
                 raise ValueError(f"boundary_visits needs values (the TabularQ whose values make the targets), "
                                  f"got {values!r}")  # fmt: skip
         if isinstance(boundary_margin, bool) or not isinstance(boundary_margin, (int, float)) or not (
-                0 < boundary_margin < float("inf")):  # fmt: skip
+                0 < boundary_margin < math.inf):  # fmt: skip (no upper bound: check_real would name one)
             raise ValueError(f"boundary_margin must be a finite number > 0, got {boundary_margin!r}")
-        if isinstance(boundary_min, bool) or not isinstance(boundary_min, int) or boundary_min < 1:
-            raise ValueError(f"boundary_min must be an int >= 1, got {boundary_min!r}")
-        if boundary_rule not in BOUNDARY_RULES:
-            raise ValueError(f"boundary_rule must be one of {BOUNDARY_RULES}, got {boundary_rule!r}")
-        if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma <= 1:
-            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+        check_int("boundary_min", boundary_min, 1)
+        check_choice("boundary_rule", boundary_rule, BOUNDARY_RULES)
+        check_real("gamma", gamma, 0.0, 1.0)
         for follower in followers:
             if not isinstance(follower, SplitFollower):
                 raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
