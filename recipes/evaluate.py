@@ -30,6 +30,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl then import with the collector paused)
+
 from tqdm import tqdm
 
 from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, run_main, start_logger, write_json
@@ -161,6 +163,7 @@ def main(argv: list[str] | None = None) -> dict:
     results["worst_seed_success_rate"] = min(r["success_rate"] for r in runs)
     results["failures"] = {kind: sum(r["failures"][kind] for r in runs) for kind in runs[0]["failures"]}
     write_json(out, results)
+    logger.flush()
     print(f"{len(runs)} seeds on {config.starts} starts (seed {config.starts_seed}): caught "
           f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "
           f"{interval(results['summary']['steps_ratio_to_oracle'], '.2f')} -> {out}")  # fmt: skip

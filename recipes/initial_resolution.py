@@ -25,6 +25,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl then import with the collector paused)
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -32,7 +34,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import CheckpointOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig, ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, resumed_stage, test_runs, test_starts, train_episodes  # noqa: E402
@@ -41,7 +43,7 @@ from torchrl_stereonav.stats import figure_ci  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, TrainOptions):
+class Config(ExperimentConfig, CheckpointOptions):
     """Figure 7 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
@@ -53,7 +55,6 @@ class Config(ExperimentConfig, TrainOptions):
     segments: tuple[int, ...] = field(default=(320, 10, 3), metadata={"help": "x_left segments (agent.n_x)"})
     episodes: tuple[int, ...] = field(default=(1, 2, 5, 10, 20, 50, 100, 200, 400),
                                       metadata={"help": "learning episodes at each test point"})  # fmt: skip
-    checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
 
     def __post_init__(self) -> None:
         both = self.preset is None
@@ -62,7 +63,6 @@ class Config(ExperimentConfig, TrainOptions):
         super().__post_init__()
         if both:
             self.preset = None
-        check_int("checkpoint_every", self.checkpoint_every, 1)
         if not self.segments or not self.episodes:
             raise ValueError("segments and episodes must each hold at least one value")
         # segments set n_x: another agent.n_x would be overridden silently (a run's own config,
@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> dict:
                 bar.update(1)
                 continue
             train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
-                           extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
+                           seconds=config.checkpoint_seconds, extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
             for run, test in enumerate(test_runs(trainer, run_config, starts, oracle)):
                 cells, trigger = trainer.quantizer.map, trainer.trigger
                 point = {"episodes": n, "mean_steps": test["mean_steps"], "success_rate": test["success_rate"],

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl then import with the collector paused)
+
 import matplotlib
 
 matplotlib.use("Agg")

@@ -16,7 +16,8 @@ state_map.png (the first seed's map), learning_curve.png (mean over seeds) and
 checkpoints/seed{s}.pt (each run alone: it loads into a trainer of that seed,
 ``StereoNavEnv(batch_size=[1, 1], seed=[s])``) and status.json to ``--out``.
 A non-empty ``--out`` is refused unless ``--overwrite``. Training saves a resume
-checkpoint every ``--checkpoint-every`` episodes and on Ctrl-C; ``--resume``
+checkpoint at most every ``--checkpoint-seconds`` (checked every ``--checkpoint-every``
+episodes) and on Ctrl-C; ``--resume``
 finishes an interrupted run with the result of an uninterrupted one.
 
     python recipes/state_map.py --out runs/state_map
@@ -29,6 +30,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl then import with the collector paused)
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -37,7 +40,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import CheckpointOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import (  # noqa: E402
     SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts, train_episodes,
@@ -48,7 +51,7 @@ from torchrl_stereonav.training import save_checkpoint  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, TrainOptions):
+class Config(ExperimentConfig, CheckpointOptions):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
@@ -58,12 +61,10 @@ class Config(ExperimentConfig, TrainOptions):
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
     out: Path = field(default=Path("runs/state_map"), metadata={"help": "output directory"})
     episodes: int = field(default=400, metadata={"help": "learning episodes per seed (paper: 400)"})
-    checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_int("episodes", self.episodes, 1)
-        check_int("checkpoint_every", self.checkpoint_every, 1)
 
 
 def learning_curve(records: list[dict], runs: int, path: Path) -> None:
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     trainer = build_trainer(config, logger=logger)
     records = train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
-                             progress=config.progress)  # fmt: skip
+                             seconds=config.checkpoint_seconds, progress=config.progress)  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts, oracle = test_starts(config)
     tests = test_runs(trainer, config, starts, oracle)

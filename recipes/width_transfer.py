@@ -24,13 +24,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl then import with the collector paused)
+
 import matplotlib
 
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from torchrl_stereonav.cli import TrainOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
+from torchrl_stereonav.cli import CheckpointOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
@@ -41,19 +43,17 @@ from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
 
 @dataclass
-class Config(ExperimentConfig, TrainOptions):
+class Config(ExperimentConfig, CheckpointOptions):
     """Width-transfer settings (the learnt width is env.target_width; each field is an option)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-7"})
     out: Path = field(default=Path("runs/width_transfer"), metadata={"help": "output directory"})
     widths: tuple[float, ...] = field(default=(0.03, 0.045, 0.06, 0.07), metadata={"help": "test widths, m"})
     episodes: int = field(default=400, metadata={"help": "learning episodes per seed"})
-    checkpoint_every: int = field(default=50, metadata={"help": "episodes between resume checkpoints"})
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_int("episodes", self.episodes, 1)
-        check_int("checkpoint_every", self.checkpoint_every, 1)
         if not self.widths:
             raise ValueError("widths must name at least one test width")
         for width in self.widths:  # each must make a valid task (StereoNavConfig says why not)
@@ -73,7 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every, progress=config.progress)
+    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
+                   seconds=config.checkpoint_seconds, progress=config.progress)  # fmt: skip
     train_width = config.env.target_width
     widest = config.env.replace(target_width=max(config.widths))
     starts = evaluation_starts(widest, config.eval.starts, config.eval.seed)

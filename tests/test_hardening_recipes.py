@@ -140,6 +140,8 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("state_map.py", ["--seeds", "1.5"]),
         ("state_map.py", ["--env.target_width", "0.09"]),
         ("state_map.py", ["--env.hfov_deg", "179.9"]),
+        ("state_map.py", ["--checkpoint-seconds", "-1"]),
+        ("initial_resolution.py", ["--checkpoint-every", "0"]),
         ("width_transfer.py", ["--widths", "0.09"]),
         ("width_transfer.py", ["--episodes", "0"]),
         ("initial_resolution.py", ["--episodes", "5", "2"]),
@@ -223,8 +225,9 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     monkeypatch.setattr(training, "_CHUNK_ROBOT_STEPS", 1)  # a resume checkpoint every 3 episodes
     monkeypatch.setattr(_io, "_write_all", writer_that_fills_the_disk)
     capsys.readouterr()
-    with pytest.raises(SystemExit) as stopped:
-        run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures")
+    with pytest.raises(SystemExit) as stopped:  # a resume checkpoint at every point (not once a minute)
+        run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures",
+                   "--checkpoint-seconds", "0")  # fmt: skip
     assert stopped.value.code == 1
     lines = capsys.readouterr().err.strip().splitlines()
     size = len(saved["before"])  # the checkpoints of this run have about the same size
@@ -237,6 +240,25 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     monkeypatch.undo()
     run_recipe("state_map.py", "--out", str(out), *SMALL["state_map.py"], "--no-progress", "--no-figures", "--resume")
     assert results(out) == results(whole)
+
+
+def test_resume_checkpoints_are_written_once_per_checkpoint_seconds_and_always_on_ctrl_c(tmp_path, monkeypatch):
+    from torchrl_stereonav.rundir import RunDirectory
+    from torchrl_stereonav.training import loop as training
+
+    saves = []
+    monkeypatch.setattr(RunDirectory, "save", lambda self, state: saves.append(state["records"]["episode"].numel()))
+    monkeypatch.setattr(training, "_CHUNK_ROBOT_STEPS", 1)  # the loop stops at every point (3 episodes)
+    args = [*SMALL["state_map.py"], "--no-progress", "--no-figures"]
+    run_recipe("state_map.py", "--out", str(tmp_path / "zero"), *args, "--checkpoint-seconds", "0")
+    assert len(saves) == 4 and saves[-1] == 24  # when the slower seed reaches 3, 6, 9, 12 episodes
+    saves.clear()
+    run_recipe("state_map.py", "--out", str(tmp_path / "never"), *args, "--checkpoint-seconds", "1e6")
+    assert saves == []
+    interrupt_at(monkeypatch, 40)
+    with pytest.raises(SystemExit) as stopped:
+        run_recipe("state_map.py", "--out", str(tmp_path / "cut"), *args, "--checkpoint-seconds", "1e6")
+    assert stopped.value.code == 130 and len(saves) == 1  # Ctrl-C writes one however long ago the last was
 
 
 def test_write_json_and_save_atomic_name_the_file_and_size_on_a_full_disk(tmp_path, monkeypatch):

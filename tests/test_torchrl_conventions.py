@@ -202,6 +202,33 @@ def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
     assert json.loads((tmp_path / "c" / "config.json").read_text())["logger"] == "csv"
 
 
+def test_the_csv_logger_writes_torchrls_csv_logger_files_in_batches(tmp_path, monkeypatch):
+    from torchrl.record.loggers import CSVLogger
+
+    from torchrl_stereonav import loggers
+    from torchrl_stereonav.cli import start_logger
+
+    ours, theirs = start_logger("csv", tmp_path / "ours", "exp"), CSVLogger("exp", log_dir=str(tmp_path / "theirs"))
+    assert isinstance(ours, CSVLogger) and isinstance(ours, loggers.BufferedCSVLogger)
+    calls = [("seed3/train/episode_steps", 17, 17), ("eval/spl", 0.625, None), ("seed3/train/episode_steps", 9.5, 26),
+             ("eval/spl", 1e-7, None), ("seed10/map/num_cells", 72, 26)]  # fmt: skip
+    for name, value, step in calls:
+        ours.log_scalar(name, value, step=step)
+        theirs.log_scalar(name, value, step=step)
+
+    def files(root):
+        return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.csv"))}
+
+    assert files(tmp_path / "ours") == {}  # not yet written
+    assert ours.state_dict()["local"] == theirs.state_dict()["local"]  # the scalars so far, TorchRL's checkpoint state
+    ours.flush()
+    written = files(tmp_path / "ours")
+    assert written == files(tmp_path / "theirs") and written["exp/scalars/eval/spl.csv"] == "0,0.625\n1,1e-07\n"
+    monkeypatch.setattr(loggers, "_FLUSH_SECONDS", 0.0)  # a second after the last write: written as it comes
+    ours.log_scalar("eval/spl", 0.5, step=2)
+    assert (tmp_path / "ours/exp/scalars/eval/spl.csv").read_text().endswith("2,0.5\n")
+
+
 def test_a_logger_that_cannot_start_writes_nothing_and_blocks_no_rerun(tmp_path, monkeypatch, capsys):
     import torchrl.record.loggers as loggers
 

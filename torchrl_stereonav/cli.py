@@ -32,7 +32,7 @@ from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec
 from torchrl_stereonav._io import config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
 from torchrl_stereonav.rundir import Interrupt, RunDirectory, exit_on_interrupt, run_main  # noqa: F401  (re-exported)
 
-__all__ = ["Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt", "run_main",
+__all__ = ["CheckpointOptions", "Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt", "run_main",
            "option_names", "parse_config", "parse_seeds", "save_atomic", "start_logger", "start_run", "write_json"]
 
 T = TypeVar("T")
@@ -214,6 +214,32 @@ class TrainOptions(RunOptions):
     the fused loop steps every seed; processes and machines are :mod:`~torchrl_stereonav.sweep`'s)."""
 
 
+@dataclasses.dataclass
+class CheckpointOptions(TrainOptions):
+    """:class:`TrainOptions` of a recipe that trains through
+    :func:`~torchrl_stereonav.experiment.train_episodes`, with resume checkpoints.
+
+    Attributes:
+        checkpoint_every: episodes between the points at which a resume checkpoint may be
+            written (the slowest run's multiples of it).
+        checkpoint_seconds: a resume checkpoint is written at such a point only when this
+            many seconds have passed since the last one (or since the start); Ctrl-C always
+            writes one. 0: at every point. A checkpoint of 64 runs is about 80 MB, and the
+            Figure 6 recipe's 400 episodes take a few seconds, so by default a short run
+            writes none unless interrupted.
+    """
+
+    checkpoint_every: int = dataclasses.field(default=50, metadata={"help": "episodes between resume checkpoint points"})
+    checkpoint_seconds: float = dataclasses.field(
+        default=60.0, metadata={"help": "seconds between resume checkpoints (0: at every point; Ctrl-C: always)"})
+
+    def __post_init__(self) -> None:
+        from torchrl_stereonav.config import check_int, check_real
+
+        check_int("checkpoint_every", self.checkpoint_every, 1)
+        check_real("checkpoint_seconds", self.checkpoint_seconds, 0.0, float("inf"))
+
+
 # TorchRL's loggers (torchrl.record.loggers.get_logger) and the package each needs.
 LOGGERS = {"csv": None, "tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
@@ -246,6 +272,7 @@ def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp
 
             shutil.rmtree(run.path / exp_name, ignore_errors=True)
         opened.append(start_logger(kind, run.path, exp_name))
+        run.logger = opened[0]  # flushed with every checkpoint, interrupt and completion
 
     run = RunDirectory(config, resumable=resumable, keep_on_resume=keep_on_resume, before_write=open_logger)
     return config, opened[0], run
@@ -263,7 +290,9 @@ def check_logger(kind: str) -> None:
 
 
 def start_logger(kind: str, folder: Path, exp_name: str):
-    """TorchRL's ``get_logger(kind)`` logging into ``folder``; a logger that cannot start
+    """TorchRL's ``get_logger(kind)`` logging into ``folder`` (for ``csv``, its ``CSVLogger`` as
+    :class:`~torchrl_stereonav.loggers.BufferedCSVLogger`: the same files, rows written in
+    batches); a logger that cannot start
     (wandb without an API key, say) leaves nothing behind: what it created in ``folder`` is
     removed (``folder`` too, if it did not exist) and the recipe ends with one line
     (``SystemExit``) naming the logger and its error."""
@@ -276,6 +305,10 @@ def start_logger(kind: str, folder: Path, exp_name: str):
     existed = folder.exists()
     before = set(folder.iterdir()) if existed else set()
     try:
+        if kind == "csv":  # get_logger("csv")'s CSVLogger, with its rows written in batches
+            from torchrl_stereonav.loggers import BufferedCSVLogger
+
+            return BufferedCSVLogger(exp_name=exp_name, log_dir=str(folder), video_format="mp4")
         return get_logger(kind, logger_name=str(folder), experiment_name=exp_name)
     except Exception as error:  # noqa: BLE001 - every logger fails its own way
         if not existed:

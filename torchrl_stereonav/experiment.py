@@ -9,13 +9,15 @@ greedy tests and :func:`run_results` one JSON-ready row per seed, which
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any, Callable
 
 import torch
 from tqdm import tqdm
 
 from torchrl_stereonav.rundir import Interrupt, RunDirectory
-from torchrl_stereonav.config import ExperimentConfig
+from torchrl_stereonav.config import ExperimentConfig, check_real
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.training import (
@@ -103,7 +105,7 @@ def resumed_stage(run: RunDirectory, stage: str) -> dict | None:
 
 
 def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, records: list[dict], *,
-                   stage: str = "train", every: int = 50, progress: bool = False,
+                   stage: str = "train", every: int = 50, seconds: float = 0.0, progress: bool = False,
                    extra: Callable[[], dict] | None = None) -> list[dict]:  # fmt: skip
     """Trains every run of ``trainer`` to ``episodes`` episodes in all, checkpointed and resumable.
 
@@ -112,7 +114,8 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     chunk boundary of the fused loop (the step boundary of the step-by-step one) after
     the slowest run reaches the next multiple of ``every`` episodes, while the faster
     runs are wherever they are (a run's results depend only on its seed, so where the
-    checkpoints fall changes nothing). After each such stop, and when Ctrl-C asks to
+    checkpoints fall changes nothing). After each such stop that comes at least ``seconds``
+    after the last save (or the start; 0: after every stop), and when Ctrl-C asks to
     stop (:class:`~torchrl_stereonav.rundir.Interrupt`), it saves ``{"stage", "trainer",
     "records", "extra"}`` to the run directory (the records as columns,
     :func:`~torchrl_stereonav.training.records_to_tensors`; ``extra()``: the recipe's own
@@ -129,6 +132,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     """
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an int >= 1, got {every!r}")
+    check_real("seconds", seconds, 0.0, math.inf)
     saved = resumed_stage(run, stage)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
@@ -143,6 +147,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     def goal() -> int:
         return min(_per_run(trainer.episode_goal))  # all runs share their episode goals
 
+    saved_at = time.monotonic()
     with Interrupt() as interrupt:
         bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress, desc=f"{stage}: episodes")
         while not slowest() >= goal() >= episodes:
@@ -151,8 +156,10 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             records.extend(new)
             bar.update(min(slowest(), episodes) - bar.n)
             records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were stepped
-            run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
-                      "extra": extra() if extra is not None else {}})  # fmt: skip
+            if interrupt() or time.monotonic() - saved_at >= seconds:
+                run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
+                          "extra": extra() if extra is not None else {}})  # fmt: skip
+                saved_at = time.monotonic()
             if interrupt():
                 run.interrupted()
                 bar.close()

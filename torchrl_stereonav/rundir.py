@@ -20,7 +20,7 @@ __all__ = ["CHECKPOINT", "STATUS", "Interrupt", "RunDirectory", "exit_on_interru
 
 
 # Options that change how a run is carried out, not what it computes.
-_RUN_ONLY = ("overwrite", "resume", "progress", "logger")
+_RUN_ONLY = ("overwrite", "resume", "progress", "logger", "checkpoint_seconds")
 STATUS = "status.json"
 CHECKPOINT = "resume.pt"
 
@@ -61,6 +61,7 @@ class RunDirectory:
         self.config = config_to_dict(config)
         self.state: dict | None = None
         self.resumed = False
+        self.logger: Any = None  # the recipe's logger (start_run's): flushed by save, interrupted and complete
         # The folder is the same one by construction, however --out was spelt.
         wanted = {k: v for k, v in self.config.items() if k not in (*_RUN_ONLY, "out")}
         busy = self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir()))
@@ -119,19 +120,26 @@ class RunDirectory:
         for child in self.path.iterdir():
             shutil.rmtree(child) if child.is_dir() and not child.is_symlink() else child.unlink()
 
+    def _flush_logger(self) -> None:
+        if self.logger is not None:
+            self.logger.flush()  # TorchRL's Logger.flush
+
     def _status(self, **fields) -> None:
         write_json(self.path / STATUS, {**(self._read(STATUS) or {}), **fields})
 
     def save(self, state: dict) -> None:
-        """Writes the recipe's checkpoint atomically (:func:`save_atomic`)."""
+        """Writes the recipe's checkpoint atomically (:func:`save_atomic`), after the logs so far."""
+        self._flush_logger()
         save_atomic(state, self.path / CHECKPOINT)
 
     def interrupted(self) -> None:
-        """Marks the run interrupted (``--resume`` continues it)."""
+        """Marks the run interrupted (``--resume`` continues it), after the logs so far."""
+        self._flush_logger()
         self._status(complete=False, interrupted=True)
 
     def complete(self) -> None:
-        """Marks the run complete and drops its resume checkpoint."""
+        """Marks the run complete, after the logs, and drops its resume checkpoint."""
+        self._flush_logger()
         (self.path / CHECKPOINT).unlink(missing_ok=True)
         self._status(complete=True, interrupted=False)
 

@@ -1,0 +1,84 @@
+"""TorchRL's ``CSVLogger`` with its scalar rows written in batches: what ``--logger csv`` opens.
+
+TorchRL's ``CSVExperiment.add_scalar`` checks the file exists, writes one row and flushes
+it, for every scalar. A recipe logs five per episode and seed (the Figure 6 recipe
+128,000), and those calls took 2.4 s of its 8 s on a 2-core CPU (cProfile). Here the rows
+wait in memory and are written together: at :meth:`flush` (TorchRL's ``Logger.flush``,
+which the recipes' run directory calls at every checkpoint, interrupt and completion), at
+least once a second while scalars keep coming, and when the process ends. The files, their
+rows and the in-memory ``experiment.scalars`` (the logger's ``state_dict``) are exactly
+``CSVLogger``'s; only when the rows reach the disk changes.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import weakref
+from collections import defaultdict
+
+from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
+
+__all__ = ["BufferedCSVLogger"]
+
+_FLUSH_SECONDS = 1.0
+
+
+class _BufferedExperiment(CSVExperiment):
+    """A ``CSVExperiment`` whose scalar rows are written at :meth:`flush` (and once a second)."""
+
+    def __init__(self, log_dir: str, **kwargs) -> None:
+        super().__init__(log_dir, **kwargs)
+        self._pending: dict[str, list[str]] = defaultdict(list)
+        self._flushed = time.monotonic()
+        weakref.finalize(self, _write_rows, self._pending, self.files, self.log_dir)  # at exit, too
+
+    def add_scalar(self, name: str, value: float, global_step: int | None = None) -> None:
+        if global_step is None:
+            global_step = len(self.scalars[name])
+        value = float(value)
+        self.scalars[name].append((global_step, value))
+        self._pending[name].append(",".join([str(global_step), str(value)]) + "\n")  # CSVExperiment's row
+        if time.monotonic() - self._flushed >= _FLUSH_SECONDS:
+            self.flush()
+
+    def flush(self) -> None:
+        """Writes (and flushes) every row logged so far."""
+        _write_rows(self._pending, self.files, self.log_dir)
+        self._flushed = time.monotonic()
+
+
+def _write_rows(pending: dict[str, list[str]], files: dict, log_dir: str) -> None:
+    for name, rows in pending.items():
+        if not rows:
+            continue
+        path = os.path.join(log_dir, "scalars", name + ".csv")
+        handle = files.get(path)
+        if handle is None or handle.closed:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            handle = files[path] = open(path, "a+")
+        handle.writelines(rows)
+        handle.flush()
+        rows.clear()
+
+
+class BufferedCSVLogger(CSVLogger):
+    """``torchrl.record.loggers.CSVLogger`` (the same arguments, files and state) whose scalar
+    rows are written by :meth:`flush` (``Logger.flush``), at least once a second while
+    scalars are logged, and at exit, instead of one write and flush per scalar.
+
+    Examples:
+        >>> import tempfile
+        >>> folder = tempfile.mkdtemp()
+        >>> logger = BufferedCSVLogger("demo", log_dir=folder)
+        >>> logger.log_scalar("train/return", 1000, step=7)
+        >>> path = os.path.join(folder, "demo", "scalars", "train", "return.csv")
+        >>> os.path.exists(path)
+        False
+        >>> logger.flush(); open(path).read()
+        '7,1000.0\\n'
+    """
+
+    def _create_experiment(self) -> CSVExperiment:
+        log_dir = str(os.path.join(self.log_dir, self.exp_name))
+        return _BufferedExperiment(log_dir, video_format=self.video_format, video_fps=self.video_fps)
