@@ -16,7 +16,9 @@ One run of this script writes one JSON with, on this machine:
 * ``cost_ratio_320_over_70``: the same loops with a 320 x 7 map against 10 x 7, at
   B = 1 (64 runs) and B = 4096;
 * with ``--figure6``: the Figure 6 recipe (paper preset, seeds 0-63, 400 episodes +
-  100 tests each) end to end in one process, its wall time.
+  100 tests each) end to end in one process, its process and recipe (``wall_seconds``)
+  times; the README's first command (8 seeds, best preset) the same way; and a process
+  that only imports what the recipes import, the floor under both (``--repeats`` each).
 
 Timings exclude compiling: every kernel is called once first (the on-disk JIT cache
 makes later processes skip it). Each rate is the best of ``--repeats`` windows.
@@ -26,6 +28,7 @@ makes later processes skip it). Each rate is the best of ``--repeats`` windows.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -44,7 +47,7 @@ from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_start
 
 TARGETS = {"fused_runs_seconds": 1.5, "fused_runs_steps_per_s": 2e6, "ratio_to_plain_python": 10.0,
            "fused_big_batch_steps_per_s": 5e6, "pipeline_b1_steps_per_s": 3000, "greedy_tests_seconds": 1.0,
-           "cost_ratio": 1.5, "figure6_seconds": 5.0}  # fmt: skip
+           "cost_ratio": 1.5, "figure6_recipe_seconds": 5.0, "first_command_process_seconds": 6.0}  # fmt: skip
 
 
 @dataclass
@@ -101,6 +104,24 @@ def greedy_tests_seconds(runs: int, starts: int) -> float:
     return time.perf_counter() - started
 
 
+_IMPORTS = "torchrl_stereonav.experiment, torchrl_stereonav.cli, matplotlib.pyplot"
+
+
+def process_seconds(recipe: Path | None, *args: str) -> tuple[float, float | None]:
+    """A fresh process's wall seconds running ``recipe`` (``--overwrite --no-progress``) and
+    the recipe's own ``wall_seconds`` (results.json); with no recipe, only importing what
+    it imports (:data:`_IMPORTS`), the floor under every recipe's process time."""
+    command = [sys.executable, str(recipe), *args, "--overwrite", "--no-progress"] if recipe is not None else \
+        [sys.executable, "-c", f"import {_IMPORTS}"]  # fmt: skip
+    started = time.perf_counter()
+    subprocess.run(command, check=True, capture_output=True)
+    seconds = time.perf_counter() - started
+    if recipe is None:
+        return seconds, None
+    out = Path(args[args.index("--out") + 1])
+    return seconds, json.loads((out / "results.json").read_text())["wall_seconds"]
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_config(Config, argv, description=__doc__.splitlines()[0])
     best = lambda f: min(f() for _ in range(args.repeats))  # noqa: E731
@@ -134,11 +155,17 @@ def main(argv: list[str] | None = None) -> dict:
         "cost_ratio_320_over_70": {"runs_b1": (seconds_320 / steps_320) / (seconds / steps), "big_batch": big / big_320},
     }  # fmt: skip
     if args.figure6:
-        started = time.perf_counter()
-        subprocess.run([sys.executable, str(Path(__file__).resolve().parent.parent / "recipes" / "state_map.py"),
-                        "--preset", "paper", "--seeds", "0-63", "--out", str(args.figure6_out), "--overwrite",
-                        "--no-progress"], check=True, capture_output=True)  # fmt: skip
-        result["figure6"] = {"seeds": "0-63", "preset": "paper", "process_seconds": time.perf_counter() - started}
+        recipe = Path(__file__).resolve().parent.parent / "recipes" / "state_map.py"
+        figure6 = [process_seconds(recipe, "--preset", "paper", "--seeds", "0-63", "--out", str(args.figure6_out))
+                   for _ in range(args.repeats)]  # fmt: skip
+        first = [process_seconds(recipe, "--out", str(args.figure6_out.with_name("first_command")))
+                 for _ in range(args.repeats)]  # fmt: skip
+        imports = [process_seconds(None) for _ in range(args.repeats)]
+        result["figure6"] = {"seeds": "0-63", "preset": "paper", "process_seconds": [p for p, _ in figure6],
+                             "recipe_seconds": [r for _, r in figure6]}  # fmt: skip
+        result["first_command"] = {"seeds": "0-7", "preset": "best", "process_seconds": [p for p, _ in first],
+                                   "recipe_seconds": [r for _, r in first]}  # fmt: skip
+        result["imports_only"] = {"modules": _IMPORTS, "process_seconds": [p for p, _ in imports]}
     write_json(args.out, result)
     return result
 
