@@ -1,9 +1,15 @@
-"""Makes ``benchmarks`` importable from the tests (it is not part of the package), and fills
-numba's on-disk JIT cache before the first test.
+"""Makes ``benchmarks`` importable from the tests (it is not part of the package), fills
+numba's on-disk JIT cache before the first test, and sets up the test processes.
 
-Many tests start processes (recipes, collectors, ``ParallelEnv`` workers, Ray): with an empty
-cache (a fresh clone) each of them would compile the kernels again, at the same time. Compiled
-once here, in the session's process, they load from the cache everywhere.
+Many tests start processes (recipes, collectors, ``ParallelEnv`` workers, Ray, and the
+pytest-xdist workers that run the tests: ``-n logical`` in pyproject.toml: one per CPU): with an empty cache
+(a fresh clone) each of them would compile the kernels again, at the same time. Compiled once
+here, in the first process (xdist's controller, before it starts its workers), they load from
+the cache everywhere.
+
+Each xdist worker runs torch on one thread: with one worker per core, torch's own thread pool
+per worker only oversubscribes the cores (the suite took 121 s with 2 workers at torch's
+default, 75 s with one thread each, 98 s serially; 2-core CPU).
 """
 
 import sys
@@ -12,7 +18,17 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
+def _worker(config) -> bool:
+    return hasattr(config, "workerinput")  # an xdist worker
+
+
+def _controller(config) -> bool:
+    return not _worker(config) and bool(getattr(config.option, "numprocesses", None))  # runs no tests
+
+
 def pytest_sessionstart(session):
+    if _worker(session.config):
+        return  # the controller filled the cache before it started the workers
     from torchrl_stereonav import StereoNavEnv
     from torchrl_stereonav.config import PRESETS
     from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts
@@ -28,6 +44,12 @@ def pytest_sessionstart(session):
 
 
 def pytest_configure(config):
+    if _worker(config):
+        import torch
+
+        torch.set_num_threads(1)
+    if _controller(config):
+        return
     # Worker processes (ParallelEnv, collectors) start from a fork server that has imported
     # the package once, instead of each importing torch, torchrl and the package anew
     # (about 8 s a process on 2 cores). They are still started from pickled arguments, as
@@ -38,6 +60,7 @@ def pytest_configure(config):
 
     multiprocessing.set_forkserver_preload(["torch", "torchrl", "torchrl_stereonav", "torchrl_stereonav.training"])
     multiprocessing.set_start_method("forkserver", force=True)
-    # Started now, the server imports those (about 5 s) on the other core while the tests
-    # are collected and the first ones run, not when the first worker is asked for.
+    # Started now, the server imports those (about 5 s) while the tests are collected and
+    # the first ones run, not when the first worker is asked for (in each xdist worker too:
+    # 67 s for the suite against 72 s when a worker starts its server at first use).
     multiprocessing.forkserver.ensure_running()
