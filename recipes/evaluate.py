@@ -2,8 +2,9 @@
 
 Every seed's checkpoint in ``--run``'s ``checkpoints/seed{s}.pt`` (written by
 ``recipes/state_map.py``) is rebuilt from the file alone
-(:func:`~torchrl_stereonav.training.trainer_from_checkpoint`: env config, agent,
-map, table) and tested greedily, as the recipe tests it, on ``--starts`` starts
+(:func:`~torchrl_stereonav.training.trainer_from_checkpoints`: env config, agent,
+map, table; every seed joined into one trainer of runs) and tested greedily, all seeds in one
+kernel call, as the recipe tests it, on ``--starts`` starts
 drawn with ``--starts-seed`` in the run's own task: a validation set, or a second
 test set beside the recipe's own. Nothing is learned and no map changes. Writes
 JSON to ``--out``: ``runs`` (one entry per seed: the test figures, the actions
@@ -38,7 +39,7 @@ from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, ru
 from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_choice, check_int, check_seed
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
-from torchrl_stereonav.training import trainer_from_checkpoint
+from torchrl_stereonav.training import trainer_from_checkpoints
 
 FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "cells")
 
@@ -60,7 +61,7 @@ class Config:
                                                                   "camera images, step by step) to RUN/test_K.gif"})
     seeds: tuple[int, ...] | None = field(default=None, metadata={"help": "the run's seeds to test, e.g. 0-7 "
                                                                         "(default: all of them)"})
-    progress: bool = field(default=True, metadata={"help": "tqdm progress bar"})
+    progress: bool = field(default=True, metadata={"help": "tqdm progress bar (reading the seeds' checkpoints)"})
     logger: str = field(default="csv", metadata={"help": "csv, tensorboard, wandb or mlflow: each seed's figures, "
                                                          "logged into RUN"})
 
@@ -129,20 +130,20 @@ def main(argv: list[str] | None = None) -> dict:
     max_steps = config.max_steps if config.max_steps is not None else saved.get("eval", {}).get("max_steps")
     ties = config.ties if config.ties is not None else saved.get("eval", {}).get("ties", "random")
     tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps, ties=ties)
-    runs, starts = [], None
-    for seed, path in tqdm(found, disable=not config.progress, desc="seeds"):
-        try:
-            trainer = trainer_from_checkpoint(path)
-        except ValueError as error:
-            sys.exit(f"evaluate.py: error: {error}")
-        experiment = ExperimentConfig(seeds=(seed,), env=trainer.base_env.config, agent=trainer.agent, eval=tests)
-        if starts is None:  # the same set for every seed (a run's task is the recipe's)
-            starts, oracle = test_starts(experiment)
-        result = test_runs(trainer, experiment, starts, oracle, return_actions=True)[0]
+    try:  # every seed's checkpoint, joined into one trainer of runs: all tested in one kernel call
+        trainer = trainer_from_checkpoints(tqdm([path for _, path in found], disable=not config.progress,
+                                                desc="checkpoints"))  # fmt: skip
+    except ValueError as error:
+        sys.exit(f"evaluate.py: error: {error}")
+    seeds = tuple(seed for seed, _ in found)
+    experiment = ExperimentConfig(seeds=seeds, env=trainer.base_env.config, agent=trainer.agent, eval=tests)
+    starts, oracle = test_starts(experiment)  # one set for every seed (a run's task is the recipe's)
+    runs = []
+    for run, (seed, result) in enumerate(zip(seeds, test_runs(trainer, experiment, starts, oracle, return_actions=True))):
         actions = result.pop("actions")
-        if not runs and (config.paths or config.animate is not None):  # the first seed's figures
+        if run == 0 and (config.paths or config.animate is not None):  # the first seed's figures
             draw(config, trainer.base_env.config, starts, actions, seed, actions.shape[-1])
-        cells = trainer.quantizer.map.run_cells(0)
+        cells = trainer.quantizer.map.run_cells(run)
         runs.append({"seed": seed, **{k: v for k, v in result.items() if k != "steps"}, "cells": cells,
                      "new_cells": cells - trainer.quantizer.map.initial_cells})  # fmt: skip
         for key in FIGURES:

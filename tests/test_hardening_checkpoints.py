@@ -153,3 +153,30 @@ def test_the_torch_floor_excludes_the_weights_only_bypass():
     project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"]
     torch_pin = [d for d in project["dependencies"] if d.startswith("torch>")]
     assert torch_pin == ["torch>=2.6,<3"]
+
+
+def test_joined_checkpoints_name_the_file_that_does_not_join(saved, tmp_path):
+    from torchrl_stereonav.training import trainer_from_checkpoints
+
+    batch = trainer(seed=(4, 8, 1))
+    batch.run(episodes=3)
+    paths = [tmp_path / f"seed{seed}.pt" for seed in (4, 8, 1)]
+    for run, path in enumerate(paths):
+        save_checkpoint(batch, path, run=run)
+    joined = trainer_from_checkpoints(reversed(paths))  # any order: the runs follow the paths
+    assert list(joined.seeds) == [1, 8, 4]
+    assert torch.equal(joined.q.values, batch.q.values.flip(0))
+    other = OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[5]), AgentConfig(lam=0.5))
+    save_checkpoint(other, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match=rf"{tmp_path / 'other.pt'}.*'agent' differs from that of .*seed4.pt"):
+        trainer_from_checkpoints([paths[0], tmp_path / "other.pt"])
+    wider = OnlineTrainer(StereoNavEnv(batch_size=[1, 3], seed=[5]), AgentConfig(alpha_visits=5))
+    save_checkpoint(wider, tmp_path / "wider.pt")
+    with pytest.raises(ValueError, match=r"wider.pt'.*B = 3"):
+        trainer_from_checkpoints([paths[0], tmp_path / "wider.pt"])
+    state = tamper(torch.load(paths[1], weights_only=True), TAMPERED["NaN in the table"][0])
+    save_checkpoint(state, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match=r"nan.pt'.*'table' must be finite"):  # found by loading each alone
+        trainer_from_checkpoints([paths[0], tmp_path / "nan.pt"])
+    with pytest.raises(ValueError, match="at least one checkpoint"):
+        trainer_from_checkpoints([])

@@ -3,7 +3,7 @@ hold beside the components' state, records and per-run slices: :mod:`.state`) an
 tests (:mod:`.evaluation`)."""
 
 from torchrl_stereonav.config import AgentConfig, EvalConfig
-from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint
+from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoint, trainer_from_checkpoint, trainer_from_checkpoints
 from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts, oracle_actions, replay
 from torchrl_stereonav.training.loop import OnlineTrainer
 from torchrl_stereonav.training.state import (
@@ -28,4 +28,5 @@ __all__ = [
     "save_checkpoint",
     "select_run",
     "trainer_from_checkpoint",
+    "trainer_from_checkpoints",
 ]

@@ -15,9 +15,9 @@ from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 
 from torchrl_stereonav.training.loop import OnlineTrainer
-from torchrl_stereonav.training.state import select_run
+from torchrl_stereonav.training.state import concat_runs, select_run
 
-__all__ = ["load_checkpoint", "save_checkpoint", "trainer_from_checkpoint"]
+__all__ = ["load_checkpoint", "save_checkpoint", "trainer_from_checkpoint", "trainer_from_checkpoints"]
 
 
 def save_checkpoint(trainer: OnlineTrainer | dict, path: str | os.PathLike, *, run: int | None = None) -> None:
@@ -83,6 +83,53 @@ def trainer_from_checkpoint(path: str | os.PathLike, *, device: Any = None) -> O
         return _trainer_from_state(state, device=device)
     except (TypeError, ValueError) as error:
         raise ValueError(f"checkpoint {str(path)!r}: {error}") from None
+
+
+def trainer_from_checkpoints(paths, *, device: Any = None) -> OnlineTrainer:
+    """One tabular trainer of the runs of several checkpoints (an iterable of paths, read
+    in one pass), in their order: each a
+    trainer of runs (batch ``[R_i, B]``, one env config, agent and ``B``: a recipe's
+    per-seed checkpoints), read without executing code and joined
+    (:func:`~torchrl_stereonav.training.concat_runs`). Its greedy tests then test every
+    run in one kernel call, with each run's own figures (a run's results do not depend
+    on the batch).
+
+    Raises:
+        ValueError: naming the file, if one is not a readable checkpoint of this format
+            or does not join the others (another agent, env config or ``B``).
+
+    Examples:
+        >>> import pathlib, tempfile
+        >>> folder = pathlib.Path(tempfile.mkdtemp())
+        >>> batch = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[5, 9]))
+        >>> _ = batch.run(episodes=2)
+        >>> for run, seed in enumerate(batch.seeds):
+        ...     save_checkpoint(batch, folder / f"seed{seed}.pt", run=run)
+        >>> joined = trainer_from_checkpoints([folder / "seed5.pt", folder / "seed9.pt"])
+        >>> list(joined.seeds), torch.equal(joined.q.values, batch.q.values)
+        ([5, 9], True)
+    """
+    read = [(path, _read_checkpoint(path)) for path in paths]  # one pass: ``paths`` may be a progress bar
+    if not read:
+        raise ValueError("paths must name at least one checkpoint")
+    paths, states = [path for path, _ in read], [state for _, state in read]
+    for path, state in zip(paths, states):
+        first = states[0]
+        if not isinstance(state, dict) or not isinstance(state.get("batch_size"), list) or \
+                len(state["batch_size"]) != 2:  # fmt: skip
+            raise ValueError(f"checkpoint {str(path)!r}: not a checkpoint of runs (batch [R, B])")
+        for key in ("format", "agent", "env_config"):
+            if state.get(key) != first.get(key):
+                raise ValueError(f"checkpoint {str(path)!r}: its {key!r} differs from that of {str(paths[0])!r}")
+        if state["batch_size"][1] != first["batch_size"][1]:
+            raise ValueError(f"checkpoint {str(path)!r}: B = {state['batch_size'][1]}, {str(paths[0])!r} has "
+                             f"{first['batch_size'][1]}")  # fmt: skip
+    try:
+        return _trainer_from_state(concat_runs(states), device=device)
+    except Exception:  # noqa: BLE001 - a file that reads but is not a whole checkpoint: find which
+        for path in paths:
+            trainer_from_checkpoint(path, device=device)  # raises, naming the file
+        raise
 
 
 def _trainer_from_state(state: dict, *, device: Any = None, logger: Any = None) -> OnlineTrainer:
