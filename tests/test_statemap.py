@@ -155,6 +155,8 @@ def test_split_cuts_where_outcomes_change():
     assert result.boxes.tolist() == [[32, 40, 34, 36], [40, 64, 34, 36]]
     assert q.lookup(states((39, 2), (40, 2), (63, 3))).tolist() == [9, 70, 70]
     assert result.clean_actions[:, 2].tolist() == [True, False]
+    # Action 2 was tried in both parts; every other action in neither.
+    assert result.untried_actions.tolist() == [[True, True, False, True, True]] * 2
     assert not q.ambiguous_actions(9).any() and not q.ambiguous_actions(70).any()
 
 

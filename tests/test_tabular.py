@@ -246,6 +246,27 @@ def test_visit_count_step_size_averages_the_targets():
     assert q3.table[2, 0].item() == pytest.approx(1.0)  # alpha = 1 on a fresh pair
 
 
+def test_a_split_forgives_clean_and_with_forgive_untried_untried_actions():
+    # Parent row [-5, -3, 2, -1]: part 0 succeeded with action 0 (clean) and never tried 1;
+    # part 1 failed action 3 and never tried 1. Only negative values are reset, to 0.
+    clean = torch.tensor([[True, False, False, False], [False, False, False, False]])
+    untried = torch.tensor([[False, True, False, False], [True, True, False, False]])
+    rows = {}
+    for forgive_clean, forgive_untried in ((False, False), (True, False), (False, True), (True, True)):
+        q = TabularQ(3, 4, forgive_clean=forgive_clean, forgive_untried=forgive_untried)
+        with torch.no_grad():
+            q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
+        q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried)])
+        rows[forgive_clean, forgive_untried] = (q.table[1].tolist(), q.table[2].tolist())
+        assert q.table[0].tolist() == [0.0] * 4  # other rows never change
+    assert rows[False, False] == ([-5.0, -3.0, 2.0, -1.0], [-5.0, -3.0, 2.0, -1.0])
+    assert rows[True, False] == ([0.0, -3.0, 2.0, -1.0], [-5.0, -3.0, 2.0, -1.0])
+    assert rows[False, True] == ([-5.0, 0.0, 2.0, -1.0], [0.0, 0.0, 2.0, -1.0])
+    assert rows[True, True] == ([0.0, 0.0, 2.0, -1.0], [0.0, 0.0, 2.0, -1.0])
+    with pytest.raises(ValueError, match="forgive_untried must be a bool"):
+        TabularQ(3, 4, forgive_untried=1)
+
+
 # ----------------------------------------------------------------------------- convergence
 def chain_q_star(n=4, gamma=0.9, reward=1.0) -> torch.Tensor:
     """Value iteration on a deterministic chain: action 1 moves right, 0 left; the right end pays."""

@@ -122,6 +122,7 @@ OPTIONS = [
     {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 2, "boundary_values": True, "loop_window": None},
     {"boundary_visits": 3, "boundary_margin": 5.0, "boundary_rule": "value", "lost_credit": "pair"},
     {"lost_credit": "pair", "lost_trace_weight": 0.25, "alpha_visits": 10},
+    {"split_visits": 30, "loop_window": None, "lost_credit": "pair", "forgive_untried": True},
 ]  # fmt: skip
 
 

@@ -99,6 +99,12 @@ class AgentConfig:
         loop_window: alternating-turn length that triggers a split (None: never).
         split: split cells at all (False keeps the static map: no trigger splits).
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
+        forgive_untried: experiment, not the paper: also reset an inherited negative value
+            of an action a new part has neither failed nor succeeded (see
+            :class:`~torchrl_stereonav.tabular.TabularQ`). The paper's rule avoids negative
+            values while another action is >= 0, so a part that inherits its parent's failure
+            of the forward steps never tries them again; on a coarse start with halving that
+            leaves turn loops (docs/reproduction.md).
         max_cells: capacity of each run's map (splits past it are refused, learning goes on).
         loop_as_failure: experiment, not the paper (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
         split_visits: a baseline, not the paper: count-based adaptive splitting (AdaQL):
@@ -146,6 +152,7 @@ class AgentConfig:
     loop_window: int | None = 4
     split: bool = True
     forgive_clean: bool = True
+    forgive_untried: bool = False
     max_cells: int = 4096
     loop_as_failure: bool = False
     split_visits: int | None = None
@@ -170,7 +177,7 @@ class AgentConfig:
         check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
-        for name in ("split", "forgive_clean", "loop_as_failure", "split_mixed", "boundary_values"):
+        for name in ("split", "forgive_clean", "forgive_untried", "loop_as_failure", "split_mixed", "boundary_values"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)

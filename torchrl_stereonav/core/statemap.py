@@ -368,6 +368,17 @@ def _best_mean(sums, counts, min_count):
     return best
 
 
+@numba.njit(**_LEAF)
+def untried_actions(counts, run, children, count, out):
+    """Per part ``children[i]`` (``i < count``) of a split of ``run`` and action ``a``: whether
+    the part holds neither a failure nor a success of ``a`` (``counts[run, part, a, 0]`` and
+    ``[..., 1]`` are 0), written to ``out[i, a]``. A learner may forgive an inherited negative
+    value of such an action: the part has not tried it (its parent failed it elsewhere)."""
+    for i in range(count):
+        for a in range(counts.shape[2]):
+            out[i, a] = counts[run, children[i], a, 0] == 0 and counts[run, children[i], a, 1] == 0
+
+
 @numba.njit(**_KERNEL)
 def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean,
                cut_axis=-1, cut_offset=0):  # fmt: skip

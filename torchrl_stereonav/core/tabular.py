@@ -303,15 +303,17 @@ def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num
 
 
 @numba.njit(**_LEAF)
-def inherit(q3, run, parent, children, count, clean, forgive_clean):
-    """New cells take their parent's row; with ``forgive_clean`` an inherited negative value
-    of an action that succeeded and never failed in the part is reset to 0."""
+def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, forgive_untried):
+    """New cells take their parent's row; an inherited negative value is reset to 0 with
+    ``forgive_clean`` for an action that succeeded and never failed in the part
+    (``clean[i, a]``), and with ``forgive_untried`` for one the part has neither failed nor
+    succeeded (``untried[i, a]``, :func:`torchrl_stereonav.core.statemap.untried_actions`)."""
     num_actions = q3.shape[2]
     # The parent's row is the source: the new cells first, the parent (children[0]) last.
     for i in range(count - 1, -1, -1):
         for a in range(num_actions):
             value = q3[run, parent, a]
-            if forgive_clean and clean[i, a] and value < 0:
+            if value < 0 and ((forgive_clean and clean[i, a]) or (forgive_untried and untried[i, a])):
                 value = 0.0
             q3[run, children[i], a] = value
 

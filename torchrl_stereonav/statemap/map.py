@@ -394,9 +394,14 @@ class HybridStateMap(nn.Module):
         return self.result(run, cell, children[:parts], clean[:parts])
 
     def result(self, run: int, parent: int, children: np.ndarray, clean: np.ndarray) -> SplitResult:
-        """The :class:`SplitResult` of a split's ``children`` ids and ``clean`` flags (kernel outputs)."""
+        """The :class:`SplitResult` of a split's ``children`` ids and ``clean`` flags (kernel
+        outputs), with the parts' untried actions (:func:`~torchrl_stereonav.core.statemap.untried_actions`)."""
         boxes = self.boxes[run, torch.from_numpy(children.copy())].clone()
-        return SplitResult(run, parent, tuple(children.tolist()), boxes, torch.from_numpy(clean.copy()))
+        untried = np.empty((len(children), self.num_actions), dtype=np.bool_)
+        ids = np.ascontiguousarray(children, dtype=np.int64)
+        kernels.untried_actions(self._counts.numpy(), run, ids, len(ids), untried)
+        return SplitResult(run, parent, tuple(children.tolist()), boxes, torch.from_numpy(clean.copy()),
+                           torch.from_numpy(untried))  # fmt: skip
 
     # ------------------------------------------------------------------ state dict
     def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,

@@ -34,6 +34,9 @@ class SplitResult:
         clean_actions: ``[len(children), num_actions]`` bool: the action has
             succeeded and never failed anywhere in that part. A learner may use
             it to forgive an inherited negative Q value of such an action.
+        untried_actions: ``[len(children), num_actions]`` bool: the part holds neither a
+            failure nor a success of the action (None: not given). A learner may forgive
+            an inherited negative value of such an action too.
     """
 
     run: int
@@ -41,6 +44,7 @@ class SplitResult:
     children: tuple[int, ...]
     boxes: torch.Tensor
     clean_actions: torch.Tensor
+    untried_actions: torch.Tensor | None = None
 
     @property
     def new_cells(self) -> tuple[int, ...]:

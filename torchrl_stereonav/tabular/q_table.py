@@ -37,7 +37,10 @@ class TabularQ(TensorDictModuleBase):
     negative value is reset to 0 in a part where that action only ever
     succeeded (``SplitResult.clean_actions``): the negative value came from the
     part it was split away from, and keeping it would leave the part as
-    "ambiguous" as its parent.
+    "ambiguous" as its parent. With ``forgive_untried`` (an experiment, not the
+    paper) the same holds for an action the part has neither failed nor succeeded
+    (``SplitResult.untried_actions``): under the paper's rule a negative value keeps
+    an action untried while another is >= 0, so the part would never learn it.
 
     Args:
         max_cells: rows (the map's capacity).
@@ -47,6 +50,7 @@ class TabularQ(TensorDictModuleBase):
         runs: ``None`` (one table; ``table`` is ``[max_cells, A]``, ids of any shape)
             or R (``table`` is ``[R, max_cells, A]``, ids ``[R, ...]``, one table per run).
         forgive_clean: see above.
+        forgive_untried: see above.
         trainable: the table (an ``nn.Parameter``) requires gradients, so that a TorchRL
             loss trains it, e.g. ``DQNLoss(QValueActor(TabularQ(..., trainable=True), ...))``.
             The Watkins learner and splits update it in place (under ``no_grad``) either way.
@@ -73,6 +77,7 @@ class TabularQ(TensorDictModuleBase):
         *,
         runs: int | None = None,
         forgive_clean: bool = True,
+        forgive_untried: bool = False,
         trainable: bool = False,
         initial_value: float = 0.0,
         dtype: torch.dtype = torch.float64,
@@ -85,13 +90,14 @@ class TabularQ(TensorDictModuleBase):
                 continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        for name, flag in (("forgive_clean", forgive_clean), ("trainable", trainable)):
+        for name, flag in (("forgive_clean", forgive_clean), ("forgive_untried", forgive_untried),
+                           ("trainable", trainable)):  # fmt: skip
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
         if isinstance(initial_value, bool) or not isinstance(initial_value, (int, float)) or \
                 not math.isfinite(initial_value):  # fmt: skip
             raise ValueError(f"initial_value must be a finite number, got {initial_value!r}")
-        self.runs, self.forgive_clean = runs, forgive_clean
+        self.runs, self.forgive_clean, self.forgive_untried = runs, forgive_clean, forgive_untried
         self.in_keys, self.out_keys = [in_key], [out_key]
         shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
         # A parameter, so that TorchRL losses (DQNLoss on QValueActor(TabularQ)) find and
@@ -157,10 +163,13 @@ class TabularQ(TensorDictModuleBase):
 
     @torch.no_grad()
     def follow_split(self, results: Sequence[SplitResult]) -> None:
-        """New cells take their parent's row (forgiving clean actions); other rows never change
-        (:func:`torchrl_stereonav.core.tabular.inherit`)."""
+        """New cells take their parent's row (forgiving clean actions, and untried ones with
+        ``forgive_untried``); other rows never change (:func:`torchrl_stereonav.core.tabular.inherit`)."""
         values = self.array()
         for result in results:
             children = np.asarray(result.children, dtype=np.int64)
             clean = result.clean_actions.numpy().astype(np.bool_)
-            kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean)
+            untried = (result.untried_actions.numpy().astype(np.bool_) if result.untried_actions is not None
+                       else np.zeros_like(clean))  # fmt: skip
+            kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean,
+                            untried, self.forgive_untried)  # fmt: skip
