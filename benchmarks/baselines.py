@@ -4,7 +4,8 @@ Runs the Figure 6 recipe (``recipes/state_map.py``: 400 episodes, then 100 greed
 tests from the fixed starts of seed 2024) as a sweep over
 ``benchmarks/variants/baselines.json`` (the paper's exact settings, static
 10 x 7 and 20 x 7 maps without splitting, count-based adaptive splitting as in
-AdaQL with the paper's learner, the best preset and two of its neighbours),
+AdaQL with the paper's learner, the best preset from three start resolutions, and the
+best_static preset with its neighbours),
 tests every seed of every variant again on a second start set
 (``recipes/evaluate.py``: 300 starts of seed 31337), and runs TorchRL's DQN on
 the features (``recipes/dqn_features.py``) for the same seeds at the best and the

@@ -3,7 +3,7 @@
 A diagnostic for the 1.25x target of the reproduction work (what limits it), not a
 paper figure. A deterministic cell policy gives each of the map's cells one action;
 the greedy policy of a learnt table is one. Starting from the greedy policies that
-the best preset learns in ``--episodes`` episodes (one per seed of ``--seeds``, the
+the best_static preset learns in ``--episodes`` episodes (one per seed of ``--seeds``, the
 seeds trained as one batch), coordinate ascent changes one cell at a time: for every
 cell in turn, all its actions are tried (one batched greedy test of every candidate
 policy, the candidates as runs) and the one with the fewest mean steps is kept, a
@@ -121,12 +121,12 @@ def main(argv: list[str] | None = None) -> dict:
     seeds = parse_seeds(args.seeds)
     started = time.perf_counter()
     config = StereoNavEnv().config
-    agent = PRESETS["best"].replace(split_mixed=args.split_mixed)
+    agent = PRESETS["best_static"].replace(split_mixed=args.split_mixed)
     trainer = OnlineTrainer(StereoNavEnv(batch_size=[len(seeds), 1], seed=list(seeds)), agent)
     trainer.run(episodes=args.episodes)
     counts = trainer.quantizer.map.num_cells
     if not args.split_mixed and counts != [70] * len(seeds):
-        raise SystemExit("cell_policy_search.py: error: the best preset split a cell; the search needs the static map")
+        raise SystemExit("cell_policy_search.py: error: the best_static preset split a cell; the search needs the static map")
     search_starts = evaluation_starts(config, args.search_starts, args.search_seed)
     search_oracle = plan(config, search_starts["start_pose"], search_starts["target_position"]).steps
     test_sets = {}

@@ -35,7 +35,7 @@ class Config:
     out: Path = field(default=Path("results/early_coverage.json"), metadata={"help": "JSON output"})
     seeds: str = field(default="0-31", metadata={"help": "run seeds, e.g. 0-31"})
     episodes: int = field(default=10, metadata={"help": "learning episodes"})
-    preset: str = field(default="best", metadata={"help": "agent preset (needs alpha_visits: visits are counted)"})
+    preset: str = field(default="best_static", metadata={"help": "agent preset (needs alpha_visits: visits are counted)"})
     lams: tuple[float, ...] = field(default=(0.8, 0.0), metadata={"help": "trace decays to compare"})
     eval_starts: int = field(default=100, metadata={"help": "greedy tests"})
     eval_seed: int = field(default=7, metadata={"help": "seed of the start set (7: validation)"})

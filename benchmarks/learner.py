@@ -13,8 +13,11 @@ One run of this script writes one JSON with, on this machine:
 * ``pipeline_b1``: one run of B = 1 stepped through the TorchRL pipeline
   (``run(fused=False)``: env step, quantizer, policy modules, learner, trigger);
 * ``greedy_tests``: 32 runs x 300 starts in one kernel call;
-* ``cost_ratio_320_over_70``: the same loops with a 320 x 7 map against 10 x 7, at
-  B = 1 (64 runs) and B = 4096;
+* ``fused_runs_best_static``: the 64 runs on the ``best_static`` preset (the static 10 x 7
+  grid, no splits): the same work as the plain-Python row, whose learner it is (the
+  ``best`` preset's splits are not in the plain reference);
+* ``cost_ratio_320_over_70``: the ``best_static`` loops with a static 320 x 7 map against
+  10 x 7, seconds per step at B = 1 (64 runs) and B = 4096;
 * with ``--figure6``: the Figure 6 recipe (paper preset, seeds 0-63, 400 episodes +
   100 tests each) end to end in one process, its process and recipe (``wall_seconds``)
   times; the README's first command (8 seeds, best preset) the same way; and a process
@@ -68,17 +71,20 @@ class Config:
     figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
 
 
-def fused_runs(runs: int, episodes: int, n_x: int = 10, threads: int | None = None) -> tuple[float, int]:
-    """Seconds and learning steps of ``runs`` seeds x ``episodes`` episodes (best preset)."""
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[runs, 1], seed=list(range(runs))),
-                            PRESETS["best"].replace(n_x=n_x))  # fmt: skip
+def fused_runs(runs: int, episodes: int, agent: str = "best", n_x: int | None = None,
+               threads: int | None = None) -> tuple[float, int]:
+    """Seconds and learning steps of ``runs`` seeds x ``episodes`` episodes (``PRESETS[agent]``,
+    on ``n_x`` segments when given)."""
+    config = PRESETS[agent] if n_x is None else PRESETS[agent].replace(n_x=n_x)
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[runs, 1], seed=list(range(runs))), config)
     started = time.perf_counter()
     trainer.run(episodes=episodes, threads=threads)
     return time.perf_counter() - started, sum(trainer.frames)
 
 
-def big_batch_rate(robots: int, steps: int, n_x: int = 10) -> float:
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=0), PRESETS["best"].replace(n_x=n_x))
+def big_batch_rate(robots: int, steps: int, agent: str = "best", n_x: int | None = None) -> float:
+    config = PRESETS[agent] if n_x is None else PRESETS[agent].replace(n_x=n_x)
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=0), config)
     trainer.run(frames=robots * max(steps // 10, 1))  # the first episodes
     started = time.perf_counter()
     trainer.run(frames=robots * steps)
@@ -135,10 +141,12 @@ def main(argv: list[str] | None = None) -> dict:
     timings = [fused_runs(args.runs, args.episodes) for _ in range(args.repeats)]
     seconds, steps = min(timings)
     one_thread = min(fused_runs(args.runs, args.episodes, threads=1)[0] for _ in range(args.repeats))
-    seconds_320 = min(fused_runs(args.runs, args.episodes, n_x=320)[0] for _ in range(args.repeats))
-    steps_320 = fused_runs(args.runs, args.episodes, n_x=320)[1]
+    # The cost ratio compares two static maps: the best_static preset (it never splits) on 320 and 10 segments.
+    static = [min(fused_runs(args.runs, args.episodes, "best_static", n_x) for _ in range(args.repeats))
+              for n_x in (10, 320)]  # fmt: skip
     big = max(big_batch_rate(args.big_batch, args.big_steps) for _ in range(args.repeats))
-    big_320 = max(big_batch_rate(args.big_batch, args.big_steps, n_x=320) for _ in range(args.repeats))
+    big_static = [max(big_batch_rate(args.big_batch, args.big_steps, "best_static", n_x) for _ in range(args.repeats))
+                  for n_x in (10, 320)]  # fmt: skip
     result = {
         "machine": "this 2-core CPU, one process",
         "targets": TARGETS,
@@ -152,7 +160,12 @@ def main(argv: list[str] | None = None) -> dict:
         "pipeline_b1": {"steps_per_s": max(pipeline_rate(args.pipeline_steps) for _ in range(args.repeats))},
         "greedy_tests": {"runs": args.test_runs, "starts": args.test_starts,
                          "seconds": best(lambda: greedy_tests_seconds(args.test_runs, args.test_starts))},
-        "cost_ratio_320_over_70": {"runs_b1": (seconds_320 / steps_320) / (seconds / steps), "big_batch": big / big_320},
+        "fused_runs_best_static": {"seconds": static[0][0], "steps": static[0][1],
+                                   "steps_per_s": static[0][1] / static[0][0],
+                                   "ratio_to_plain_python": static[0][1] / static[0][0] / plain},
+        "cost_ratio_320_over_70": {"preset": "best_static",
+                                   "runs_b1": (static[1][0] / static[1][1]) / (static[0][0] / static[0][1]),
+                                   "big_batch": big_static[0] / big_static[1]},
     }  # fmt: skip
     if args.figure6:
         recipe = Path(__file__).resolve().parent.parent / "recipes" / "state_map.py"

@@ -4,7 +4,8 @@ A sweep (``recipes/sweep.py``) of the Figure 7 recipe with one resolution
 (``segments=[10]``, the paper's 10 x 7 map) and test points after 10 and 400
 episodes (the reproduction issue's two checkpoints), over the variants of
 ``--variants`` (default ``benchmarks/variants/learner_variants.json``: AgentConfig
-changes from the paper's settings; the ``n_x`` variants set ``segments`` instead).
+changes from the paper's settings; the ``n_x`` variants set ``segments`` instead, and a
+variant of a preset with another start, such as ``best`` (3 x 7), must give its ``segments``).
 Every variant's seeds learn together as one batch of runs (B = 1) and every run is
 tested greedily on the same 100 fixed starts. Writes the sweep folder (``--sweep-out``)
 and, to ``--out``, each variant's figures after 10 and 400 episodes as the mean with a
@@ -26,6 +27,8 @@ sys.path.insert(0, str(ROOT))
 
 from recipes import sweep  # noqa: E402
 from torchrl_stereonav.cli import parse_config, parse_seeds, write_json  # noqa: E402
+from torchrl_stereonav.config import PRESETS  # noqa: E402
+from torchrl_stereonav.sweep import load_variants  # noqa: E402
 from torchrl_stereonav.stats import figure_ci  # noqa: E402
 
 FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "new_cells", "lost_loops", "turn_loops")
@@ -50,9 +53,22 @@ class Config:
     overwrite: bool = field(default=False, metadata={"help": "replace what --sweep-out holds"})
 
 
+def check_start(variants: dict) -> None:
+    """Refuses a variant whose preset starts from another map than 10 x 7 and that gives no
+    ``segments``: the common ``segments=[10]`` would replace the preset's start silently."""
+    for name, overrides in variants.items():
+        preset = overrides.get("preset", "paper")
+        n_x = PRESETS[preset].n_x if preset in PRESETS else 10  # an unknown preset: the recipe names it
+        if n_x != 10 and "segments" not in overrides:
+            raise ValueError(f"variant {name!r}: preset {preset!r} starts from n_x={n_x}, and this benchmark runs "
+                             f"segments=[10] unless the variant sets them: give \"segments\": [{n_x}] (its own "
+                             "start) or [10]")  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_config(Config, argv, description=__doc__.splitlines()[0])
     seeds = parse_seeds(args.seeds)
+    check_start(load_variants(args.variants))
     options = ["--recipe", "initial_resolution", "--variants", str(args.variants), "--seeds", args.seeds,
                # One preset per cell: the paper's, unless a variant names its own.
                "--common", "preset=paper", "segments=[10]", f"episodes={list(args.checkpoints)}".replace(" ", ""),

@@ -2,7 +2,7 @@
 
 One seed after another on one core, Python floats, lists and dicts, no framework and
 no arrays: the env's motion, projection and catch test (eqs. 2-8), random starts, the
-static 10 x 7 map, the paper's action rule and Watkins Q(lambda) with the best
+static 10 x 7 map, the paper's action rule and Watkins Q(lambda) with the best_static
 preset's settings (accumulating traces, ``lost_credit="pair"``, ``alpha_visits=10``),
 400 episodes per seed. It is kept here, not in the package, because its only job is
 to be timed beside :func:`torchrl_stereonav.core.loop.train_chunk` by

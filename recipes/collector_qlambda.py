@@ -57,11 +57,12 @@ class Config(ExperimentConfig, TrainOptions):
     """Collector + QLambdaLoss against the own loop (each field is a command-line option)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-31"})
-    preset: str = field(default="best", metadata={"help": "agent settings to start from: best or paper"})
+    preset: str = field(default="best", metadata={"help": "agent settings to start from: best, paper or best_static"})
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))
     out: Path = field(default=Path("runs/collector_qlambda"), metadata={"help": "output directory"})
     frames: int = field(default=7040, metadata={
-        "help": "learning steps per seed, in both loops (the best preset takes 6,200-7,600 for 400 episodes)"})
+        "help": "learning steps per seed, in both loops (400 episodes: 5,400-6,200 with best, "
+                "6,200-7,600 with best_static)"})
     frames_per_robot: int = field(default=8, metadata={
         "help": "steps per robot in one collector batch (T; 1: bit-identical to the own loop)"})
 

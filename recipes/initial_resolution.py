@@ -1,8 +1,8 @@
 """Figure 7: learning performance against the initial resolution of the map, over seeds.
 
 x_left is cut uniformly with steps of 1, 32 and 106 px (320, 10 and 3 segments),
-d' into the same 7 logarithmic regions. For both agent presets (``paper`` and
-``best``; ``--preset X`` runs one) and every resolution, all seeds learn
+d' into the same 7 logarithmic regions. For every agent preset (``paper``, ``best``
+and ``best_static``; ``--preset X`` runs one) and every resolution, all seeds learn
 together as one batch of runs for N episodes (N in 1, 2, 5, ..., 400,
 cumulatively), and after each N every run takes the greedy tests from one
 fixed, seeded start set (the same for every curve). ``--agent.*`` options apply
@@ -47,7 +47,7 @@ class Config(ExperimentConfig, CheckpointOptions):
     """Figure 7 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds, e.g. 0-31"})
-    preset: str | None = field(default=None, metadata={"help": "one agent preset, paper or best (default: both)"})
+    preset: str | None = field(default=None, metadata={"help": "one agent preset, paper, best or best_static (default: all three)"})
     # The learner reads only physical_state: the env leaves out the column entries (x_left,
     # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))

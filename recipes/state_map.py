@@ -4,8 +4,10 @@ The paper's main experiment: a 10 x 7 static map (x_left uniform, d' logarithmic
 Watkins Q(lambda) with alpha 0.6, gamma 0.9, lambda 0.8, greedy with
 probability 0.8, cells split on ambiguous states and action loops. ``--preset
 paper`` runs exactly that; the default, ``--preset best``
-(:data:`~torchrl_stereonav.config.BEST`), keeps the paper's structure and values
-and changes what the measurements in docs/reproduction.md found to matter.
+(:data:`~torchrl_stereonav.config.BEST`), keeps the paper's exploration rule and
+Q(lambda) values and changes what the measurements in docs/reproduction.md found to
+matter: a coarse 3 x 7 start whose cells are halved every 50 visits, among others
+(``--preset best_static``: the same learner on the static 10 x 7 grid).
 ``--agent.*`` options apply on top of the preset. Every seed of
 ``--seeds`` is one run; all runs learn together as one batch (a run's results
 depend only on its seed). After learning, every run takes the 100 greedy tests
@@ -55,7 +57,7 @@ class Config(ExperimentConfig, CheckpointOptions):
     """Figure 6 settings (each field is a command-line option; env/agent/eval ones dotted)."""
 
     seeds: tuple[int, ...] = field(default=tuple(range(8)), metadata={"help": "run seeds, e.g. 0-63"})
-    preset: str = field(default="best", metadata={"help": "agent settings to start from: best or paper"})
+    preset: str = field(default="best", metadata={"help": "agent settings to start from: best, paper or best_static"})
     # The learner reads only physical_state: the env leaves out the column entries (x_left,
     # x_right, pseudo_disparity, disparity), which TorchRL's step and reset pay for per entry.
     env: StereoNavConfig = field(default_factory=lambda: StereoNavConfig(column_features=False))

@@ -43,7 +43,10 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     assert one["steps_per_s"] == pytest.approx(runs["steps"] / one["seconds"])
     assert plain["steps"] >= 400 and result["pipeline_b1"]["steps_per_s"] > 0
     assert result["fused_big_batch"]["steps_per_s"] > 0 and result["greedy_tests"]["seconds"] > 0
-    assert set(result["cost_ratio_320_over_70"]) == {"runs_b1", "big_batch"}
+    static = result["fused_runs_best_static"]
+    assert static["steps"] >= 3 * 4 and static["steps_per_s"] == pytest.approx(static["steps"] / static["seconds"])
+    ratio = result["cost_ratio_320_over_70"]
+    assert ratio["preset"] == "best_static" and ratio["runs_b1"] > 0 and ratio["big_batch"] > 0
 
 def test_cell_policy_bound_writes_its_table(tmp_path: Path):
     out = tmp_path / "bound.json"
@@ -99,6 +102,10 @@ def test_learner_variants_writes_its_table(tmp_path: Path):
             assert 0 <= after["lost_loops"] + after["turn_loops"] <= round(4 * (1 - after["success_rate"]))
     summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
     assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)
+    # best starts from 3 x 7: without its own segments the common segments=[10] would replace that
+    variants.write_text(json.dumps({"best": {"preset": "best"}}))
+    with pytest.raises(ValueError, match=r"variant 'best': preset 'best' starts from n_x=3.*\"segments\": \[3\]"):
+        learner_variants.main(["--out", str(out), "--sweep-out", str(tmp_path / "sweep2"), "--variants", str(variants)])
 
 
 def test_every_bad_input_is_a_clear_error_and_every_idiom_works(tmp_path: Path):

@@ -43,14 +43,15 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     config = json.loads((out / "config.json").read_text())
     assert config["seeds"] == [3, 5, 6] and config["agent"]["lam"] == 0.5 and config["agent"]["alpha"] == 0.6
     assert config["env"]["max_episode_steps"] == 40 and config["eval"]["starts"] == 5
+    assert config["preset"] == "best" and config["agent"]["n_x"] == 3 and config["agent"]["split_visits"] == 50
     runs = results["runs"]
     assert [r["seed"] for r in runs] == [3, 5, 6]
     for run in runs:
         for key in ("initial_cells", "final_cells", "new_cells", "train_episodes", "eval_mean_steps",
                     "eval_success_rate", "oracle_mean_steps", "steps_ratio_to_oracle", "spl"):  # fmt: skip
             assert key in run, key
-        assert run["initial_cells"] == 70 and run["train_episodes"] == 3
-        assert run["final_cells"] == 70 + run["new_cells"]
+        assert run["initial_cells"] == 3 * 7 and run["train_episodes"] == 3  # the best preset's 3 x 7 start
+        assert run["final_cells"] == run["initial_cells"] + run["new_cells"]
         assert 0.0 <= run["eval_success_rate"] <= 1.0 and 0.0 <= run["spl"] <= 1.0
         assert run["steps_ratio_to_oracle"] == pytest.approx(run["eval_mean_steps"] / run["oracle_mean_steps"])
         assert run["eval_lost_loops"] + run["eval_turn_loops"] <= round(5 * (1 - run["eval_success_rate"]))
@@ -123,10 +124,10 @@ def test_initial_resolution_recipe(tmp_path: Path):
     run_recipe("initial_resolution.py", "--out", str(out), "--segments", "10", "3", "--seeds", "0-1",
                "--episodes", "1", "2", "--eval.starts", "4", "--agent.greedy-prob", "0.9", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
-    # Both presets by default, each with the --agent.* option on top.
+    # Every preset by default, each with the --agent.* option on top.
     assert results["presets"] == {name: dataclasses.asdict(agent.replace(greedy_prob=0.9))
                                   for name, agent in PRESETS.items()}  # fmt: skip
-    assert set(results["summary"]) == {"paper", "best"} and results["episodes"] == [1, 2]
+    assert set(results["summary"]) == {"paper", "best", "best_static"} and results["episodes"] == [1, 2]
     for preset, curves in results["summary"].items():
         assert set(curves) == {"10", "3"}
         for segments, curve in curves.items():
@@ -136,10 +137,10 @@ def test_initial_resolution_recipe(tmp_path: Path):
             for i, point in enumerate(curve):
                 mean = sum(r["points"][i]["mean_steps"] for r in seeds) / 2
                 assert point["mean_steps"]["mean"] == pytest.approx(mean) and point["mean_steps"]["n"] == 2
-    assert len(results["runs"]) == 8 and results["oracle_mean_steps"] > 1
-    # The presets learn differently (best splits no loops: fewer cells on 3 x 7 here).
+    assert len(results["runs"]) == 3 * 2 * 2 and results["oracle_mean_steps"] > 1
+    # The presets learn differently (best_static splits no loops: fewer cells on 3 x 7 here).
     cells = {(r["preset"], r["segments"], r["seed"]): r["points"][-1]["num_cells"] for r in results["runs"]}
-    assert any(cells["paper", n, s] != cells["best", n, s] for n in (10, 3) for s in (0, 1))
+    assert any(cells["paper", n, s] != cells["best_static", n, s] for n in (10, 3) for s in (0, 1))
     assert (out / "initial_resolution.png").stat().st_size > 5000
     one = tmp_path / "fig7_paper"
     run_recipe("initial_resolution.py", "--out", str(one), "--segments", "3", "--seeds", "0-1", "--episodes", "1",

@@ -14,7 +14,7 @@ from torchrl.envs import Compose
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_stereonav import StereoNavEnv
-from torchrl_stereonav.config import BEST
+from torchrl_stereonav.config import BEST_STATIC
 from torchrl_stereonav.envs import StereoNavConfig
 from torchrl_stereonav.transforms import HybridStateQuantizer
 from torchrl_stereonav.tabular import PaperExploration, TabularQ
@@ -451,9 +451,12 @@ def test_run_arguments():
 # ----------------------------------------------------------------------------- presets
 def test_presets_are_the_agents_base_and_options_apply_on_top():
     from torchrl_stereonav.cli import parse_config
-    from torchrl_stereonav.config import BEST, PAPER, PRESETS, ExperimentConfig
+    from torchrl_stereonav.config import BEST, BEST_STATIC, PAPER, PRESETS, ExperimentConfig
 
-    assert PRESETS == {"paper": PAPER, "best": BEST} and PAPER == AgentConfig()
+    assert PRESETS == {"paper": PAPER, "best": BEST, "best_static": BEST_STATIC} and PAPER == AgentConfig()
+    # best is best_static's learner on a 3 x 7 start halved every 50 visits (docs/reproduction.md)
+    assert BEST_STATIC == PAPER.replace(lost_credit="pair", alpha_visits=10, loop_window=None)
+    assert BEST == BEST_STATIC.replace(n_x=3, split_visits=50, forgive_untried=True)
     assert ExperimentConfig().agent == PAPER and ExperimentConfig(preset="best").agent == BEST
     # An explicit agent wins over the preset's (the preset then only names its base).
     assert ExperimentConfig(preset="best", agent=PAPER).agent == PAPER
@@ -528,12 +531,12 @@ def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():
 
 @pytest.mark.parametrize("fused", [True, False])
 def test_an_optimistic_table_starts_at_its_initial_value_and_its_first_updates_are_hand_computed(fused):
-    """initial_value=100 on the best preset (alpha 0.6, gamma 0.9, lost steps update only
+    """initial_value=100 on the best_static preset (alpha 0.6, gamma 0.9, lost steps update only
     their pair, alpha_visits: the first visit's step is alpha): each first update of a
     pair is Q = 100 + 0.6 (r + 0.9 * 100 - 100), a loss 100 + 0.6 (-1000 - 10) = -506;
     the untouched entries keep 100."""
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
-    agent = BEST.replace(initial_value=100.0)
+    agent = BEST_STATIC.replace(initial_value=100.0)
     t = OnlineTrainer(StereoNavEnv(seed=0, max_episode_steps=60), agent, replay_buffer=buffer)
     assert bool((t.q.table == 100.0).all())
     t.run(frames=3, fused=fused)
@@ -548,6 +551,6 @@ def test_an_optimistic_table_starts_at_its_initial_value_and_its_first_updates_a
     # unless the step was lost (its own pair only) or exploratory (the trace was cut)
     assert float(t.q.table[int(cells[-1]), int(actions[-1])]) == pytest.approx(float(expected[-1]))
     with pytest.raises(ValueError, match="initial_value"):
-        BEST.replace(initial_value=-1.0)
+        BEST_STATIC.replace(initial_value=-1.0)
     with pytest.raises(ValueError, match="initial_value"):
         TabularQ(4, 2, initial_value=float("nan"))

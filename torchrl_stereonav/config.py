@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["BEST", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
+__all__ = ["BEST", "BEST_STATIC", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
 BOUNDARY_RULES = ("policy", "value")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
@@ -249,7 +249,7 @@ class ExperimentConfig:
     """
 
     seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "run seeds, e.g. 0-31 (one batch)"})
-    preset: str = field(default="paper", metadata={"help": "agent settings to start from: paper or best"})
+    preset: str = field(default="paper", metadata={"help": "agent settings to start from: paper, best or best_static"})
     env: StereoNavConfig = field(default_factory=StereoNavConfig)
     agent: AgentConfig = field(default=None)  # type: ignore[assignment]  # None: the preset's
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -279,8 +279,9 @@ class ExperimentConfig:
 PAPER = AgentConfig()
 """The paper's settings (section 3, Figure 6)."""
 
-BEST = AgentConfig(lost_credit="pair", alpha_visits=10, loop_window=None)
-"""The best configuration found within the paper's structure (docs/reproduction.md).
+BEST_STATIC = AgentConfig(lost_credit="pair", alpha_visits=10, loop_window=None)
+"""The best configuration found on the paper's static 10 x 7 grid (docs/reproduction.md);
+the ``best`` preset until 2026-12-22.
 
 The paper's 10 x 7 map with ambiguous-state splits, its exploration rule and
 Watkins Q(lambda) with alpha 0.6, gamma 0.9, lambda 0.8, with three changes:
@@ -289,7 +290,27 @@ a step that lost the target (and was undone) teaches only its own pair
 (``alpha_visits=10``), and action loops no longer split cells
 (``loop_window=None``). Chosen over 32 seeds on a validation start set (100
 starts, seed 7; the tests use seed 2024), ranked by the share caught after 400
-episodes, then steps over the oracle's; never on the test starts."""
+episodes, then steps over the oracle's; never on the test starts. With these
+settings the 10 x 7 map never splits: it stays the static grid."""
 
-PRESETS: dict[str, AgentConfig] = {"paper": PAPER, "best": BEST}
+BEST = BEST_STATIC.replace(n_x=3, split_visits=50, forgive_untried=True)
+"""The best hybrid map found (docs/reproduction.md): :data:`BEST_STATIC`'s learner on a
+coarse 3 x 7 start whose cells split as learning goes.
+
+Every cell is halved across its longer side (in pixels of x_left and of d') each time its
+run has taken 50 steps from it (``split_visits=50``, count-based adaptive splitting), and a new
+part forgets an inherited negative value of an action it has neither failed nor succeeded
+(``forgive_untried=True``): without that, the paper's rule never tries again the forward steps
+a coarse parent failed, and the parts loop on turns. Only the counts split: the paper's
+triggers are still counted, and its exploration rule and Q(lambda) are unchanged.
+
+Chosen over 32 seeds on the validation starts (100 starts, seed 7), never on the test starts:
+among the split rules tried, the one whose caught share after 400 episodes is not below
+:data:`BEST_STATIC`'s by a significant margin (99.5% against 99.7%, difference -0.25 points
+[-0.75, +0.28]) and whose steps over the oracle's are the lowest: 1.40x against 1.62x
+(-0.22 [-0.35, -0.09]), about 81 new cells. It does not beat :data:`BEST_STATIC` after 10
+episodes (65.5% caught against 75.1%), and it is a rule for the 3 x 7 start: from 10 x 7 or
+20 x 7 the same halving gives more cells and longer paths (Figure 7)."""
+
+PRESETS: dict[str, AgentConfig] = {"paper": PAPER, "best": BEST, "best_static": BEST_STATIC}
 """Named agent settings: ``ExperimentConfig(preset=...)`` and the recipes' ``--preset``."""
