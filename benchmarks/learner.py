@@ -9,7 +9,9 @@ One run of this script writes one JSON with, on this machine:
   aggregate learning steps/s, and its ratio to the plain-Python row;
 * ``fused_runs_one_thread``: the same on one thread (``threads=1``), the plain-Python
   row's one core;
-* ``fused_big_batch``: one run of B = 4096, learning steps/s;
+* ``fused_big_batch``: one run of B = 4096, learning steps/s (``_best_static``: the same on
+  the static 10 x 7 grid: the ``best`` preset's 4096 robots, halving a cell every 50 of their
+  visits, fill its one map to its 4,096-cell capacity within about 200 steps);
 * ``pipeline_b1``: one run of B = 1 stepped through the TorchRL pipeline
   (``run(fused=False)``: env step, quantizer, policy modules, learner, trigger);
 * ``greedy_tests``: 32 runs x 300 starts in one kernel call;
@@ -157,6 +159,7 @@ def main(argv: list[str] | None = None) -> dict:
         "fused_runs_one_thread": {"seconds": one_thread, "steps_per_s": steps / one_thread,
                                   "ratio_to_plain_python": steps / one_thread / plain},
         "fused_big_batch": {"robots": args.big_batch, "steps_per_s": big},
+        "fused_big_batch_best_static": {"robots": args.big_batch, "steps_per_s": big_static[0]},
         "pipeline_b1": {"steps_per_s": max(pipeline_rate(args.pipeline_steps) for _ in range(args.repeats))},
         "greedy_tests": {"runs": args.test_runs, "starts": args.test_starts,
                          "seconds": best(lambda: greedy_tests_seconds(args.test_runs, args.test_starts))},
