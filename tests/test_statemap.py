@@ -482,6 +482,15 @@ def test_boundary_cut_finds_where_the_halves_prefer_different_actions():
     assert boundary_cut(wide_sums, wide_counts, 0, 6, 0, 1, 10.0, 1) == (0, 3)
 
 
+def _boundary_step(action, x, reward, next_cell, terminated=False):
+    """One robot's step from cell 9 at (x, d' 3) to ``next_cell``."""
+    return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),
+                       "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
+                       "next": {"reward": torch.tensor([[reward]]), "done": torch.tensor([[terminated]]),
+                                "terminated": torch.tensor([[terminated]]),
+                                "state_index": torch.tensor([next_cell])}}, [1])  # fmt: skip
+
+
 def test_the_boundary_trigger_records_td_targets_and_cuts_at_the_boundary():
     """Four steps from cell 9 (x_left 32..63, d' 3): the targets r + 0.9 max Q(s') are
     45 (action 0 at x 40, next cell 20 worth [10, 50, 0, 0, 0]), -1000 (action 1 lost at
@@ -495,15 +504,8 @@ def test_the_boundary_trigger_records_td_targets_and_cuts_at_the_boundary():
     trigger = SplitTrigger(cells, loop_window=None, boundary_visits=4, boundary_margin=500.0, boundary_min=1,
                            values=values, gamma=0.9)  # fmt: skip
 
-    def step(action, x, reward, next_cell, terminated=False):
-        return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),
-                           "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
-                           "next": {"reward": torch.tensor([[reward]]), "done": torch.tensor([[terminated]]),
-                                    "terminated": torch.tensor([[terminated]]),
-                                    "state_index": torch.tensor([next_cell])}}, [1])  # fmt: skip
-
     steps = [(0, 40, 0.0, 20), (1, 40, -1000.0, 9), (0, 50, -1000.0, 9), (1, 50, 1000.0, 9, True)]
-    assert [trigger.observe(step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]]]
+    assert [trigger.observe(_boundary_step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]]]
     row = 3 - cells.d_low
     assert trigger.target_sum[0, :2, [40, 50], row].tolist() == [[45.0, -1000.0], [-1000.0, 1000.0]]
     assert int(trigger.target_count.sum()) == 4 and trigger.visits[0, 9].item() == 4
@@ -512,7 +514,7 @@ def test_the_boundary_trigger_records_td_targets_and_cuts_at_the_boundary():
     # A margin above 1045 finds no boundary: the check restarts the count and cuts nothing.
     strict = SplitTrigger(HybridStateMap(10, 7), loop_window=None, boundary_visits=4, boundary_margin=1045.5,
                           boundary_min=1, values=values, gamma=0.9)  # fmt: skip
-    assert [strict.observe(step(*s)).tolist() for s in steps][-1] == [[0, 9]]
+    assert [strict.observe(_boundary_step(*s)).tolist() for s in steps][-1] == [[0, 9]]
     assert strict.split(torch.tensor([[0, 9]])) == [] and strict.map.num_cells == 70 and strict.visits[0, 9] == 0
     # The targets round-trip, and a trigger without them refuses them.
     twin = SplitTrigger(HybridStateMap(10, 7), loop_window=None, boundary_visits=4, values=values)
@@ -523,6 +525,42 @@ def test_the_boundary_trigger_records_td_targets_and_cuts_at_the_boundary():
     counted = SplitTrigger(HybridStateMap(10, 7), loop_window=None, split_visits=4)  # visits, no targets
     with pytest.raises(ValueError, match="'target_sum' must be absent"):
         counted.load_state_dict(trigger.state_dict())
+
+
+def test_boundary_halve_above_halves_large_cells_and_cuts_small_ones_at_the_boundary():
+    """The targets of the test above, at x 34 and 36 of cell 9 (x_left 32..63): a check
+    cuts at the boundary 34 < c <= 36, the most equal halves c = 36, score 1045. With
+    boundary_halve_above=16 the 32-px cell is halved instead (at 48); its 16-px first
+    half is not above 16, so its next check (4 more steps) cuts at the boundary, c = 36.
+    With 32 the first check is a boundary cut already."""
+    values = TabularQ(4096, 5)
+    values.table.data[20] = torch.tensor([10.0, 50.0, 0.0, 0.0, 0.0])
+
+    steps = [(0, 34, 0.0, 20), (1, 34, -1000.0, 9), (0, 36, -1000.0, 9), (1, 36, 1000.0, 9, True)]
+
+    def trigger(halve_above):
+        return SplitTrigger(HybridStateMap(10, 7), loop_window=None, boundary_visits=4, boundary_margin=500.0,
+                            boundary_min=1, boundary_halve_above=halve_above, values=values, gamma=0.9)  # fmt: skip
+
+    for halve_above, first in ((None, [[32, 36, 34, 36], [36, 64, 34, 36]]), (32, [[32, 36, 34, 36], [36, 64, 34, 36]]),
+                               (16, [[32, 48, 34, 36], [48, 64, 34, 36]])):  # fmt: skip
+        t = trigger(halve_above)
+        assert [t.observe(_boundary_step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]]]
+        (result,) = t.split(torch.tensor([[0, 9]]))
+        assert result.boxes.tolist() == first and t.visits[0, 9].item() == 0, halve_above
+    # The 16-px half (cell 9, x 32..47) is checked for a boundary at its next check.
+    assert [t.observe(_boundary_step(*s)).tolist() for s in steps] == [[], [], [], [[0, 9]]]
+    (result,) = t.split(torch.tensor([[0, 9]]))
+    assert result.boxes.tolist() == [[32, 36, 34, 36], [36, 48, 34, 36]]
+    with pytest.raises(ValueError, match="boundary_halve_above needs boundary_visits"):
+        SplitTrigger(HybridStateMap(10, 7), boundary_halve_above=16)
+    with pytest.raises(ValueError, match="boundary_halve_above must be an int >= 1"):
+        trigger(0)
+    from torchrl_stereonav.config import AgentConfig
+
+    with pytest.raises(ValueError, match="boundary_halve_above needs boundary_visits"):
+        AgentConfig(boundary_halve_above=16)
+    assert AgentConfig(boundary_visits=50, boundary_halve_above=16).boundary_halve_above == 16
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -123,6 +123,8 @@ OPTIONS = [
     {"boundary_visits": 3, "boundary_margin": 5.0, "boundary_rule": "value", "lost_credit": "pair"},
     {"lost_credit": "pair", "lost_trace_weight": 0.25, "alpha_visits": 10},
     {"split_visits": 30, "loop_window": None, "lost_credit": "pair", "forgive_untried": True},
+    {"n_x": 3, "boundary_visits": 5, "boundary_margin": 5.0, "boundary_halve_above": 20, "loop_window": None,
+     "lost_credit": "pair", "forgive_untried": True},
 ]  # fmt: skip
 
 

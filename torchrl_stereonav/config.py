@@ -139,6 +139,10 @@ class AgentConfig:
             :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
         boundary_rule: experiment: ``"policy"`` (the halves prefer different actions) or
             ``"value"`` (the halves' state values differ by more than ``boundary_margin``).
+        boundary_halve_above: experiment: with ``boundary_visits``, a due cell whose longer
+            side (pixels of x_left or d') exceeds this is halved instead of checked for a
+            decision boundary (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
+            None keeps every check a decision-boundary check.
     """
 
     n_x: int = 10
@@ -165,6 +169,7 @@ class AgentConfig:
     boundary_values: bool = False
     boundary_rule: str = "policy"
     lost_trace_weight: float = 0.0
+    boundary_halve_above: int | None = None
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -193,6 +198,10 @@ class AgentConfig:
         check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
         check_int("boundary_min", self.boundary_min, 1)
         check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
+        if self.boundary_halve_above is not None:
+            check_int("boundary_halve_above", self.boundary_halve_above, 1)
+            if self.boundary_visits is None:
+                raise ValueError("boundary_halve_above needs boundary_visits (it halves at the decision-boundary checks)")
         check_real("lost_trace_weight", self.lost_trace_weight, 0.0, 1.0)
         if self.lost_trace_weight > 0 and self.lost_credit != "pair":
             raise ValueError(f"lost_trace_weight > 0 needs lost_credit='pair', got lost_credit={self.lost_credit!r}")

@@ -471,9 +471,9 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
     ``target_sum`` / ``target_count`` ``[R, A, W, D]`` at its physical state and action,
     and every ``boundary_visits`` steps from a cell ask for a decision-boundary split of it
     (:func:`boundary_cut`, see :func:`split_pair`); the paper's triggers still ask too.
-    ``options``: int64 ``[10]`` = (split_ambiguous, split_mixed, loop_window or 0,
+    ``options``: int64 ``[11]`` = (split_ambiguous, split_mixed, loop_window or 0,
     loop_as_failure, split_visits or 0, split, boundary_visits or 0, boundary_min,
-    boundary_values, boundary_rule).
+    boundary_values, boundary_rule, boundary_halve_above or 0).
     """
     split_ambiguous, split_mixed, window = options[0], options[1], options[2]
     loop_as_failure, split_visits, enabled = options[3], options[4], options[5]
@@ -554,18 +554,23 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     A halving split (count-based) restarts the cell's visit count, split or not. A cell
     whose steps reached ``boundary_visits`` (``options[6]``) restarts its count and is cut
     where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
-    ``options[7]`` targets per action and half), or stays whole."""
+    ``options[7]`` targets per action and half), or stays whole; with
+    ``boundary_halve_above`` (``options[10]`` > 0), a cell whose longer side (in pixels of
+    x_left or d', as :func:`halves` measures) exceeds it is halved instead."""
     axis, offset = -1, 0
     if halve:
         tvisits[run, cell] = 0
     elif boundary_due(tvisits, options, run, cell):
         tvisits[run, cell] = 0
         x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
-        axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],
-                                    options[9])  # fmt: skip
-        if axis < 0:  # no decision boundary: the cell stays whole
-            children[0] = cell
-            return 1
+        if options[10] > 0 and max(x1 - x0, d1 - d0) > options[10]:
+            halve = True  # boundary_halve_above: a cell this large is halved instead of cut
+        else:
+            axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],
+                                        options[9])  # fmt: skip
+            if axis < 0:  # no decision boundary: the cell stays whole
+                children[0] = cell
+                return 1
     n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean, axis,
                    offset)  # fmt: skip
     if n < 0:

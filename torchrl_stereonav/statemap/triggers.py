@@ -117,6 +117,11 @@ class SplitTrigger:
             TD targets (per action, where they have ``boundary_min`` or more;
             :func:`~torchrl_stereonav.core.tabular.start_at_targets`) instead of the
             parent's values, after the followers took the split (an experiment).
+        boundary_halve_above: an experiment (None, the default: off): with
+            ``boundary_visits``, a due cell whose longer side (pixels of x_left or d', as
+            the halving measures) exceeds this is halved (as ``split_visits`` halves)
+            instead of checked for a decision boundary, so a coarse start is refined by
+            counts until its cells are this small and by decision boundaries after.
         values: the :class:`~torchrl_stereonav.tabular.TabularQ` whose values make the
             targets (needed with ``boundary_visits``).
         gamma: the discount of the targets (the learner's).
@@ -152,6 +157,7 @@ class SplitTrigger:
         boundary_min: int = 5,
         boundary_values: bool = False,
         boundary_rule: str = "policy",
+        boundary_halve_above: int | None = None,
         values=None,
         gamma: float = PAPER.gamma,
     ) -> None:
@@ -180,6 +186,11 @@ class SplitTrigger:
             raise ValueError(f"boundary_margin must be a finite number > 0, got {boundary_margin!r}")
         check_int("boundary_min", boundary_min, 1)
         check_choice("boundary_rule", boundary_rule, BOUNDARY_RULES)
+        if boundary_halve_above is not None:
+            check_int("boundary_halve_above", boundary_halve_above, 1)
+            if boundary_visits is None:
+                raise ValueError("boundary_halve_above needs boundary_visits (it halves at the decision-boundary "
+                                 "checks)")  # fmt: skip
         check_real("gamma", gamma, 0.0, 1.0)
         for follower in followers:
             if not isinstance(follower, SplitFollower):
@@ -190,6 +201,7 @@ class SplitTrigger:
         self.split_visits = split_visits
         self.boundary_visits, self.boundary_margin, self.boundary_min = boundary_visits, boundary_margin, boundary_min
         self.boundary_values, self.boundary_rule = boundary_values, boundary_rule
+        self.boundary_halve_above = boundary_halve_above
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -211,7 +223,8 @@ class SplitTrigger:
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
         self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
                                   split, boundary_visits or 0, boundary_min, boundary_values,
-                                  BOUNDARY_RULES.index(boundary_rule)], dtype=np.int64)  # fmt: skip
+                                  BOUNDARY_RULES.index(boundary_rule), boundary_halve_above or 0],
+                                 dtype=np.int64)  # fmt: skip
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
     ambiguous_triggers = property(lambda self: self.counters[:, 1], doc="Ambiguous-state triggers, per run.")
