@@ -319,7 +319,9 @@ among the split rules tried, the one whose caught share after 400 episodes is no
 [-0.75, +0.28]) and whose steps over the oracle's are the lowest: 1.40x against 1.62x
 (-0.22 [-0.35, -0.09]), about 81 new cells. It does not beat :data:`BEST_STATIC` after 10
 episodes (65.5% caught against 75.1%), and it is a rule for the 3 x 7 start: from 10 x 7 or
-20 x 7 the same halving gives more cells and longer paths (Figure 7)."""
+20 x 7 the same halving gives more cells and longer paths (Figure 7). On 96 fresh training
+seeds (32-127, the validation starts) it takes fewer steps (1.51x against 1.65x, -0.14 [-0.26,
+-0.02]) but catches half a point less (99.0% against 99.6%, -0.55 points [-0.99, -0.09])."""
 
 PRESETS: dict[str, AgentConfig] = {"paper": PAPER, "best": BEST, "best_static": BEST_STATIC}
 """Named agent settings: ``ExperimentConfig(preset=...)`` and the recipes' ``--preset``."""
