@@ -265,6 +265,24 @@ def test_a_split_forgives_clean_and_with_forgive_untried_untried_actions():
     assert rows[True, True] == ([0.0, 0.0, 2.0, -1.0], [0.0, 0.0, 2.0, -1.0])
     with pytest.raises(ValueError, match="forgive_untried must be a bool"):
         TabularQ(3, 4, forgive_untried=1)
+    # untried_value 3: an untried action below 3 is raised to it (part 0's action 1: -3 -> 3;
+    # part 1's actions 0 and 1: -5 -> 3, -3 -> 3); clean ones still only go to 0, and an
+    # inherited value above 3 would stay (action 2's 2 is not untried anywhere).
+    q = TabularQ(3, 4, forgive_untried=True, untried_value=3.0)
+    with torch.no_grad():
+        q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
+    q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried)])
+    assert (q.table[1].tolist(), q.table[2].tolist()) == ([0.0, 3.0, 2.0, -1.0], [3.0, 3.0, 2.0, -1.0])
+    untried_high = torch.tensor([[False, False, True, False], [False, False, False, False]])
+    q = TabularQ(3, 4, forgive_untried=True, untried_value=1.0)
+    with torch.no_grad():
+        q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
+    q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried_high)])
+    assert q.table[1].tolist() == [0.0, -3.0, 2.0, -1.0]  # 2 > 1 stays; clean action 0 to 0
+    with pytest.raises(ValueError, match="untried_value must be a finite number >= 0"):
+        TabularQ(3, 4, forgive_untried=True, untried_value=-1.0)
+    with pytest.raises(ValueError, match="untried_value=3.0 needs forgive_untried=True"):
+        TabularQ(3, 4, untried_value=3.0)
 
 
 # ----------------------------------------------------------------------------- convergence

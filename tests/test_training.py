@@ -125,6 +125,7 @@ OPTIONS = [
     {"split_visits": 30, "loop_window": None, "lost_credit": "pair", "forgive_untried": True},
     {"n_x": 3, "boundary_visits": 5, "boundary_margin": 5.0, "boundary_halve_above": 20, "loop_window": None,
      "lost_credit": "pair", "forgive_untried": True},
+    {"n_x": 3, "split_visits": 20, "loop_window": None, "forgive_untried": True, "untried_value": 40.0},
 ]  # fmt: skip
 
 

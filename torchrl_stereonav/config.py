@@ -143,6 +143,10 @@ class AgentConfig:
             side (pixels of x_left or d') exceeds this is halved instead of checked for a
             decision boundary (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
             None keeps every check a decision-boundary check.
+        untried_value: experiment: with ``forgive_untried``, the value an untried action of
+            a new part is raised to where it inherited less (default 0: only negative values
+            are reset); above 0 an optimistic start for a split's parts (see
+            :class:`~torchrl_stereonav.tabular.TabularQ`).
     """
 
     n_x: int = 10
@@ -170,6 +174,7 @@ class AgentConfig:
     boundary_rule: str = "policy"
     lost_trace_weight: float = 0.0
     boundary_halve_above: int | None = None
+    untried_value: float = 0.0
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -198,6 +203,9 @@ class AgentConfig:
         check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
         check_int("boundary_min", self.boundary_min, 1)
         check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
+        check_real("untried_value", self.untried_value, 0.0, 1e6)
+        if self.untried_value and not self.forgive_untried:
+            raise ValueError(f"untried_value={self.untried_value!r} needs forgive_untried=True")
         if self.boundary_halve_above is not None:
             check_int("boundary_halve_above", self.boundary_halve_above, 1)
             if self.boundary_visits is None:

@@ -37,11 +37,11 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 
 @numba.njit(**_KERNEL)
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
-                     tvisits, tcounters, robots, run, cell, halve, forgive_clean, forgive_untried, children, clean,
-                     untried, target_sum, target_count, trigger_options, trigger_settings):  # fmt: skip
+                     tvisits, tcounters, robots, run, cell, halve, forgive_clean, forgive_untried, untried_value,
+                     children, clean, untried, target_sum, target_count, trigger_options, trigger_settings):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
     traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
-    forgiving what ``forgive_clean`` / ``forgive_untried`` say; after a decision-boundary cut
+    forgiving what ``forgive_clean`` / ``forgive_untried`` (up to ``untried_value``) say; after a decision-boundary cut
     with ``boundary_values``, their own mean targets: :func:`tabular.start_at_targets`), and
     every trace on the split cells is cleared (:func:`tabular.clear_cells`). Returns the
     number of parts (0: refused)."""
@@ -52,7 +52,7 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
         max_cells = boxes.shape[1]
         if forgive_untried:
             statemap.untried_actions(counts, run, children, n, untried)
-        tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried)
+        tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried, untried_value)
         if boundary and trigger_options[8]:
             tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
@@ -93,7 +93,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 q, q3, explore_keys, explore_counters, greedy_prob,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
                 history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
-                halve, forgive_clean, forgive_untried,
+                halve, forgive_clean, forgive_untried, untried_value,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
                 robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
@@ -238,7 +238,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 continue
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
-                                      forgive_clean, forgive_untried, children, clean, untried, target_sum,
+                                      forgive_clean, forgive_untried, untried_value, children, clean, untried, target_sum,
                                       target_count, trigger_options, trigger_settings) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):

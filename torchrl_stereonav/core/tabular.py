@@ -303,18 +303,23 @@ def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num
 
 
 @numba.njit(**_LEAF)
-def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, forgive_untried):
+def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, forgive_untried, untried_value=0.0):
     """New cells take their parent's row; an inherited negative value is reset to 0 with
     ``forgive_clean`` for an action that succeeded and never failed in the part
-    (``clean[i, a]``), and with ``forgive_untried`` for one the part has neither failed nor
-    succeeded (``untried[i, a]``, :func:`torchrl_stereonav.core.statemap.untried_actions`)."""
+    (``clean[i, a]``), and with ``forgive_untried`` an inherited value below
+    ``untried_value`` (default 0: a negative one) is raised to it for an action the part
+    has neither failed nor succeeded (``untried[i, a]``,
+    :func:`torchrl_stereonav.core.statemap.untried_actions`); above 0 that is an optimistic
+    start for the part's untried actions."""
     num_actions = q3.shape[2]
     # The parent's row is the source: the new cells first, the parent (children[0]) last.
     for i in range(count - 1, -1, -1):
         for a in range(num_actions):
             value = q3[run, parent, a]
-            if value < 0 and ((forgive_clean and clean[i, a]) or (forgive_untried and untried[i, a])):
+            if value < 0 and forgive_clean and clean[i, a]:
                 value = 0.0
+            if forgive_untried and untried[i, a] and value < untried_value:
+                value = untried_value
             q3[run, children[i], a] = value
 
 

@@ -86,7 +86,8 @@ class TabularAgent:
         self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=runs, max_cells=agent.max_cells,
                                               image_width=image_width, num_actions=num_actions)  # fmt: skip
         self.q = TabularQ(agent.max_cells, num_actions, runs=runs, forgive_clean=agent.forgive_clean,
-                          forgive_untried=agent.forgive_untried, initial_value=agent.initial_value)  # fmt: skip
+                          forgive_untried=agent.forgive_untried, untried_value=agent.untried_value,
+                          initial_value=agent.initial_value)  # fmt: skip
         self.exploration = make_exploration(agent, seeds, runs)
         self.learner = make_learner(agent, self.q)
         self.trigger = SplitTrigger(

@@ -41,6 +41,9 @@ class TabularQ(TensorDictModuleBase):
     paper) the same holds for an action the part has neither failed nor succeeded
     (``SplitResult.untried_actions``): under the paper's rule a negative value keeps
     an action untried while another is >= 0, so the part would never learn it.
+    ``untried_value`` (an experiment; default 0) raises such an action's inherited
+    value to it instead of to 0 where it is below: above 0, an optimistic start that
+    makes the greedy choice try the part's untried actions first.
 
     Args:
         max_cells: rows (the map's capacity).
@@ -51,6 +54,7 @@ class TabularQ(TensorDictModuleBase):
             or R (``table`` is ``[R, max_cells, A]``, ids ``[R, ...]``, one table per run).
         forgive_clean: see above.
         forgive_untried: see above.
+        untried_value: see above (a finite number >= 0; only with ``forgive_untried``).
         trainable: the table (an ``nn.Parameter``) requires gradients, so that a TorchRL
             loss trains it, e.g. ``DQNLoss(QValueActor(TabularQ(..., trainable=True), ...))``.
             The Watkins learner and splits update it in place (under ``no_grad``) either way.
@@ -78,6 +82,7 @@ class TabularQ(TensorDictModuleBase):
         runs: int | None = None,
         forgive_clean: bool = True,
         forgive_untried: bool = False,
+        untried_value: float = 0.0,
         trainable: bool = False,
         initial_value: float = 0.0,
         dtype: torch.dtype = torch.float64,
@@ -97,7 +102,14 @@ class TabularQ(TensorDictModuleBase):
         if isinstance(initial_value, bool) or not isinstance(initial_value, (int, float)) or \
                 not math.isfinite(initial_value):  # fmt: skip
             raise ValueError(f"initial_value must be a finite number, got {initial_value!r}")
+        if isinstance(untried_value, bool) or not isinstance(untried_value, (int, float)) or \
+                not (0 <= untried_value < math.inf):  # fmt: skip
+            raise ValueError(f"untried_value must be a finite number >= 0, got {untried_value!r}")
+        if untried_value and not forgive_untried:
+            raise ValueError(f"untried_value={untried_value!r} needs forgive_untried=True (it is the value untried "
+                             "actions of a new part are raised to)")  # fmt: skip
         self.runs, self.forgive_clean, self.forgive_untried = runs, forgive_clean, forgive_untried
+        self.untried_value = float(untried_value)
         self.in_keys, self.out_keys = [in_key], [out_key]
         shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
         # A parameter, so that TorchRL losses (DQNLoss on QValueActor(TabularQ)) find and
@@ -172,4 +184,4 @@ class TabularQ(TensorDictModuleBase):
             untried = (result.untried_actions.numpy().astype(np.bool_) if result.untried_actions is not None
                        else np.zeros_like(clean))  # fmt: skip
             kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean,
-                            untried, self.forgive_untried)  # fmt: skip
+                            untried, self.forgive_untried, self.untried_value)  # fmt: skip

@@ -323,7 +323,7 @@ class OnlineTrainer:
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
                         agent.greedy_prob, *learner_arrays[:4])  # fmt: skip
                 tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, agent.forgive_untried,
-                        *pending,
+                        float(agent.untried_value), *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                         self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
 
