@@ -93,7 +93,8 @@ class Config(ExperimentConfig, CheckpointOptions):
 def figure(config: Config, agents: dict, curves: list, summary: dict, oracle_mean: float) -> None:
     """Mean greedy-test steps against learning episodes, one curve per preset and start
     resolution, with 95% bands and the oracle's mean (``initial_resolution.png``)."""
-    fig, ax = plt.subplots(figsize=(7.5, 5))
+    fig, ax = plt.subplots(figsize=(11, 5))
+    fig.subplots_adjust(left=0.07, right=0.62)  # the legend to the right of the curves, not over them
     width = config.env.image_width
     for name, segments in curves:
         curve = [point["mean_steps"] for point in summary[name][str(segments)]]
@@ -113,7 +114,7 @@ def figure(config: Config, agents: dict, curves: list, summary: dict, oracle_mea
     ax.set_xlabel("learning episodes")
     ax.set_ylabel(f"mean steps of {config.eval.starts} greedy tests")
     ax.set_title(f"initial resolution, {len(config.seeds)} seeds, mean and 95% interval")
-    ax.legend(fontsize="small")
+    ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     save_figure(fig, config.out / "initial_resolution.png")
 
 
