@@ -37,14 +37,15 @@ from torchrl.envs import RewardScaling  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
-from torchrl_stereonav.config import BEST, AgentConfig, EvalConfig, check_device, check_int, check_real, check_seeds  # noqa: E402
+from torchrl_stereonav.config import BEST_STATIC, AgentConfig, EvalConfig, check_device, check_int, check_real, check_seeds  # noqa: E402
 from torchrl_stereonav.dqn import StateFeatures, run_seeds, test_network  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
-NETWORK = BEST.replace(alpha=1e-3, alpha_visits=None)
-"""The best preset's learner for a network: alpha 1e-3 (a table's 0.6 would be a huge
-gradient step), no visit-count step size (it counts table entries); lambda 0.8, gamma 0.9,
-greedy 0.8 and ``lost_credit="pair"`` as the preset has them."""
+NETWORK = BEST_STATIC.replace(alpha=1e-3, alpha_visits=None)
+"""The best_static preset's learner for a network (the settings its recorded results used;
+``best``'s halving map is a table's): alpha 1e-3 (a table's 0.6 would be a huge gradient
+step), no visit-count step size (it counts table entries); lambda 0.8, gamma 0.9, greedy 0.8
+and ``lost_credit="pair"`` as the preset has them."""
 
 
 @dataclass
