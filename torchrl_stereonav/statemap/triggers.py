@@ -121,7 +121,8 @@ class SplitTrigger:
             ``boundary_visits``, a due cell whose longer side (pixels of x_left or d', as
             the halving measures) exceeds this is halved (as ``split_visits`` halves)
             instead of checked for a decision boundary, so a coarse start is refined by
-            counts until its cells are this small and by decision boundaries after.
+            counts until its cells are this small and by decision boundaries after (with
+            ``boundary_values`` the halves too start at their own mean targets).
         values: the :class:`~torchrl_stereonav.tabular.TabularQ` whose values make the
             targets (needed with ``boundary_visits``).
         gamma: the discount of the targets (the learner's).
