@@ -419,6 +419,32 @@ def test_count_based_trigger_halves_a_cell_after_n_steps():
         SplitTrigger(cells, split_visits=0)
 
 
+def test_loop_halves_halves_a_looping_cell_before_its_count_is_due():
+    """split_visits=100 with loop_window=4: four steps L R L R from cell 9 are a loop. With
+    loop_halves the fourth asks for cell 9's split, which halves it (x 32..64 at 48) and
+    restarts its count; without, the loop is only counted."""
+
+    def step(action):
+        return TensorDict({"physical_state": torch.tensor([[40, 3]]), "state_index": torch.tensor([9]),
+                           "action": torch.tensor([action]), "ambiguous": torch.tensor([False]),
+                           "next": {"reward": torch.tensor([[0.0]]), "done": torch.tensor([[False]])}}, [1])  # fmt: skip
+
+    turns = [0, 1, 0, 1]
+    halving = SplitTrigger(HybridStateMap(10, 7), loop_window=4, split_visits=100, loop_halves=True)
+    assert [halving.observe(step(a)).tolist() for a in turns] == [[], [], [], [[0, 9]]]
+    (result,) = halving.split(torch.tensor([[0, 9]]))
+    assert result.boxes.tolist() == [[32, 48, 34, 36], [48, 64, 34, 36]] and halving.visits[0, 9].item() == 0
+    counting = SplitTrigger(HybridStateMap(10, 7), loop_window=4, split_visits=100)
+    assert [counting.observe(step(a)).tolist() for a in turns] == [[]] * 4
+    assert counting.loop_triggers.tolist() == [1] == halving.loop_triggers.tolist()
+    with pytest.raises(ValueError, match="loop_halves needs split_visits and loop_window"):
+        SplitTrigger(HybridStateMap(10, 7), loop_window=4, loop_halves=True)
+    from torchrl_stereonav.config import AgentConfig
+
+    with pytest.raises(ValueError, match="loop_halves needs split_visits and loop_window"):
+        AgentConfig(split_visits=50, loop_window=None, loop_halves=True)
+
+
 def test_a_failure_where_the_action_also_succeeded_triggers_a_split():
     """split_mixed: a failed action splits its cell once the same (cell, action) has a
     succeed point too; failures of an action that never succeeded there, and successes,

@@ -126,6 +126,7 @@ OPTIONS = [
     {"n_x": 3, "boundary_visits": 5, "boundary_margin": 5.0, "boundary_halve_above": 20, "loop_window": None,
      "lost_credit": "pair", "forgive_untried": True},
     {"n_x": 3, "split_visits": 20, "loop_window": None, "forgive_untried": True, "untried_value": 40.0},
+    {"n_x": 3, "split_visits": 40, "loop_window": 4, "loop_halves": True, "forgive_untried": True},
 ]  # fmt: skip
 
 

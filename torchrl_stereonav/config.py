@@ -147,6 +147,8 @@ class AgentConfig:
             a new part is raised to where it inherited less (default 0: only negative values
             are reset); above 0 an optimistic start for a split's parts (see
             :class:`~torchrl_stereonav.tabular.TabularQ`).
+        loop_halves: experiment: with ``split_visits`` and ``loop_window``, an action loop
+            halves the looping cell at once (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
     """
 
     n_x: int = 10
@@ -175,6 +177,7 @@ class AgentConfig:
     lost_trace_weight: float = 0.0
     boundary_halve_above: int | None = None
     untried_value: float = 0.0
+    loop_halves: bool = False
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -187,7 +190,8 @@ class AgentConfig:
         check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
-        for name in ("split", "forgive_clean", "forgive_untried", "loop_as_failure", "split_mixed", "boundary_values"):
+        for name in ("split", "forgive_clean", "forgive_untried", "loop_as_failure", "split_mixed", "boundary_values",
+                     "loop_halves"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)
@@ -204,6 +208,8 @@ class AgentConfig:
         check_int("boundary_min", self.boundary_min, 1)
         check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
         check_real("untried_value", self.untried_value, 0.0, 1e6)
+        if self.loop_halves and (self.split_visits is None or self.loop_window is None):
+            raise ValueError("loop_halves needs split_visits and loop_window (it halves a looping cell as the counts do)")
         if self.untried_value and not self.forgive_untried:
             raise ValueError(f"untried_value={self.untried_value!r} needs forgive_untried=True")
         if self.boundary_halve_above is not None:

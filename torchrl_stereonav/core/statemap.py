@@ -471,9 +471,11 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
     ``target_sum`` / ``target_count`` ``[R, A, W, D]`` at its physical state and action,
     and every ``boundary_visits`` steps from a cell ask for a decision-boundary split of it
     (:func:`boundary_cut`, see :func:`split_pair`); the paper's triggers still ask too.
-    ``options``: int64 ``[11]`` = (split_ambiguous, split_mixed, loop_window or 0,
+    With ``split_visits`` and ``loop_halves`` (``options[11]``) an action loop asks for a
+    split too (the cell is halved, as the counts halve it).
+    ``options``: int64 ``[12]`` = (split_ambiguous, split_mixed, loop_window or 0,
     loop_as_failure, split_visits or 0, split, boundary_visits or 0, boundary_min,
-    boundary_values, boundary_rule, boundary_halve_above or 0).
+    boundary_values, boundary_rule, boundary_halve_above or 0, loop_halves).
     """
     split_ambiguous, split_mixed, window = options[0], options[1], options[2]
     loop_as_failure, split_visits, enabled = options[3], options[4], options[5]
@@ -508,6 +510,8 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
         if looping:
             counters[run, LOOP_TRIGGERS] += 1
             trigger = True
+            if split_visits > 0 and options[11]:
+                visits[run, cell] = split_visits  # loop_halves: the count's split, now
         if looping or done:
             for k in range(window):
                 history[row, k] = -1

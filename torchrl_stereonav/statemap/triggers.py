@@ -123,6 +123,9 @@ class SplitTrigger:
             instead of checked for a decision boundary, so a coarse start is refined by
             counts until its cells are this small and by decision boundaries after (with
             ``boundary_values`` the halves too start at their own mean targets).
+        loop_halves: an experiment (off by default): with ``split_visits`` and
+            ``loop_window``, an action loop halves the cell of the step that completed it
+            at once, as if its visit count were due.
         values: the :class:`~torchrl_stereonav.tabular.TabularQ` whose values make the
             targets (needed with ``boundary_visits``).
         gamma: the discount of the targets (the learner's).
@@ -159,6 +162,7 @@ class SplitTrigger:
         boundary_values: bool = False,
         boundary_rule: str = "policy",
         boundary_halve_above: int | None = None,
+        loop_halves: bool = False,
         values=None,
         gamma: float = PAPER.gamma,
     ) -> None:
@@ -169,7 +173,8 @@ class SplitTrigger:
                                         or loop_window < 2):  # fmt: skip
             raise ValueError(f"loop_window must be an int >= 2 or None, got {loop_window!r}")
         for name, value in (("split_ambiguous", split_ambiguous), ("split", split), ("loop_as_failure", loop_as_failure),
-                            ("split_mixed", split_mixed), ("boundary_values", boundary_values)):  # fmt: skip
+                            ("split_mixed", split_mixed), ("boundary_values", boundary_values),
+                            ("loop_halves", loop_halves)):  # fmt: skip
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
         if split_visits is not None and (isinstance(split_visits, bool) or not isinstance(split_visits, int)
@@ -187,6 +192,9 @@ class SplitTrigger:
             raise ValueError(f"boundary_margin must be a finite number > 0, got {boundary_margin!r}")
         check_int("boundary_min", boundary_min, 1)
         check_choice("boundary_rule", boundary_rule, BOUNDARY_RULES)
+        if loop_halves and (split_visits is None or loop_window is None):
+            raise ValueError(f"loop_halves needs split_visits and loop_window (it halves a looping cell as the counts "
+                             f"do), got split_visits={split_visits!r}, loop_window={loop_window!r}")  # fmt: skip
         if boundary_halve_above is not None:
             check_int("boundary_halve_above", boundary_halve_above, 1)
             if boundary_visits is None:
@@ -202,7 +210,7 @@ class SplitTrigger:
         self.split_visits = split_visits
         self.boundary_visits, self.boundary_margin, self.boundary_min = boundary_visits, boundary_margin, boundary_min
         self.boundary_values, self.boundary_rule = boundary_values, boundary_rule
-        self.boundary_halve_above = boundary_halve_above
+        self.boundary_halve_above, self.loop_halves = boundary_halve_above, loop_halves
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -224,7 +232,7 @@ class SplitTrigger:
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
         self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
                                   split, boundary_visits or 0, boundary_min, boundary_values,
-                                  BOUNDARY_RULES.index(boundary_rule), boundary_halve_above or 0],
+                                  BOUNDARY_RULES.index(boundary_rule), boundary_halve_above or 0, loop_halves],
                                  dtype=np.int64)  # fmt: skip
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
