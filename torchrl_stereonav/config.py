@@ -316,9 +316,9 @@ starts, seed 7; the tests use seed 2024), ranked by the share caught after 400
 episodes, then steps over the oracle's; never on the test starts. With these
 settings the 10 x 7 map never splits: it stays the static grid."""
 
-BEST = BEST_STATIC.replace(n_x=3, split_visits=50, forgive_untried=True)
+BEST = BEST_STATIC.replace(n_x=3, n_d=6, split_visits=50, forgive_untried=True)
 """The best hybrid map found (docs/reproduction.md): :data:`BEST_STATIC`'s learner on a
-coarse 3 x 7 start whose cells split as learning goes.
+coarse 3 x 6 start (3 x_left segments, 6 log d' regions) whose cells split as learning goes.
 
 Every cell is halved across its longer side (in pixels of x_left and of d') each time its
 run has taken 50 steps from it (``split_visits=50``, count-based adaptive splitting), and a new
@@ -327,15 +327,16 @@ part forgets an inherited negative value of an action it has neither failed nor 
 a coarse parent failed, and the parts loop on turns. Only the counts split: the paper's
 triggers are still counted, and its exploration rule and Q(lambda) are unchanged.
 
-Chosen over 32 seeds on the validation starts (100 starts, seed 7), never on the test starts:
-among the split rules tried, the one whose caught share after 400 episodes is not below
-:data:`BEST_STATIC`'s by a significant margin (99.5% against 99.7%, difference -0.25 points
-[-0.75, +0.28]) and whose steps over the oracle's are the lowest: 1.40x against 1.62x
-(-0.22 [-0.35, -0.09]), about 81 new cells. It does not beat :data:`BEST_STATIC` after 10
-episodes (65.5% caught against 75.1%), and it is a rule for the 3 x 7 start: from 10 x 7 or
-20 x 7 the same halving gives more cells and longer paths (Figure 7). On 96 fresh training
-seeds (32-127, the validation starts) it takes fewer steps (1.51x against 1.65x, -0.14 [-0.26,
--0.02]) but catches half a point less (99.0% against 99.6%, -0.55 points [-0.99, -0.09])."""
+Chosen on the validation starts (100 starts, seed 7), never on the test starts. First on
+seeds 0-31, from a 3 x 7 start: among the split rules tried, the one whose caught share after
+400 episodes is not below :data:`BEST_STATIC`'s by a significant margin (99.5% against 99.7%)
+and whose steps over the oracle's are the lowest (1.40x against 1.62x, -0.22 [-0.35, -0.09]).
+On fresh training seeds that start caught less than :data:`BEST_STATIC` (99.0% against 99.6%
+on seeds 32-127) and its lead in steps shrank (1.51x against 1.65x); a 3 x 6 start (6 d'
+regions instead of the paper's 7), measured on the same fresh seeds, gave 99.6% at 1.30x
+(seeds 32-127) and again 99.6% at 1.29x on seeds 128-223 (99.0% at 1.43x on seeds 0-31), so
+the start became 3 x 6. It learns less early (73.7% caught after 10 episodes against
+:data:`BEST_STATIC`'s 75.2%, seeds 32-127) and makes about 78 new cells."""
 
 PRESETS: dict[str, AgentConfig] = {"paper": PAPER, "best": BEST, "best_static": BEST_STATIC}
 """Named agent settings: ``ExperimentConfig(preset=...)`` and the recipes' ``--preset``."""
