@@ -5,7 +5,7 @@ A sweep (``recipes/sweep.py``) of the Figure 7 recipe with one resolution
 episodes (the reproduction issue's two checkpoints), over the variants of
 ``--variants`` (default ``benchmarks/variants/learner_variants.json``: AgentConfig
 changes from the paper's settings; the ``n_x`` variants set ``segments`` instead, and a
-variant of a preset with another start, such as ``best`` (3 x 6), must give its ``segments``).
+variant whose preset starts from another ``n_x`` than 10 must give its ``segments``).
 Every variant's seeds learn together as one batch of runs (B = 1) and every run is
 tested greedily on the same 100 fixed starts. Writes the sweep folder (``--sweep-out``)
 and, to ``--out``, each variant's figures after 10 and 400 episodes as the mean with a

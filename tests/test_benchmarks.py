@@ -85,7 +85,7 @@ def test_q_iteration_on_hand_made_transitions():
     assert table[5].tolist() == [-1e9] * 5  # never sampled
 
 
-def test_learner_variants_writes_its_table(tmp_path: Path):
+def test_learner_variants_writes_its_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     out = tmp_path / "variants.json"
     variants = tmp_path / "variants_file.json"
     variants.write_text(json.dumps({"paper": {}, "lambda_0": {"agent.lam": 0.0}}))
@@ -103,9 +103,12 @@ def test_learner_variants_writes_its_table(tmp_path: Path):
             assert 0 <= after["lost_loops"] + after["turn_loops"] <= round(4 * (1 - after["success_rate"]))
     summary = result["variants"]["lambda_0"]["after_2"]["success_rate"]
     assert summary["n"] == 2 and summary["mean"] == pytest.approx(sum(r["after_2"]["success_rate"] for r in runs) / 2)
-    # best starts from 3 x 7: without its own segments the common segments=[10] would replace that
-    variants.write_text(json.dumps({"best": {"preset": "best"}}))
-    with pytest.raises(ValueError, match=r"variant 'best': preset 'best' starts from n_x=3.*\"segments\": \[3\]"):
+    # A preset starting from 3 x 7: without its own segments the common segments=[10] would replace that.
+    from torchrl_stereonav.config import PAPER
+
+    monkeypatch.setitem(learner_variants.PRESETS, "coarse", PAPER.replace(n_x=3))
+    variants.write_text(json.dumps({"c": {"preset": "coarse"}}))
+    with pytest.raises(ValueError, match=r"variant 'c': preset 'coarse' starts from n_x=3.*\"segments\": \[3\]"):
         learner_variants.main(["--out", str(out), "--sweep-out", str(tmp_path / "sweep2"), "--variants", str(variants)])
 
 

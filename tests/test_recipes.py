@@ -43,7 +43,7 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     config = json.loads((out / "config.json").read_text())
     assert config["seeds"] == [3, 5, 6] and config["agent"]["lam"] == 0.5 and config["agent"]["alpha"] == 0.6
     assert config["env"]["max_episode_steps"] == 40 and config["eval"]["starts"] == 5
-    assert config["preset"] == "best" and config["agent"]["n_x"] == 3 and config["agent"]["n_d"] == 6
+    assert config["preset"] == "best" and config["agent"]["n_x"] == 10 and config["agent"]["n_d"] == 6
     assert config["agent"]["split_visits"] == 50
     runs = results["runs"]
     assert [r["seed"] for r in runs] == [3, 5, 6]
@@ -51,7 +51,7 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
         for key in ("initial_cells", "final_cells", "new_cells", "train_episodes", "eval_mean_steps",
                     "eval_success_rate", "oracle_mean_steps", "steps_ratio_to_oracle", "spl"):  # fmt: skip
             assert key in run, key
-        assert run["initial_cells"] == 3 * 6 and run["train_episodes"] == 3  # the best preset's 3 x 6 start
+        assert run["initial_cells"] == 10 * 6 and run["train_episodes"] == 3  # the best preset's 10 x 6 start
         assert run["final_cells"] == run["initial_cells"] + run["new_cells"]
         assert 0.0 <= run["eval_success_rate"] <= 1.0 and 0.0 <= run["spl"] <= 1.0
         assert run["steps_ratio_to_oracle"] == pytest.approx(run["eval_mean_steps"] / run["oracle_mean_steps"])
