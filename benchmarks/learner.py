@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import plain_python  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
-from torchrl_stereonav.config import PRESETS  # noqa: E402
+from torchrl_stereonav.config import PRESETS, AgentConfig  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
 
@@ -73,20 +73,22 @@ class Config:
     figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
 
 
+def preset(agent: str, n_x: int | None = None) -> AgentConfig:
+    """``PRESETS[agent]``, on ``n_x`` x_left segments when given."""
+    return PRESETS[agent] if n_x is None else PRESETS[agent].replace(n_x=n_x)
+
+
 def fused_runs(runs: int, episodes: int, agent: str = "best", n_x: int | None = None,
                threads: int | None = None) -> tuple[float, int]:
-    """Seconds and learning steps of ``runs`` seeds x ``episodes`` episodes (``PRESETS[agent]``,
-    on ``n_x`` segments when given)."""
-    config = PRESETS[agent] if n_x is None else PRESETS[agent].replace(n_x=n_x)
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[runs, 1], seed=list(range(runs))), config)
+    """Seconds and learning steps of ``runs`` seeds x ``episodes`` episodes (:func:`preset`)."""
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[runs, 1], seed=list(range(runs))), preset(agent, n_x))
     started = time.perf_counter()
     trainer.run(episodes=episodes, threads=threads)
     return time.perf_counter() - started, sum(trainer.frames)
 
 
 def big_batch_rate(robots: int, steps: int, agent: str = "best", n_x: int | None = None) -> float:
-    config = PRESETS[agent] if n_x is None else PRESETS[agent].replace(n_x=n_x)
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=0), config)
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=0), preset(agent, n_x))
     trainer.run(frames=robots * max(steps // 10, 1))  # the first episodes
     started = time.perf_counter()
     trainer.run(frames=robots * steps)

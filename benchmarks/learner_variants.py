@@ -54,7 +54,7 @@ class Config:
 
 
 def check_start(variants: dict) -> None:
-    """Refuses a variant whose preset starts from another map than 10 x 7 and that gives no
+    """Refuses a variant whose preset starts from another ``n_x`` than 10 and that gives no
     ``segments``: the common ``segments=[10]`` would replace the preset's start silently."""
     for name, overrides in variants.items():
         preset = overrides.get("preset", "paper")

@@ -1,7 +1,7 @@
 """Figure 7: learning performance against the initial resolution of the map, over seeds.
 
 x_left is cut uniformly with steps of 1, 32 and 106 px (320, 10 and 3 segments),
-d' into the same 7 logarithmic regions. For every agent preset (``paper``, ``best``
+d' into each preset's logarithmic regions (7; ``best``: 6). For every agent preset (``paper``, ``best``
 and ``best_static``; ``--preset X`` runs one) and every resolution, all seeds learn
 together as one batch of runs for N episodes (N in 1, 2, 5, ..., 400,
 cumulatively), and after each N every run takes the greedy tests from one

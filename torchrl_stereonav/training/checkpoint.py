@@ -15,7 +15,7 @@ from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 
 from torchrl_stereonav.training.loop import OnlineTrainer
-from torchrl_stereonav.training.state import concat_runs, select_run
+from torchrl_stereonav.training.state import concat_runs, runs_mismatch, select_run
 
 __all__ = ["load_checkpoint", "save_checkpoint", "trainer_from_checkpoint", "trainer_from_checkpoints"]
 
@@ -114,16 +114,16 @@ def trainer_from_checkpoints(paths, *, device: Any = None) -> OnlineTrainer:
         raise ValueError("paths must name at least one checkpoint")
     paths, states = [path for path, _ in read], [state for _, state in read]
     for path, state in zip(paths, states):
-        first = states[0]
-        if not isinstance(state, dict) or not isinstance(state.get("batch_size"), list) or \
-                len(state["batch_size"]) != 2:  # fmt: skip
+        # (the first state is checked first, against itself, so it is a dict of runs when the others are)
+        problem = runs_mismatch(state, states[0]) if isinstance(state, dict) else ("batch_size", None, None)
+        if problem is None:
+            continue
+        key, got, expected = problem
+        if key == "batch_size":
             raise ValueError(f"checkpoint {str(path)!r}: not a checkpoint of runs (batch [R, B])")
-        for key in ("format", "agent", "env_config"):
-            if state.get(key) != first.get(key):
-                raise ValueError(f"checkpoint {str(path)!r}: its {key!r} differs from that of {str(paths[0])!r}")
-        if state["batch_size"][1] != first["batch_size"][1]:
-            raise ValueError(f"checkpoint {str(path)!r}: B = {state['batch_size'][1]}, {str(paths[0])!r} has "
-                             f"{first['batch_size'][1]}")  # fmt: skip
+        if key == "B":
+            raise ValueError(f"checkpoint {str(path)!r}: B = {got}, {str(paths[0])!r} has {expected}")
+        raise ValueError(f"checkpoint {str(path)!r}: its {key!r} differs from that of {str(paths[0])!r}")
     try:
         return _trainer_from_state(concat_runs(states), device=device)
     except Exception:  # noqa: BLE001 - a file that reads but is not a whole checkpoint: find which

@@ -18,7 +18,7 @@ import torch
 from torchrl_stereonav.statemap import SplitTrigger
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 
-__all__ = ["RECORD_KEYS", "concat_runs", "log_records", "records_from_tensors", "records_to_tensors", "select_run"]
+__all__ = ["RECORD_KEYS", "concat_runs", "log_records", "records_from_tensors", "records_to_tensors", "runs_mismatch", "select_run"]
 
 
 RECORD_KEYS = ("run", "seed", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
@@ -129,6 +129,28 @@ def select_run(state: dict, run: int) -> dict:
     }
 
 
+def runs_mismatch(state: dict, first: dict) -> tuple[str, Any, Any] | None:
+    """Why the trainer state ``state`` cannot join ``first`` in :func:`concat_runs`, or None:
+    ``("batch_size", its batch size, None)`` when it is not a state of runs (batch ``[R, B]``),
+    ``(key, its value, first's)`` for the first of ``format``, ``agent`` and ``env_config``
+    that differs, and ``("B", its B, first's)`` for another robot count.
+
+    Examples:
+        >>> runs_mismatch({"batch_size": [2, 1], "agent": {"lam": 0.8}}, {"batch_size": [1, 1], "agent": {"lam": 0.8}})
+        >>> runs_mismatch({"batch_size": [2, 3]}, {"batch_size": [1, 1]})
+        ('B', 3, 1)
+    """
+    size = state.get("batch_size")
+    if not isinstance(size, list) or len(size) != 2:
+        return "batch_size", size, None
+    for key in ("format", "agent", "env_config"):
+        if state.get(key) != first.get(key):
+            return key, state.get(key), first.get(key)
+    if size[1] != first["batch_size"][1]:
+        return "B", size[1], first["batch_size"][1]
+    return None
+
+
 def concat_runs(states: list[dict]) -> dict:
     """The :meth:`~torchrl_stereonav.training.OnlineTrainer.state_dict` of the runs of ``states``, one after another.
 
@@ -156,11 +178,11 @@ def concat_runs(states: list[dict]) -> dict:
         raise ValueError("states must be a non-empty list of OnlineTrainer state dicts")
     first = states[0]
     for state in states:
-        for key in ("format", "agent", "env_config"):
-            if state.get(key) != first.get(key):
-                raise ValueError(f"states differ in {key!r}: {state.get(key)!r} vs {first.get(key)!r}")
-        if len(state.get("batch_size", ())) != 2 or state["batch_size"][1] != first["batch_size"][1]:
+        problem = runs_mismatch(state, first)
+        if problem is not None and problem[0] in ("batch_size", "B"):
             raise ValueError(f"states must be of runs with one B (batch [R, B]), got {state.get('batch_size')}")
+        if problem is not None:
+            raise ValueError(f"states differ in {problem[0]!r}: {problem[1]!r} vs {problem[2]!r}")
     if len(states) == 1:
         return states[0]
     b = first["batch_size"][1]
