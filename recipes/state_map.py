@@ -6,7 +6,7 @@ probability 0.8, cells split on ambiguous states and action loops. ``--preset
 paper`` runs exactly that; the default, ``--preset best``
 (:data:`~torchrl_stereonav.config.BEST`), keeps the paper's exploration rule and
 Q(lambda) values and changes what the measurements in docs/reproduction.md found to
-matter: a 10 x 6 start (6 d' regions) whose cells are halved every 50 visits, among others
+matter: a 10 x 6 start (6 d' regions) whose cells are halved every 100 visits, among others
 (``--preset best_static``: the same learner on the static 10 x 7 grid).
 ``--agent.*`` options apply on top of the preset. Every seed of
 ``--seeds`` is one run; all runs learn together as one batch (a run's results

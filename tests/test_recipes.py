@@ -44,7 +44,7 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert config["seeds"] == [3, 5, 6] and config["agent"]["lam"] == 0.5 and config["agent"]["alpha"] == 0.6
     assert config["env"]["max_episode_steps"] == 40 and config["eval"]["starts"] == 5
     assert config["preset"] == "best" and config["agent"]["n_x"] == 10 and config["agent"]["n_d"] == 6
-    assert config["agent"]["split_visits"] == 50
+    assert config["agent"]["split_visits"] == 100
     runs = results["runs"]
     assert [r["seed"] for r in runs] == [3, 5, 6]
     for run in runs:

@@ -458,9 +458,9 @@ def test_presets_are_the_agents_base_and_options_apply_on_top():
     from torchrl_stereonav.config import BEST, BEST_STATIC, PAPER, PRESETS, ExperimentConfig
 
     assert PRESETS == {"paper": PAPER, "best": BEST, "best_static": BEST_STATIC} and PAPER == AgentConfig()
-    # best is best_static's learner on a 10 x 6 start halved every 50 visits (docs/reproduction.md)
+    # best is best_static's learner on a 10 x 6 start halved every 100 visits (docs/reproduction.md)
     assert BEST_STATIC == PAPER.replace(lost_credit="pair", alpha_visits=10, loop_window=None)
-    assert BEST == BEST_STATIC.replace(n_d=6, split_visits=50, forgive_untried=True)
+    assert BEST == BEST_STATIC.replace(n_d=6, split_visits=100, forgive_untried=True)
     assert ExperimentConfig().agent == PAPER and ExperimentConfig(preset="best").agent == BEST
     # An explicit agent wins over the preset's (the preset then only names its base).
     assert ExperimentConfig(preset="best", agent=PAPER).agent == PAPER
