@@ -10,8 +10,8 @@ One run of this script writes one JSON with, on this machine:
 * ``fused_runs_one_thread``: the same on one thread (``threads=1``), the plain-Python
   row's one core;
 * ``fused_big_batch``: one run of B = 4096, learning steps/s (``_best_static``: the same on
-  the static 10 x 7 grid: the ``best`` preset's 4096 robots, halving a cell every 50 of their
-  visits, fill its one map to its 4,096-cell capacity within about 200 steps);
+  the static 10 x 7 grid: the ``best`` preset's 4096 robots, halving a cell every 100 of their
+  visits, fill its one map to its 4,096-cell capacity within 400-600 steps);
 * ``pipeline_b1``: one run of B = 1 stepped through the TorchRL pipeline
   (``run(fused=False)``: env step, quantizer, policy modules, learner, trigger);
 * ``greedy_tests``: 32 runs x 300 starts in one kernel call;
