@@ -445,6 +445,44 @@ def test_loop_halves_halves_a_looping_cell_before_its_count_is_due():
         AgentConfig(split_visits=50, loop_window=None, loop_halves=True)
 
 
+def test_shared_d_cuts_cut_every_cell_across_the_new_d_edge():
+    """A 2 x 2 map (cells 0-3: x 0..160 | 160..320, d rows 0..33 | 33..160), halving with
+    shared_d_cuts. Halving cell 1 first cuts x at 80 (new cell 4): no d' edge, nothing
+    shared. Halving cell 1 again cuts d at 96 (new cell 5); that edge then cuts the cells
+    spanning it in id order: 3 (new 6) and 4 (new 7); the new cells inherit their parents'
+    rows. With room for 6 cells the first shared cut is refused."""
+    from torchrl_stereonav.config import AgentConfig
+    from torchrl_stereonav.tabular import TabularQ
+
+    cells = HybridStateMap(2, 2)
+    q = TabularQ(cells.max_cells, 5)
+    with torch.no_grad():
+        q.values[0, :4] = torch.arange(20.0).reshape(4, 5)
+    trigger = SplitTrigger(cells, [q], loop_window=None, split_visits=1, shared_d_cuts=True)
+    (first,) = trigger.split(torch.tensor([[0, 1]]))
+    assert first.children == (1, 4) and cells.num_cells == 5
+    results = trigger.split(torch.tensor([[0, 1]]))
+    assert [(r.parent, r.children) for r in results] == [(1, (1, 5)), (3, (3, 6)), (4, (4, 7))]
+    assert results[1].boxes.tolist() == [[160, 320, 33, 96], [160, 320, 96, 160]]
+    assert cells.boxes[0, :8].tolist() == [[0, 160, 0, 33], [0, 80, 33, 96], [160, 320, 0, 33], [160, 320, 33, 96],
+                                           [80, 160, 33, 96], [0, 80, 96, 160], [160, 320, 96, 160],
+                                           [80, 160, 96, 160]]  # fmt: skip
+    table = cells.table[0]
+    assert [table[x, d].item() for x, d in ((200, 100), (200, 50), (100, 100), (100, 50), (40, 120))] == [6, 3, 7, 4, 5]
+    assert trigger.splits.tolist() == [4] and trigger.refused.tolist() == [0]
+    assert q.values[0, 6].tolist() == q.values[0, 3].tolist() == list(range(15, 20))
+    assert q.values[0, 7].tolist() == q.values[0, 4].tolist() == q.values[0, 1].tolist() == list(range(5, 10))
+    full = HybridStateMap(2, 2, max_cells=6)
+    small = SplitTrigger(full, loop_window=None, split_visits=1, shared_d_cuts=True)
+    small.split(torch.tensor([[0, 1]]))
+    assert [r.children for r in small.split(torch.tensor([[0, 1]]))] == [(1, 5)]
+    assert full.num_cells == 6 and small.refused.tolist() == [1] and small.splits.tolist() == [2]
+    with pytest.raises(ValueError, match="shared_d_cuts must be a bool"):
+        SplitTrigger(cells, shared_d_cuts=1)
+    with pytest.raises(ValueError, match="shared_d_cuts and boundary_values cannot be combined"):
+        AgentConfig(boundary_visits=5, boundary_values=True, shared_d_cuts=True)
+
+
 def test_a_failure_where_the_action_also_succeeded_triggers_a_split():
     """split_mixed: a failed action splits its cell once the same (cell, action) has a
     succeed point too; failures of an action that never succeeded there, and successes,

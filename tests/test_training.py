@@ -127,6 +127,8 @@ OPTIONS = [
      "lost_credit": "pair", "forgive_untried": True},
     {"n_x": 3, "split_visits": 20, "loop_window": None, "forgive_untried": True, "untried_value": 40.0},
     {"n_x": 3, "split_visits": 40, "loop_window": 4, "loop_halves": True, "forgive_untried": True},
+    {"n_x": 3, "n_d": 2, "split_visits": 20, "loop_window": None, "forgive_untried": True, "shared_d_cuts": True},
+    {"shared_d_cuts": True, "split_mixed": True, "lost_credit": "pair", "max_cells": 90},
 ]  # fmt: skip
 
 

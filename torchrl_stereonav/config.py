@@ -20,6 +20,8 @@ __all__ = ["BEST", "BEST_STATIC", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentCo
 TRACES = ("accumulating", "replacing", "replacing_clear")
 BOUNDARY_RULES = ("policy", "value")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
 LOST_CREDITS = ("traces", "pair")
+SHARED_D_CUTS_CONFLICT = ("shared_d_cuts and boundary_values cannot be combined: a shared cut of a part that "
+                          "starts at its own targets would inherit values that depend on when the targets are applied")
 TIES = ("random", "first")
 
 
@@ -149,6 +151,9 @@ class AgentConfig:
             :class:`~torchrl_stereonav.tabular.TabularQ`).
         loop_halves: experiment: with ``split_visits`` and ``loop_window``, an action loop
             halves the looping cell at once (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
+        shared_d_cuts: experiment: a split's new d' edges cut every other cell of the run
+            that spans them (a d' band shared across x_left, see
+            :class:`~torchrl_stereonav.statemap.SplitTrigger`). Not with ``boundary_values``.
     """
 
     n_x: int = 10
@@ -178,6 +183,7 @@ class AgentConfig:
     boundary_halve_above: int | None = None
     untried_value: float = 0.0
     loop_halves: bool = False
+    shared_d_cuts: bool = False
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -191,7 +197,7 @@ class AgentConfig:
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
         for name in ("split", "forgive_clean", "forgive_untried", "loop_as_failure", "split_mixed", "boundary_values",
-                     "loop_halves"):
+                     "loop_halves", "shared_d_cuts"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)
@@ -216,6 +222,8 @@ class AgentConfig:
             check_int("boundary_halve_above", self.boundary_halve_above, 1)
             if self.boundary_visits is None:
                 raise ValueError("boundary_halve_above needs boundary_visits (it halves at the decision-boundary checks)")
+        if self.shared_d_cuts and self.boundary_values:
+            raise ValueError(SHARED_D_CUTS_CONFLICT)
         check_real("lost_trace_weight", self.lost_trace_weight, 0.0, 1.0)
         if self.lost_trace_weight > 0 and self.lost_credit != "pair":
             raise ValueError(f"lost_trace_weight > 0 needs lost_credit='pair', got lost_credit={self.lost_credit!r}")

@@ -38,14 +38,19 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 @numba.njit(**_KERNEL)
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
                      tvisits, tcounters, robots, run, cell, halve, forgive_clean, forgive_untried, untried_value,
-                     children, clean, untried, target_sum, target_count, trigger_options, trigger_settings):  # fmt: skip
+                     children, clean, untried, target_sum, target_count, trigger_options, trigger_settings,
+                     shared_parent, shared_child, shared_clean, shared_untried):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
     traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
     forgiving what ``forgive_clean`` / ``forgive_untried`` (up to ``untried_value``) say; after a decision-boundary cut
     with ``boundary_values``, their own mean targets: :func:`tabular.start_at_targets`), and
-    every trace on the split cells is cleared (:func:`tabular.clear_cells`). Returns the
-    number of parts (0: refused)."""
+    every trace on the split cells is cleared (:func:`tabular.clear_cells`). With
+    ``shared_d_cuts`` (``trigger_options[12]``) the split's new d' edges then cut the other
+    cells of the run (:func:`statemap.share_d_cuts`, scratch ``shared_*``), each cut
+    followed the same way, in order. Returns the number of parts of the key's split (0:
+    refused)."""
     boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts the count
+    d0, d1 = boxes[run, cell, 2], boxes[run, cell, 3]
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
                             children, clean, target_sum, target_count, trigger_options, trigger_settings)  # fmt: skip
     if n > 1:
@@ -57,6 +62,17 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
             tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
                             counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
+        if trigger_options[12]:
+            cuts = statemap.share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run,
+                                         d0, d1, children, n, shared_parent, shared_child, shared_clean,
+                                         shared_untried, np.empty((0, 2, 4), dtype=np.int64))  # fmt: skip
+            pair = np.empty(2, dtype=np.int64)
+            for k in range(cuts):
+                pair[0], pair[1] = shared_parent[k], shared_child[k]
+                tabular.inherit(q3, run, pair[0], pair, 2, shared_clean[k], forgive_clean, shared_untried[k],
+                                forgive_untried, untried_value)  # fmt: skip
+                tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
+                                    counts.shape[2], pair + run * max_cells, 2)  # fmt: skip
     return n
 
 
@@ -147,6 +163,10 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     untried = np.zeros((max_cells, num_actions), dtype=np.bool_)
+    shared_parent = np.empty(max_cells, dtype=np.int64)
+    shared_child = np.empty(max_cells, dtype=np.int64)
+    shared_clean = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
+    shared_untried = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
     active[:] = False
     written = stored = 0
@@ -239,7 +259,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
                                       forgive_clean, forgive_untried, untried_value, children, clean, untried, target_sum,
-                                      target_count, trigger_options, trigger_settings) > 1  # fmt: skip
+                                      target_count, trigger_options, trigger_settings, shared_parent, shared_child,
+                                      shared_clean, shared_untried) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):
                 run = row // robots

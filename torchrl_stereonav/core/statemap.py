@@ -551,6 +551,61 @@ def boundary_due(tvisits, options, run, cell):
 
 
 @numba.njit(**_KERNEL)
+def share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, d0, d1, children, n,
+                 out_parent, out_child, out_clean, out_untried, out_boxes):  # fmt: skip
+    """``shared_d_cuts``: the d' edges a split of a cell spanning ``d0 .. d1`` made (the
+    parts ``children[:n]``' ``d0``/``d1`` strictly inside it) cut every other cell of
+    ``run`` across d' there too, so a d' band found in one x_left column holds in all.
+
+    For each new edge ``v`` in ascending order, every cell whose box holds it strictly
+    (``d0 < v < d1``; ids in ascending order, parts made earlier in this call included) is
+    cut in two at ``v`` (:func:`split_cell` along d'), counted in ``splits``, its visit
+    count restarted; at the map's capacity the cut is refused (counted in ``refused``)
+    and sharing stops. Cut ``k`` is written to ``out_parent[k]`` (the id keeping the
+    lower part), ``out_child[k]`` (the upper part's new id), ``out_clean[k]`` and
+    ``out_untried[k]`` (``[2, A]``, the parts' clean and untried actions as
+    :func:`split_cell` and :func:`untried_actions` give them right after the cut) and, when
+    ``out_boxes`` has rows (``[M, 2, 4]``; ``[0, 2, 4]``: not wanted), the two boxes, for the
+    table and the traces to follow in order. Returns the number of cuts."""
+    edges = np.empty(2 * n, dtype=np.int64)
+    ne = 0
+    for i in range(n):
+        for v in (boxes[run, children[i], 2], boxes[run, children[i], 3]):
+            if d0 < v < d1:
+                known = False
+                for j in range(ne):
+                    known |= edges[j] == v
+                if not known:
+                    edges[ne] = v
+                    ne += 1
+    edges[:ne].sort()
+    made = 0
+    pair = np.empty(2, dtype=np.int64)
+    for j in range(ne):
+        v = edges[j]
+        cell = 0
+        while cell < cells[run]:
+            if boxes[run, cell, 2] < v < boxes[run, cell, 3]:
+                parts = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, False, pair,
+                                   out_clean[made], 1, v - boxes[run, cell, 2])  # fmt: skip
+                if parts < 0:
+                    tcounters[run, REFUSED] += 1
+                    return made
+                tcounters[run, SPLITS] += 1
+                if tvisits.shape[1] == boxes.shape[1]:  # counting visits: the smaller cell starts again
+                    tvisits[run, cell] = 0
+                untried_actions(counts, run, pair, 2, out_untried[made])
+                out_parent[made], out_child[made] = pair[0], pair[1]
+                if out_boxes.shape[0] > 0:
+                    for i in range(2):
+                        for k in range(4):
+                            out_boxes[made, i, k] = boxes[run, pair[i], k]
+                made += 1
+            cell += 1
+    return made
+
+
+@numba.njit(**_KERNEL)
 def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
                children, clean, target_sum, target_count, options, settings):  # fmt: skip
     """A trigger's split of ``(run, cell)`` with its counters: :func:`split_cell`, counted in

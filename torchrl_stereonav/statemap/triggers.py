@@ -10,7 +10,8 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_stereonav.config import BOUNDARY_RULES, PAPER, check_choice, check_int, check_real
+from torchrl_stereonav.config import (BOUNDARY_RULES, PAPER, SHARED_D_CUTS_CONFLICT, check_choice, check_int,
+                                      check_real)
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.core.tabular import start_at_targets
@@ -126,6 +127,12 @@ class SplitTrigger:
         loop_halves: an experiment (off by default): with ``split_visits`` and
             ``loop_window``, an action loop halves the cell of the step that completed it
             at once, as if its visit count were due.
+        shared_d_cuts: an experiment (off by default; not the paper): a split's new d'
+            edges cut every other cell of the run that spans them too
+            (:func:`~torchrl_stereonav.core.statemap.share_d_cuts`), so a d' band found in
+            one x_left column holds in every column, as the static grid's d' regions do.
+            Each such cut is a split of its own (two parts, counted in ``splits``, passed to
+            the followers after the split that made the edge).
         values: the :class:`~torchrl_stereonav.tabular.TabularQ` whose values make the
             targets (needed with ``boundary_visits``).
         gamma: the discount of the targets (the learner's).
@@ -163,6 +170,7 @@ class SplitTrigger:
         boundary_rule: str = "policy",
         boundary_halve_above: int | None = None,
         loop_halves: bool = False,
+        shared_d_cuts: bool = False,
         values=None,
         gamma: float = PAPER.gamma,
     ) -> None:
@@ -174,7 +182,7 @@ class SplitTrigger:
             raise ValueError(f"loop_window must be an int >= 2 or None, got {loop_window!r}")
         for name, value in (("split_ambiguous", split_ambiguous), ("split", split), ("loop_as_failure", loop_as_failure),
                             ("split_mixed", split_mixed), ("boundary_values", boundary_values),
-                            ("loop_halves", loop_halves)):  # fmt: skip
+                            ("loop_halves", loop_halves), ("shared_d_cuts", shared_d_cuts)):  # fmt: skip
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
         if split_visits is not None and (isinstance(split_visits, bool) or not isinstance(split_visits, int)
@@ -200,6 +208,8 @@ class SplitTrigger:
             if boundary_visits is None:
                 raise ValueError("boundary_halve_above needs boundary_visits (it halves at the decision-boundary "
                                  "checks)")  # fmt: skip
+        if shared_d_cuts and boundary_values:
+            raise ValueError(SHARED_D_CUTS_CONFLICT)
         check_real("gamma", gamma, 0.0, 1.0)
         for follower in followers:
             if not isinstance(follower, SplitFollower):
@@ -211,6 +221,7 @@ class SplitTrigger:
         self.boundary_visits, self.boundary_margin, self.boundary_min = boundary_visits, boundary_margin, boundary_min
         self.boundary_values, self.boundary_rule = boundary_values, boundary_rule
         self.boundary_halve_above, self.loop_halves = boundary_halve_above, loop_halves
+        self.shared_d_cuts = shared_d_cuts
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -232,7 +243,8 @@ class SplitTrigger:
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
         self._options = np.array([split_ambiguous, split_mixed, loop_window or 0, loop_as_failure, split_visits or 0,
                                   split, boundary_visits or 0, boundary_min, boundary_values,
-                                  BOUNDARY_RULES.index(boundary_rule), boundary_halve_above or 0, loop_halves],
+                                  BOUNDARY_RULES.index(boundary_rule), boundary_halve_above or 0, loop_halves,
+                                  shared_d_cuts],
                                  dtype=np.int64)  # fmt: skip
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
@@ -314,14 +326,28 @@ class SplitTrigger:
         clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
         refused = self.refused.clone()
         restart = []  # the decision-boundary cuts whose parts start at their own targets
+        if self.shared_d_cuts:
+            capacity, actions = self.map.max_cells, self.map.num_actions
+            shared = (np.empty(capacity, dtype=np.int64), np.empty(capacity, dtype=np.int64),
+                      np.empty((capacity, 2, actions), dtype=np.bool_), np.empty((capacity, 2, actions), dtype=np.bool_),
+                      np.empty((capacity, 2, 4), dtype=np.int64))  # fmt: skip
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
             boundary = kernels.boundary_due(visits, self._options, run, cell)  # before split_pair restarts the count
+            d0, d1 = int(arrays[1][run, cell, 2]), int(arrays[1][run, cell, 3])
             parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean, target_sum,
                                        target_count, self._options, self._settings)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
                 if boundary and self.boundary_values:
                     restart.append((run, children[:parts].copy()))
+                if self.shared_d_cuts:
+                    cuts = kernels.share_d_cuts(*arrays, visits, counters, run, d0, d1, children, parts, *shared)
+                    for k in range(cuts):
+                        parent = int(shared[0][k])
+                        results.append(SplitResult(run, parent, (parent, int(shared[1][k])),
+                                                   torch.from_numpy(shared[4][k].copy()),
+                                                   torch.from_numpy(shared[2][k].copy()),
+                                                   torch.from_numpy(shared[3][k].copy())))  # fmt: skip
         self.warn_full(refused)
         if results:
             for follower in self.followers:

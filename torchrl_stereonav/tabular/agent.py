@@ -95,8 +95,8 @@ class TabularAgent:
             loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits, split_mixed=agent.split_mixed,
             boundary_visits=agent.boundary_visits, boundary_margin=agent.boundary_margin,
             boundary_min=agent.boundary_min, boundary_values=agent.boundary_values, boundary_rule=agent.boundary_rule,
-            boundary_halve_above=agent.boundary_halve_above, loop_halves=agent.loop_halves, values=self.q,
-            gamma=agent.gamma,
+            boundary_halve_above=agent.boundary_halve_above, loop_halves=agent.loop_halves,
+            shared_d_cuts=agent.shared_d_cuts, values=self.q, gamma=agent.gamma,
         )  # fmt: skip
 
     def collector_policy(self, env: EnvBase) -> TensorDictSequential:
