@@ -341,6 +341,39 @@ def test_all_negative_is_ambiguous_and_random():
     assert freq.tolist() == [0.0, 0.0, 1.0, 0.0, 0.0] and ambiguous.all()
 
 
+def test_untried_bonus_raises_the_actions_never_taken_in_the_cell():
+    """Cell 9 has taken action 1 once (a succeed point). With untried_bonus 50 the greedy rule
+    sees [10, 30, -5, 0, 20] + 50 on actions 0, 2, 3, 4: [60, 30, 45, 50, 70], action 4; the
+    values themselves are unchanged. All-negative values [-100 .. -500] stay ambiguous with
+    50 ([-50, -200, -250, -350, -450]) and are not with 150 (action 0 at 50). The deterministic
+    rule ignores the bonus."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_stereonav.config import AgentConfig
+
+    cells = HybridStateMap(10, 7)
+    SplitTrigger(cells, loop_window=None, split=False).observe(TensorDict({
+        "physical_state": torch.tensor([[40, 3]]), "state_index": torch.tensor([9]), "action": torch.tensor([1]),
+        "ambiguous": torch.tensor([False]),
+        "next": {"reward": torch.tensor([[0.0]]), "done": torch.tensor([[False]])}}, [1]))  # fmt: skip
+
+    def act(values, bonus, **kwargs):
+        rule = PaperExploration(greedy_prob=1.0, seed=0, untried_bonus=bonus, state_map=cells, **kwargs)
+        td = rule(TensorDict({"action_value": torch.tensor([values]), "state_index": torch.tensor([9])}, [1]))
+        return td["action"].item(), td["ambiguous"].item(), td["action_value"][0].tolist()
+
+    assert act([10.0, 30.0, -5.0, 0.0, 20.0], 50.0) == (4, False, [10.0, 30.0, -5.0, 0.0, 20.0])
+    assert act([10.0, 30.0, -5.0, 0.0, 20.0], 0.0)[:2] == (1, False)
+    negative = [-100.0, -200.0, -300.0, -400.0, -500.0]
+    assert act(negative, 50.0, ambiguous="greedy")[:2] == (0, True) and act(negative, 150.0)[:2] == (0, False)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert act([10.0, 30.0, -5.0, 0.0, 20.0], 50.0)[:2] == (1, False)
+    with pytest.raises(ValueError, match="untried_bonus needs state_map"):
+        PaperExploration(untried_bonus=1.0)
+    with pytest.raises(ValueError, match="untried_bonus must be a number"):
+        AgentConfig(untried_bonus=-1.0)
+
+
 def test_greedy_only_and_single_allowed_action():
     freq, _ = draw([0.0, 0.0, -1.0, -1.0, -1.0], greedy_prob=1.0)
     assert freq.tolist() == pytest.approx([0.5, 0.5, 0.0, 0.0, 0.0], abs=0.01)

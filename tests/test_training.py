@@ -129,6 +129,8 @@ OPTIONS = [
     {"n_x": 3, "split_visits": 40, "loop_window": 4, "loop_halves": True, "forgive_untried": True},
     {"n_x": 3, "n_d": 2, "split_visits": 20, "loop_window": None, "forgive_untried": True, "shared_d_cuts": True},
     {"shared_d_cuts": True, "split_mixed": True, "lost_credit": "pair", "max_cells": 90},
+    {"untried_bonus": 200.0, "lost_credit": "pair", "alpha_visits": 10},
+    {"n_x": 3, "n_d": 4, "untried_bonus": 30.0, "split_visits": 25, "loop_window": None, "forgive_untried": True},
 ]  # fmt: skip
 
 

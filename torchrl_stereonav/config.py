@@ -151,6 +151,10 @@ class AgentConfig:
             :class:`~torchrl_stereonav.tabular.TabularQ`).
         loop_halves: experiment: with ``split_visits`` and ``loop_window``, an action loop
             halves the looping cell at once (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
+        untried_bonus: experiment (0, the paper's rule): during training the action rule sees
+            each action the run has never taken in the cell as this much better (a count
+            bonus for untried pairs; see :class:`~torchrl_stereonav.tabular.PaperExploration`).
+            Tabular learners only.
         shared_d_cuts: experiment: a split's new d' edges cut every other cell of the run
             that spans them (a d' band shared across x_left, see
             :class:`~torchrl_stereonav.statemap.SplitTrigger`). Not with ``boundary_values``.
@@ -184,6 +188,7 @@ class AgentConfig:
     untried_value: float = 0.0
     loop_halves: bool = False
     shared_d_cuts: bool = False
+    untried_bonus: float = 0.0
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -214,6 +219,7 @@ class AgentConfig:
         check_int("boundary_min", self.boundary_min, 1)
         check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
         check_real("untried_value", self.untried_value, 0.0, 1e6)
+        check_real("untried_bonus", self.untried_bonus, 0.0, 1e6)
         if self.loop_halves and (self.split_visits is None or self.loop_window is None):
             raise ValueError("loop_halves needs split_visits and loop_window (it halves a looping cell as the counts do)")
         if self.untried_value and not self.forgive_untried:

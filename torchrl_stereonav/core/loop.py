@@ -106,7 +106,7 @@ def count_step(robots, active, reward, lost, done, terminated, cells, tcounters,
 @numba.njit(nogil=True, **_KERNEL)  # nogil: groups of runs step in threads (OnlineTrainer)
 def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_counters,
                 d_low, table, boxes, parents, cells, fail, succeed, counts,
-                q, q3, explore_keys, explore_counters, greedy_prob,
+                q, q3, explore_keys, explore_counters, greedy_prob, bonus,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
                 history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
                 halve, forgive_clean, forgive_untried, untried_value,
@@ -120,6 +120,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     per-run entries are read or written, besides the scratch ``shares`` (one per caller):
     calls on disjoint groups of runs may run at the same time (the kernel releases the
     GIL), and runs never interact, so the groups give what one call on all runs gives.
+
+    ``bonus``: the exploration rule's ``untried_bonus`` (0: the paper's rule).
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
@@ -168,6 +170,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     shared_clean = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
     shared_untried = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
     failed = np.zeros(n, dtype=np.bool_)
+    choice_values = np.empty((n, num_actions), dtype=np.float64) if bonus > 0 else pending_values
     active[:] = False
     written = stored = 0
     for step in range(max_steps):
@@ -225,8 +228,10 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 pending_lost[row] = lost[row]
             for a in range(num_actions):
                 pending_values[row, a] = q3[run, pending_cell[row], a]
+            if bonus > 0:
+                tabular.untried_bonus(pending_values, row, counts, run, pending_cell[row], bonus, choice_values)
             pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
-                pending_values, row, explore_keys[run], explore_counters[run], greedy_prob, True)
+                choice_values, row, explore_keys[run], explore_counters[run], greedy_prob, True)
         # 4. Watkins Q(lambda), the robots of a run in turn.
         for row in range(lo, hi):
             run = row // robots

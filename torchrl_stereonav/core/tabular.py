@@ -16,7 +16,7 @@ import numpy as np
 
 from torchrl_stereonav.core.rng import uniform
 
-__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_rows"]
+__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_rows", "untried_bonus", "untried_bonus_rows"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
 # Kernels that allocate nothing skip numba's reference counting: a call passing arrays
@@ -98,6 +98,28 @@ def first_best(values, row):
         if values[row, a] > best:
             best, action = values[row, a], a
     return action, not allowed
+
+
+@numba.njit(**_LEAF)
+def untried_bonus(values, row, counts, run, cell, bonus, out):
+    """``untried_bonus``: ``out[row] = values[row]``, plus ``bonus`` for each action the run
+    has never taken anywhere in ``cell`` (no fail or succeed point of the pair:
+    ``counts[run, cell, a, 2] == 0``, the map's experience counts as
+    :func:`torchrl_stereonav.core.statemap.record` keeps them). The action rule then sees
+    untried pairs as that much better (a count bonus for untried pairs, in the choice
+    only: the table, the targets and the greedy tests never see it)."""
+    for a in range(values.shape[1]):
+        out[row, a] = values[row, a] + (bonus if counts[run, cell, a, 2] == 0 else 0.0)
+
+
+@numba.njit(**_KERNEL)
+def untried_bonus_rows(values, counts, cells, rows_per_run, bonus):
+    """:func:`untried_bonus` for ``[N, A]`` values at cells ``[N]``, row ``n`` in run
+    ``n // rows_per_run``; returns the ``[N, A]`` values the rule sees."""
+    out = np.empty_like(values)
+    for row in range(values.shape[0]):
+        untried_bonus(values, row, counts, row // rows_per_run, cells[row], bonus, out)
+    return out
 
 
 @numba.njit(**_KERNEL)

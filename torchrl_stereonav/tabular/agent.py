@@ -20,11 +20,13 @@ from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 __all__ = ["TabularAgent", "make_exploration", "make_learner"]
 
 
-def make_exploration(agent: AgentConfig, seeds: Sequence[int], runs: int | None) -> PaperExploration:
-    """The paper's exploration rule of ``agent``: one stream (``runs`` None) or one per run."""
+def make_exploration(agent: AgentConfig, seeds: Sequence[int], runs: int | None, state_map=None) -> PaperExploration:
+    """The paper's exploration rule of ``agent``: one stream (``runs`` None) or one per run
+    (``state_map``: the map whose counts ``agent.untried_bonus`` reads)."""
+    bonus = dict(untried_bonus=agent.untried_bonus, state_map=state_map) if agent.untried_bonus > 0 else {}
     if runs is None:
-        return PaperExploration(greedy_prob=agent.greedy_prob, seed=seeds[0])
-    return PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(seeds))
+        return PaperExploration(greedy_prob=agent.greedy_prob, seed=seeds[0], **bonus)
+    return PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(seeds), **bonus)
 
 
 def make_learner(agent: AgentConfig, q_module: torch.nn.Module) -> WatkinsQLambda:
@@ -88,7 +90,7 @@ class TabularAgent:
         self.q = TabularQ(agent.max_cells, num_actions, runs=runs, forgive_clean=agent.forgive_clean,
                           forgive_untried=agent.forgive_untried, untried_value=agent.untried_value,
                           initial_value=agent.initial_value)  # fmt: skip
-        self.exploration = make_exploration(agent, seeds, runs)
+        self.exploration = make_exploration(agent, seeds, runs, self.quantizer.map)
         self.learner = make_learner(agent, self.q)
         self.trigger = SplitTrigger(
             self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,

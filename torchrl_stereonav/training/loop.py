@@ -145,6 +145,9 @@ class OnlineTrainer:
         self.tabular = q_module is None
         if not self.tabular and self.runs is not None:
             raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
+        if not self.tabular and agent.untried_bonus > 0:
+            raise ValueError("untried_bonus reads the map's experience counts, which only the tabular trigger keeps: "
+                             "not with a network q_module")  # fmt: skip
         num_actions = env.config.num_actions
         if self.tabular:  # the map, table, exploration, learner and trigger, wired (the env holds none of it)
             self.tabular_agent = TabularAgent(agent, seeds=self.seeds, runs=self.runs, num_actions=num_actions,
@@ -321,7 +324,7 @@ class OnlineTrainer:
                 q = self.q.array()
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
-                        agent.greedy_prob, *learner_arrays[:4])  # fmt: skip
+                        agent.greedy_prob, self.exploration.untried_bonus, *learner_arrays[:4])  # fmt: skip
                 tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, agent.forgive_untried,
                         float(agent.untried_value), *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
