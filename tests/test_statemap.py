@@ -546,6 +546,38 @@ def test_boundary_cut_finds_where_the_halves_prefer_different_actions():
     assert boundary_cut(wide_sums, wide_counts, 0, 6, 0, 1, 10.0, 1) == (0, 3)
 
 
+def test_ks_cut_tests_the_two_halves_of_each_halving():
+    """Hand-computed, rule "ks" (KS_RULE = 2). A 6 x 1 box, one action: point means
+    [1, 2, 3 | 2, 3, 4] either side of the x halving (offset 3). Sorted union 1, 2, 3, 4:
+    |F_L - F_R| = 1/3, 1/3, 1/3, 0, so D = 1/3 and the score is D sqrt(3 * 3 / 6) = 0.408;
+    the d' side is 1 row (no halving). Means [0, 0 | 10, 10] on a 4 x 1 box: D = 1, score
+    sqrt(2 * 2 / 4) = 1. A 2 x 4 box with x halves alike and d' halves apart cuts d'.
+    Points without targets are no samples; fewer than ``min_count`` per half: no test."""
+    import math
+
+    import numpy as np
+
+    from torchrl_stereonav.config import BOUNDARY_RULES
+    from torchrl_stereonav.core.statemap import KS_RULE, boundary_cut, ks_statistic
+
+    assert KS_RULE == 2 and BOUNDARY_RULES.index("ks") == KS_RULE
+    assert ks_statistic(np.array([3.0, 1.0, 2.0]), np.array([4.0, 2.0, 3.0])) == pytest.approx(1 / 3)
+    assert ks_statistic(np.array([5.0, 5.0]), np.array([5.0])) == 0.0  # ties step together
+    sums, counts = np.array([[[1.0], [2.0], [3.0], [2.0], [3.0], [4.0]]]), np.ones((1, 6, 1), dtype=np.int64)
+    score = math.sqrt(9 / 6) / 3
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, score - 0.01, 3, KS_RULE) == (0, 3)
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, score + 0.01, 3, KS_RULE) == (-1, 0)
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, 0.1, 4, KS_RULE) == (-1, 0)  # 3 samples per half < 4
+    step = np.array([[[0.0], [0.0], [10.0], [10.0]]])
+    assert boundary_cut(step, np.ones((1, 4, 1), dtype=np.int64), 0, 4, 0, 1, 0.99, 2, KS_RULE) == (0, 2)
+    halves = np.array([[[0.0, 0.0, 7.0, 7.0], [0.0, 0.0, 7.0, 7.0]]])  # [A=1, x 2, d 4]
+    assert boundary_cut(halves, np.ones((1, 2, 4), dtype=np.int64), 0, 2, 0, 4, 0.9, 2, KS_RULE) == (1, 2)
+    sparse = np.ones((1, 2, 4), dtype=np.int64)
+    sparse[0, :, 3] = 0  # the upper d' half keeps 2 samples, both 7: D still 1, score sqrt(4 * 2 / 6)
+    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.15, 2, KS_RULE) == (1, 2)
+    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.16, 2, KS_RULE) == (-1, 0)
+
+
 def _boundary_step(action, x, reward, next_cell, terminated=False):
     """One robot's step from cell 9 at (x, d' 3) to ``next_cell``."""
     return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),

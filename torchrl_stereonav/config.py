@@ -18,7 +18,7 @@ from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 __all__ = ["BEST", "BEST_STATIC", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
-BOUNDARY_RULES = ("policy", "value")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
+BOUNDARY_RULES = ("policy", "value", "ks")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
 LOST_CREDITS = ("traces", "pair")
 SHARED_D_CUTS_CONFLICT = ("shared_d_cuts and boundary_values cannot be combined: a shared cut of a part that "
                           "starts at its own targets would inherit values that depend on when the targets are applied")
@@ -132,15 +132,18 @@ class AgentConfig:
             physical state (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
             None (the paper) never checks. Not with ``split_visits``.
         boundary_margin: the least preference of both halves for their own best action
-            (mean TD target, reward units) for a decision-boundary cut.
+            (mean TD target, reward units) for a decision-boundary cut; with
+            ``boundary_rule="ks"`` the critical value of the scaled KS statistic (1.36: 5%).
         boundary_min: the fewest TD targets of an action in a half for it to count.
         boundary_values: experiment: the parts of a decision-boundary cut start at their
             own mean TD targets instead of their parent's values.
         lost_trace_weight: experiment: with ``lost_credit="pair"``, the share of a lost
             step's TD error that also flows along the traces (0: ``"pair"`` itself; see
             :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
-        boundary_rule: experiment: ``"policy"`` (the halves prefer different actions) or
-            ``"value"`` (the halves' state values differ by more than ``boundary_margin``).
+        boundary_rule: experiment: ``"policy"`` (the halves prefer different actions),
+            ``"value"`` (the halves' state values differ by more than ``boundary_margin``) or
+            ``"ks"`` (a Kolmogorov-Smirnov test of the halves' TD targets, after Continuous
+            U-Tree; :func:`~torchrl_stereonav.core.statemap.ks_cut`).
         boundary_halve_above: experiment: with ``boundary_visits``, a due cell whose longer
             side (pixels of x_left or d') exceeds this is halved instead of checked for a
             decision boundary (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);

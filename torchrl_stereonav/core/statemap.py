@@ -16,6 +16,8 @@ and :class:`~torchrl_stereonav.statemap.SplitTrigger`, passed as NumPy views:
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -29,7 +31,7 @@ TURN_LEFT, TURN_RIGHT = 0, 1
 # Impurities closer than this are ties (they are sums of ratios of small counts).
 _TOLERANCE = 1e-9
 
-POLICY_RULE, VALUE_RULE = 0, 1  # boundary_cut's criteria (SplitTrigger(boundary_rule="policy" / "value"))
+POLICY_RULE, VALUE_RULE, KS_RULE = 0, 1, 2  # boundary_cut's criteria (SplitTrigger(boundary_rule="policy" / "value" / "ks"))
 
 # trigger counters, per run: [R, 5]
 SPLITS, AMBIGUOUS_TRIGGERS, LOOP_TRIGGERS, MIXED_TRIGGERS, REFUSED = range(5)
@@ -316,8 +318,11 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, ru
 
     With ``rule`` = :data:`VALUE_RULE` the score is the value criterion of adaptive tile
     coding (Whiteson, Taylor & Stone 2007) instead: how far the halves' state values
-    ``|m_L(b_L) - m_R(b_R)|`` lie apart, whatever actions they prefer.
+    ``|m_L(b_L) - m_R(b_R)|`` lie apart, whatever actions they prefer. With
+    :data:`KS_RULE` it is a statistical test of the two halves (:func:`ks_cut`).
     """
+    if rule == KS_RULE:
+        return ks_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
     num_actions = target_sum.shape[0]
     best_score, best_imbalance, best_axis, best_offset = margin, np.inf, -1, 0
     for axis in range(2):
@@ -352,6 +357,67 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, ru
             if score > best_score + _TOLERANCE or (
                     best_axis >= 0 and score >= best_score - _TOLERANCE and imbalance < best_imbalance):  # fmt: skip
                 best_score, best_imbalance, best_axis, best_offset = max(score, best_score), imbalance, axis, position
+    return best_axis, best_offset
+
+
+@numba.njit(**_KERNEL)
+def ks_statistic(left, right):
+    """The two-sample Kolmogorov-Smirnov statistic ``D = max_v |F_L(v) - F_R(v)|`` of two
+    samples (sorted in place), ties handled by stepping past every equal value at once."""
+    left.sort()
+    right.sort()
+    n, m = left.shape[0], right.shape[0]
+    i = j = 0
+    distance = 0.0
+    while i < n and j < m:
+        value = min(left[i], right[j])
+        while i < n and left[i] == value:
+            i += 1
+        while j < m and right[j] == value:
+            j += 1
+        distance = max(distance, abs(i / n - j / m))
+    return distance
+
+
+@numba.njit(**_KERNEL)
+def ks_cut(target_sum, target_count, x0, x1, d0, d1, critical, min_count):
+    """The statistical cut of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
+
+    After Continuous U-Tree (Uther & Veloso 1998): the candidate cuts are the box's two
+    halvings (along ``x`` and along ``d'``, at the midpoint :func:`halves` uses); for each
+    and each action, the samples of a half are its physical states' mean TD targets
+    (``target_sum / target_count``, states with none left out), and the two halves are
+    compared by the two-sample Kolmogorov-Smirnov test: the score is
+    ``D sqrt(n m / (n + m))`` (``n``, ``m`` the halves' sample sizes, each at least
+    ``min_count``), which for samples of one distribution follows Kolmogorov's law
+    (1.36 is its 5% point, 1.63 its 1%). The cut with the highest score over the actions
+    above ``critical`` wins (``x`` on a tie). The samples are per state means, not every
+    return: the trigger keeps sums and counts."""
+    best_score, best_axis, best_offset = critical, -1, 0
+    for axis in range(2):
+        size = x1 - x0 if axis == 0 else d1 - d0
+        if size < 2:
+            continue
+        offset = size // 2
+        for a in range(target_sum.shape[0]):
+            left = np.empty((x1 - x0) * (d1 - d0))
+            right = np.empty((x1 - x0) * (d1 - d0))
+            n = m = 0
+            for x in range(x0, x1):
+                for d in range(d0, d1):
+                    if target_count[a, x, d] > 0:
+                        mean = target_sum[a, x, d] / target_count[a, x, d]
+                        if (x - x0 if axis == 0 else d - d0) < offset:
+                            left[n] = mean
+                            n += 1
+                        else:
+                            right[m] = mean
+                            m += 1
+            if n < min_count or m < min_count:
+                continue
+            score = ks_statistic(left[:n], right[:m]) * math.sqrt(n * m / (n + m))
+            if score > best_score + _TOLERANCE:
+                best_score, best_axis, best_offset = score, axis, offset
     return best_axis, best_offset
 
 

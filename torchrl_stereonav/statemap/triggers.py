@@ -108,12 +108,18 @@ class SplitTrigger:
             fewer than ``boundary_min`` targets in a half do not count), or left
             whole. The paper's triggers (with the lists' cut) still work beside it.
             Not with ``split_visits`` (both count steps from a cell).
-        boundary_margin: the least preference (in reward units) of both halves, > 0.
-        boundary_min: the fewest targets of an action in a half for it to count, >= 1.
-        boundary_rule: ``"policy"`` (the default: the decision boundary above) or
+        boundary_margin: the least preference (in reward units) of both halves, > 0; with
+            ``boundary_rule="ks"`` the critical value of the test's scaled statistic.
+        boundary_min: the fewest targets of an action in a half for it to count, >= 1
+            (with ``"ks"``: the fewest physical states with targets per half).
+        boundary_rule: ``"policy"`` (the default: the decision boundary above),
             ``"value"``: cut where the halves' state values (their best mean targets)
             differ by more than ``boundary_margin``, whatever actions they prefer (the
-            value criterion of adaptive tile coding, Whiteson, Taylor & Stone 2007).
+            value criterion of adaptive tile coding, Whiteson, Taylor & Stone 2007), or
+            ``"ks"``: cut a cell in half where, for some action, the two halves' mean TD
+            targets per physical state differ in distribution by the two-sample
+            Kolmogorov-Smirnov test (after Continuous U-Tree, Uther & Veloso 1998;
+            :func:`~torchrl_stereonav.core.statemap.ks_cut`).
         boundary_values: the parts of a decision-boundary cut start at their own mean
             TD targets (per action, where they have ``boundary_min`` or more;
             :func:`~torchrl_stereonav.core.tabular.start_at_targets`) instead of the
