@@ -578,6 +578,36 @@ def test_ks_cut_tests_the_two_halves_of_each_halving():
     assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.16, 2, KS_RULE) == (-1, 0)
 
 
+def test_variance_cut_halves_where_influence_times_spread_is_high():
+    """Hand-computed, rule "variance" (VARIANCE_RULE = 3), a 4 x 2 grid, one target per
+    state of action 0. The whole grid with means 0 at x < 2 and 100 at x >= 2: share 1,
+    values' standard deviation 50, score 50 > 49: halved across x (the longer side) at 2.
+    The box x 0..1 with means 0 at x 0 and 100 at x 1 (action 1 adds a target of 100 at
+    x 0, d 0: that state's value is 100, weight 2): share 5/9, values 100 (weight 2), 0, 100,
+    100; mean 80, variance 1600, score 5/9 * 40 = 22.2. Fewer states than min_count: none."""
+    import numpy as np
+
+    from torchrl_stereonav.config import BOUNDARY_RULES
+    from torchrl_stereonav.core.statemap import VARIANCE_RULE, boundary_cut
+
+    assert VARIANCE_RULE == 3 and BOUNDARY_RULES.index("variance") == VARIANCE_RULE
+    sums, counts = np.zeros((2, 4, 2)), np.zeros((2, 4, 2), dtype=np.int64)
+    counts[0] = 1
+    sums[0, 2:] = 100.0
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 49.0, 2, VARIANCE_RULE) == (0, 2)
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 50.0, 2, VARIANCE_RULE) == (-1, 0)  # strict
+    sums[0] = 0.0
+    sums[0, 1] = 100.0
+    sums[1, 0, 0], counts[1, 0, 0] = 100.0, 1
+    score = 5 / 9 * 40.0
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, score - 0.01, 4, VARIANCE_RULE) == (0, 1)
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, score + 0.01, 4, VARIANCE_RULE) == (-1, 0)
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, 1.0, 5, VARIANCE_RULE) == (-1, 0)  # 4 states < 5
+    tall = np.zeros((1, 1, 4)), np.ones((1, 1, 4), dtype=np.int64)
+    tall[0][0, 0, 2:] = 10.0  # a 1 x 4 box: std 5, share 1: halved across d' at 2
+    assert boundary_cut(*tall, 0, 1, 0, 4, 4.0, 2, VARIANCE_RULE) == (1, 2)
+
+
 def _boundary_step(action, x, reward, next_cell, terminated=False):
     """One robot's step from cell 9 at (x, d' 3) to ``next_cell``."""
     return TensorDict({"physical_state": torch.tensor([[x, 3]]), "state_index": torch.tensor([9]),

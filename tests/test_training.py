@@ -131,6 +131,7 @@ OPTIONS = [
     {"shared_d_cuts": True, "split_mixed": True, "lost_credit": "pair", "max_cells": 90},
     {"untried_bonus": 200.0, "lost_credit": "pair", "alpha_visits": 10},
     {"boundary_visits": 4, "boundary_margin": 0.5, "boundary_min": 2, "boundary_rule": "ks", "loop_window": None},
+    {"boundary_visits": 5, "boundary_margin": 2.0, "boundary_rule": "variance", "lost_credit": "pair", "n_d": 6},
     {"n_x": 3, "n_d": 4, "untried_bonus": 30.0, "split_visits": 25, "loop_window": None, "forgive_untried": True},
 ]  # fmt: skip
 

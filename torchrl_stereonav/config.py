@@ -18,7 +18,7 @@ from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 __all__ = ["BEST", "BEST_STATIC", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
-BOUNDARY_RULES = ("policy", "value", "ks")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
+BOUNDARY_RULES = ("policy", "value", "ks", "variance")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
 LOST_CREDITS = ("traces", "pair")
 SHARED_D_CUTS_CONFLICT = ("shared_d_cuts and boundary_values cannot be combined: a shared cut of a part that "
                           "starts at its own targets would inherit values that depend on when the targets are applied")
@@ -143,7 +143,9 @@ class AgentConfig:
         boundary_rule: experiment: ``"policy"`` (the halves prefer different actions),
             ``"value"`` (the halves' state values differ by more than ``boundary_margin``) or
             ``"ks"`` (a Kolmogorov-Smirnov test of the halves' TD targets, after Continuous
-            U-Tree; :func:`~torchrl_stereonav.core.statemap.ks_cut`).
+            U-Tree; :func:`~torchrl_stereonav.core.statemap.ks_cut`) or ``"variance"`` (halve
+            where influence times the value's spread exceeds ``boundary_margin``, after Munos
+            & Moore; :func:`~torchrl_stereonav.core.statemap.variance_cut`).
         boundary_halve_above: experiment: with ``boundary_visits``, a due cell whose longer
             side (pixels of x_left or d') exceeds this is halved instead of checked for a
             decision boundary (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);

@@ -31,7 +31,8 @@ TURN_LEFT, TURN_RIGHT = 0, 1
 # Impurities closer than this are ties (they are sums of ratios of small counts).
 _TOLERANCE = 1e-9
 
-POLICY_RULE, VALUE_RULE, KS_RULE = 0, 1, 2  # boundary_cut's criteria (SplitTrigger(boundary_rule="policy" / "value" / "ks"))
+# boundary_cut's criteria (SplitTrigger(boundary_rule="policy" / "value" / "ks" / "variance"))
+POLICY_RULE, VALUE_RULE, KS_RULE, VARIANCE_RULE = 0, 1, 2, 3
 
 # trigger counters, per run: [R, 5]
 SPLITS, AMBIGUOUS_TRIGGERS, LOOP_TRIGGERS, MIXED_TRIGGERS, REFUSED = range(5)
@@ -319,10 +320,13 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, ru
     With ``rule`` = :data:`VALUE_RULE` the score is the value criterion of adaptive tile
     coding (Whiteson, Taylor & Stone 2007) instead: how far the halves' state values
     ``|m_L(b_L) - m_R(b_R)|`` lie apart, whatever actions they prefer. With
-    :data:`KS_RULE` it is a statistical test of the two halves (:func:`ks_cut`).
+    :data:`KS_RULE` it is a statistical test of the two halves (:func:`ks_cut`), with
+    :data:`VARIANCE_RULE` influence times variance (:func:`variance_cut`).
     """
     if rule == KS_RULE:
         return ks_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
+    if rule == VARIANCE_RULE:
+        return variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
     num_actions = target_sum.shape[0]
     best_score, best_imbalance, best_axis, best_offset = margin, np.inf, -1, 0
     for axis in range(2):
@@ -419,6 +423,55 @@ def ks_cut(target_sum, target_count, x0, x1, d0, d1, critical, min_count):
             if score > best_score + _TOLERANCE:
                 best_score, best_axis, best_offset = score, axis, offset
     return best_axis, best_offset
+
+
+@numba.njit(**_KERNEL)
+def variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
+    """The influence-times-variance halving of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
+
+    After Munos & Moore (2002, variable resolution discretization): a cell is refined
+    where its value varies most, weighted by how much it matters. Here the value of a
+    physical state is its best mean TD target over the actions
+    (``max_a target_sum / target_count``, actions with targets there), the variance is
+    that value's variance over the cell's states, each weighted by its targets of every
+    action, and the influence is the cell's share of all of the run's recorded targets
+    (its undiscounted occupancy: Munos & Moore compute a discounted influence from a
+    model, which the trigger does not keep). With ``min_count`` or more states with
+    targets and ``share * sqrt(variance)`` above ``margin`` (reward units) the cell is
+    halved across its longer side, at :func:`halves`' midpoint."""
+    num_actions = target_sum.shape[0]
+    total = 0.0
+    for a in range(num_actions):
+        for x in range(target_count.shape[1]):
+            for d in range(target_count.shape[2]):
+                total += target_count[a, x, d]
+    weight = mean = square = 0.0
+    states = 0
+    for x in range(x0, x1):
+        for d in range(d0, d1):
+            count, value, seen = 0.0, 0.0, False
+            for a in range(num_actions):
+                if target_count[a, x, d] > 0:
+                    mean_a = target_sum[a, x, d] / target_count[a, x, d]
+                    value = mean_a if not seen else max(value, mean_a)
+                    seen = True
+                    count += target_count[a, x, d]
+            if seen:
+                states += 1
+                weight += count
+                mean += count * value
+                square += count * value * value
+    if states < min_count or total == 0.0:
+        return -1, 0
+    mean /= weight
+    variance = max(square / weight - mean * mean, 0.0)
+    if weight / total * math.sqrt(variance) <= margin:
+        return -1, 0
+    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
+        return 0, (x1 - x0) // 2
+    if d1 - d0 > 1:
+        return 1, (d1 - d0) // 2
+    return -1, 0
 
 
 @numba.njit(**_LEAF)

@@ -119,7 +119,10 @@ class SplitTrigger:
             ``"ks"``: cut a cell in half where, for some action, the two halves' mean TD
             targets per physical state differ in distribution by the two-sample
             Kolmogorov-Smirnov test (after Continuous U-Tree, Uther & Veloso 1998;
-            :func:`~torchrl_stereonav.core.statemap.ks_cut`).
+            :func:`~torchrl_stereonav.core.statemap.ks_cut`), or ``"variance"``: halve a
+            cell whose share of the run's targets times the spread (standard deviation) of
+            its states' best mean targets exceeds ``boundary_margin`` (influence times
+            variance, after Munos & Moore 2002; :func:`~torchrl_stereonav.core.statemap.variance_cut`).
         boundary_values: the parts of a decision-boundary cut start at their own mean
             TD targets (per action, where they have ``boundary_min`` or more;
             :func:`~torchrl_stereonav.core.tabular.start_at_targets`) instead of the
