@@ -565,17 +565,19 @@ def test_ks_cut_tests_the_two_halves_of_each_halving():
     assert ks_statistic(np.array([5.0, 5.0]), np.array([5.0])) == 0.0  # ties step together
     sums, counts = np.array([[[1.0], [2.0], [3.0], [2.0], [3.0], [4.0]]]), np.ones((1, 6, 1), dtype=np.int64)
     score = math.sqrt(9 / 6) / 3
-    assert boundary_cut(sums, counts, 0, 6, 0, 1, score - 0.01, 3, KS_RULE) == (0, 3)
-    assert boundary_cut(sums, counts, 0, 6, 0, 1, score + 0.01, 3, KS_RULE) == (-1, 0)
-    assert boundary_cut(sums, counts, 0, 6, 0, 1, 0.1, 4, KS_RULE) == (-1, 0)  # 3 samples per half < 4
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, score - 0.01, 3, KS_RULE, True) == (0, 3)
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, score + 0.01, 3, KS_RULE, True) == (-1, 0)
+    assert boundary_cut(sums, counts, 0, 6, 0, 1, 0.1, 4, KS_RULE, True) == (-1, 0)  # 3 samples per half < 4
     step = np.array([[[0.0], [0.0], [10.0], [10.0]]])
-    assert boundary_cut(step, np.ones((1, 4, 1), dtype=np.int64), 0, 4, 0, 1, 0.99, 2, KS_RULE) == (0, 2)
+    assert boundary_cut(step, np.ones((1, 4, 1), dtype=np.int64), 0, 4, 0, 1, 0.99, 2, KS_RULE, True) == (0, 2)
     halves = np.array([[[0.0, 0.0, 7.0, 7.0], [0.0, 0.0, 7.0, 7.0]]])  # [A=1, x 2, d 4]
-    assert boundary_cut(halves, np.ones((1, 2, 4), dtype=np.int64), 0, 2, 0, 4, 0.9, 2, KS_RULE) == (1, 2)
+    assert boundary_cut(halves, np.ones((1, 2, 4), dtype=np.int64), 0, 2, 0, 4, 0.9, 2, KS_RULE, True) == (1, 2)
     sparse = np.ones((1, 2, 4), dtype=np.int64)
     sparse[0, :, 3] = 0  # the upper d' half keeps 2 samples, both 7: D still 1, score sqrt(4 * 2 / 6)
-    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.15, 2, KS_RULE) == (1, 2)
-    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.16, 2, KS_RULE) == (-1, 0)
+    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.15, 2, KS_RULE, True) == (1, 2)
+    assert boundary_cut(halves, sparse, 0, 2, 0, 4, 1.16, 2, KS_RULE, True) == (-1, 0)
+    with pytest.raises(ValueError, match="need experiments=True"):  # their code is compiled only on request
+        boundary_cut(halves, sparse, 0, 2, 0, 4, 1.16, 2, KS_RULE)
 
 
 def test_variance_cut_halves_where_influence_times_spread_is_high():
@@ -594,18 +596,18 @@ def test_variance_cut_halves_where_influence_times_spread_is_high():
     sums, counts = np.zeros((2, 4, 2)), np.zeros((2, 4, 2), dtype=np.int64)
     counts[0] = 1
     sums[0, 2:] = 100.0
-    assert boundary_cut(sums, counts, 0, 4, 0, 2, 49.0, 2, VARIANCE_RULE) == (0, 2)
-    assert boundary_cut(sums, counts, 0, 4, 0, 2, 50.0, 2, VARIANCE_RULE) == (-1, 0)  # strict
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 49.0, 2, VARIANCE_RULE, True) == (0, 2)
+    assert boundary_cut(sums, counts, 0, 4, 0, 2, 50.0, 2, VARIANCE_RULE, True) == (-1, 0)  # strict
     sums[0] = 0.0
     sums[0, 1] = 100.0
     sums[1, 0, 0], counts[1, 0, 0] = 100.0, 1
     score = 5 / 9 * 40.0
-    assert boundary_cut(sums, counts, 0, 2, 0, 2, score - 0.01, 4, VARIANCE_RULE) == (0, 1)
-    assert boundary_cut(sums, counts, 0, 2, 0, 2, score + 0.01, 4, VARIANCE_RULE) == (-1, 0)
-    assert boundary_cut(sums, counts, 0, 2, 0, 2, 1.0, 5, VARIANCE_RULE) == (-1, 0)  # 4 states < 5
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, score - 0.01, 4, VARIANCE_RULE, True) == (0, 1)
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, score + 0.01, 4, VARIANCE_RULE, True) == (-1, 0)
+    assert boundary_cut(sums, counts, 0, 2, 0, 2, 1.0, 5, VARIANCE_RULE, True) == (-1, 0)  # 4 states < 5
     tall = np.zeros((1, 1, 4)), np.ones((1, 1, 4), dtype=np.int64)
     tall[0][0, 0, 2:] = 10.0  # a 1 x 4 box: std 5, share 1: halved across d' at 2
-    assert boundary_cut(*tall, 0, 1, 0, 4, 4.0, 2, VARIANCE_RULE) == (1, 2)
+    assert boundary_cut(*tall, 0, 1, 0, 4, 4.0, 2, VARIANCE_RULE, True) == (1, 2)
 
 
 def _boundary_step(action, x, reward, next_cell, terminated=False):

@@ -39,20 +39,22 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
                      tvisits, tcounters, robots, run, cell, halve, forgive_clean, forgive_untried, untried_value,
                      children, clean, untried, target_sum, target_count, trigger_options, trigger_settings,
-                     shared_parent, shared_child, shared_clean, shared_untried):  # fmt: skip
+                     shared):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
     traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
     forgiving what ``forgive_clean`` / ``forgive_untried`` (up to ``untried_value``) say; after a decision-boundary cut
     with ``boundary_values``, their own mean targets: :func:`tabular.start_at_targets`), and
-    every trace on the split cells is cleared (:func:`tabular.clear_cells`). With
+    every trace on the split cells is cleared (:func:`tabular.clear_cells`). ``shared``:
+    None, or (with the trigger options compiled only on request, ``experiments``) the
+    scratch ``(parents, children, clean, untried)`` of :func:`statemap.share_d_cuts`; with
     ``shared_d_cuts`` (``trigger_options[12]``) the split's new d' edges then cut the other
-    cells of the run (:func:`statemap.share_d_cuts`, scratch ``shared_*``), each cut
-    followed the same way, in order. Returns the number of parts of the key's split (0:
-    refused)."""
+    cells of the run, each cut followed the same way, in order. Returns the number of parts
+    of the key's split (0: refused)."""
     boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts the count
     d0, d1 = boxes[run, cell, 2], boxes[run, cell, 3]
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
-                            children, clean, target_sum, target_count, trigger_options, trigger_settings)  # fmt: skip
+                            children, clean, target_sum, target_count, trigger_options, trigger_settings,
+                            shared)  # fmt: skip (shared: None, or the experiments' scratch)
     if n > 1:
         max_cells = boxes.shape[1]
         if forgive_untried:
@@ -62,17 +64,19 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
             tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
                             counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
-        if trigger_options[12]:
+        if shared is not None and trigger_options[12]:  # (the code is pruned at compile time when None)
+            shared_parent, shared_child, shared_clean, shared_untried = shared
             cuts = statemap.share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run,
                                          d0, d1, children, n, shared_parent, shared_child, shared_clean,
                                          shared_untried, np.empty((0, 2, 4), dtype=np.int64))  # fmt: skip
             pair = np.empty(2, dtype=np.int64)
+            two = np.int64(2)  # not a literal: that would compile inherit and clear_cells once more
             for k in range(cuts):
                 pair[0], pair[1] = shared_parent[k], shared_child[k]
-                tabular.inherit(q3, run, pair[0], pair, 2, shared_clean[k], forgive_clean, shared_untried[k],
+                tabular.inherit(q3, run, pair[0], pair, two, shared_clean[k], forgive_clean, shared_untried[k],
                                 forgive_untried, untried_value)  # fmt: skip
                 tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
-                                    counts.shape[2], pair + run * max_cells, 2)  # fmt: skip
+                                    counts.shape[2], pair + run * max_cells, two)  # fmt: skip
     return n
 
 
@@ -109,7 +113,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 q, q3, explore_keys, explore_counters, greedy_prob, bonus,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
                 history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
-                halve, forgive_clean, forgive_untried, untried_value,
+                halve, forgive_clean, forgive_untried, untried_value, experiments,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
                 robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
@@ -121,7 +125,11 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     calls on disjoint groups of runs may run at the same time (the kernel releases the
     GIL), and runs never interact, so the groups give what one call on all runs gives.
 
-    ``bonus``: the exploration rule's ``untried_bonus`` (0: the paper's rule).
+    ``bonus``: the exploration rule's ``untried_bonus``, or None for the paper's rule.
+    ``experiments``: True for the trigger options whose code is compiled only on request
+    (``shared_d_cuts``, the ks and variance rules: ``SplitTrigger.experiments``), None
+    without (the kernel is then compiled without that code, and without the bonus's when
+    ``bonus`` is None).
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
@@ -165,12 +173,17 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     untried = np.zeros((max_cells, num_actions), dtype=np.bool_)
-    shared_parent = np.empty(max_cells, dtype=np.int64)
-    shared_child = np.empty(max_cells, dtype=np.int64)
-    shared_clean = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
-    shared_untried = np.empty((max_cells, 2, num_actions), dtype=np.bool_)
+    if experiments is None:
+        shared = None
+    else:
+        shared = (np.empty(max_cells, dtype=np.int64), np.empty(max_cells, dtype=np.int64),
+                  np.empty((max_cells, 2, num_actions), dtype=np.bool_),
+                  np.empty((max_cells, 2, num_actions), dtype=np.bool_))  # fmt: skip
     failed = np.zeros(n, dtype=np.bool_)
-    choice_values = np.empty((n, num_actions), dtype=np.float64) if bonus > 0 else pending_values
+    if bonus is None:
+        choice_values = pending_values
+    else:
+        choice_values = np.empty((n, num_actions), dtype=np.float64)
     active[:] = False
     written = stored = 0
     for step in range(max_steps):
@@ -228,7 +241,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 pending_lost[row] = lost[row]
             for a in range(num_actions):
                 pending_values[row, a] = q3[run, pending_cell[row], a]
-            if bonus > 0:
+            if bonus is not None:  # (pruned at compile time when None)
                 tabular.untried_bonus(pending_values, row, counts, run, pending_cell[row], bonus, choice_values)
             pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
                 choice_values, row, explore_keys[run], explore_counters[run], greedy_prob, True)
@@ -264,8 +277,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
                                       forgive_clean, forgive_untried, untried_value, children, clean, untried, target_sum,
-                                      target_count, trigger_options, trigger_settings, shared_parent, shared_child,
-                                      shared_clean, shared_untried) > 1  # fmt: skip
+                                      target_count, trigger_options, trigger_settings, shared) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):
                 run = row // robots

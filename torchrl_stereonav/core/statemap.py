@@ -302,7 +302,7 @@ def halves(x0, x1, d0, d1):
 
 
 @numba.njit(**_KERNEL)
-def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, rule=0):
+def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, rule=0, experiments=None):
     """The decision-boundary cut of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
 
     Decision-boundary partitioning (Reynolds 2000), on the TD targets recorded per
@@ -321,12 +321,17 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, ru
     coding (Whiteson, Taylor & Stone 2007) instead: how far the halves' state values
     ``|m_L(b_L) - m_R(b_R)|`` lie apart, whatever actions they prefer. With
     :data:`KS_RULE` it is a statistical test of the two halves (:func:`ks_cut`), with
-    :data:`VARIANCE_RULE` influence times variance (:func:`variance_cut`).
+    :data:`VARIANCE_RULE` influence times variance (:func:`variance_cut`); those two need
+    ``experiments`` (True): with None, the default, their code is not compiled in (a cold
+    start compiles every kernel a call can reach) and asking for them raises.
     """
-    if rule == KS_RULE:
-        return ks_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
-    if rule == VARIANCE_RULE:
-        return variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
+    if experiments is not None:  # (pruned at compile time when None)
+        if rule == KS_RULE:
+            return ks_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
+        if rule == VARIANCE_RULE:
+            return variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count)
+    elif rule > VALUE_RULE:
+        raise ValueError("boundary_cut: the ks and variance rules need experiments=True")
     num_actions = target_sum.shape[0]
     best_score, best_imbalance, best_axis, best_offset = margin, np.inf, -1, 0
     for axis in range(2):
@@ -368,9 +373,9 @@ def boundary_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count, ru
 def ks_statistic(left, right):
     """The two-sample Kolmogorov-Smirnov statistic ``D = max_v |F_L(v) - F_R(v)|`` of two
     samples (sorted in place), ties handled by stepping past every equal value at once."""
-    left.sort()
-    right.sort()
     n, m = left.shape[0], right.shape[0]
+    heapsort(left, n)  # (not ndarray.sort: numba's quicksort costs seconds of compiling per type)
+    heapsort(right, m)
     i = j = 0
     distance = 0.0
     while i < n and j < m:
@@ -642,12 +647,13 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
 
 @numba.njit(**_LEAF)
 def heapsort(values, count):
-    """Sorts ``values[:count]`` (int64) in place, in ``O(count log count)``."""
+    """Sorts ``values[:count]`` (int64 or float64) in place, in ``O(count log count)``."""
     for start in range(count // 2 - 1, -1, -1):
         _sift(values, start, count)
+    root = np.int64(0)  # not the literal 0: that compiles _sift once more
     for end in range(count - 1, 0, -1):
         values[0], values[end] = values[end], values[0]
-        _sift(values, 0, end)
+        _sift(values, root, end)
 
 
 @numba.njit(**_LEAF)
@@ -697,23 +703,26 @@ def share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, t
                 if not known:
                     edges[ne] = v
                     ne += 1
-    edges[:ne].sort()
+    heapsort(edges, ne)
     made = 0
     pair = np.empty(2, dtype=np.int64)
+    # Arguments typed as the other callers type theirs (np.int64 / np.bool_, not literals: a
+    # literal argument compiles the callee once more, a second or more of a cold start each).
+    no_halve, along_d, two = np.bool_(False), np.int64(1), np.int64(2)
     for j in range(ne):
         v = edges[j]
-        cell = 0
+        cell = np.int64(0)
         while cell < cells[run]:
             if boxes[run, cell, 2] < v < boxes[run, cell, 3]:
-                parts = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, False, pair,
-                                   out_clean[made], 1, v - boxes[run, cell, 2])  # fmt: skip
+                parts = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, no_halve, pair,
+                                   out_clean[made], along_d, v - boxes[run, cell, 2])  # fmt: skip
                 if parts < 0:
                     tcounters[run, REFUSED] += 1
                     return made
                 tcounters[run, SPLITS] += 1
                 if tvisits.shape[1] == boxes.shape[1]:  # counting visits: the smaller cell starts again
                     tvisits[run, cell] = 0
-                untried_actions(counts, run, pair, 2, out_untried[made])
+                untried_actions(counts, run, pair, two, out_untried[made])
                 out_parent[made], out_child[made] = pair[0], pair[1]
                 if out_boxes.shape[0] > 0:
                     for i in range(2):
@@ -726,7 +735,7 @@ def share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, t
 
 @numba.njit(**_KERNEL)
 def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
-               children, clean, target_sum, target_count, options, settings):  # fmt: skip
+               children, clean, target_sum, target_count, options, settings, experiments):  # fmt: skip
     """A trigger's split of ``(run, cell)`` with its counters: :func:`split_cell`, counted in
     ``splits`` when it created cells and in ``refused`` at capacity (then 0 is returned).
     A halving split (count-based) restarts the cell's visit count, split or not. A cell
@@ -734,7 +743,9 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
     ``options[7]`` targets per action and half), or stays whole; with
     ``boundary_halve_above`` (``options[10]`` > 0), a cell whose longer side (in pixels of
-    x_left or d', as :func:`halves` measures) exceeds it is halved instead."""
+    x_left or d', as :func:`halves` measures) exceeds it is halved instead. ``experiments``:
+    None, or True for the trigger options whose code is compiled only on request
+    (:func:`boundary_cut`'s ks and variance rules)."""
     axis, offset = -1, 0
     if halve:
         tvisits[run, cell] = 0
@@ -745,7 +756,7 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
             halve = True  # boundary_halve_above: a cell this large is halved instead of cut
         else:
             axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],
-                                        options[9])  # fmt: skip
+                                        options[9], experiments)  # fmt: skip
             if axis < 0:  # no decision boundary: the cell stays whole
                 children[0] = cell
                 return 1

@@ -231,6 +231,9 @@ class SplitTrigger:
         self.boundary_values, self.boundary_rule = boundary_values, boundary_rule
         self.boundary_halve_above, self.loop_halves = boundary_halve_above, loop_halves
         self.shared_d_cuts = shared_d_cuts
+        # True when an option's kernel code is compiled only on request (core.statemap.split_pair's
+        # ``experiments``), None otherwise: a cold start then skips compiling it.
+        self.experiments = True if shared_d_cuts or boundary_rule in ("ks", "variance") else None
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -344,7 +347,7 @@ class SplitTrigger:
             boundary = kernels.boundary_due(visits, self._options, run, cell)  # before split_pair restarts the count
             d0, d1 = int(arrays[1][run, cell, 2]), int(arrays[1][run, cell, 3])
             parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean, target_sum,
-                                       target_count, self._options, self._settings)  # fmt: skip
+                                       target_count, self._options, self._settings, self.experiments)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
                 if boundary and self.boundary_values:

@@ -324,9 +324,9 @@ class OnlineTrainer:
                 q = self.q.array()
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
-                        agent.greedy_prob, self.exploration.untried_bonus, *learner_arrays[:4])  # fmt: skip
+                        agent.greedy_prob, self.exploration.untried_bonus or None, *learner_arrays[:4])  # fmt: skip
                 tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, agent.forgive_untried,
-                        float(agent.untried_value), *pending,
+                        float(agent.untried_value), self.trigger.experiments, *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                         self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
 
