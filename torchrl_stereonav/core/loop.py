@@ -185,7 +185,10 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     else:
         choice_values = np.empty((n, num_actions), dtype=np.float64)
     active[:] = False
-    written = stored = 0
+    # np.int64 / np.bool_ rather than literals below: a literal argument compiles its callee once
+    # more (count_step, choose, first_best, step_row, observe_row), seconds of a cold start.
+    written, stored = np.int64(0), np.int64(0)
+    random_ambiguous = np.bool_(True)
     for step in range(max_steps):
         any_active = False
         for r in range(first_run, last_run):
@@ -244,7 +247,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             if bonus is not None:  # (pruned at compile time when None)
                 tabular.untried_bonus(pending_values, row, counts, run, pending_cell[row], bonus, choice_values)
             pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
-                choice_values, row, explore_keys[run], explore_counters[run], greedy_prob, True)
+                choice_values, row, explore_keys[run], explore_counters[run], greedy_prob, random_ambiguous)
         # 4. Watkins Q(lambda), the robots of a run in turn.
         for row in range(lo, hi):
             run = row // robots
@@ -314,6 +317,7 @@ def greedy_tests(params, motion, start_pose, start_target, d_low, table, q3, tes
     disparity = np.empty(1, dtype=np.float32)
     edges = np.empty((1, 5), dtype=np.float64)
     values = np.empty((1, num_actions), dtype=np.float64)
+    zero, least_bad = np.int64(0), np.bool_(False)  # (not literals: each would compile a callee once more)
     for run in range(runs):
         for i in range(starts):
             pose[0, 0], pose[0, 1], pose[0, 2] = start_pose[i, 0], start_pose[i, 1], start_pose[i, 2]
@@ -323,17 +327,17 @@ def greedy_tests(params, motion, start_pose, start_target, d_low, table, q3, tes
             steps[run, i] = -1
             for t in range(max_steps):
                 actions[run, i, t], lost[run, i, t] = -1, False
-            physics.observe_row(params, pose, target, 0, physical, column_values, disparity, edges)
+            physics.observe_row(params, pose, target, zero, physical, column_values, disparity, edges)
             for t in range(max_steps):
                 cell = statemap.lookup(table, run, physical[0, 0], physical[0, 1], d_low)
                 for a in range(num_actions):
                     values[0, a] = q3[run, cell, a]
                 if random_ties:
-                    action, _, _ = tabular.choose(values, 0, test_keys[run], (t * starts + i) *
-                                                  tabular.DRAWS_PER_DECISION, 1.0, False)  # fmt: skip
+                    action, _, _ = tabular.choose(values, zero, test_keys[run], (t * starts + i) *
+                                                  tabular.DRAWS_PER_DECISION, 1.0, least_bad)  # fmt: skip
                 else:
-                    action, _ = tabular.first_best(values, 0)
-                _, lost[run, i, t], caught, _ = physics.step_row(params, motion, pose, target, env_steps, 0, action,
+                    action, _ = tabular.first_best(values, zero)
+                _, lost[run, i, t], caught, _ = physics.step_row(params, motion, pose, target, env_steps, zero, action,
                                                                  physical, column_values, disparity, edges)  # fmt: skip
                 actions[run, i, t] = action
                 if caught:

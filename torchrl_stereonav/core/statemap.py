@@ -630,7 +630,7 @@ def observe_row(table, fail, succeed, counts, history, states, visits, counters,
             if looping:  # the loop's states and turns are failures
                 for k in range(window):
                     x, dk = states[row, k, 0], grid_row(states[row, k, 1], d_low, table.shape[2])
-                    record(fail, succeed, counts, run, table[run, x, dk], history[row, k], x, dk, True)
+                    record(fail, succeed, counts, run, table[run, x, dk], history[row, k], x, dk, np.bool_(True))
         if looping:
             counters[run, LOOP_TRIGGERS] += 1
             trigger = True
@@ -782,7 +782,7 @@ def observe_rows(table, fail, succeed, counts, history, states, visits, counters
     next_cell, a]`` (no bootstrap where ``terminated``; ``gamma`` = ``settings[0]``),
     read from the table as the step's update left it."""
     max_cells = counts.shape[1]
-    count = 0
+    count = np.int64(0)  # (not the literal 0: that compiles heapsort once more)
     gamma = settings[0]
     for row in range(physical.shape[0]):
         if active[row]:

@@ -253,7 +253,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row],
-                       1, lost_weight > 0)  # fmt: skip
+                       np.int64(1), lost_weight > 0)  # fmt: skip (np.int64: a literal compiles _share once more)
     for row in range(n):  # the updates, in turn
         if not active[row]:
             continue
@@ -293,7 +293,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
-                       own[row], -1, lost_weight > 0)  # fmt: skip
+                       own[row], np.int64(-1), lost_weight > 0)  # fmt: skip
     if status != OK:
         return status, failed_row, failed_entry
     for row in range(n):  # decay, or cut after an exploratory action and at an episode end
