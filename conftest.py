@@ -33,10 +33,13 @@ def pytest_sessionstart(session):
     from torchrl_stereonav.config import PRESETS
     from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts
 
-    for preset in ("paper", "best"):
+    # The presets, and the kernels' second variant with the experiments' code (any option
+    # of SplitTrigger.experiments or the untried bonus compiles all of it).
+    experiments = PRESETS["paper"].replace(shared_d_cuts=True, untried_bonus=1.0)
+    for agent in (PRESETS["paper"], PRESETS["best"], experiments):
         for fused in (True, False):  # the fused loop, and every adapter's kernel
             env = StereoNavEnv(batch_size=[2, 1], seed=[0, 1], max_episode_steps=20)
-            trainer = OnlineTrainer(env, PRESETS[preset])
+            trainer = OnlineTrainer(env, agent)
             trainer.run(episodes=1, fused=fused)
     config = trainer.base_env.config
     starts = evaluation_starts(config, 2)

@@ -125,11 +125,10 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     calls on disjoint groups of runs may run at the same time (the kernel releases the
     GIL), and runs never interact, so the groups give what one call on all runs gives.
 
-    ``bonus``: the exploration rule's ``untried_bonus``, or None for the paper's rule.
-    ``experiments``: True for the trigger options whose code is compiled only on request
-    (``shared_d_cuts``, the ks and variance rules: ``SplitTrigger.experiments``), None
-    without (the kernel is then compiled without that code, and without the bonus's when
-    ``bonus`` is None).
+    ``bonus``: the exploration rule's ``untried_bonus`` (0: none), or None without
+    ``experiments``. ``experiments``: True for the options whose code is compiled only on
+    request (``shared_d_cuts``, the ks and variance rules: ``SplitTrigger.experiments``; the
+    untried bonus), None without: the kernel is then compiled without that code.
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,

@@ -322,11 +322,15 @@ class OnlineTrainer:
                 before = counter.clone()
                 frames_before = self._frames.numpy().copy()
                 q = self.q.array()
+                # The experiments' kernel code (SplitTrigger.experiments, the untried bonus) is
+                # compiled into a second variant of the kernel, only when one is on.
+                experiments = True if self.trigger.experiments or self.exploration.untried_bonus > 0 else None
+                bonus = self.exploration.untried_bonus if experiments else None
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
-                        agent.greedy_prob, self.exploration.untried_bonus or None, *learner_arrays[:4])  # fmt: skip
+                        agent.greedy_prob, bonus, *learner_arrays[:4])  # fmt: skip
                 tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, agent.forgive_untried,
-                        float(agent.untried_value), self.trigger.experiments, *pending,
+                        float(agent.untried_value), experiments, *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                         self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
 
