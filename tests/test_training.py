@@ -442,6 +442,8 @@ def test_the_same_loop_learns_with_a_network_in_place_of_the_table():
     t.run(frames=40)
     resumed.run(frames=40)
     assert all(torch.equal(a, b) for a, b in zip(net.parameters(), other.parameters()))
+    with pytest.raises(ValueError, match="untried_bonus reads the map's experience counts"):
+        OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(untried_bonus=10.0), q_module=q)
 
 
 def test_run_arguments():
