@@ -285,18 +285,30 @@ def cut_box(fail, succeed, x0, x1, d0, d1):
     return parts[:count]
 
 
+@numba.njit(**_LEAF)
+def halving(x0, x1, d0, d1):
+    """The cut that halves a box across its longer side (x on a tie), ``(axis, offset)``
+    from the box's low edge; ``(-1, 0)`` for a one-by-one box."""
+    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
+        return 0, (x1 - x0) // 2
+    if d1 - d0 > 1:
+        return 1, (d1 - d0) // 2
+    return -1, 0
+
+
 @numba.njit(**_KERNEL)
 def halves(x0, x1, d0, d1):
-    """The two halves of a box across its longer side (x on a tie); the box itself for a
+    """The two halves of a box across its longer side (:func:`halving`); the box itself for a
     one-by-one box (count-based splitting, AdaQL)."""
     parts = np.empty((2, 4), dtype=np.int64)
     for i in range(2):
         parts[i, 0], parts[i, 1], parts[i, 2], parts[i, 3] = x0, x1, d0, d1
-    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
-        parts[0, 1] = parts[1, 0] = (x0 + x1) // 2
+    axis, offset = halving(x0, x1, d0, d1)
+    if axis == 0:
+        parts[0, 1] = parts[1, 0] = x0 + offset
         return parts
-    if d1 - d0 > 1:
-        parts[0, 3] = parts[1, 2] = (d0 + d1) // 2
+    if axis == 1:
+        parts[0, 3] = parts[1, 2] = d0 + offset
         return parts
     return parts[:1]
 
@@ -403,14 +415,14 @@ def ks_cut(target_sum, target_count, x0, x1, d0, d1, critical, min_count):
     above ``critical`` wins (``x`` on a tie). The samples are per state means, not every
     return: the trigger keeps sums and counts."""
     best_score, best_axis, best_offset = critical, -1, 0
+    left = np.empty((x1 - x0) * (d1 - d0))  # scratch, refilled per candidate and action
+    right = np.empty((x1 - x0) * (d1 - d0))
     for axis in range(2):
         size = x1 - x0 if axis == 0 else d1 - d0
         if size < 2:
             continue
         offset = size // 2
         for a in range(target_sum.shape[0]):
-            left = np.empty((x1 - x0) * (d1 - d0))
-            right = np.empty((x1 - x0) * (d1 - d0))
             n = m = 0
             for x in range(x0, x1):
                 for d in range(d0, d1):
@@ -443,7 +455,7 @@ def variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
     (its undiscounted occupancy: Munos & Moore compute a discounted influence from a
     model, which the trigger does not keep). With ``min_count`` or more states with
     targets and ``share * sqrt(variance)`` above ``margin`` (reward units) the cell is
-    halved across its longer side, at :func:`halves`' midpoint."""
+    halved across its longer side (:func:`halving`)."""
     num_actions = target_sum.shape[0]
     total = 0.0
     for a in range(num_actions):
@@ -472,11 +484,7 @@ def variance_cut(target_sum, target_count, x0, x1, d0, d1, margin, min_count):
     variance = max(square / weight - mean * mean, 0.0)
     if weight / total * math.sqrt(variance) <= margin:
         return -1, 0
-    if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
-        return 0, (x1 - x0) // 2
-    if d1 - d0 > 1:
-        return 1, (d1 - d0) // 2
-    return -1, 0
+    return halving(x0, x1, d0, d1)
 
 
 @numba.njit(**_LEAF)
