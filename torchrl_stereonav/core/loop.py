@@ -37,7 +37,7 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 
 @numba.njit(**_KERNEL)
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
-                     tvisits, tcounters, robots, run, cell, halve, forgive_clean, forgive_untried, untried_value,
+                     tvisits, tcounters, robots, run, cell, cuts, forgive_clean, forgive_untried, untried_value,
                      children, clean, untried, target_sum, target_count, trigger_options, trigger_settings,
                      shared):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
@@ -50,9 +50,11 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
     ``shared_d_cuts`` (``trigger_options[12]``) the split's new d' edges then cut the other
     cells of the run, each cut followed the same way, in order. Returns the number of parts
     of the key's split (0: refused)."""
-    boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts the count
+    boundary = False  # a halving run (cuts None) never cuts at a decision boundary: the config refuses both
+    if cuts is not None:  # (pruned at compile time when None)
+        boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts it
     d0, d1 = boxes[run, cell, 2], boxes[run, cell, 3]
-    n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
+    n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, cuts,
                             children, clean, target_sum, target_count, trigger_options, trigger_settings,
                             shared)  # fmt: skip (shared: None, or the experiments' scratch)
     if n > 1:
@@ -60,18 +62,19 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
         if forgive_untried:
             statemap.untried_actions(counts, run, children, n, untried)
         tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried, untried_value)
-        if boundary and trigger_options[8]:
-            tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
+        if cuts is not None:  # (pruned at compile time when None)
+            if boundary and trigger_options[8]:
+                tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
                             counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
         if shared is not None and trigger_options[12]:  # (the code is pruned at compile time when None)
             shared_parent, shared_child, shared_clean, shared_untried = shared
-            cuts = statemap.share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run,
+            made = statemap.share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run,
                                          d0, d1, children, n, shared_parent, shared_child, shared_clean,
                                          shared_untried, np.empty((0, 2, 4), dtype=np.int64))  # fmt: skip
             pair = np.empty(2, dtype=np.int64)
             two = np.int64(2)  # not a literal: that would compile inherit and clear_cells once more
-            for k in range(cuts):
+            for k in range(made):
                 pair[0], pair[1] = shared_parent[k], shared_child[k]
                 tabular.inherit(q3, run, pair[0], pair, two, shared_clean[k], forgive_clean, shared_untried[k],
                                 forgive_untried, untried_value)  # fmt: skip
@@ -113,7 +116,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 q, q3, explore_keys, explore_counters, greedy_prob, bonus,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
                 history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
-                halve, forgive_clean, forgive_untried, untried_value, experiments,
+                cuts, forgive_clean, forgive_untried, untried_value, experiments,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
                 robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
@@ -128,7 +131,9 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     ``bonus``: the exploration rule's ``untried_bonus`` (0: none), or None without
     ``experiments``. ``experiments``: True for the options whose code is compiled only on
     request (``shared_d_cuts``, the ks and variance rules: ``SplitTrigger.experiments``; the
-    untried bonus), None without: the kernel is then compiled without that code.
+    untried bonus), None without: the kernel is then compiled without that code. ``cuts``:
+    None for a count-based run (``split_visits``: every split halves), True otherwise; the
+    halving variant compiles without the list and boundary cuts (:func:`statemap.split_cell`).
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
@@ -271,13 +276,13 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            if not (halve or statemap.boundary_due(tvisits, trigger_options, run, parent)
+            if not (cuts is None or statemap.boundary_due(tvisits, trigger_options, run, parent)
                     or statemap.may_split(counts, run, parent)):  # fmt: skip
                 # Nothing to cut (split_cell would say so too): a leaf check, since calling
                 # split_and_follow costs a reference count per array, ~2 us per trigger.
                 continue
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
-                                      trace_value, trace_length, tvisits, tcounters, robots, run, parent, halve,
+                                      trace_value, trace_length, tvisits, tcounters, robots, run, parent, cuts,
                                       forgive_clean, forgive_untried, untried_value, children, clean, untried, target_sum,
                                       target_count, trigger_options, trigger_settings, shared) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps

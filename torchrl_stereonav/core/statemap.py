@@ -512,11 +512,15 @@ def untried_actions(counts, run, children, count, out):
 
 
 @numba.njit(**_KERNEL)
-def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean,
+def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, cuts, children, clean,
                cut_axis=-1, cut_offset=0):  # fmt: skip
-    """Splits ``cell`` of ``run`` by its experience lists (:func:`cut_box`), or in
-    :func:`halves` with ``halve``, or in two at ``cut_offset`` along ``cut_axis`` (0:
-    ``x``, 1: ``d'``; a :func:`boundary_cut`) when that is >= 0.
+    """Splits ``cell`` of ``run`` in two at ``cut_offset`` along ``cut_axis`` (0: ``x``,
+    1: ``d'``; a :func:`boundary_cut`) when that is >= 0, otherwise by its experience
+    lists (:func:`cut_box`) with ``cuts`` True, or in :func:`halves` with ``cuts`` None.
+
+    None is a type of its own to numba, which prunes the ``is None`` tests at compile
+    time: the halving variant (a count-based run's) compiles without :func:`cut_box`, and
+    with it the list cuts' code (about a second of a cold start).
 
     The first part (lowest ``x``, then lowest ``d'``) keeps the parent's id, the others
     get the next free ids. Writes the parts' ids to ``children`` and, per part and
@@ -533,7 +537,7 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, h
             parts[0, 1] = parts[1, 0] = x0 + cut_offset
         else:
             parts[0, 3] = parts[1, 2] = d0 + cut_offset
-    elif halve:
+    elif cuts is None:  # (the list cut below is pruned at compile time in this variant)
         parts = halves(x0, x1, d0, d1)
     elif may_split(counts, run, cell):
         parts = cut_box(fail[run], succeed[run], x0, x1, d0, d1)
@@ -716,13 +720,13 @@ def share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, t
     pair = np.empty(2, dtype=np.int64)
     # Arguments typed as the other callers type theirs (np.int64 / np.bool_, not literals: a
     # literal argument compiles the callee once more, a second or more of a cold start each).
-    no_halve, along_d, two = np.bool_(False), np.int64(1), np.int64(2)
+    cuts, along_d, two = np.bool_(True), np.int64(1), np.int64(2)
     for j in range(ne):
         v = edges[j]
         cell = np.int64(0)
         while cell < cells[run]:
             if boxes[run, cell, 2] < v < boxes[run, cell, 3]:
-                parts = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, no_halve, pair,
+                parts = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, cuts, pair,
                                    out_clean[made], along_d, v - boxes[run, cell, 2])  # fmt: skip
                 if parts < 0:
                     tcounters[run, REFUSED] += 1
@@ -742,7 +746,7 @@ def share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, t
 
 
 @numba.njit(**_KERNEL)
-def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, halve,
+def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, cuts,
                children, clean, target_sum, target_count, options, settings, experiments):  # fmt: skip
     """A trigger's split of ``(run, cell)`` with its counters: :func:`split_cell`, counted in
     ``splits`` when it created cells and in ``refused`` at capacity (then 0 is returned).
@@ -751,24 +755,26 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
     ``options[7]`` targets per action and half), or stays whole; with
     ``boundary_halve_above`` (``options[10]`` > 0), a cell whose longer side (in pixels of
-    x_left or d', as :func:`halves` measures) exceeds it is halved instead. ``experiments``:
-    None, or True for the trigger options whose code is compiled only on request
-    (:func:`boundary_cut`'s ks and variance rules)."""
+    x_left or d', as :func:`halves` measures) exceeds it is halved instead. ``cuts``: None
+    for a count-based (halving) run, True otherwise: the halving variant compiles without
+    the list and boundary cuts (:func:`split_cell`). ``experiments``: None, or True
+    for the trigger options whose code is compiled only on request (:func:`boundary_cut`'s
+    ks and variance rules)."""
     axis, offset = -1, 0
-    if halve:
+    if cuts is None:  # a halving run (the boundary code below is pruned at compile time)
         tvisits[run, cell] = 0
     elif boundary_due(tvisits, options, run, cell):
         tvisits[run, cell] = 0
         x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
         if options[10] > 0 and max(x1 - x0, d1 - d0) > options[10]:
-            halve = True  # boundary_halve_above: a cell this large is halved instead of cut
+            axis, offset = halving(x0, x1, d0, d1)  # boundary_halve_above: a cell this large is halved
         else:
             axis, offset = boundary_cut(target_sum[run], target_count[run], x0, x1, d0, d1, settings[1], options[7],
                                         options[9], experiments)  # fmt: skip
             if axis < 0:  # no decision boundary: the cell stays whole
                 children[0] = cell
                 return 1
-    n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, halve, children, clean, axis,
+    n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, cuts, children, clean, axis,
                    offset)  # fmt: skip
     if n < 0:
         tcounters[run, REFUSED] += 1

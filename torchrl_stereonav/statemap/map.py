@@ -385,7 +385,7 @@ class HybridStateMap(nn.Module):
             raise ValueError(f"cell must be an id in [0, {count - 1}], got {cell!r}")
         children = np.empty(self.max_cells, dtype=np.int64)
         clean = np.empty((self.max_cells, self.num_actions), dtype=np.bool_)
-        parts = kernels.split_cell(*self.arrays(), run, cell, halve, children, clean)
+        parts = kernels.split_cell(*self.arrays(), run, cell, None if halve else True, children, clean)
         if parts < 0:
             raise MapFullError(
                 f"splitting cell {cell} (run {run}) would exceed max_cells={self.max_cells}; build the map with a "

@@ -330,7 +330,7 @@ class SplitTrigger:
         Returns the results of the splits that created cells.
         """
         results = []
-        halve = self.split_visits is not None
+        cuts_arg = None if self.split_visits is not None else True  # split_pair's cuts: None for a halving run
         arrays, counters = self.map.arrays(), self.counters.numpy()
         visits = (self.visits if self.visits is not None else self._no_visits).numpy()
         target_sum, target_count = self._targets()
@@ -346,7 +346,7 @@ class SplitTrigger:
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
             boundary = kernels.boundary_due(visits, self._options, run, cell)  # before split_pair restarts the count
             d0, d1 = int(arrays[1][run, cell, 2]), int(arrays[1][run, cell, 3])
-            parts = kernels.split_pair(*arrays, visits, counters, run, cell, halve, children, clean, target_sum,
+            parts = kernels.split_pair(*arrays, visits, counters, run, cell, cuts_arg, children, clean, target_sum,
                                        target_count, self._options, self._settings, self.experiments)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))

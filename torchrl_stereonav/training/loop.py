@@ -312,7 +312,9 @@ class OnlineTrainer:
                                    len(fused_loop.RECORD_FIELDS))) for first, last in groups]  # fmt: skip
         transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
         agent = self.agent
-        halve, goal = agent.split_visits is not None, target.numpy()
+        # None for a count-based (halving) run: the kernels then compile without the list and
+        # boundary cuts it never makes (core.statemap.split_cell), seconds of a cold start.
+        cuts, goal = (None if agent.split_visits is not None else True), target.numpy()
         refused = self.trigger.refused.clone()
         learner_arrays = self.learner.arrays()
         shares = [learner_arrays[4]] + self._thread_shares(learner_arrays[4], num_groups - 1)
@@ -329,7 +331,7 @@ class OnlineTrainer:
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
                         agent.greedy_prob, bonus, *learner_arrays[:4])  # fmt: skip
-                tail = (*learner_arrays[5:], *self.trigger.arrays(), halve, agent.forgive_clean, agent.forgive_untried,
+                tail = (*learner_arrays[5:], *self.trigger.arrays(), cuts, agent.forgive_clean, agent.forgive_untried,
                         float(agent.untried_value), experiments, *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                         self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
