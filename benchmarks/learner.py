@@ -23,12 +23,15 @@ One run of this script writes one JSON with, on this machine:
 * with ``--figure6``: the Figure 6 recipe (paper preset, seeds 0-63, 400 episodes +
   100 tests each) end to end in one process, its process and recipe (``wall_seconds``)
   times; the README's first command (8 seeds, best preset) the same way; and a process
-  that only imports what the recipes import, the floor under both (``--repeats`` each).
+  that only imports what the recipes import, the floor under both (``--repeats`` each);
+* with ``--cold``: the README's first command once with an empty JIT cache (a new
+  ``NUMBA_CACHE_DIR``: compiling included, as in a fresh clone), and whether its results
+  (``runs`` and ``summary``) are those of a run with the cache warm.
 
 Timings exclude compiling: every kernel is called once first (the on-disk JIT cache
 makes later processes skip it). Each rate is the best of ``--repeats`` windows.
 
-    python benchmarks/learner.py --out results/learner.json --figure6
+    python benchmarks/learner.py --out results/learner.json --figure6 --cold
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +56,8 @@ from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_start
 
 TARGETS = {"fused_runs_seconds": 1.5, "fused_runs_steps_per_s": 2e6, "ratio_to_plain_python": 10.0,
            "fused_big_batch_steps_per_s": 5e6, "pipeline_b1_steps_per_s": 3000, "greedy_tests_seconds": 1.0,
-           "cost_ratio": 1.5, "figure6_recipe_seconds": 5.0, "first_command_process_seconds": 6.0}  # fmt: skip
+           "cost_ratio": 1.5, "figure6_recipe_seconds": 5.0, "first_command_process_seconds": 6.0,
+           "first_command_empty_cache_seconds": 25.0}  # fmt: skip
 
 
 @dataclass
@@ -71,6 +76,7 @@ class Config:
     repeats: int = field(default=3, metadata={"help": "windows per figure (the best is reported)"})
     figure6: bool = field(default=False, metadata={"help": "also time the Figure 6 recipe on seeds 0-63"})
     figure6_out: Path = field(default=Path("runs/figure6_seeds_0_63"), metadata={"help": "its output directory"})
+    cold: bool = field(default=False, metadata={"help": "also time the first command with an empty JIT cache"})
 
 
 def preset(agent: str, n_x: int | None = None) -> AgentConfig:
@@ -117,19 +123,34 @@ def greedy_tests_seconds(runs: int, starts: int) -> float:
 _IMPORTS = "torchrl_stereonav.experiment, torchrl_stereonav.cli, matplotlib.pyplot"
 
 
-def process_seconds(recipe: Path | None, *args: str) -> tuple[float, float | None]:
+def process_seconds(recipe: Path | None, *args: str, env: dict | None = None) -> tuple[float, float | None]:
     """A fresh process's wall seconds running ``recipe`` (``--overwrite --no-progress``) and
     the recipe's own ``wall_seconds`` (results.json); with no recipe, only importing what
-    it imports (:data:`_IMPORTS`), the floor under every recipe's process time."""
+    it imports (:data:`_IMPORTS`), the floor under every recipe's process time. ``env``:
+    the process's environment (default: this one's)."""
     command = [sys.executable, str(recipe), *args, "--overwrite", "--no-progress"] if recipe is not None else \
         [sys.executable, "-c", f"import {_IMPORTS}"]  # fmt: skip
     started = time.perf_counter()
-    subprocess.run(command, check=True, capture_output=True)
+    subprocess.run(command, check=True, capture_output=True, env=env)
     seconds = time.perf_counter() - started
     if recipe is None:
         return seconds, None
     out = Path(args[args.index("--out") + 1])
     return seconds, json.loads((out / "results.json").read_text())["wall_seconds"]
+
+
+def cold_first_command(recipe: Path, out: Path) -> dict:
+    """The README's first command from an empty JIT cache (a new ``NUMBA_CACHE_DIR``, as in a
+    fresh clone) and again with the cache it filled: both process times, and whether the
+    two give the same ``runs`` and ``summary`` (compiling must change no result)."""
+    with tempfile.TemporaryDirectory(prefix="numba_cache_") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        cold, _ = process_seconds(recipe, "--out", str(out / "cold"), env=env)
+        warm, _ = process_seconds(recipe, "--out", str(out / "warm"), env=env)
+    results = [json.loads((out / name / "results.json").read_text()) for name in ("cold", "warm")]
+    same = all(results[0][key] == results[1][key] for key in ("runs", "summary"))
+    return {"seeds": "0-7", "preset": "best", "process_seconds": cold, "warm_process_seconds": warm,
+            "same_results_as_warm": same}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -184,6 +205,9 @@ def main(argv: list[str] | None = None) -> dict:
         result["first_command"] = {"seeds": "0-7", "preset": "best", "process_seconds": [p for p, _ in first],
                                    "recipe_seconds": [r for _, r in first]}  # fmt: skip
         result["imports_only"] = {"modules": _IMPORTS, "process_seconds": [p for p, _ in imports]}
+    if args.cold:
+        recipe = Path(__file__).resolve().parent.parent / "recipes" / "state_map.py"
+        result["first_command_empty_cache"] = cold_first_command(recipe, args.figure6_out.with_name("first_command"))
     write_json(args.out, result)
     return result
 
