@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -132,3 +133,42 @@ def test_kernel_caches_are_stamped_with_every_kernel_file(tmp_path):
     spec.loader.exec_module(elsewhere)
     assert not isinstance(elsewhere.f._cache._impl.locator, core._WholeCoreStamp)
     assert isinstance(elsewhere.f, numba.core.registry.CPUDispatcher)
+
+
+def test_every_kernel_saves_and_loads_its_cache_files_under_a_lock(tmp_path):
+    """numba's cache save is an unlocked read-modify-write of the kernel's index (numba issue
+    #10128): two processes compiling two variants of one kernel could leave an entry naming
+    the other's data file. Every kernel of the core is on the locked cache file, and a save
+    waits while another holder has the folder's lock; a kernel elsewhere keeps numba's own."""
+    import threading
+
+    import fcntl
+    import numba
+    from numba.core import caching
+
+    from torchrl_stereonav import core
+    from torchrl_stereonav.core import loop, physics, rng, statemap, tabular
+
+    kernels = [v for m in (loop, physics, rng, statemap, tabular) for v in vars(m).values()
+               if isinstance(v, numba.core.registry.CPUDispatcher) and v.__module__ == m.__name__]  # fmt: skip
+    assert len(kernels) > 60 and loop.train_chunk in kernels and statemap.split_cell in kernels
+    assert all(isinstance(k._cache._cache_file, core._LockedIndexDataCacheFile) for k in kernels)
+    plain_class = getattr(caching, "IndexDataCacheFile", None) or getattr(caching, "_IndexDataCacheFile")
+    files = core._LockedIndexDataCacheFile(plain_class(str(tmp_path), "kernel", "stamp"))
+    holder = os.open(tmp_path / core.LOCK_NAME, os.O_RDWR | os.O_CREAT)
+    fcntl.flock(holder, fcntl.LOCK_EX)  # another process compiling
+    saving = threading.Thread(target=files.save, args=(("sig", "target"), b"compiled"))
+    saving.start()
+    saving.join(0.3)
+    assert saving.is_alive() and not (tmp_path / "kernel.nbi").exists()  # it waits for the lock
+    os.close(holder)
+    saving.join(10)
+    assert not saving.is_alive() and files.load(("sig", "target")) == b"compiled"
+    assert files.load(("other", "target")) is None
+    module = tmp_path / "elsewhere_locked.py"
+    module.write_text("import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return x\n")
+    spec = importlib.util.spec_from_file_location("elsewhere_locked", module)
+    elsewhere = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(elsewhere)
+    core.lock_caches(vars(elsewhere))
+    assert type(elsewhere.f._cache._cache_file) is plain_class

@@ -21,10 +21,19 @@ step-by-step pipeline disagreed after an edit). Kernels of this package are ther
 cached under the stamp of all its kernel files together (:func:`core_stamp`): any change
 to any of them recompiles them all, in a source checkout, after an upgrade, and under
 ``NUMBA_CACHE_DIR`` alike.
+
+numba's cache files are not safe for processes that compile at the same time (numba issue
+#10128): saving reads the function's index, adds an entry and writes it back, unlocked, so two
+processes compiling two variants of one kernel (the pytest-xdist workers, a sweep's pool)
+can leave an index entry that names the other variant's data file, and a later process
+would run the wrong variant for its arguments. Every kernel of this package therefore reads
+and writes its cache files under a lock of its cache folder (:func:`lock_caches`; ``fcntl``,
+so on POSIX systems: elsewhere the files are numba's own).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import warnings
@@ -33,7 +42,7 @@ import numpy as np
 import torch
 from numba.core import caching as _numba_caching
 
-__all__ = ["as_array", "core_stamp"]
+__all__ = ["as_array", "core_stamp", "lock_caches"]
 
 _CORE_DIR = os.path.dirname(os.path.abspath(__file__))
 
@@ -86,6 +95,64 @@ def _install_locators() -> None:
 
 
 _install_locators()
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX (Windows): numba's own, unlocked files
+    fcntl = None
+
+LOCK_NAME = "torchrl_stereonav.lock"  # in each cache folder
+
+
+@contextlib.contextmanager
+def _cache_lock(folder: str, exclusive: bool):
+    """An ``flock`` of ``folder``'s :data:`LOCK_NAME`: exclusive to write, shared to read.
+    Without ``fcntl``, or where the lock file cannot be opened (a read-only folder, which
+    nobody writes), no lock."""
+    handle = None
+    if fcntl is not None:
+        try:
+            handle = os.open(os.path.join(folder, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError:
+            handle = None
+    try:
+        if handle is not None:
+            fcntl.flock(handle, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        if handle is not None:
+            os.close(handle)  # (closing releases the lock)
+
+
+class _LockedIndexDataCacheFile(_numba_class("IndexDataCacheFile")):
+    """numba's index and data files of one kernel, saved under an exclusive lock of their
+    folder and loaded under a shared one: a save's read-modify-write of the index and its
+    data file are one step to any other process, and a load never sees an index entry
+    before its data."""
+
+    def __init__(self, plain) -> None:  # noqa: D107 - takes over a plain cache file's settings
+        self.__dict__.update(plain.__dict__)
+
+    def save(self, key, data):
+        os.makedirs(self._cache_path, exist_ok=True)
+        with _cache_lock(self._cache_path, exclusive=True):
+            super().save(key, data)
+
+    def load(self, key):
+        with _cache_lock(self._cache_path, exclusive=False):
+            return super().load(key)
+
+
+def lock_caches(namespace: dict) -> None:
+    """Puts every cached kernel (numba dispatcher) of a module's ``namespace`` on
+    :class:`_LockedIndexDataCacheFile`; each ``core`` module calls it on its ``globals()``
+    after its kernels. Kernels of other modules and packages are left as they are."""
+    for value in namespace.values():
+        cache = getattr(value, "_cache", None)
+        plain = getattr(cache, "_cache_file", None)
+        if plain is not None and not isinstance(plain, _LockedIndexDataCacheFile) and \
+                os.path.dirname(os.path.abspath(value.py_func.__code__.co_filename)) == _CORE_DIR:  # fmt: skip
+            cache._cache_file = _LockedIndexDataCacheFile(plain)
 
 
 def as_array(value: torch.Tensor, dtype, *shape: int) -> np.ndarray:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from torchrl_stereonav.core import physics, statemap, tabular
+from torchrl_stereonav.core import lock_caches, physics, statemap, tabular
 
 __all__ = ["RECORD_FIELDS", "TRANSITION_FIELDS", "count_step", "greedy_tests", "train_chunk"]
 
@@ -347,3 +347,6 @@ def greedy_tests(params, motion, start_pose, start_target, d_low, table, q3, tes
                 if caught:
                     steps[run, i] = t + 1
                     break
+
+
+lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

@@ -17,6 +17,7 @@ import math
 import numba
 import numpy as np
 
+from torchrl_stereonav.core import lock_caches
 from torchrl_stereonav.core.rng import uniform
 
 __all__ = ["START_CANDIDATES", "observe_rows", "reset_rows", "step_rows", "task_params", "transition_rows"]
@@ -420,3 +421,6 @@ def with_direction(pose):
         out[i, 0], out[i, 1], out[i, 2] = pose[i, 0], pose[i, 1], pose[i, 2]
         out[i, 3], out[i, 4] = direction(pose[i, 2])
     return out
+
+
+lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

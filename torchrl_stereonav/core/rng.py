@@ -17,6 +17,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from torchrl_stereonav.core import lock_caches
+
 __all__ = ["EXPLORATION_STREAM", "START_STREAM", "TEST_STREAM", "stream_key", "stream_keys", "uniform"]
 
 START_STREAM = 0
@@ -68,3 +70,6 @@ def uniform(key, counter):
     z = _mix64(key + (np.uint64(counter) + _ONE) * _GOLDEN)
     return np.float64(z >> _S11) * _TO_UNIT
 
+
+
+lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

@@ -21,6 +21,8 @@ import math
 import numba
 import numpy as np
 
+from torchrl_stereonav.core import lock_caches
+
 __all__ = ["boundary_cut", "boundary_due", "cut_box", "lookup_rows", "record_rows", "split_cell"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
@@ -828,3 +830,6 @@ def alternating_rows(history):
     for row in range(history.shape[0]):
         out[row] = alternating(history, row)
     return out
+
+
+lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

@@ -14,6 +14,7 @@ import math
 import numba
 import numpy as np
 
+from torchrl_stereonav.core import lock_caches
 from torchrl_stereonav.core.rng import uniform
 
 __all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_rows", "untried_bonus", "untried_bonus_rows"]
@@ -363,3 +364,6 @@ def start_at_targets(q3, target_sum, target_count, boxes, run, children, count, 
                     n += target_count[run, a, x, d]
             if n >= min_count:
                 q3[run, child, a] = total / n
+
+
+lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)
