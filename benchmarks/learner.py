@@ -12,6 +12,11 @@ One run of this script writes one JSON with, on this machine:
 * ``fused_big_batch``: one run of B = 4096, learning steps/s (``_best_static``: the same on
   the static 10 x 7 grid: the ``best`` preset's 4096 robots, halving a cell every 100 of their
   visits, fill its one map to its 4,096-cell capacity within 400-600 steps);
+* ``big_batch_floor``: what the same B = 4096 costs without the learner, on one core: the
+  env's physics alone (each robot steps, and restarts when its episode ends), and the
+  physics with the map lookup and the paper's action rule on the trained table (the same
+  kernels, in a loop of their own here; no Q(lambda), no trigger, no records): the floor
+  under ``fused_big_batch``;
 * ``pipeline_b1``: one run of B = 1 stepped through the TorchRL pipeline
   (``run(fused=False)``: env step, quantizer, policy modules, learner, trigger);
 * ``greedy_tests``: 32 runs x 300 starts in one kernel call;
@@ -45,12 +50,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import plain_python  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig  # noqa: E402
+from torchrl_stereonav.core import physics, statemap, tabular  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts  # noqa: E402
 
@@ -99,6 +108,58 @@ def big_batch_rate(robots: int, steps: int, agent: str = "best", n_x: int | None
     started = time.perf_counter()
     trainer.run(frames=robots * steps)
     return robots * steps / (time.perf_counter() - started)
+
+
+@numba.njit(cache=True)
+def _floor_steps(params, motion, pose, target, start, steps, keys, counters, loop_steps, table, d_low, q3,
+                 explore_keys, explore_counters, greedy_prob, act):  # fmt: skip
+    """``loop_steps`` steps of every robot of one run: the physics, and restarts (with
+    ``act``: the map lookup and the action rule choose each action; else a fixed cycle)."""
+    n = pose.shape[0]
+    physical = np.empty((n, 2), dtype=np.int64)
+    column_values = np.empty((n, 3), dtype=np.int64)
+    disparity = np.empty(n, dtype=np.float32)
+    edges = np.empty((n, 5), dtype=np.float64)
+    values = np.empty((n, motion.shape[0]), dtype=np.float64)
+    action = np.zeros(n, dtype=np.int64)
+    run, training = np.int64(0), np.bool_(True)
+    total = 0.0
+    for t in range(loop_steps):
+        for row in range(n):
+            reward, _, caught, truncated = physics.step_row(params, motion, pose, target, steps, row, action[row],
+                                                            physical, column_values, disparity, edges)  # fmt: skip
+            total += reward
+            if caught or truncated:
+                counters[run], _ = physics.reset_row(params, keys[run], counters[run], row, pose, target, start, steps)
+                physics.observe_row(params, pose, target, row, physical, column_values, disparity, edges)
+            if act:
+                cell = statemap.lookup(table, run, physical[row, 0], physical[row, 1], d_low)
+                for a in range(motion.shape[0]):
+                    values[row, a] = q3[run, cell, a]
+                action[row], _, explore_counters[run] = tabular.choose(values, np.int64(row), explore_keys[run],
+                                                                       explore_counters[run], greedy_prob, training)  # fmt: skip
+            else:
+                action[row] = (t + row) % motion.shape[0]
+    return total
+
+
+def big_batch_floor(robots: int, steps: int) -> dict:
+    """Robot-steps/s of :func:`_floor_steps` at B = ``robots``, after the best_static learner's
+    first episodes (its table and the env's state): physics alone, and with the action rule."""
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=0), PRESETS["best_static"])
+    trainer.run(frames=robots * max(steps // 10, 1))
+    sim = trainer.base_env.arrays()
+    head = tuple(a.copy() for a in sim)  # the floor steps its own copy of the env
+    rest = (trainer.quantizer.map.arrays()[0], trainer.quantizer.d_low, trainer.q.array(),
+            trainer.exploration.keys.numpy().view(np.uint64), trainer.exploration.counters.numpy().copy(),
+            trainer.agent.greedy_prob)  # fmt: skip
+    rates = {}
+    for name, act in (("physics_steps_per_s", False), ("physics_and_action_rule_steps_per_s", True)):
+        _floor_steps(*head, 1, *rest, act)  # compile (or load)
+        started = time.perf_counter()
+        _floor_steps(*head, steps, *rest, act)
+        rates[name] = robots * steps / (time.perf_counter() - started)
+    return rates
 
 
 def pipeline_rate(steps: int) -> float:
@@ -157,7 +218,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_config(Config, argv, description=__doc__.splitlines()[0])
     best = lambda f: min(f() for _ in range(args.repeats))  # noqa: E731
     # Compile (or load) every kernel first.
-    fused_runs(2, 2), big_batch_rate(8, 2), pipeline_rate(10), greedy_tests_seconds(2, 4)
+    fused_runs(2, 2), big_batch_rate(8, 2), big_batch_floor(8, 2), pipeline_rate(10), greedy_tests_seconds(2, 4)
     plain_steps, plain = 0, 0.0
     for _ in range(args.repeats):  # best of the windows, as for every other row
         started = time.perf_counter()
@@ -170,6 +231,7 @@ def main(argv: list[str] | None = None) -> dict:
     static = [min(fused_runs(args.runs, args.episodes, "best_static", n_x) for _ in range(args.repeats))
               for n_x in (10, 320)]  # fmt: skip
     big = max(big_batch_rate(args.big_batch, args.big_steps) for _ in range(args.repeats))
+    floors = [big_batch_floor(args.big_batch, args.big_steps) for _ in range(args.repeats)]
     big_static = [max(big_batch_rate(args.big_batch, args.big_steps, "best_static", n_x) for _ in range(args.repeats))
                   for n_x in (10, 320)]  # fmt: skip
     result = {
@@ -183,6 +245,7 @@ def main(argv: list[str] | None = None) -> dict:
                                   "ratio_to_plain_python": steps / one_thread / plain},
         "fused_big_batch": {"robots": args.big_batch, "steps_per_s": big},
         "fused_big_batch_best_static": {"robots": args.big_batch, "steps_per_s": big_static[0]},
+        "big_batch_floor": {"robots": args.big_batch, "threads": 1, **{k: max(f[k] for f in floors) for k in floors[0]}},
         "pipeline_b1": {"steps_per_s": max(pipeline_rate(args.pipeline_steps) for _ in range(args.repeats))},
         "greedy_tests": {"runs": args.test_runs, "starts": args.test_starts,
                          "seconds": best(lambda: greedy_tests_seconds(args.test_runs, args.test_starts))},

@@ -44,6 +44,8 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     assert plain["steps"] >= 400 and result["pipeline_b1"]["steps_per_s"] > 0
     assert result["fused_big_batch"]["steps_per_s"] > 0 and result["greedy_tests"]["seconds"] > 0
     assert result["fused_big_batch_best_static"]["steps_per_s"] > 0
+    floor = result["big_batch_floor"]
+    assert floor["robots"] == 16 and floor["physics_steps_per_s"] > 0 and floor["physics_and_action_rule_steps_per_s"] > 0
     static = result["fused_runs_best_static"]
     assert static["steps"] >= 3 * 4 and static["steps_per_s"] == pytest.approx(static["steps"] / static["seconds"])
     ratio = result["cost_ratio_320_over_70"]
