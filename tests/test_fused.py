@@ -165,6 +165,8 @@ def test_every_kernel_saves_and_loads_its_cache_files_under_a_lock(tmp_path):
     saving.join(10)
     assert not saving.is_alive() and files.load(("sig", "target")) == b"compiled"
     assert files.load(("other", "target")) is None
+    missing = core._LockedIndexDataCacheFile(plain_class(str(tmp_path / "not_made"), "kernel", "stamp"))
+    assert missing.load(("sig", "target")) is None and not (tmp_path / "not_made").exists()  # no folder: no lock
     module = tmp_path / "elsewhere_locked.py"
     module.write_text("import numba\n\n@numba.njit(cache=True)\ndef f(x):\n    return x\n")
     spec = importlib.util.spec_from_file_location("elsewhere_locked", module)

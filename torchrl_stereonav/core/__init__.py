@@ -107,17 +107,18 @@ LOCK_NAME = "torchrl_stereonav.lock"  # in each cache folder
 @contextlib.contextmanager
 def _cache_lock(folder: str, exclusive: bool):
     """An ``flock`` of ``folder``'s :data:`LOCK_NAME`: exclusive to write, shared to read.
-    Without ``fcntl``, or where the lock file cannot be opened (a read-only folder, which
-    nobody writes), no lock."""
+    Without ``fcntl``, where the lock file cannot be opened (a read-only folder, which
+    nobody writes; a folder not made yet) or where the file system refuses locks, no lock."""
     handle = None
     if fcntl is not None:
         try:
             handle = os.open(os.path.join(folder, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o644)
+            fcntl.flock(handle, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         except OSError:
+            if handle is not None:
+                os.close(handle)
             handle = None
     try:
-        if handle is not None:
-            fcntl.flock(handle, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
         yield
     finally:
         if handle is not None:
