@@ -71,5 +71,4 @@ def uniform(key, counter):
     return np.float64(z >> _S11) * _TO_UNIT
 
 
-
 lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)
