@@ -125,7 +125,16 @@ def _cache_lock(folder: str, exclusive: bool):
             os.close(handle)  # (closing releases the lock)
 
 
-class _LockedIndexDataCacheFile(_numba_class("IndexDataCacheFile")):
+try:
+    _IndexDataCacheFile = _numba_class("IndexDataCacheFile")
+except AttributeError:  # pragma: no cover - a numba without it: lock_caches then locks nothing
+    warnings.warn("torchrl_stereonav: unknown numba cache internals; the kernels' cache files are not locked, so "
+                  "processes that compile at the same time may leave a wrong cache entry", RuntimeWarning,
+                  stacklevel=2)  # fmt: skip
+    _IndexDataCacheFile = object
+
+
+class _LockedIndexDataCacheFile(_IndexDataCacheFile):
     """numba's index and data files of one kernel, saved under an exclusive lock of their
     folder and loaded under a shared one: a save's read-modify-write of the index and its
     data file are one step to any other process, and a load never sees an index entry
@@ -148,6 +157,8 @@ def lock_caches(namespace: dict) -> None:
     """Puts every cached kernel (numba dispatcher) of a module's ``namespace`` on
     :class:`_LockedIndexDataCacheFile`; each ``core`` module calls it on its ``globals()``
     after its kernels. Kernels of other modules and packages are left as they are."""
+    if _IndexDataCacheFile is object:  # pragma: no cover - see above
+        return
     for value in namespace.values():
         cache = getattr(value, "_cache", None)
         plain = getattr(cache, "_cache_file", None)
