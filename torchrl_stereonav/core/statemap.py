@@ -290,29 +290,12 @@ def cut_box(fail, succeed, x0, x1, d0, d1):
 @numba.njit(**_LEAF)
 def halving(x0, x1, d0, d1):
     """The cut that halves a box across its longer side (x on a tie), ``(axis, offset)``
-    from the box's low edge; ``(-1, 0)`` for a one-by-one box."""
+    from the box's low edge; ``(-1, 0)`` for a one-by-one box (count-based splitting, AdaQL)."""
     if x1 - x0 >= d1 - d0 and x1 - x0 > 1:
         return 0, (x1 - x0) // 2
     if d1 - d0 > 1:
         return 1, (d1 - d0) // 2
     return -1, 0
-
-
-@numba.njit(**_KERNEL)
-def halves(x0, x1, d0, d1):
-    """The two halves of a box across its longer side (:func:`halving`); the box itself for a
-    one-by-one box (count-based splitting, AdaQL)."""
-    parts = np.empty((2, 4), dtype=np.int64)
-    for i in range(2):
-        parts[i, 0], parts[i, 1], parts[i, 2], parts[i, 3] = x0, x1, d0, d1
-    axis, offset = halving(x0, x1, d0, d1)
-    if axis == 0:
-        parts[0, 1] = parts[1, 0] = x0 + offset
-        return parts
-    if axis == 1:
-        parts[0, 3] = parts[1, 2] = d0 + offset
-        return parts
-    return parts[:1]
 
 
 @numba.njit(**_KERNEL)
@@ -407,7 +390,7 @@ def ks_cut(target_sum, target_count, x0, x1, d0, d1, critical, min_count):
     """The statistical cut of a box, ``(axis, offset)``; ``(-1, 0)`` when none.
 
     After Continuous U-Tree (Uther & Veloso 1998): the candidate cuts are the box's two
-    halvings (along ``x`` and along ``d'``, at the midpoint :func:`halves` uses); for each
+    halvings (along ``x`` and along ``d'``, at the midpoint :func:`halving` uses); for each
     and each action, the samples of a half are its physical states' mean TD targets
     (``target_sum / target_count``, states with none left out), and the two halves are
     compared by the two-sample Kolmogorov-Smirnov test: the score is
@@ -518,7 +501,7 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, c
                cut_axis=-1, cut_offset=0):  # fmt: skip
     """Splits ``cell`` of ``run`` in two at ``cut_offset`` along ``cut_axis`` (0: ``x``,
     1: ``d'``; a :func:`boundary_cut`) when that is >= 0, otherwise by its experience
-    lists (:func:`cut_box`) with ``cuts`` True, or in :func:`halves` with ``cuts`` None.
+    lists (:func:`cut_box`) with ``cuts`` True, or in halves (:func:`halving`) with ``cuts`` None.
 
     None is a type of its own to numba, which prunes the ``is None`` tests at compile
     time: the halving variant (a count-based run's) compiles without :func:`cut_box`, and
@@ -531,6 +514,10 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, c
     the map's capacity (``boxes.shape[1]``) would be exceeded (nothing changes).
     """
     x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
+    if cuts is None and cut_axis < 0:  # halving: the longer side's cut ((-1, 0) for a one-by-one box)
+        cut_axis, cut_offset = halving(x0, x1, d0, d1)
+    parts = np.empty((1, 4), dtype=np.int64)  # the box itself, unless a cut below
+    parts[0, 0], parts[0, 1], parts[0, 2], parts[0, 3] = x0, x1, d0, d1
     if cut_axis >= 0:
         parts = np.empty((2, 4), dtype=np.int64)
         for i in range(2):
@@ -539,13 +526,9 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, c
             parts[0, 1] = parts[1, 0] = x0 + cut_offset
         else:
             parts[0, 3] = parts[1, 2] = d0 + cut_offset
-    elif cuts is None:  # (the list cut below is pruned at compile time in this variant)
-        parts = halves(x0, x1, d0, d1)
-    elif may_split(counts, run, cell):
-        parts = cut_box(fail[run], succeed[run], x0, x1, d0, d1)
-    else:
-        parts = np.empty((1, 4), dtype=np.int64)
-        parts[0, 0], parts[0, 1], parts[0, 2], parts[0, 3] = x0, x1, d0, d1
+    elif cuts is not None:  # (pruned at compile time in the halving variant: no cut_box)
+        if may_split(counts, run, cell):
+            parts = cut_box(fail[run], succeed[run], x0, x1, d0, d1)
     n, count = parts.shape[0], cells[run]
     if n > 1 and count + n - 1 > boxes.shape[1]:
         return -1
@@ -757,7 +740,7 @@ def split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tco
     where :func:`boundary_cut` finds a decision boundary (margin ``settings[1]``, at least
     ``options[7]`` targets per action and half), or stays whole; with
     ``boundary_halve_above`` (``options[10]`` > 0), a cell whose longer side (in pixels of
-    x_left or d', as :func:`halves` measures) exceeds it is halved instead. ``cuts``: None
+    x_left or d', as :func:`halving` measures) exceeds it is halved instead. ``cuts``: None
     for a count-based (halving) run, True otherwise: the halving variant compiles without
     the list and boundary cuts (:func:`split_cell`). ``experiments``: None, or True
     for the trigger options whose code is compiled only on request (:func:`boundary_cut`'s

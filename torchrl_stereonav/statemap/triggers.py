@@ -234,6 +234,9 @@ class SplitTrigger:
         # True when an option's kernel code is compiled only on request (core.statemap.split_pair's
         # ``experiments``), None otherwise: a cold start then skips compiling it.
         self.experiments = True if shared_d_cuts or boundary_rule in ("ks", "variance") else None
+        # The kernels' ``cuts`` (core.statemap.split_pair): None for a count-based run, which only
+        # halves, so that its kernels compile without the list and boundary cuts; True otherwise.
+        self.cuts = None if split_visits is not None else True
         self.values, self.gamma = values, gamma
         runs = state_map.num_runs
         # Steps taken from each (run, cell) since the cell was made (split_visits), or since
@@ -330,7 +333,6 @@ class SplitTrigger:
         Returns the results of the splits that created cells.
         """
         results = []
-        cuts_arg = None if self.split_visits is not None else True  # split_pair's cuts: None for a halving run
         arrays, counters = self.map.arrays(), self.counters.numpy()
         visits = (self.visits if self.visits is not None else self._no_visits).numpy()
         target_sum, target_count = self._targets()
@@ -346,15 +348,15 @@ class SplitTrigger:
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
             boundary = kernels.boundary_due(visits, self._options, run, cell)  # before split_pair restarts the count
             d0, d1 = int(arrays[1][run, cell, 2]), int(arrays[1][run, cell, 3])
-            parts = kernels.split_pair(*arrays, visits, counters, run, cell, cuts_arg, children, clean, target_sum,
+            parts = kernels.split_pair(*arrays, visits, counters, run, cell, self.cuts, children, clean, target_sum,
                                        target_count, self._options, self._settings, self.experiments)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
                 if boundary and self.boundary_values:
                     restart.append((run, children[:parts].copy()))
                 if self.shared_d_cuts:
-                    cuts = kernels.share_d_cuts(*arrays, visits, counters, run, d0, d1, children, parts, *shared)
-                    for k in range(cuts):
+                    made = kernels.share_d_cuts(*arrays, visits, counters, run, d0, d1, children, parts, *shared)
+                    for k in range(made):
                         parent = int(shared[0][k])
                         results.append(SplitResult(run, parent, (parent, int(shared[1][k])),
                                                    torch.from_numpy(shared[4][k].copy()),

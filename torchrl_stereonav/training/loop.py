@@ -312,9 +312,13 @@ class OnlineTrainer:
                                    len(fused_loop.RECORD_FIELDS))) for first, last in groups]  # fmt: skip
         transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
         agent = self.agent
-        # None for a count-based (halving) run: the kernels then compile without the list and
-        # boundary cuts it never makes (core.statemap.split_cell), seconds of a cold start.
-        cuts, goal = (None if agent.split_visits is not None else True), target.numpy()
+        goal = target.numpy()
+        # The kernel's compiled variants: without the list and boundary cuts for a count-based
+        # run (the trigger's cuts None), and the experiments' code (SplitTrigger.experiments, the
+        # untried bonus) only when one is on.
+        cuts = self.trigger.cuts
+        experiments = True if self.trigger.experiments or self.exploration.untried_bonus > 0 else None
+        bonus = self.exploration.untried_bonus if experiments else None
         refused = self.trigger.refused.clone()
         learner_arrays = self.learner.arrays()
         shares = [learner_arrays[4]] + self._thread_shares(learner_arrays[4], num_groups - 1)
@@ -324,10 +328,6 @@ class OnlineTrainer:
                 before = counter.clone()
                 frames_before = self._frames.numpy().copy()
                 q = self.q.array()
-                # The experiments' kernel code (SplitTrigger.experiments, the untried bonus) is
-                # compiled into a second variant of the kernel, only when one is on.
-                experiments = True if self.trigger.experiments or self.exploration.untried_bonus > 0 else None
-                bonus = self.exploration.untried_bonus if experiments else None
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
                         agent.greedy_prob, bonus, *learner_arrays[:4])  # fmt: skip
