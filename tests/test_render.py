@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from torchrl_stereonav import StereoNavEnv
@@ -56,3 +57,34 @@ def test_target_rows_follow_the_camera_height():
     # 1 m away, camera 0.10 m up, target 0.15 m tall: rows cy - f 0.05 .. cy + f 0.10.
     assert rows.min().item() == int(120 - f * 0.05)
     assert rows.max().item() == int(120 + f * 0.10)
+
+
+@pytest.mark.parametrize("block", [(4, 4), (3, 8), (240, 4), (240, 1), (2, 2)])
+def test_blocks_at_the_network_resolution_are_the_full_render_downsampled(block):
+    """``pixel_block`` draws each block from the target's edges; it equals the 320 x 240 render
+    scaled to [0, 1] and averaged over the blocks, on every image of a rollout (near, far,
+    lost and caught steps, targets touching the image's edges)."""
+    env = StereoNavEnv(batch_size=[24], seed=5, from_pixels=True, pixel_block=block, foreground=30, background=220)
+    td = env.rollout(6, break_when_any_done=False)
+    for where in ((), ("next",)):
+        full = torch.stack([td[(*where, key)][..., 0] for key in ("pixels_left", "pixels_right")], dim=-3)
+        full = full.reshape(-1, 2, 240, 320).double() / 255
+        pooled = torch.nn.functional.avg_pool2d(full, block).reshape(td[(*where, "pixels")].shape)
+        small = td[(*where, "pixels")]
+        assert small.dtype == torch.float32
+        assert torch.allclose(small.double(), pooled, atol=1e-6, rtol=0)
+        assert (small < 220 / 255 - 1e-6).any(dim=(-1, -2)).all()  # every image shows the target
+
+
+def test_pixels_spec_and_refusals():
+    from torchrl.envs import check_env_specs
+
+    env = StereoNavEnv(batch_size=[2, 3], seed=[0, 1], pixel_block=(240, 4), column_features=False)
+    check_env_specs(env)
+    spec = env.observation_spec["pixels"]
+    assert spec.shape == (2, 3, 2, 1, 80) and spec.dtype == torch.float32
+    assert "pixels_left" not in env.observation_spec.keys()
+    with pytest.raises(ValueError, match="pixel_block .* must divide"):
+        StereoNavEnv(pixel_block=(7, 4))
+    with pytest.raises(ValueError, match="pixel_block must be None or"):
+        StereoNavEnv(pixel_block=(0, 4))

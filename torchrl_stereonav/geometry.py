@@ -248,12 +248,9 @@ def target_rows(
     Rows grow downwards (``v = cy - f Y / Z``), clipped to the image. Rows do not
     enter the state; the renderer uses them.
     """
-    scale = rig.focal / depth
-    top = rig.cy - (target_height - rig.camera_height) * scale
-    bottom = rig.cy + rig.camera_height * scale
-    first, last = covered_columns(top, bottom)
-    last_row = rig.image_height - 1
-    return first.clamp(0, last_row).nan_to_num(0).long(), last.clamp(0, last_row).nan_to_num(0).long()
+    view = physics.view_params(rig, target_height)
+    spans = torch.from_numpy(physics.row_spans(view, _rows(depth, 1)[:, 0].copy())).to(depth.device)
+    return spans[:, 0].reshape(depth.shape), spans[:, 1].reshape(depth.shape)
 
 
 def real_disparity(rig: StereoRig, depth: torch.Tensor | float) -> torch.Tensor | float:

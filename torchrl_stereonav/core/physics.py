@@ -412,6 +412,79 @@ def advance_rows(pose, turn, distance, arena):
     return out
 
 
+(V_FOCAL, V_CY, V_CAMERA_HEIGHT, V_TARGET_HEIGHT, V_IMAGE_HEIGHT, V_IMAGE_WIDTH, V_BACKGROUND,
+ V_FOREGROUND) = range(8)  # fmt: skip
+NUM_VIEW = 8
+"""The ``view`` array of the image kernels: the rig's rows and the two grey levels (indices ``V_*``)."""
+
+
+def view_params(rig, target_height: float, background: int = 0, foreground: int = 0) -> np.ndarray:
+    """The ``view`` array of a :class:`~torchrl_stereonav.geometry.StereoRig`, the target's
+    height and the images' grey levels."""
+    return np.array([rig.focal, rig.cy, rig.camera_height, target_height, rig.image_height, rig.image_width,
+                     background, foreground], dtype=np.float64)  # fmt: skip
+
+
+@numba.njit(**_LEAF)
+def _clip_row(row, last_row):
+    if row != row:  # NaN: a target in the camera plane
+        return 0
+    return int(min(max(row, 0.0), last_row))
+
+
+@numba.njit(**_LEAF)
+def row_span(view, depth):
+    """First and last image row covered by a floor-standing target at ``depth``: rows grow
+    downwards (``v = cy - f Y / Z``), covered as columns are (:func:`covered`), clipped to
+    the image (NaN to row 0). Meaningless where ``depth <= 0``."""
+    scale = view[V_FOCAL] / depth
+    top = view[V_CY] - (view[V_TARGET_HEIGHT] - view[V_CAMERA_HEIGHT]) * scale
+    first, last = covered(top, view[V_CY] + view[V_CAMERA_HEIGHT] * scale)
+    last_row = view[V_IMAGE_HEIGHT] - 1.0
+    return _clip_row(first, last_row), _clip_row(last, last_row)
+
+
+@numba.njit(**_KERNEL)
+def row_spans(view, depth):
+    """:func:`row_span` of every depth: int64 ``[N, 2]``."""
+    out = np.empty((depth.shape[0], 2), dtype=np.int64)
+    for n in range(depth.shape[0]):
+        out[n, 0], out[n, 1] = row_span(view, depth[n])
+    return out
+
+
+@numba.njit(**_KERNEL)
+def block_images(view, edges, rows, columns, out):
+    """Both images of each robot at a network's resolution, from the target's edges alone.
+
+    ``edges``: float64 ``[N, 5]``, the four image edges of :func:`image_edges` and the depth.
+    ``out[n, camera, i, j]`` (float32 ``[N, 2, height / rows, width / columns]``) is the mean
+    grey level, in ``[0, 1]``, of the ``rows x columns`` block ``(i, j)`` of the full image.
+    The target covers whole pixels (rows :func:`row_span`, columns :func:`covered`; nothing
+    where the depth is not positive), so a block holds (its target rows) x (its target
+    columns) target pixels, and only the blocks the rectangle touches differ from the
+    background.
+    """
+    height, width = int(view[V_IMAGE_HEIGHT]), int(view[V_IMAGE_WIDTH])
+    base = view[V_BACKGROUND] / 255.0
+    scale = (view[V_FOREGROUND] - view[V_BACKGROUND]) / (255.0 * rows * columns)
+    for n in range(out.shape[0]):
+        out[n] = base
+        if not edges[n, 4] > 0:
+            continue
+        r0, r1 = row_span(view, edges[n, 4])
+        for c in range(2):
+            first, last = covered(edges[n, 2 * c], edges[n, 2 * c + 1])
+            if not (last >= 0 and first <= width - 1):  # off the image (NaN too)
+                continue
+            c0, c1 = int(max(first, 0.0)), int(min(last, width - 1.0))
+            for i in range(r0 // rows, r1 // rows + 1):
+                in_rows = min(r1 + 1, (i + 1) * rows) - max(r0, i * rows)
+                for j in range(c0 // columns, c1 // columns + 1):
+                    in_columns = min(c1 + 1, (j + 1) * columns) - max(c0, j * columns)
+                    out[n, c, i, j] = base + scale * (in_rows * in_columns)
+
+
 @numba.njit(**_KERNEL)
 def with_direction(pose):
     """``[M, 5]`` poses ``(x, y, heading, cos, sin)`` of ``[M, 3]`` poses (see :func:`direction`)."""

@@ -9,8 +9,10 @@ so the left-most target column of a rendered left image *is* the env's
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
+from torchrl_stereonav.core import as_array, physics
 from torchrl_stereonav.geometry import StereoRig, covered_columns, target_rows
 
 __all__ = ["StereoRenderer"]
@@ -53,11 +55,37 @@ class StereoRenderer:
         self.rig = rig
         self.target_height = target_height
         self._columns = torch.arange(rig.image_width, device=device)
-        self._rows = torch.arange(rig.image_height, device=device)
+        self._row_index = torch.arange(rig.image_height, device=device)
         self._background = background
+        self._view = physics.view_params(rig, target_height, background, foreground)
         # uint8 arithmetic wraps modulo 256, so background + mask * (foreground - background)
         # is exact for either order of the two grey levels.
         self._step = (foreground - background) % 256
+
+    def blocks(self, edges: torch.Tensor, depth: torch.Tensor, block: tuple[int, int]) -> torch.Tensor:
+        """Both images drawn directly at a network's resolution: grey levels in ``[0, 1]``,
+        each pixel the mean over a ``block = (rows, columns)`` block of the full image.
+
+        The target covers a rectangle of whole pixels, so the number of its pixels in a block
+        is (its rows in the block's rows) x (its columns in the block's columns): the blocks
+        are computed from the rectangle's edges alone, never from a full image. The result
+        equals :meth:`__call__`'s images, scaled to ``[0, 1]`` (TorchRL's ``ToTensorImage``)
+        and averaged over the blocks (``avg_pool2d``), to float rounding (tested).
+
+        Args:
+            edges: ``[..., 4]`` as for :meth:`__call__`.
+            depth: ``[...]`` as for :meth:`__call__`.
+            block: ``(rows, columns)`` dividing the image's height and width.
+
+        Returns:
+            float32 ``[..., 2, H / rows, W / columns]``: the left image, then the right one.
+        """
+        rows, cols = block
+        edges = torch.cat((edges, depth.unsqueeze(-1)), dim=-1)
+        n = depth.numel()
+        out = np.empty((n, 2, self.rig.image_height // rows, self.rig.image_width // cols), dtype=np.float32)
+        physics.block_images(self._view, as_array(edges, np.float64, n, 5), rows, cols, out)
+        return torch.from_numpy(out).reshape(*depth.shape, *out.shape[1:]).to(depth.device)
 
     def _column_mask(self, u_lo: torch.Tensor, u_hi: torch.Tensor) -> torch.Tensor:
         first, last = covered_columns(u_lo, u_hi)
@@ -75,8 +103,8 @@ class StereoRenderer:
             ``(left, right)`` uint8 images ``[..., H, W, 3]``.
         """
         first_row, last_row = target_rows(self.rig, depth, self.target_height)
-        rows = (self._rows >= first_row.unsqueeze(-1)) & (self._rows <= last_row.unsqueeze(-1))
-        rows = (rows & (depth > 0).unsqueeze(-1)).unsqueeze(-1)
+        last_row = torch.where(depth > 0, last_row, first_row - 1)  # nothing behind the rig
+        rows = ((self._row_index >= first_row.unsqueeze(-1)) & (self._row_index <= last_row.unsqueeze(-1))).unsqueeze(-1)
         images = []
         for lo, hi in ((0, 1), (2, 3)):
             mask = rows & self._column_mask(edges[..., lo], edges[..., hi]).unsqueeze(-2)

@@ -20,7 +20,8 @@ from torchrl_stereonav.core import as_array, physics
 from torchrl_stereonav.core.rng import START_STREAM, stream_keys
 from torchrl_stereonav.envs.render import StereoRenderer
 
-__all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "StereoNavConfig", "StereoNavEnv", "motion_table"]
+__all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "DISPARITY_SCALE", "StereoNavConfig", "StereoNavEnv", "motion_table",
+           "scale_physical_state"]
 
 ACTION_NAMES = ("turn_left", "turn_right", "forward_6in", "forward_12in", "forward_24in")
 """Names of the default actions, by index."""
@@ -36,6 +37,26 @@ _REAL_FIELDS = (
 )  # fmt: skip
 COLUMN_FEATURES = ("x_left", "x_right", "pseudo_disparity", "disparity")
 """The observation entries that ``StereoNavConfig(column_features=False)`` leaves out."""
+
+DISPARITY_SCALE = 32.0
+"""Pixels of d' per unit of a network's input. In the default task d' runs from about 1 px
+(the arena's far corner) to 55 px (the catch zone's near edge, 0.10 m), so the scaled d' stays
+within [0, 2] where the robot can be, on the order of the scaled x_left's [-1, 1]."""
+
+
+def scale_physical_state(physical_state: torch.Tensor, image_width: int,
+                         disparity_scale: float = DISPARITY_SCALE) -> torch.Tensor:  # fmt: skip
+    """``(x_left, d')`` (any dtype, ``[..., 2]``) as float32 ``(x_left to [-1, 1], d' / disparity_scale)``:
+    the ``observation`` of ``StereoNavConfig(float_observation=True)`` and of
+    :class:`~torchrl_stereonav.neural.FloatObservation`.
+
+    Examples:
+        >>> scale_physical_state(torch.tensor([[0, 32], [319, -16]]), 320).tolist()
+        [[-1.0, 1.0], [1.0, -0.5]]
+    """
+    x = physical_state[..., 0].to(torch.float32) * (2.0 / (image_width - 1)) - 1.0
+    d = physical_state[..., 1].to(torch.float32) / disparity_scale
+    return torch.stack((x, d), dim=-1)
 
 
 @dataclass(frozen=True)
@@ -79,6 +100,14 @@ class StereoNavConfig:
             away from the walls.
         target_margin: wall clearance of random targets, metres.
         from_pixels: also emit ``pixels_left`` / ``pixels_right``.
+        pixel_block: also emit ``pixels``, both images at a network's resolution: float32
+            ``[2, H / rows, W / columns]`` (left, right), grey levels in ``[0, 1]``, each the
+            mean of a ``(rows, columns)`` block of the full image, drawn directly from the
+            target's edges (:meth:`~torchrl_stereonav.envs.StereoRenderer.blocks`; equal to
+            the full render through ``ToTensorImage`` and ``avg_pool2d``). ``(4, 4)`` gives
+            60 x 80 images; ``(image_height, 1)`` the column profile, which keeps every column
+            (x_left and x_right exactly) and the target's height as the covered share of
+            each column. None (default): no ``pixels``. Independent of ``from_pixels``.
         column_features: emit ``x_left``, ``x_right``, ``pseudo_disparity`` and
             ``disparity`` besides ``physical_state`` (default). False leaves
             ``physical_state`` and ``lost``: what the tabular learner reads. TorchRL's ``step`` and ``step_mdp`` pay per entry,
@@ -92,6 +121,13 @@ class StereoNavConfig:
             not learn from it; the oracle policy and ground-truth plots turn it on.
             The episode's ``start_pose`` and ``target_position`` are always in the
             data, as the env's settable state (see :class:`StereoNavEnv`).
+        float_observation: also emit ``observation``, float32 ``[2]``: ``physical_state``
+            scaled for a network (:func:`scale_physical_state`: x_left to [-1, 1], d' / 32),
+            what TorchRL's actors and losses read. It costs a fraction of the same through a
+            transform (:class:`~torchrl_stereonav.neural.FloatObservation`, for pipelines
+            whose ``physical_state`` comes from a transform): 0.75 against 1.98 ms a step of
+            ``[32, 8]`` robots with ``step_and_maybe_reset`` on a 2-core CPU. Rewards are the
+            config's; a network learner scales them (``catch_reward=1, lost_reward=-1``).
         background: grey level (0-255) of the rendered background.
         foreground: grey level (0-255) of the rendered target.
     """
@@ -116,8 +152,10 @@ class StereoNavConfig:
     random_target: bool = False
     target_margin: float = 0.5
     from_pixels: bool = False
+    pixel_block: tuple[int, int] | None = None
     column_features: bool = True
     privileged_observations: bool = False
+    float_observation: bool = False
     background: int = 200
     foreground: int = 0
     _rig: geometry.StereoRig = field(init=False, repr=False, compare=False)
@@ -202,7 +240,16 @@ class StereoNavConfig:
                 f"target_position must be (x, y) inside [0, {self.arena_size}]^2, "
                 f"got {self.target_position!r}"
             )
-        for name in ("from_pixels", "random_target", "column_features", "privileged_observations"):
+        if self.pixel_block is not None:
+            block = self.pixel_block
+            if (isinstance(block, (str, bytes)) or not hasattr(block, "__len__") or len(block) != 2
+                    or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in block)):  # fmt: skip
+                raise ValueError(f"pixel_block must be None or (rows, columns), two ints >= 1, got {block!r}")
+            object.__setattr__(self, "pixel_block", tuple(block))
+            if self.image_height % block[0] or self.image_width % block[1]:
+                raise ValueError(f"pixel_block {tuple(block)} must divide the {self.image_height} x "
+                                 f"{self.image_width} images (image_height, image_width)")  # fmt: skip
+        for name in ("from_pixels", "random_target", "column_features", "privileged_observations", "float_observation"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("background", "foreground"):
@@ -274,10 +321,14 @@ class StereoNavEnv(EnvBase):
         ``pseudo_disparity``      int64    ``[]``    ``[-(W-1), W-1]``  ``x_left - x_right`` (eq. 2)
         ``disparity``             float32  ``[]``    ``> 0``            real disparity ``f b / Z`` of the target
         ``physical_state``        int64    ``[2]``   as above           ``(x_left, pseudo_disparity)``
+        ``observation``           float32  ``[2]``   about [-1, 2]      ``physical_state`` scaled for networks, only
+                                                                        with ``float_observation``
         ``lost``                  bool     ``[]``                       last action lost the target; undone
         ``pose``                  float64  ``[3]``   arena, ``[-pi,pi)``  robot ``(x, y, heading)``, only with
                                                                         ``privileged_observations``
         ``pixels_left``/``_right``  uint8  ``[H,W,3]``  0-255           images, only with ``from_pixels``
+        ``pixels``                float32  ``[2,h,w]``  0-1             both images in blocks, only with
+                                                                        ``pixel_block``
         ========================  =======  ========  =================  ==========================================
 
         The first four are left out with ``column_features=False``. On the
@@ -410,7 +461,7 @@ class StereoNavEnv(EnvBase):
                 foreground=config.foreground,
                 device=self.device,
             )
-            if config.from_pixels
+            if config.from_pixels or config.pixel_block is not None
             else None
         )
         self._on_cpu = self.device.type == "cpu"
@@ -449,6 +500,12 @@ class StereoNavEnv(EnvBase):
         pose = Unbounded(shape=(*shape, 3), dtype=torch.float64, device=device)
         if cfg.privileged_observations:
             observation["pose"] = pose
+        if cfg.float_observation:
+            bounds = observation["physical_state"].space
+            observation["observation"] = Bounded(
+                scale_physical_state(bounds.low, width), scale_physical_state(bounds.high, width),
+                shape=(*shape, 2), dtype=torch.float32, device=device,
+            )
         if not cfg.column_features:
             for key in COLUMN_FEATURES:
                 del observation[key]
@@ -458,6 +515,11 @@ class StereoNavEnv(EnvBase):
             )
             observation["pixels_left"] = image
             observation["pixels_right"] = image.clone()
+        if cfg.pixel_block is not None:
+            rows, cols = cfg.pixel_block
+            low, high = sorted((cfg.background / 255, cfg.foreground / 255))
+            observation["pixels"] = Bounded(low, high, shape=(*shape, 2, cfg.image_height // rows, width // cols),
+                                            dtype=torch.float32, device=device)  # fmt: skip
         self.observation_spec = Composite(observation, shape=shape, device=device)
         # The episode's start pose and target are the env's settable state, so that
         # ``reset(td, set_state=True)`` reaches the env through TorchRL transforms and
@@ -529,6 +591,8 @@ class StereoNavEnv(EnvBase):
     def _observation(self, physical, column_values, disparity, edges, lost) -> dict[str, torch.Tensor]:
         """The observation entries of the kernels' arrays."""
         out = {"physical_state": self._tensor(physical, 2), "lost": self._tensor(lost)}
+        if self.config.float_observation:
+            out["observation"] = scale_physical_state(out["physical_state"], self.config.image_width)
         if self.config.privileged_observations:
             out["pose"] = self._tensor(self._sim.pose[:, :3].copy(), 3)
         if self.config.column_features:
@@ -538,7 +602,10 @@ class StereoNavEnv(EnvBase):
             out["disparity"] = self._tensor(disparity)
         if self._renderer is not None:
             edges = torch.from_numpy(edges).to(self.device).reshape(*self.batch_size, 5)
-            out["pixels_left"], out["pixels_right"] = self._renderer(edges[..., :4], edges[..., 4])
+            if self.config.from_pixels:
+                out["pixels_left"], out["pixels_right"] = self._renderer(edges[..., :4], edges[..., 4])
+            if self.config.pixel_block is not None:
+                out["pixels"] = self._renderer.blocks(edges[..., :4], edges[..., 4], self.config.pixel_block)
         return out
 
     # ------------------------------------------------------------------ step
