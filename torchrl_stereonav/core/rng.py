@@ -19,7 +19,8 @@ import numpy as np
 
 from torchrl_stereonav.core import lock_caches
 
-__all__ = ["EXPLORATION_STREAM", "START_STREAM", "TEST_STREAM", "stream_key", "stream_keys", "uniform"]
+__all__ = ["EXPLORATION_STREAM", "REPLAY_STREAM", "START_STREAM", "TEST_STREAM", "stream_key", "stream_keys", "uniform",
+           "uniforms"]
 
 START_STREAM = 0
 """Stream of a run's start poses and random targets (the env)."""
@@ -27,6 +28,8 @@ EXPLORATION_STREAM = 1
 """Stream of a run's exploration draws (the paper's rule)."""
 TEST_STREAM = 2
 """Stream of a run's greedy-test tie-breaks."""
+REPLAY_STREAM = 3
+"""Stream of a run's replay-buffer sample indices (the neural learners)."""
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -69,6 +72,21 @@ def uniform(key, counter):
     """
     z = _mix64(key + (np.uint64(counter) + _ONE) * _GOLDEN)
     return np.float64(z >> _S11) * _TO_UNIT
+
+
+@numba.njit(cache=True)
+def uniforms(keys, counters, count):
+    """``float64 [len(keys), count]``: the next ``count`` numbers of each run's stream
+    (row ``r`` from ``keys[r]`` at ``counters[r]``, ``counters[r] + 1``, ...); advances
+    ``counters`` by ``count`` in place. A run's numbers depend on its key and counter alone,
+    so a run drawn inside a batch of runs gets what it gets alone."""
+    out = np.empty((keys.shape[0], count), dtype=np.float64)
+    for r in range(keys.shape[0]):
+        start = counters[r]
+        for i in range(count):
+            out[r, i] = uniform(keys[r], start + i)
+        counters[r] = start + count
+    return out
 
 
 lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

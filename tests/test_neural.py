@@ -1,0 +1,231 @@
+"""Networks as first-class learners: float observations, stacked seeds, the batched DQN."""
+
+from __future__ import annotations
+
+import io
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
+
+from torchrl_stereonav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav.envs import scale_physical_state
+from torchrl_stereonav.neural import DQNConfig, DQNTrainer, FloatObservation, StackedDQN, StackedMLP
+from torchrl_stereonav.neural.stacked import PADDED_OUTPUTS
+
+SMALL = DQNConfig(frames=896, envs=4, frames_per_batch=8, updates_per_batch=1, batch_size=16, buffer_size=512,
+                  hidden=(16, 16))  # fmt: skip
+"""About 100 updates in well under a second: 112 batches of 2 steps, updates from the 4th."""
+
+
+# ---------------------------------------------------------------------------- float observations
+
+
+def test_float_observation_transform_scales_the_state_and_the_reward():
+    env = TransformedEnv(StereoNavEnv(batch_size=[16], seed=3), Compose(InitTracker(), FloatObservation()))
+    check_env_specs(env)
+    td = env.rollout(40, break_when_any_done=False)
+    for where in ((), ("next",)):
+        physical = td[(*where, "physical_state")].double()
+        observation = td[(*where, "observation")]
+        assert observation.dtype == torch.float32
+        assert torch.allclose(observation[..., 0].double(), physical[..., 0] / 319 * 2 - 1, atol=1e-6)
+        assert torch.allclose(observation[..., 1].double(), physical[..., 1] / 32, atol=1e-6)
+    # The reward is the env's over 1000: a catch +1, a lost step -1.
+    raw = torch.where(td["next", "terminated"], 1000.0, torch.where(td["next", "lost"].unsqueeze(-1), -1000.0, 0.0))
+    assert torch.equal(td["next", "reward"], raw * 1e-3)
+    assert bool(td["next", "lost"].any()) and bool(td["next", "terminated"].any())
+
+
+def test_the_env_option_writes_what_the_transform_writes():
+    config = StereoNavConfig(float_observation=True)
+    env = StereoNavEnv(config, batch_size=[2, 8], seed=[0, 1])
+    check_env_specs(env)
+    td = env.rollout(20, break_when_any_done=False)
+    assert torch.equal(td["next", "observation"], scale_physical_state(td["next", "physical_state"], 320))
+    spec = env.observation_spec["observation"]
+    assert spec.dtype == torch.float32 and bool(spec.is_in(td["next", "observation"][:, :, 0]))
+    assert torch.equal(spec.space.low[0, 0], torch.tensor([-1.0, -319 / 32]))
+
+
+def test_float_observation_refuses_bad_scales():
+    with pytest.raises(ValueError, match="reward_scale"):
+        FloatObservation(reward_scale=0.0)
+    with pytest.raises(ValueError, match="image_width"):
+        FloatObservation(image_width=1)
+    with pytest.raises(ValueError, match="float_observation"):
+        StereoNavConfig(float_observation=1)
+
+
+# ---------------------------------------------------------------------------- stacked networks
+
+
+def test_a_seed_in_the_stack_is_the_seed_alone():
+    stack = StackedMLP(2, 5, seeds=[4, 9, 11], hidden=(32, 32))
+    alone = StackedMLP(2, 5, seeds=[9], hidden=(32, 32))
+    for mine, its in zip(stack.parameters(), alone.parameters()):
+        assert torch.equal(mine[1], its[0])  # the same initial weights, bit for bit
+    x = torch.randn(3, 50, 2)
+    assert torch.allclose(stack(x)[1], alone(x[1:2])[0], rtol=1e-6, atol=1e-6)
+
+
+def test_the_stack_is_nn_linear_layers_and_the_dueling_head_by_hand():
+    net = StackedMLP(2, 3, seeds=[0, 1], hidden=(4,), dueling=True)
+    x = torch.randn(2, 6, 2)
+    w0, w1 = net.weights
+    b0, b1 = net.biases
+    for s in range(2):
+        h = torch.relu(x[s] @ w0[s] + b0[s])
+        out = (h @ w1[s] + b1[s])[:, :4]  # V and three advantages; the rest is padding
+        value, advantage = out[:, :1], out[:, 1:]
+        assert torch.allclose(net(x)[s], value + advantage - advantage.mean(-1, keepdim=True), atol=1e-6)
+    assert w1.shape[-1] == PADDED_OUTPUTS and not bool(w1[..., 4:].any())
+
+
+def test_padding_columns_stay_zero_under_adam():
+    net = StackedMLP(2, 5, seeds=[0, 1], hidden=(8,))
+    optimizer = torch.optim.Adam(net.parameters(), lr=0.1, fused=True)
+    for _ in range(5):
+        optimizer.zero_grad()
+        net(torch.randn(2, 10, 2)).square().sum().backward()
+        optimizer.step()
+    assert not bool(net.weights[-1][..., 5:].any()) and not bool(net.biases[-1][..., 5:].any())
+    assert bool(net.weights[-1][..., :5].any())
+
+
+def test_stacked_mlp_refuses_a_wrong_input():
+    with pytest.raises(ValueError, match=r"\[2 seeds, \.\.\., 2\]"):
+        StackedMLP(2, 5, seeds=[0, 1])(torch.zeros(3, 4, 2))
+
+
+# ---------------------------------------------------------------------------- the DQN loss
+
+
+def constant_q(config: DQNConfig, online: list[list[float]], target: list[list[float]]) -> StackedDQN:
+    """A StackedDQN of 2 seeds whose networks output constant action values (last layer zero)."""
+    learner = StackedDQN(config, [0, 1], num_actions=3)
+    for net, values in ((learner.q, online), (learner.target, target)):
+        with torch.no_grad():
+            net.weights[-1].zero_()
+            net.biases[-1].zero_()
+            net.biases[-1][:, 0, :3] = torch.tensor(values)
+    return learner
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_the_dqn_loss_by_hand(double):
+    config = DQNConfig(hidden=(4,), gamma=0.9, double=double, loss="l2")
+    learner = constant_q(config, online=[[1.0, 3.0, 2.0], [0.0, 0.0, 5.0]], target=[[4.0, 1.0, 2.0], [1.0, 2.0, 3.0]])
+    batch = TensorDict({
+        "observation": torch.zeros(2, 2, 2), "action": torch.tensor([[0, 1], [2, 2]]),
+        "steps_to_next_obs": torch.tensor([[[1], [3]], [[1], [1]]]),
+        "next": {"observation": torch.zeros(2, 2, 2), "reward": torch.tensor([[[1.0], [0.0]], [[-1.0], [0.0]]]),
+                 "terminated": torch.tensor([[[True], [False]], [[False], [False]]])},
+    }, [2, 2])  # fmt: skip
+    # Seed 0: the next value is the target's max (4) or the target's value of the online argmax
+    # (action 1: 1). Row 0 ends (y = 1); row 1 bootstraps over 3 steps: y = 0.9^3 * next.
+    next0 = 1.0 if double else 4.0
+    loss0 = ((1.0 - 1.0) ** 2 + (3.0 - 0.9**3 * next0) ** 2) / 2
+    # Seed 1: online argmax is action 2, the target's max is action 2 too (3).
+    loss1 = ((5.0 - (-1.0 + 0.9 * 3.0)) ** 2 + (5.0 - 0.9 * 3.0) ** 2) / 2
+    assert torch.allclose(learner(batch), torch.tensor([loss0, loss1]), atol=1e-6)
+
+
+def test_soft_and_hard_target_updates():
+    soft = StackedDQN(DQNConfig(hidden=(4,), tau=0.25), [0], num_actions=5)
+    hard = StackedDQN(DQNConfig(hidden=(4,), target_update="hard", hard_period=3), [0], num_actions=5)
+    for learner in (soft, hard):
+        with torch.no_grad():
+            for p in learner.q.parameters():
+                p.add_(1.0)
+    before = [p.clone() for p in soft.target.parameters()]
+    soft.update_target(1)
+    for old, new, online in zip(before, soft.target.parameters(), soft.q.parameters()):
+        assert torch.allclose(new, old + 0.25 * (online - old))
+    hard.update_target(2)
+    assert not torch.equal(hard.target.weights[0], hard.q.weights[0])
+    hard.update_target(3)
+    assert all(torch.equal(t, q) for t, q in zip(hard.target.parameters(), hard.q.parameters()))
+
+
+# ---------------------------------------------------------------------------- the batched trainer
+
+
+def seed_rows(trainer: DQNTrainer, index: int) -> TensorDict:
+    """Everything seed ``index`` of the trainer wrote to its replay, in order."""
+    written = min(trainer._written, trainer.config.buffer_size)
+    n = trainer.num_seeds
+    return trainer.storage.get(torch.arange(written) * n + index)
+
+
+@pytest.mark.parametrize("config", [SMALL, SMALL.replace(n_steps=2, dueling=True, target_update="hard",
+                                                          loss="smooth_l1", max_grad_norm=1.0)])  # fmt: skip
+def test_a_seed_in_a_batch_learns_what_it_learns_alone(config):
+    batch = DQNTrainer(StereoNavConfig(), config, seeds=[3, 5, 8])
+    alone = DQNTrainer(StereoNavConfig(), config, seeds=[5])
+    together, single = batch.run(), alone.run()
+    assert batch.updates == alone.updates >= 100
+    # The same actions (and so the same transitions) at every step ...
+    mine, its = seed_rows(batch, 1), seed_rows(alone, 0)
+    assert torch.equal(mine["action"], its["action"])
+    assert torch.equal(mine["next", "observation"], its["next", "observation"])
+    # ... and every loss within 1e-5 relative, over every update.
+    assert torch.allclose(together["loss"][:, 1], single["loss"][:, 0], rtol=1e-5, atol=1e-7, equal_nan=True)
+    assert torch.equal(together["catches"][:, 1], single["catches"][:, 0])
+    for p, q in zip(batch.learner.q.parameters(), alone.learner.q.parameters()):
+        assert torch.allclose(p[1], q[0], rtol=1e-4, atol=1e-5)
+
+
+def test_other_seeds_learn_otherwise():
+    trainer = DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1])
+    trainer.run()
+    assert not torch.equal(seed_rows(trainer, 0)["action"], seed_rows(trainer, 1)["action"])
+
+
+def test_resume_mid_run_gives_the_uninterrupted_run():
+    config = SMALL.replace(n_steps=3)
+    whole = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+    whole.run()
+    first = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+    first.run(frames=400)
+    buffer = io.BytesIO()
+    torch.save(first.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    resumed.run()
+    for key in ("frames", "catches", "loss"):
+        assert torch.equal(resumed.records[key], whole.records[key]) or torch.allclose(
+            resumed.records[key].double(), whole.records[key].double(), equal_nan=True, rtol=0, atol=0)
+    for p, q in zip(resumed.learner.q.parameters(), whole.learner.q.parameters()):
+        assert torch.equal(p, q)
+    assert torch.equal(seed_rows(resumed, 1)["action"], seed_rows(whole, 1)["action"])
+
+
+def test_a_checkpoint_of_other_seeds_or_settings_is_refused():
+    trainer = DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1])
+    trainer.run(frames=64)
+    state = trainer.state_dict()
+    with pytest.raises(ValueError, match="'seeds'"):
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 2]).load_state_dict(state)
+    with pytest.raises(ValueError, match="'config'"):
+        DQNTrainer(StereoNavConfig(), SMALL.replace(lr=0.5), seeds=[0, 1]).load_state_dict(state)
+    state["counters"]["replay"] = torch.tensor([-1, 0])
+    with pytest.raises(ValueError, match="counters.replay"):
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1]).load_state_dict(state)
+
+
+def test_bad_settings_and_devices_are_refused_with_their_names():
+    with pytest.raises(ValueError, match="frames_per_batch must be a multiple of envs"):
+        DQNConfig(envs=3, frames_per_batch=64)
+    with pytest.raises(ValueError, match="target_update"):
+        DQNConfig(target_update="polyak")
+    with pytest.raises(ValueError, match="n_steps"):
+        DQNConfig(n_steps=0)
+    with pytest.raises(ValueError, match="buffer_size"):
+        DQNConfig(buffer_size=10, batch_size=128)
+    with pytest.raises(ValueError, match="device 'cuda:7' is not usable"):
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0], device="cuda:7")
+    with pytest.raises(ValueError, match="seeds"):
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[1, 1])
