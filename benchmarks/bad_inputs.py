@@ -113,7 +113,7 @@ def tiny(*extra: str) -> tuple[str, ...]:
 
 
 def dqn(*extra: str) -> tuple[str, ...]:
-    return ("--seeds", "0", "--dqn.frames", "128", "--envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
+    return ("--seeds", "0", "--dqn.frames", "128", "--dqn.envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
             "--no-progress", "--no-figures", *extra)  # fmt: skip
 
 

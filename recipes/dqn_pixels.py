@@ -32,7 +32,8 @@ from torchrl.modules import MLP, ConvNet  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, DQNSettings, run_seeds, test_network, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, run_seeds, summary_line, test_network, train_dqn  # noqa: E402
+from torchrl_stereonav.neural import DQNConfig  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
 
 IMAGES = ["pixels_left", "pixels_right"]
@@ -43,8 +44,10 @@ class Config(DQNRecipeConfig, RunOptions):
     """DQN-on-pixels settings (each field is a command-line option; env/dqn/eval ones dotted)."""
 
     out: Path = field(default=Path("runs/dqn_pixels"), metadata={"help": "output directory"})
-    # A smaller replay sample and capacity (38 KB a frame) and a smaller step size for the CNN.
-    dqn: DQNSettings = field(default_factory=lambda: DQNSettings(batch_size=64, buffer_size=20_000, lr=5e-4))
+    # TorchRL DQNLoss's L2 loss and epsilon annealed over half the frames, as the recorded results
+    # ran; a smaller replay sample and capacity (38 KB a frame) and a smaller step size for the CNN.
+    dqn: DQNConfig = field(default_factory=lambda: DQNConfig(frames=17_408, batch_size=64, buffer_size=20_000, lr=5e-4,
+                                                             loss="l2", eps_fraction=0.5))  # fmt: skip
     downsample: int = field(default=4, metadata={"help": "block size of the image average"})
 
     def __post_init__(self) -> None:
@@ -69,7 +72,7 @@ def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float
     started = time.perf_counter()
     torch.manual_seed(seed)
     device = torch.device(config.device)
-    base = StereoNavEnv(config.env.replace(from_pixels=True), batch_size=[config.envs], seed=seed, device=device)
+    base = StereoNavEnv(config.env.replace(from_pixels=True), batch_size=[config.dqn.envs], seed=seed, device=device)
     # InitTracker: what TorchRL's collectors expect beside a module policy (is_init).
     env = TransformedEnv(base, Compose(InitTracker(), image_pipeline(config.downsample), RewardScaling(0.0, 1e-3)))
     value_net = nn.Sequential(
@@ -110,7 +113,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"config: {config_to_dict(config)}")
     results = run_seeds(config, run_dir, lambda seed: train_and_test(config, seed, logger), method=METHOD,
                         title="DQN on stereo pixels", logger=logger)  # fmt: skip
-    print(f"summary: {results['summary']}")
+    print(summary_line(results))
     return results
 
 

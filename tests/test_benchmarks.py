@@ -225,3 +225,22 @@ def test_cell_policy_search_copies_one_runs_learnt_map():
     theirs = trainer.quantizer.lookup(states.expand(2, -1, -1))[1]
     assert torch.equal(copies.lookup(states.expand(3, -1, -1)), theirs.expand(3, -1))
     assert copies.map.num_cells == [trainer.quantizer.map.num_cells[1]] * 3
+
+
+def test_the_neural_benchmark_writes_every_row(tmp_path: Path):
+    from benchmarks import neural
+
+    out = tmp_path / "neural.json"
+    result = neural.main(["--out", str(out), "--seeds", "0-1", "--reference-seeds", "1", "--frames", "128",
+                          "--env-steps", "3", "--no-recipe"])  # fmt: skip
+    assert json.loads(out.read_text()) == result
+    stacked, ref = result["dqn_stacked"], result["dqn_reference"]
+    # Two batches of 64 steps; the 128-row samples start once 128 are stored: 4 updates, in the second.
+    assert stacked["seeds"] == 2 and stacked["frames_per_seed"] == 128 and stacked["updates"] == 4
+    assert stacked["frames_per_second"] == pytest.approx(256 / stacked["train_seconds"])
+    assert ref["frames_per_second"] == pytest.approx(128 / ref["seconds_per_seed"][0])
+    assert ref["projected_32_seeds_seconds"] == pytest.approx(32 * ref["seconds_per_seed"][0])
+    pixels = result["pixel_env"]
+    assert pixels["pixels_4x4"]["pixels_shape"] == [2, 60, 80] and pixels["pixels_240x1"]["pixels_shape"] == [2, 1, 320]
+    assert all(row["robot_steps_per_second"] > 0 for row in pixels.values())
+    assert "skipped" in result["cuda"] or result["cuda"]["device"] == "cuda"

@@ -9,6 +9,7 @@ import signal
 from pathlib import Path
 
 import pytest
+import torch
 
 from test_recipes import run_recipe
 
@@ -168,37 +169,31 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, re
     assert not out.exists()
 
 
-def test_dqn_resume_trains_only_the_unfinished_seeds(tmp_path, monkeypatch):
-    args = ["--seeds", "0-2", "--dqn.frames", "256", "--envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
-            "--no-progress", "--no-figures"]  # fmt: skip
+def test_dqn_resume_mid_run_gives_the_uninterrupted_run(tmp_path, monkeypatch):
+    args = ["--seeds", "0-2", "--dqn.frames", "512", "--dqn.envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
+            "--no-progress", "--no-figures", "--checkpoint-seconds", "0"]  # fmt: skip
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     run_recipe("dqn_features.py", "--out", str(whole), *args)
     import recipes.dqn_features as recipe
+    from torchrl_stereonav.neural import DQNTrainer
 
-    trained, real = [], recipe.train_and_test
+    real = DQNTrainer.run
 
-    def interrupted_at_seed_1(config, seed, logger):
-        trained.append(seed)
-        if seed == 1:  # halfway: some of seed 1's rows are logged, then Ctrl-C
-            logger.log_scalar("seed1/train/loss", 1.0, step=64)
-            raise KeyboardInterrupt("interrupted")
-        return real(config, seed, logger)
+    def interrupted_halfway(self, frames=None, *, stop=None, **kwargs):
+        real(self, 256, stop=stop, **kwargs)  # a checkpoint after every batch, then Ctrl-C
+        raise KeyboardInterrupt("interrupted")
 
-    monkeypatch.setattr(recipe, "train_and_test", interrupted_at_seed_1)
+    monkeypatch.setattr(DQNTrainer, "run", interrupted_halfway)
     with pytest.raises(KeyboardInterrupt):
         recipe.main(["--out", str(cut), *args])
     monkeypatch.undo()
-    assert trained == [0, 1] and sorted(p.name for p in (cut / "seeds").iterdir()) == ["seed0.json"]
     (cut / "status.json").write_text(json.dumps({"complete": False, "interrupted": True}))
-    trained.clear()
-    monkeypatch.setattr(recipe, "train_and_test", lambda c, s, lg: (trained.append(s), real(c, s, lg))[1])
+    assert torch.load(cut / "resume.pt", weights_only=True)["frames"] == 256
     recipe.main(["--out", str(cut), *args, "--resume"])
-    assert trained == [1, 2]  # seed 0 is not trained again
     drop = ("wall_seconds", "train_seconds")
     clean = lambda r: {k: v for k, v in r.items() if k not in drop}  # noqa: E731
     assert [clean(r) for r in results(cut)["runs"]] == [clean(r) for r in results(whole)["runs"]]
     assert logs(cut) == logs(whole)
-
 
 def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_path, monkeypatch, capsys):
     import errno

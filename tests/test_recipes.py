@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchrl_stereonav.config import PRESETS
 from torchrl_stereonav.sweep import run_script
@@ -171,9 +172,9 @@ def test_width_transfer_recipe(tmp_path: Path):
     assert (out / "width_transfer.png").stat().st_size > 5000
 
 
-def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
+def test_dqn_features_recipe_trains_its_seeds_as_one_program(tmp_path: Path):
     out = tmp_path / "dqn"
-    run_recipe("dqn_features.py", "--out", str(out), "--seeds", "0-1", "--dqn.frames", "512", "--envs", "4",
+    run_recipe("dqn_features.py", "--out", str(out), "--seeds", "0-1", "--dqn.frames", "512", "--dqn.envs", "4",
                "--dqn.batch_size", "32", "--eval.starts", "4", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     runs = results["runs"]
@@ -182,10 +183,12 @@ def test_dqn_features_recipe_runs_an_unmodified_dqn_loss(tmp_path: Path):
         values = [r[key] for r in runs]
         assert results["summary"][key]["mean"] == pytest.approx(sum(values) / 2), key
         assert results["summary"][key]["ci95_low"] <= results["summary"][key]["mean"] <= results["summary"][key]["ci95_high"]
-    curves = [json.loads((out / "seeds" / f"seed{s}.json").read_text())["curve"] for s in (0, 1)]
-    assert curves[0][-1][0] == curves[1][-1][0] == 512 and curves[0] != curves[1]  # each seed its own run
+    assert runs[0]["train_catches"] != runs[1]["train_catches"] or runs[0]["eval_mean_steps"] != runs[1]["eval_mean_steps"]
+    saved = torch.load(out / "networks.pt", weights_only=True)
+    assert saved["seeds"] == [0, 1] and saved["q"]["weights.0"].shape == (2, 2, 64)
     assert (out / "learning_curve.png").stat().st_size > 5000
-    assert any(out.rglob("loss.csv")), "DQNLoss values were not logged"
+    losses = next(out.rglob("loss.csv")).read_text().splitlines()
+    assert len(losses) == 512 // 64  # one mean loss per batch (the first batch already holds a 32-row sample)
 
 
 def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_path: Path):
@@ -206,7 +209,7 @@ def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_pat
 
 def test_dqn_pixels_recipe(tmp_path: Path):
     out = tmp_path / "dqn_pixels"
-    run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "256", "--envs", "4",
+    run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "256", "--dqn.envs", "4",
                "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     (run,) = results["runs"]

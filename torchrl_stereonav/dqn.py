@@ -18,53 +18,16 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.modules import EGreedyModule, QValueActor
-from torchrl.objectives import DQNLoss, SoftUpdate
+from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate
 from tqdm import tqdm
 
-from torchrl_stereonav.config import EvalConfig, check_device, check_int, check_real, check_seeds
+from torchrl_stereonav.config import EvalConfig, check_device, check_seeds
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
+from torchrl_stereonav.neural.dqn import DQNConfig
+from torchrl_stereonav.neural.observation import scale_physical_state
 
-__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "DQNSettings", "StateFeatures", "dqn_results", "run_seeds", "test_network",
-           "train_dqn"]
-
-
-@dataclass(frozen=True)
-class DQNSettings:
-    """TorchRL's DQN as the recipes run it.
-
-    Attributes:
-        frames: environment steps (the paper preset's Figure 6 run takes about 17,400).
-        frames_per_batch: collector batch.
-        updates_per_batch: gradient steps per collector batch.
-        batch_size: replay sample size.
-        buffer_size: replay capacity.
-        lr: Adam's learning rate.
-        gamma: discount (the paper's 0.9).
-        target_eps: ``SoftUpdate`` decay of the target network.
-        eps_init: exploration epsilon at the start, annealed linearly over half the frames.
-        eps_end: exploration epsilon after half the frames.
-    """
-
-    frames: int = 17_408
-    frames_per_batch: int = 64
-    updates_per_batch: int = 4
-    batch_size: int = 128
-    buffer_size: int = 50_000
-    lr: float = 1e-3
-    gamma: float = 0.9
-    target_eps: float = 0.99
-    eps_init: float = 1.0
-    eps_end: float = 0.05
-
-    def __post_init__(self) -> None:
-        for name in ("frames", "frames_per_batch", "updates_per_batch", "batch_size"):
-            check_int(name, getattr(self, name), 1)
-        check_int("buffer_size", self.buffer_size, self.batch_size)  # a sample must fit in the buffer
-        check_real("lr", self.lr, 0.0, 1.0, open_low=True)
-        check_real("gamma", self.gamma, 0.0, 1.0)
-        check_real("target_eps", self.target_eps, 0.0, 1.0)
-        check_real("eps_init", self.eps_init, 0.0, 1.0)
-        check_real("eps_end", self.eps_end, 0.0, 1.0)
+__all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "StateFeatures", "dqn_results", "plot_catches", "run_seeds",
+           "summary_line", "test_network", "train_dqn"]
 
 
 @dataclass
@@ -76,25 +39,23 @@ class DQNRecipeConfig:
     Attributes:
         seeds: the runs, trained one after another (each seeds the env, the network and
             the exploration).
-        envs: robots stepped together by the collector.
         device: torch device of the env, the network and the replay buffer.
         env: the task (:class:`~torchrl_stereonav.envs.StereoNavConfig`).
-        dqn: the learner (:class:`DQNSettings`).
+        dqn: the learner (:class:`~torchrl_stereonav.neural.DQNConfig`; ``dqn.envs`` robots
+            are stepped together by the collector).
         eval: the greedy tests (:class:`~torchrl_stereonav.config.EvalConfig`).
     """
 
     seeds: tuple[int, ...] = tuple(range(8))
-    envs: int = 8
     device: str = "cpu"
     env: StereoNavConfig = field(default_factory=StereoNavConfig)
-    dqn: DQNSettings = field(default_factory=DQNSettings)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def __post_init__(self) -> None:
         self.seeds = check_seeds("seeds", self.seeds)
-        check_int("envs", self.envs, 1)
         check_device("device", self.device)
-        for name, kind in (("env", StereoNavConfig), ("dqn", DQNSettings), ("eval", EvalConfig)):
+        for name, kind in (("env", StereoNavConfig), ("dqn", DQNConfig), ("eval", EvalConfig)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f"{name} must be a {kind.__name__}, got {type(getattr(self, name)).__name__}")
         after = getattr(super(), "__post_init__", None)  # a mixed-in config's checks
@@ -103,8 +64,9 @@ class DQNRecipeConfig:
 
 
 class StateFeatures(nn.Module):
-    """``(x_left, d')`` int64 -> float features for a network: x_left to [-1, 1], d' / 32
-    (the recipes' MLPs on ``physical_state``).
+    """``(x_left, d')`` int64 -> float features for a network inside the module: x_left to
+    [-1, 1], d' / 32 (:func:`~torchrl_stereonav.neural.scale_physical_state`, which
+    :class:`~torchrl_stereonav.neural.FloatObservation` writes as the env's ``observation``).
 
     Examples:
         >>> StateFeatures(320)(torch.tensor([[0, 32], [319, -16]])).tolist()
@@ -116,8 +78,7 @@ class StateFeatures(nn.Module):
         self.image_width = image_width
 
     def forward(self, physical_state: torch.Tensor) -> torch.Tensor:
-        x = physical_state[..., 0].float() / (self.image_width - 1) * 2 - 1
-        return torch.stack((x, physical_state[..., 1].float() / 32), dim=-1)
+        return scale_physical_state(physical_state, self.image_width)
 
 
 SUMMARY_KEYS = ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "train_catches")
@@ -154,11 +115,9 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
     import shutil
     import time
 
-    import matplotlib.pyplot as plt
     from torchrl.record.loggers import CSVLogger
 
     from torchrl_stereonav._io import write_json
-    from torchrl_stereonav.plotting import save_figure
     from torchrl_stereonav.stats import summarize
 
     started = time.perf_counter()
@@ -184,15 +143,7 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
         runs.append(result)
         curves[seed] = curve
     if config.figures:
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for seed, curve in curves.items():
-            ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("catches so far (training)")
-        ax.set_title(title)
-        if len(curves) <= 10:
-            ax.legend(fontsize="small")
-        save_figure(fig, out / "learning_curve.png")
+        plot_catches(curves, out / "learning_curve.png", title)
     results = {"method": method, "seeds": list(seeds), "summary": summarize(runs, SUMMARY_KEYS), "runs": runs,
                "wall_seconds": time.perf_counter() - started}  # fmt: skip
     write_json(out / "results.json", results)
@@ -200,17 +151,67 @@ def run_seeds(config: DQNRecipeConfig, run: Any, train_and_test: Callable[[int],
     return results
 
 
+def plot_catches(curves: dict[int, list[tuple[int, float]]], path: Path, title: str) -> None:
+    """The learning-curve figure of network recipes: each seed's catches so far against its
+    environment steps (``curves``: seed -> ``(frames, catches in that batch)`` pairs)."""
+    import matplotlib.pyplot as plt
+
+    from torchrl_stereonav.plotting import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for seed, curve in curves.items():
+        ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
+    ax.set_xlabel("environment steps per seed")
+    ax.set_ylabel("catches so far (training)")
+    ax.set_title(title)
+    if len(curves) <= 10:
+        ax.legend(fontsize="small")
+    save_figure(fig, path)
+
+
+def summary_line(results: dict) -> str:
+    """One line of a network recipe's results: caught share, steps / oracle and SPL, each the
+    mean [95% interval] over seeds, the worst seed's caught share and the seed count.
+
+    Examples:
+        >>> runs = [{"eval_success_rate": r, "steps_ratio_to_oracle": 1.5, "spl": 0.8, "eval_mean_steps": 9.0,
+        ...          "train_catches": 5} for r in (1.0, 0.9, 0.8)]
+        >>> from torchrl_stereonav.stats import summarize
+        >>> summary_line({"summary": summarize(runs, SUMMARY_KEYS), "runs": runs})
+        'summary: caught % 90.0 [80.0, 100.0], worst seed 80%, steps/oracle 1.50 [1.50, 1.50], SPL 0.80 [0.80, 0.80], 3 seeds'
+    """
+    summary = results["summary"]
+
+    def figure(key: str, scale: float = 1.0, digits: int = 2) -> str:
+        entry = summary.get(key)
+        if entry is None:
+            return "n/a"
+        low, high = entry["ci95_low"], entry["ci95_high"]
+        interval = "" if low is None else f" [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
+        return f"{entry['mean'] * scale:.{digits}f}{interval}"
+
+    worst = min(r["eval_success_rate"] for r in results["runs"])
+    return (f"summary: caught % {figure('eval_success_rate', 100, 1)}, worst seed {worst * 100:.0f}%, "
+            f"steps/oracle {figure('steps_ratio_to_oracle')}, SPL {figure('spl')}, {len(results['runs'])} seeds")
+
+
 def train_dqn(
     env: EnvBase,
     value_net: nn.Module,
     in_keys: Sequence[str],
-    settings: DQNSettings,
+    settings: DQNConfig,
     *,
     logger: Any | None = None,
     progress: bool = False,
     prefix: str = "",
 ) -> tuple[TensorDictModule, list[tuple[int, float]]]:
-    """Trains ``value_net`` (observation -> action values) with TorchRL's DQN on ``env``.
+    """Trains ``value_net`` (observation -> action values) with TorchRL's DQN on ``env``, one
+    seed: a ``Collector`` with an epsilon-greedy ``QValueActor``, a ``TensorDictReplayBuffer``,
+    ``DQNLoss`` (``double_dqn`` and ``loss_function`` from ``settings``) and ``SoftUpdate``
+    (``eps = 1 - tau``) or ``HardUpdate``. It reads the settings' budget, replay, optimizer,
+    target and exploration fields; the network is ``value_net``, so ``hidden``, ``activation``
+    and ``dueling`` are the caller's, and n-step returns are the stacked
+    :class:`~torchrl_stereonav.neural.DQNTrainer`'s alone (refused here).
 
     ``env`` should carry TorchRL's ``InitTracker`` transform, which its collectors
     expect beside a module policy (the recipes add it; without it TorchRL 0.14 warns
@@ -221,17 +222,23 @@ def train_dqn(
         ``(frames, catches in that batch)`` pairs. Logs ``{prefix}train/loss`` and
         ``{prefix}train/catches_per_batch`` to ``logger``.
     """
+    if settings.n_steps != 1 or settings.dueling:
+        raise ValueError(f"train_dqn takes n_steps 1 and dueling False (n-step returns and the dueling head are "
+                         f"DQNTrainer's), got {settings.n_steps} and {settings.dueling}")  # fmt: skip
     spec = env.action_spec_unbatched  # one robot's action spec
     actor = QValueActor(value_net, in_keys=list(in_keys), spec=spec)
     greedy = EGreedyModule(spec, eps_init=settings.eps_init, eps_end=settings.eps_end,
-                           annealing_num_steps=max(1, settings.frames // 2))  # fmt: skip
+                           annealing_num_steps=max(1, int(settings.eps_fraction * settings.frames)))  # fmt: skip
     collector = Collector(env, TensorDictSequential(actor, greedy), frames_per_batch=settings.frames_per_batch,
                           total_frames=settings.frames, device=env.device)  # fmt: skip
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(settings.buffer_size, device=env.device),
                                     batch_size=settings.batch_size)  # fmt: skip
-    loss = DQNLoss(actor, action_space=spec, delay_value=True)
+    loss = DQNLoss(actor, action_space=spec, delay_value=True, double_dqn=settings.double, loss_function=settings.loss)
     loss.make_value_estimator(gamma=settings.gamma)
-    target = SoftUpdate(loss, eps=settings.target_eps)
+    if settings.target_update == "soft":
+        target = SoftUpdate(loss, eps=1.0 - settings.tau)
+    else:
+        target = HardUpdate(loss, value_network_update_interval=settings.hard_period)
     optimiser = torch.optim.Adam(loss.parameters(), lr=settings.lr)
     frames, curve = 0, []
     bar = tqdm(total=settings.frames, disable=not progress, desc="frames")
@@ -245,6 +252,8 @@ def train_dqn(
                 values = loss(buffer.sample())
                 optimiser.zero_grad()
                 values["loss"].backward()
+                if settings.max_grad_norm is not None:
+                    torch.nn.utils.clip_grad_norm_(loss.parameters(), settings.max_grad_norm)
                 optimiser.step()
                 target.step()
             if logger is not None:
