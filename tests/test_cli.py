@@ -17,8 +17,8 @@ from torchrl_stereonav.config import BEST, ExperimentConfig
 RECIPES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "recipes").glob("*.py")
                  if not p.name.startswith("_"))  # fmt: skip
 WITH_AGENT = {"state_map", "initial_resolution", "width_transfer", "collector_qlambda"}
-WITH_SEEDS = WITH_AGENT | {"dqn_features", "dqn_pixels", "qlambda_network", "sweep", "evaluate"}
-WITH_ENV = WITH_AGENT | {"dqn_features", "dqn_pixels", "qlambda_network", "scene", "demo_rollout"}
+WITH_SEEDS = WITH_AGENT | {"dqn_features", "dqn_pixels", "ppo", "qlambda_network", "sweep", "evaluate"}
+WITH_ENV = WITH_AGENT | {"dqn_features", "dqn_pixels", "ppo", "qlambda_network", "scene", "demo_rollout"}
 
 
 def recipe(name: str):

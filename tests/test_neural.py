@@ -11,7 +11,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.envs import scale_physical_state
-from torchrl_stereonav.neural import DQNConfig, DQNTrainer, FloatObservation, StackedDQN, StackedMLP
+from torchrl_stereonav.neural import DQNConfig, DQNTrainer, FloatObservation, PPOConfig, PPOTrainer, StackedDQN, StackedMLP
 from torchrl_stereonav.neural.stacked import PADDED_OUTPUTS
 
 SMALL = DQNConfig(frames=896, envs=4, frames_per_batch=8, updates_per_batch=1, batch_size=16, buffer_size=512,
@@ -229,3 +229,70 @@ def test_bad_settings_and_devices_are_refused_with_their_names():
         DQNTrainer(StereoNavConfig(), SMALL, seeds=[0], device="cuda:7")
     with pytest.raises(ValueError, match="seeds"):
         DQNTrainer(StereoNavConfig(), SMALL, seeds=[1, 1])
+
+
+# ---------------------------------------------------------------------------- the batched PPO
+
+SMALL_PPO = PPOConfig(frames=512, envs=4, frames_per_batch=16, epochs=2, minibatch_size=8, hidden=(16, 16))
+"""128 updates (32 batches of 4 steps, 2 epochs of 2 minibatches) in about a second."""
+
+
+@pytest.mark.parametrize("config", [SMALL_PPO, SMALL_PPO.replace(max_grad_norm=None, activation="tanh")])
+def test_a_ppo_seed_in_a_batch_learns_what_it_learns_alone(config):
+    batch = PPOTrainer(StereoNavConfig(), config, seeds=[2, 6, 9])
+    alone = PPOTrainer(StereoNavConfig(), config, seeds=[6])
+    actions = {id(batch): [], id(alone): []}
+    for trainer in (batch, alone):
+        act = trainer.act
+        trainer.act = lambda td, t=trainer, act=act: (lambda out: (actions[id(t)].append(out["action"].clone()), out)[1])(act(td))
+    together, single = batch.run(), alone.run()
+    assert batch.updates == alone.updates >= 100
+    assert all(torch.equal(a[1], b[0]) for a, b in zip(actions[id(batch)], actions[id(alone)]))
+    assert torch.allclose(together["loss"][:, 1], single["loss"][:, 0], rtol=1e-5, atol=1e-6)
+    for p, q in zip(batch.actor_net.parameters(), alone.actor_net.parameters()):
+        assert torch.allclose(p[1], q[0], rtol=1e-4, atol=1e-5)
+
+
+def test_ppo_actions_follow_the_policy():
+    """The inverse-CDF draws sample the actor's categorical: with a fixed, known policy the
+    action frequencies of 1,600 draws match its probabilities."""
+    trainer = PPOTrainer(StereoNavConfig(), SMALL_PPO.replace(envs=400, frames_per_batch=800), seeds=[0, 1])
+    with torch.no_grad():
+        trainer.actor_net.weights[-1].zero_()
+        trainer.actor_net.biases[-1].zero_()
+        trainer.actor_net.biases[-1][:, 0, :5] = torch.log(torch.tensor([0.1, 0.2, 0.3, 0.15, 0.25]))
+    td = trainer.env.reset()
+    counts = torch.zeros(5)
+    for _ in range(4):
+        out = trainer.act(td)
+        counts += torch.bincount(out["action"].reshape(-1), minlength=5)
+        assert torch.allclose(out["action_log_prob"], torch.log(torch.tensor([0.1, 0.2, 0.3, 0.15, 0.25]))[out["action"]])
+    assert torch.allclose(counts / counts.sum(), torch.tensor([0.1, 0.2, 0.3, 0.15, 0.25]), atol=0.02)
+
+
+def test_ppo_resume_mid_run_gives_the_uninterrupted_run():
+    whole = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
+    whole.run()
+    first = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
+    first.run(frames=256)
+    buffer = io.BytesIO()
+    torch.save(first.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    resumed.run()
+    assert torch.equal(resumed.records["catches"], whole.records["catches"])
+    assert torch.equal(resumed.records["loss"], whole.records["loss"])
+    for p, q in zip(resumed.actor_net.parameters(), whole.actor_net.parameters()):
+        assert torch.equal(p, q)
+    with pytest.raises(ValueError, match="'learner' is 'PPOTrainer'"):
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1]).load_state_dict(first.state_dict())
+
+
+def test_ppo_settings_are_checked_by_name():
+    with pytest.raises(ValueError, match="minibatch_size must divide"):
+        PPOConfig(frames_per_batch=2048, minibatch_size=300)
+    with pytest.raises(ValueError, match="clip_epsilon"):
+        PPOConfig(clip_epsilon=0.0)
+    with pytest.raises(TypeError, match="config must be a PPOConfig"):
+        PPOTrainer(StereoNavConfig(), SMALL, seeds=[0])

@@ -185,10 +185,27 @@ def test_dqn_features_recipe_trains_its_seeds_as_one_program(tmp_path: Path):
         assert results["summary"][key]["ci95_low"] <= results["summary"][key]["mean"] <= results["summary"][key]["ci95_high"]
     assert runs[0]["train_catches"] != runs[1]["train_catches"] or runs[0]["eval_mean_steps"] != runs[1]["eval_mean_steps"]
     saved = torch.load(out / "networks.pt", weights_only=True)
-    assert saved["seeds"] == [0, 1] and saved["q"]["weights.0"].shape == (2, 2, 64)
+    assert saved["seeds"] == [0, 1] and saved["network"]["weights.0"].shape == (2, 2, 64)
     assert (out / "learning_curve.png").stat().st_size > 5000
     losses = next(out.rglob("loss.csv")).read_text().splitlines()
     assert len(losses) == 512 // 64  # one mean loss per batch (the first batch already holds a 32-row sample)
+
+
+@pytest.mark.parametrize("observation", ["features", "pixels"])
+def test_ppo_recipe_trains_its_seeds_as_one_program(tmp_path: Path, observation):
+    out = tmp_path / "ppo"
+    run_recipe("ppo.py", "--out", str(out), "--seeds", "3-4", "--ppo.frames", "256", "--ppo.envs", "8",
+               "--ppo.frames-per-batch", "128", "--ppo.minibatch-size", "64", "--ppo.observation", observation,
+               "--eval.starts", "3", "--no-progress", "--no-figures")  # fmt: skip
+    results = json.loads((out / "results.json").read_text())
+    assert [r["seed"] for r in results["runs"]] == [3, 4] and all(r["train_frames"] == 256 for r in results["runs"])
+    assert results["summary"]["eval_success_rate"]["n"] == 2
+    config = json.loads((out / "config.json").read_text())
+    assert config["env"]["pixel_block"] == ([240, 4] if observation == "pixels" else None)
+    saved = torch.load(out / "networks.pt", weights_only=True)
+    inputs = 160 if observation == "pixels" else 2
+    assert saved["observation"] == ("pixels" if observation == "pixels" else "observation")
+    assert saved["network"]["weights.0"].shape == (2, inputs, 64)
 
 
 def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_path: Path):

@@ -30,9 +30,11 @@ import tyro
 from tyro.constructors import ConstructorRegistry, PrimitiveConstructorSpec
 
 from torchrl_stereonav._io import config_to_dict, save_atomic, write_json  # noqa: F401  (re-exported)
+from torchrl_stereonav.config import EvalConfig, check_device, check_real, check_seeds
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.rundir import Interrupt, RunDirectory, exit_on_interrupt, run_main  # noqa: F401  (re-exported)
 
-__all__ = ["CheckpointOptions", "Interrupt", "RunDirectory", "RunOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt", "run_main",
+__all__ = ["CheckpointOptions", "Interrupt", "RunDirectory", "RunOptions", "StackedOptions", "TrainOptions", "check_logger", "config_to_dict", "exit_on_interrupt", "run_main",
            "option_names", "parse_config", "parse_seeds", "save_atomic", "start_logger", "start_run", "write_json"]
 
 T = TypeVar("T")
@@ -238,6 +240,35 @@ class CheckpointOptions(TrainOptions):
 
         check_int("checkpoint_every", self.checkpoint_every, 1)
         check_real("checkpoint_seconds", self.checkpoint_seconds, 0.0, float("inf"))
+
+
+@dataclasses.dataclass
+class StackedOptions(RunOptions):
+    """The options of a stacked-network recipe besides its learner's (mixed into its config).
+
+    Attributes:
+        seeds: the runs, trained as one program.
+        device: torch device of the env's outputs, the networks and the replay.
+        checkpoint_seconds: seconds between resume checkpoints (Ctrl-C always writes one).
+        env: the task; ``--env.pixel_block`` for a learner on pixels.
+        eval: the greedy tests.
+    """
+
+    seeds: tuple[int, ...] = dataclasses.field(default=tuple(range(8)),
+                                               metadata={"help": "run seeds, e.g. 0-31 (one program)"})  # fmt: skip
+    device: str = dataclasses.field(default="cpu", metadata={"help": "torch device of the env's outputs and networks"})
+    checkpoint_seconds: float = dataclasses.field(default=60.0, metadata={"help": "seconds between resume checkpoints"})
+    env: StereoNavConfig = dataclasses.field(default_factory=StereoNavConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+
+    def __post_init__(self) -> None:
+        self.seeds = check_seeds("seeds", self.seeds)
+        check_device("device", self.device)
+        check_real("checkpoint_seconds", self.checkpoint_seconds, 0.0, float("inf"))
+        learner = getattr(self, "learner", None)
+        if learner is not None and learner.observation == "pixels" and self.env.pixel_block is None:
+            raise ValueError("observation 'pixels' reads the env's network-resolution images: give the env a "
+                             "pixel_block, e.g. --env.pixel_block 240 4")  # fmt: skip
 
 
 # TorchRL's loggers (torchrl.record.loggers.get_logger) and the package each needs.

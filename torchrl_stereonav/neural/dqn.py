@@ -29,8 +29,7 @@ from __future__ import annotations
 
 import copy
 import math
-import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -40,18 +39,16 @@ from torch import nn
 from torchrl.data import LazyTensorStorage
 from torchrl.envs import MultiStepTransform
 
-from torchrl_stereonav._checks import check_tensor, checked_device
-from torchrl_stereonav.config import check_choice, check_int, check_real, check_seeds
-from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM, stream_keys, uniforms
-from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
+from torchrl_stereonav.config import check_choice, check_int, check_real
+from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM
+from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.neural.stacked import ACTIVATIONS, StackedMLP, StackedQValue
+from torchrl_stereonav.neural.trainer import OBSERVATIONS, StackedTrainer, _to_cpu, replace_fields
 
 __all__ = ["DQNConfig", "StackedDQN", "DQNTrainer", "TARGET_UPDATES", "LOSSES"]
 
 TARGET_UPDATES = ("soft", "hard")
 LOSSES = ("l2", "smooth_l1")
-_STORED = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"),
-           ("next", "truncated"), ("next", "done"))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -90,6 +87,8 @@ class DQNConfig:
         eps_fraction: ... over this share of ``frames``.
         hidden: the MLP's hidden widths.
         activation: ``relu`` or ``tanh``.
+        observation: ``features`` (x_left, d') or ``pixels`` (the env's ``pixel_block``
+            images, flattened into the MLP).
     """
 
     frames: int = 22_016
@@ -113,8 +112,10 @@ class DQNConfig:
     eps_fraction: float = 0.25
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "relu"
+    observation: str = "features"
 
     def __post_init__(self) -> None:
+        check_choice("observation", self.observation, OBSERVATIONS)
         for name in ("frames", "envs", "frames_per_batch", "updates_per_batch", "batch_size", "n_steps",
                      "hard_period"):  # fmt: skip
             check_int(name, getattr(self, name), 1)
@@ -140,15 +141,7 @@ class DQNConfig:
         for width in self.hidden:
             check_int("hidden", width, 1)
 
-    def replace(self, **changes) -> DQNConfig:
-        """A copy with some fields changed; unknown names raise ``TypeError``."""
-        import dataclasses
-
-        allowed = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(changes) - allowed)
-        if unknown:
-            raise TypeError(f"unknown DQNConfig field(s) {unknown}; allowed: {sorted(allowed)}")
-        return dataclasses.replace(self, **changes)
+    replace = replace_fields
 
 
 class StackedDQN(nn.Module):
@@ -162,17 +155,18 @@ class StackedDQN(nn.Module):
     """
 
     def __init__(self, config: DQNConfig, seeds: Sequence[int], *, in_features: int = 2, num_actions: int = 5,
-                 device: torch.device | str | None = None) -> None:  # fmt: skip
+                 input_dims: int = 1, device: torch.device | str | None = None) -> None:  # fmt: skip
         super().__init__()
         self.config = config
-        self.q = StackedMLP(in_features, num_actions, seeds=seeds, hidden=config.hidden,
-                            activation=config.activation, dueling=config.dueling, device=device)  # fmt: skip
+        self.q = StackedMLP(in_features, num_actions, seeds=seeds, hidden=config.hidden, activation=config.activation,
+                            dueling=config.dueling, input_dims=input_dims, device=device)  # fmt: skip
         self.target = copy.deepcopy(self.q).requires_grad_(False)
 
     def forward(self, batch: TensorDict) -> torch.Tensor:
         cfg = self.config
-        next_obs = batch.get(("next", "observation"))
-        value = self.q(batch.get("observation")).gather(-1, batch.get("action").unsqueeze(-1)).squeeze(-1)
+        key = "pixels" if "pixels" in batch.keys() else "observation"
+        next_obs = batch.get(("next", key))
+        value = self.q(batch.get(key)).gather(-1, batch.get("action").unsqueeze(-1)).squeeze(-1)
         with torch.no_grad():
             target_values = self.target(next_obs)
             if cfg.double:
@@ -212,7 +206,7 @@ def clip_per_seed(parameters: Sequence[torch.Tensor], max_norm: float) -> torch.
     return norms
 
 
-class DQNTrainer:
+class DQNTrainer(StackedTrainer):
     """Trains N seeds' DQN as one program (module docstring) and keeps everything to resume.
 
     Args:
@@ -231,40 +225,26 @@ class DQNTrainer:
         (256, torch.Size([8, 2]), torch.Size([8, 2]))
     """
 
+    config_class = DQNConfig
+    streams = {"explore": EXPLORATION_STREAM, "replay": REPLAY_STREAM}
+    stored_keys = ("observation", "action", ("next", "observation"), ("next", "reward"), ("next", "terminated"),
+                   ("next", "truncated"), ("next", "done"))  # fmt: skip
+
     def __init__(self, env_config: StereoNavConfig, config: DQNConfig, *, seeds: Sequence[int],
                  device: torch.device | str = "cpu") -> None:  # fmt: skip
-        if not isinstance(env_config, StereoNavConfig):
-            raise TypeError(f"env_config must be a StereoNavConfig, got {type(env_config).__name__}")
-        if not isinstance(config, DQNConfig):
-            raise TypeError(f"config must be a DQNConfig, got {type(config).__name__}")
-        self.seeds = check_seeds("seeds", tuple(seeds))
-        self.device = checked_device(device)
-        self.config, self.env_config = config, env_config.replace(column_features=False, from_pixels=False)
-        n, robots = len(self.seeds), config.envs
-        scale = 1.0 / env_config.catch_reward
-        learning = self.env_config.replace(float_observation=True, catch_reward=1.0,
-                                           lost_reward=env_config.lost_reward * scale)  # fmt: skip
-        self.env = StereoNavEnv(learning, batch_size=[n, robots], seed=list(self.seeds), device=self.device)
-        self.learner = StackedDQN(config, self.seeds, num_actions=learning.num_actions, device=self.device)
+        super().__init__(env_config, config, seeds=seeds, device=device)
+        n = self.num_seeds
+        self.learner = StackedDQN(config, self.seeds, in_features=int(np.prod(self.observation_shape)),
+                                  num_actions=self.env_config.num_actions, input_dims=len(self.observation_shape),
+                                  device=self.device)  # fmt: skip
         # fused: one elementwise kernel for every parameter (0.24 ms a step for 32 stacked
         # 2-64-64-5 MLPs against 1.0 ms for the CPU default, which loops over them).
         self.optimizer = torch.optim.Adam(self.learner.q.parameters(), lr=config.lr, fused=True)
         self.storage = LazyTensorStorage(config.buffer_size * n, device=self.device)
         self.multistep = MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
-        self._keys = {"explore": stream_keys(self.seeds, EXPLORATION_STREAM), "replay": stream_keys(self.seeds, REPLAY_STREAM)}
-        self._counters = {name: np.zeros(n, dtype=np.int64) for name in self._keys}
-        self._seed_index = torch.arange(n).unsqueeze(-1)
-        self.frames = 0  # per seed
-        self.updates = 0
         self._written = 0  # transitions per seed written to the replay
-        self._pending: TensorDict | None = None
-        self._records: dict[str, list] = {"frames": [], "catches": [], "loss": []}
 
     # ------------------------------------------------------------------ acting
-    @property
-    def num_seeds(self) -> int:
-        return len(self.seeds)
-
     def epsilon(self, frames: int | None = None) -> float:
         """The exploration probability after ``frames`` steps per seed (default: now)."""
         cfg = self.config
@@ -273,18 +253,19 @@ class DQNTrainer:
         return cfg.eps_init + (cfg.eps_end - cfg.eps_init) * progress
 
     @torch.no_grad()
-    def act(self, observation: torch.Tensor, epsilon: float) -> torch.Tensor:
+    def act(self, tensordict: TensorDict) -> TensorDict:
         """Epsilon-greedy actions ``[N, B]`` of the online networks, from each seed's exploration stream."""
-        n, robots = observation.shape[:2]
+        observation = tensordict.get(self.observation_key)
+        robots = observation.shape[1]
         greedy = self.learner.q(observation).argmax(-1)
-        draws = torch.from_numpy(uniforms(self._keys["explore"], self._counters["explore"], 2 * robots))
-        explore = (draws[:, :robots] < epsilon).to(self.device)
+        draws = torch.from_numpy(self.draw("explore", 2 * robots))
+        explore = (draws[:, :robots] < self.epsilon()).to(self.device)
         random = (draws[:, robots:] * self.env_config.num_actions).long().to(self.device)
-        return torch.where(explore, random, greedy)
+        return tensordict.set("action", torch.where(explore, random, greedy))
 
     def policy(self) -> StackedQValue:
         """The greedy Q module (``observation`` -> ``action_value``) of every seed, for tests."""
-        return StackedQValue(self.learner.q)
+        return StackedQValue(self.learner.q, in_key=self.observation_key)
 
     # ------------------------------------------------------------------ learning
     def _write(self, chunk: TensorDict) -> None:
@@ -304,8 +285,7 @@ class DQNTrainer:
     def sample(self) -> TensorDict:
         """``[N, batch_size]`` replay rows, seed ``s``'s indices from its replay stream."""
         size = min(self._written, self.config.buffer_size)
-        draws = uniforms(self._keys["replay"], self._counters["replay"], self.config.batch_size)
-        slots = torch.from_numpy((draws * size).astype(np.int64))
+        slots = torch.from_numpy((self.draw("replay", self.config.batch_size) * size).astype(np.int64))
         index = slots * self.num_seeds + self._seed_index
         return self.storage.get(index.reshape(-1).to(self.device)).reshape(*index.shape)
 
@@ -321,151 +301,39 @@ class DQNTrainer:
         self.learner.update_target(self.updates)
         return losses.detach()
 
-    def run(self, frames: int | None = None, *, progress: bool = False, logger: Any | None = None,
-            stop: Any | None = None) -> dict[str, torch.Tensor]:  # fmt: skip
-        """Trains until ``frames`` steps per seed (default: the config's), a batch at a time.
-
-        ``stop`` (a callable of no argument) is asked after every batch; when it returns
-        True the run stops there, resumable from :meth:`state_dict`. Logs ``train/catches``
-        (mean over seeds, per batch), ``train/loss`` and ``train/epsilon`` to ``logger``
-        against the frames per seed.
-
-        Returns:
-            :attr:`records`: ``frames`` ``[K]`` (per seed, after each batch), ``catches``
-            and ``loss`` ``[K, N]`` (each seed's catches in the batch, its mean loss; NaN
-            before the first update).
-        """
-        from tqdm import tqdm
-
-        cfg = self.config
-        total = cfg.frames if frames is None else frames
-        check_int("frames", total, 0)
-        steps = cfg.frames_per_batch // cfg.envs
-        bar = tqdm(total=total, initial=min(self.frames, total), disable=not progress, desc="frames per seed")
-        if self._pending is None:
-            self._pending = self.env.reset()
-        td = self._pending
-        while self.frames < total:
-            chunk = []
-            for _ in range(steps):
-                td.set("action", self.act(td.get("observation"), self.epsilon()))
-                td, following = self.env.step_and_maybe_reset(td)
-                chunk.append(td.select(*_STORED))
-                td = following
-                self.frames += cfg.envs
-            self._pending = td
-            chunk = torch.stack(chunk, dim=-1)  # [N, B, T]
-            catches = chunk.get(("next", "terminated")).reshape(self.num_seeds, -1).sum(-1)
-            self._write(chunk)
-            loss = torch.full((self.num_seeds,), float("nan"))
-            if min(self._written, cfg.buffer_size) >= cfg.batch_size:
-                loss = torch.stack([self.update() for _ in range(cfg.updates_per_batch)]).mean(0).cpu()
-            self._records["frames"].append(self.frames)
-            self._records["catches"].append(catches.cpu())
-            self._records["loss"].append(loss)
-            bar.update(min(self.frames, total) - bar.n)
-            if logger is not None:
-                self.log_records(logger, start=len(self._records["frames"]) - 1)
-            if stop is not None and stop():
-                break
-        bar.close()
-        return self.records
+    def learn(self, chunk: TensorDict) -> torch.Tensor | None:
+        """Stores the batch, then ``updates_per_batch`` updates once a sample fits."""
+        self._write(chunk)
+        if min(self._written, self.config.buffer_size) < self.config.batch_size:
+            return None
+        return torch.stack([self.update() for _ in range(self.config.updates_per_batch)]).mean(0)
 
     def log_records(self, logger: Any, start: int = 0) -> None:
-        """Logs the batches from ``start`` on (all: a resumed run's replay) as :meth:`run` does:
-        ``train/catches`` (mean over seeds), ``train/loss`` (mean over seeds, from the first
-        update on) and ``train/epsilon`` (at the batch's start), against the frames per seed."""
-        records, per_batch = self._records, self.config.frames_per_batch
-        for frames, catches, loss in zip(records["frames"][start:], records["catches"][start:], records["loss"][start:]):
-            logger.log_scalar("train/catches", float(catches.float().mean()), step=frames)
+        super().log_records(logger, start)
+        per_batch = self.config.frames_per_batch
+        for frames in self._records["frames"][start:]:
             logger.log_scalar("train/epsilon", self.epsilon(frames - per_batch), step=frames)
-            if not math.isnan(float(loss.mean())):
-                logger.log_scalar("train/loss", float(loss.mean()), step=frames)
-
-    @property
-    def records(self) -> dict[str, torch.Tensor]:
-        """What :meth:`run` returns, for everything trained so far."""
-        n = self.num_seeds
-        return {
-            "frames": torch.tensor(self._records["frames"], dtype=torch.int64),
-            "catches": torch.stack(self._records["catches"]) if self._records["catches"] else torch.zeros(0, n, dtype=torch.int64),
-            "loss": torch.stack(self._records["loss"]) if self._records["loss"] else torch.zeros(0, n),
-        }  # fmt: skip
 
     # ------------------------------------------------------------------ checkpoints
-    def state_dict(self) -> dict:
-        """Everything that decides the run's future, as tensors and plain numbers (safe for
-        ``torch.load(weights_only=True)``): networks, Adam, replay, streams, env, pending step."""
+    def _state(self) -> dict:
         written = min(self._written, self.config.buffer_size) * self.num_seeds
-        storage = self.storage.get(torch.arange(written)).cpu().to_dict() if written else {}
         return {
-            "format": 1,
-            "seeds": list(self.seeds),
-            "config": _fields(self.config),
-            "env_config": _fields(self.env_config),
             "q": {k: v.cpu() for k, v in self.learner.q.state_dict().items()},
             "target": {k: v.cpu() for k, v in self.learner.target.state_dict().items()},
             "optimizer": _to_cpu(self.optimizer.state_dict()),
-            "storage": storage,
+            "storage": self.storage.get(torch.arange(written)).cpu().to_dict() if written else {},
             "written": self._written,
-            "frames": self.frames,
-            "updates": self.updates,
-            "counters": {name: torch.from_numpy(c.copy()) for name, c in self._counters.items()},
-            "env": self.env.sim_state() if self._pending is not None else None,
-            "pending": self._pending.cpu().to_dict() if self._pending is not None else None,
             "multistep": (self.multistep._buffer.cpu().to_dict()
                           if self.multistep is not None and self.multistep._buffer is not None else None),  # fmt: skip
-            "records": {k: v for k, v in self.records.items()},
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        """Restores :meth:`state_dict` of a trainer built with the same seeds and configs; every
-        mismatch is refused, naming the entry, before anything changes."""
-        where = "DQN trainer"
-        if not isinstance(state, dict) or state.get("format") != 1:
-            raise ValueError(f"corrupted or mismatched checkpoint: {where} format must be 1")
-        for name, mine in (("seeds", list(self.seeds)), ("config", _fields(self.config)),
-                           ("env_config", _fields(self.env_config))):  # fmt: skip
-            if state.get(name) != mine:
-                raise ValueError(f"corrupted or mismatched checkpoint: {where} {name!r} is {state.get(name)!r}, "
-                                 f"this trainer's is {mine!r}")  # fmt: skip
-        n = self.num_seeds
-        for name in ("explore", "replay"):
-            check_tensor(where, f"counters.{name}", state["counters"].get(name), dtype=torch.int64, shape=[n], low=0)
-        records = state["records"]
-        k = check_tensor(where, "records.frames", records.get("frames"), dtype=torch.int64, shape=[None], low=0).shape[0]
-        check_tensor(where, "records.catches", records.get("catches"), dtype=torch.int64, shape=[k, n], low=0)
-        check_tensor(where, "records.loss", records.get("loss"), dtype=torch.float32, shape=[k, n])
+    def _load_state(self, state: dict) -> None:
         self.learner.q.load_state_dict(state["q"])
         self.learner.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self._written, self.frames, self.updates = int(state["written"]), int(state["frames"]), int(state["updates"])
+        self._written = int(state["written"])
         if state["storage"]:
             items = TensorDict.from_dict(state["storage"], batch_dims=1).to(self.device)
             self.storage.set(torch.arange(items.shape[0]), items)
-        for name in ("explore", "replay"):
-            self._counters[name][:] = state["counters"][name].numpy()
-        if state["env"] is not None:
-            self.env.load_sim_state(state["env"])
-            self._pending = TensorDict.from_dict(state["pending"], batch_dims=2).to(self.device)
         if self.multistep is not None and state["multistep"] is not None:
             self.multistep._buffer = TensorDict.from_dict(state["multistep"], batch_dims=3).to(self.device)
-        self._records = {"frames": records["frames"].tolist(), "catches": list(records["catches"].unbind(0)),
-                         "loss": list(records["loss"].unbind(0))}  # fmt: skip
-
-
-def _fields(config) -> dict:
-    import dataclasses
-
-    return {f.name: (list(v) if isinstance(v := getattr(config, f.name), tuple) else v)
-            for f in dataclasses.fields(config) if f.init}  # fmt: skip
-
-
-def _to_cpu(value):
-    if isinstance(value, torch.Tensor):
-        return value.cpu()
-    if isinstance(value, dict):
-        return {k: _to_cpu(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_to_cpu(v) for v in value]
-    return value

@@ -52,6 +52,8 @@ class StackedMLP(nn.Module):
         hidden: widths of the hidden layers.
         activation: ``"relu"`` or ``"tanh"``.
         dueling: the dueling head above.
+        input_dims: trailing dimensions of each row flattened into its ``in_features`` inputs
+            (3 for images ``[2, h, w]``).
         device: where the parameters live.
 
     Examples:
@@ -65,7 +67,8 @@ class StackedMLP(nn.Module):
     """
 
     def __init__(self, in_features: int, out_features: int, *, seeds: Sequence[int], hidden: Sequence[int] = (64, 64),
-                 activation: str = "relu", dueling: bool = False, device: torch.device | str | None = None) -> None:  # fmt: skip
+                 activation: str = "relu", dueling: bool = False, input_dims: int = 1,
+                 device: torch.device | str | None = None) -> None:  # fmt: skip
         super().__init__()
         check_int("in_features", in_features, 1)
         check_int("out_features", out_features, 1)
@@ -74,7 +77,8 @@ class StackedMLP(nn.Module):
         for width in hidden:
             check_int("hidden", width, 1)
         check_choice("activation", activation, tuple(ACTIVATIONS))
-        self.in_features, self.out_features = in_features, out_features
+        check_int("input_dims", input_dims, 1)
+        self.in_features, self.out_features, self.input_dims = in_features, out_features, input_dims
         self.activation, self.dueling = activation, bool(dueling)
         self._heads = out_features + (1 if dueling else 0)
         sizes = (in_features, *hidden, self._heads)
@@ -99,8 +103,11 @@ class StackedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = self.num_seeds
+        if self.input_dims > 1 and x.dim() >= self.input_dims + 1:
+            x = x.flatten(-self.input_dims)
         if x.dim() < 2 or x.shape[0] != n or x.shape[-1] != self.in_features:
-            raise ValueError(f"StackedMLP takes [{n} seeds, ..., {self.in_features}] inputs, got {tuple(x.shape)}")
+            raise ValueError(f"StackedMLP takes [{n} seeds, ..., {self.in_features}] inputs (the last "
+                             f"{self.input_dims} dims flattened), got {tuple(x.shape)}")  # fmt: skip
         lead = x.shape[1:-1]
         h = x.reshape(n, -1, self.in_features)
         act = ACTIVATIONS[self.activation]

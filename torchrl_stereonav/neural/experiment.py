@@ -1,0 +1,89 @@
+"""What the stacked-network recipes share: train with resume checkpoints, test every seed, report.
+
+``recipes/dqn_features.py`` and ``recipes/ppo.py`` are a config (on
+:class:`~torchrl_stereonav.cli.StackedOptions`) and a call of :func:`run_stacked`; a recipe
+prints, this module only returns and writes.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_stereonav.neural.trainer import StackedTrainer
+
+__all__ = ["run_stacked", "train_resumable"]
+
+
+def train_resumable(trainer: StackedTrainer, run: Any, logger: Any, *, checkpoint_seconds: float,
+                    progress: bool) -> StackedTrainer:  # fmt: skip
+    """Runs ``trainer`` to its budget, resumed from ``run``'s checkpoint if it has one (its
+    records replayed to ``logger``, so CSV logs equal an uninterrupted run's), saving a
+    checkpoint every ``checkpoint_seconds`` and on Ctrl-C (then ``KeyboardInterrupt``)."""
+    from torchrl_stereonav.rundir import Interrupt
+
+    if run.state is not None:
+        trainer.load_state_dict(run.state)
+        trainer.log_records(logger)
+    saved = time.monotonic()
+    with Interrupt() as interrupt:
+
+        def stop() -> bool:
+            nonlocal saved
+            if interrupt() or time.monotonic() - saved >= checkpoint_seconds:
+                run.save(trainer.state_dict())
+                saved = time.monotonic()
+            return interrupt()
+
+        trainer.run(progress=progress, logger=logger, stop=stop)
+    if interrupt.asked:
+        run.interrupted()
+        raise KeyboardInterrupt(f"interrupted at {trainer.frames} frames per seed: --resume continues from there")
+    return trainer
+
+
+def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, method: str, title: str) -> dict:
+    """A stacked-network recipe after its config: train (:func:`train_resumable`), save the
+    networks (``networks.pt``), test every seed greedily from the config's fixed starts, and
+    write ``results.json`` (``runs``: one entry per seed; ``summary``: mean, 95% interval and
+    IQM over seeds) and ``learning_curve.png``; marks the run complete.
+
+    ``config`` has ``seeds``, ``device``, ``env``, ``eval``, ``figures``, ``progress`` and
+    ``checkpoint_seconds``.
+    """
+    from torchrl_stereonav._io import save_atomic, write_json
+    from torchrl_stereonav.dqn import SUMMARY_KEYS, dqn_results, plot_catches
+    from torchrl_stereonav.stats import summarize
+    from torchrl_stereonav.training import evaluate, evaluation_starts
+
+    started = time.perf_counter()
+    train_resumable(trainer, run, logger, checkpoint_seconds=config.checkpoint_seconds, progress=config.progress)
+    train_seconds = time.perf_counter() - started
+    out = Path(run.path)
+    policy = copy.deepcopy(trainer.policy()).cpu()  # the tests step a CPU env
+    save_atomic({"seeds": list(config.seeds), "observation": trainer.observation_key,
+                 "network": policy.net.state_dict()}, out / "networks.pt")  # fmt: skip
+    starts = evaluation_starts(config.env, config.eval.starts, config.eval.seed)
+    with torch.no_grad():
+        tests = evaluate(config.env.replace(float_observation=True), None, policy, starts,
+                         max_steps=config.eval.max_steps, ties=config.eval.ties)  # fmt: skip
+    records = trainer.records
+    runs, curves = [], {}
+    for index, (seed, test) in enumerate(zip(config.seeds, tests)):
+        curves[seed] = list(zip(records["frames"].tolist(), records["catches"][:, index].tolist()))
+        runs.append(dqn_results(method, curves[seed], test, seed=seed, device=config.device))
+        for key in ("mean_steps", "success_rate", "steps_ratio_to_oracle", "spl"):
+            logger.log_scalar(f"seed{seed}/eval/{key}", test[key], step=trainer.frames)
+    if config.figures:
+        plot_catches(curves, out / "learning_curve.png", title)
+    results = {"method": method, "seeds": list(config.seeds), "summary": summarize(runs, SUMMARY_KEYS), "runs": runs,
+               "train_seconds": train_seconds,
+               "frames_per_second": trainer.frames * len(config.seeds) / train_seconds,
+               "wall_seconds": time.perf_counter() - started}  # fmt: skip
+    write_json(out / "results.json", results)
+    run.complete()
+    return results
