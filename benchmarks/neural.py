@@ -10,6 +10,8 @@ Rows (one JSON, one machine):
   program at the default budget (training time and aggregate frames/s, updates included),
   and the whole recipe as a process (``recipes/dqn_features.py``: imports, training, the
   greedy tests of every seed, results);
+* ``ppo_recipe``, ``ppo_pixels_recipe``: ``recipes/ppo.py`` on the features and on pixels,
+  ``--seeds`` seeds at its default budget, as processes;
 * ``pixel_env``: ``StereoNavEnv(batch_size=[64])`` stepped by ``step_and_maybe_reset`` with a
   random policy, robot-steps per second, with the network-resolution ``pixels``
   (``pixel_block`` 4x4, 240x4 and 240x1), without pixels, and with the full 320 x 240 render;
@@ -55,7 +57,7 @@ class Args:
     reference_seeds: int = field(default=2, metadata={"help": "seeds of the one-at-a-time reference (0: none)"})
     frames: int = field(default=DQNConfig.frames, metadata={"help": "environment steps per seed"})
     env_steps: int = field(default=400, metadata={"help": "timed steps of each pixel-env row"})
-    recipe: bool = field(default=True, metadata={"help": "time the DQN recipe as a process"})
+    recipe: bool = field(default=True, metadata={"help": "time the DQN and PPO recipes as processes"})
 
     def __post_init__(self) -> None:
         self.seeds = check_seeds("seeds", self.seeds)
@@ -99,19 +101,19 @@ def stacked(frames: int, seeds: tuple[int, ...], device: str = "cpu") -> dict:
             "train_seconds": seconds, "frames_per_second": trainer.frames * len(seeds) / seconds}  # fmt: skip
 
 
-def recipe_process(frames: int, seeds: tuple[int, ...]) -> dict:
-    """``recipes/dqn_features.py`` as a process, wall time."""
+def recipe_process(recipe: str, seeds: tuple[int, ...], *options: str) -> dict:
+    """``recipes/{recipe}.py`` as a process on ``seeds``, wall time and its summary line."""
     with tempfile.TemporaryDirectory() as folder:
-        command = [sys.executable, str(ROOT / "recipes" / "dqn_features.py"), "--out", f"{folder}/run", "--seeds",
-                   f"{seeds[0]}-{seeds[-1]}" if list(seeds) == list(range(seeds[0], seeds[-1] + 1)) else
-                   ",".join(map(str, seeds)), "--dqn.frames", str(frames), "--no-progress", "--no-figures"]  # fmt: skip
+        command = [sys.executable, str(ROOT / "recipes" / f"{recipe}.py"), "--out", f"{folder}/run", "--seeds",
+                   ",".join(map(str, seeds)), *options, "--no-progress", "--no-figures"]  # fmt: skip
         started = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
         seconds = time.perf_counter() - started
         if done.returncode:
             raise RuntimeError(f"the recipe failed: {done.stderr[-2000:]}")
         summary = done.stdout.strip().splitlines()[-1]
-    return {"command": " ".join(command[1:]).replace(folder, "TMP"), "process_seconds": seconds, "summary": summary}
+    command = " ".join(command[1:]).replace(folder, "TMP").replace(str(ROOT) + "/", "")
+    return {"command": command, "process_seconds": seconds, "summary": summary}
 
 
 def pixel_env(steps: int) -> dict:
@@ -146,7 +148,9 @@ def main(argv: list[str] | None = None) -> dict:
         "dqn_stacked": stacked(args.frames, args.seeds),
     }
     if args.recipe:
-        result["dqn_recipe"] = recipe_process(args.frames, args.seeds)
+        result["dqn_recipe"] = recipe_process("dqn_features", args.seeds, "--dqn.frames", str(args.frames))
+        result["ppo_recipe"] = recipe_process("ppo", args.seeds)
+        result["ppo_pixels_recipe"] = recipe_process("ppo", args.seeds, "--ppo.observation", "pixels")
     if args.reference_seeds:
         result["dqn_reference"] = reference(args.frames, args.reference_seeds)
     if torch.cuda.is_available():

@@ -35,10 +35,10 @@ from torchrl_stereonav.neural import PPOConfig, PPOTrainer  # noqa: E402
 from torchrl_stereonav.neural.experiment import run_stacked  # noqa: E402
 
 PIXEL_BLOCK = (240, 4)
-"""The pixel learner's images: both cameras' 80 columns, each the share of its 4 x 240 pixels
-the target covers. The rows never enter the state (the paper's x_left and d' are columns),
-while a far target is about 1.5 columns wide at 80 columns, which the area average keeps as a
-grey level; a 2 x 160 input for an MLP, 2.4 KB a frame."""
+"""The pixel learner's images: both cameras' 80 block columns of 4 x 240 pixels each, which the
+networks read as their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile` (162 inputs).
+The rows never enter the state (the paper's x_left and d' are columns), and a far target,
+about 1.5 block columns wide, stays visible as a grey level of the area average."""
 
 
 @dataclass

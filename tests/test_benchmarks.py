@@ -244,3 +244,22 @@ def test_the_neural_benchmark_writes_every_row(tmp_path: Path):
     assert pixels["pixels_4x4"]["pixels_shape"] == [2, 60, 80] and pixels["pixels_240x1"]["pixels_shape"] == [2, 1, 320]
     assert all(row["robot_steps_per_second"] > 0 for row in pixels.values())
     assert "skipped" in result["cuda"] or result["cuda"]["device"] == "cuda"
+
+
+def test_tabular_vs_neural_writes_its_table(tmp_path: Path):
+    from benchmarks import tabular_vs_neural
+
+    out = tmp_path / "table.json"
+    result = tabular_vs_neural.main(["--out", str(out), "--figure", str(tmp_path / "profile.png"), "--runs",
+                                     str(tmp_path / "runs"), "--seeds", "0-1", "--episodes", "2", "--ppo-frames",
+                                     "2048", "--eval-starts", "3"])  # fmt: skip
+    table = result["table"]
+    assert list(table) == ["best", "dqn_features", "ppo_features_equal", "ppo_features", "ppo_pixels"]
+    frames = table["best"]["frames_per_seed"]
+    assert table["dqn_features"]["frames_per_seed"] == -(-frames // 64) * 64  # equal steps, whole batches
+    assert table["ppo_features_equal"]["frames_per_seed"] == -(-frames // 2048) * 2048
+    for entry in table.values():
+        caught = entry["per_seed_caught"]
+        assert entry["caught"]["mean"] == pytest.approx(sum(caught) / 2) and entry["worst_seed_caught"] == min(caught)
+        assert entry["profile"]["1.0"] == sum(c >= 1.0 for c in caught) / 2
+    assert json.loads(out.read_text()) == result and (tmp_path / "profile.png").stat().st_size > 5000

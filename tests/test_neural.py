@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import io
 
 import pytest
@@ -104,7 +105,7 @@ def test_stacked_mlp_refuses_a_wrong_input():
 
 def constant_q(config: DQNConfig, online: list[list[float]], target: list[list[float]]) -> StackedDQN:
     """A StackedDQN of 2 seeds whose networks output constant action values (last layer zero)."""
-    learner = StackedDQN(config, [0, 1], num_actions=3)
+    learner = StackedDQN(StackedMLP(2, 3, seeds=[0, 1], hidden=(4,)), config)
     for net, values in ((learner.q, online), (learner.target, target)):
         with torch.no_grad():
             net.weights[-1].zero_()
@@ -133,8 +134,9 @@ def test_the_dqn_loss_by_hand(double):
 
 
 def test_soft_and_hard_target_updates():
-    soft = StackedDQN(DQNConfig(hidden=(4,), tau=0.25), [0], num_actions=5)
-    hard = StackedDQN(DQNConfig(hidden=(4,), target_update="hard", hard_period=3), [0], num_actions=5)
+    net = StackedMLP(2, 5, seeds=[0], hidden=(4,))
+    soft = StackedDQN(net, DQNConfig(tau=0.25))
+    hard = StackedDQN(copy.deepcopy(net), DQNConfig(target_update="hard", hard_period=3))
     for learner in (soft, hard):
         with torch.no_grad():
             for p in learner.q.parameters():

@@ -203,9 +203,11 @@ def test_ppo_recipe_trains_its_seeds_as_one_program(tmp_path: Path, observation)
     config = json.loads((out / "config.json").read_text())
     assert config["env"]["pixel_block"] == ([240, 4] if observation == "pixels" else None)
     saved = torch.load(out / "networks.pt", weights_only=True)
-    inputs = 160 if observation == "pixels" else 2
     assert saved["observation"] == ("pixels" if observation == "pixels" else "observation")
-    assert saved["network"]["weights.0"].shape == (2, inputs, 64)
+    if observation == "pixels":  # the column profiles of both 80-column images and their peaks
+        assert saved["network"]["mlp.weights.0"].shape == (2, 2 * 80 + 2, 64)
+    else:
+        assert saved["network"]["weights.0"].shape == (2, 2, 64)
 
 
 def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_path: Path):

@@ -145,7 +145,8 @@ class DQNConfig:
 
 
 class StackedDQN(nn.Module):
-    """The DQN loss of N stacked seeds: online and target :class:`StackedMLP`.
+    """The DQN loss of N stacked seeds: the online networks ``q`` (a :class:`StackedMLP`, or one
+    behind a :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`) and a target copy.
 
     :meth:`forward` takes a replay sample ``[N, batch]`` (``observation``, ``action``,
     ``("next", "observation" | "reward" | "terminated")``, and ``steps_to_next_obs`` from
@@ -154,12 +155,10 @@ class StackedDQN(nn.Module):
     ``a'`` the online argmax with ``double``, else the target's. Truncated steps bootstrap.
     """
 
-    def __init__(self, config: DQNConfig, seeds: Sequence[int], *, in_features: int = 2, num_actions: int = 5,
-                 input_dims: int = 1, device: torch.device | str | None = None) -> None:  # fmt: skip
+    def __init__(self, q: nn.Module, config: DQNConfig) -> None:
         super().__init__()
         self.config = config
-        self.q = StackedMLP(in_features, num_actions, seeds=seeds, hidden=config.hidden, activation=config.activation,
-                            dueling=config.dueling, input_dims=input_dims, device=device)  # fmt: skip
+        self.q = q
         self.target = copy.deepcopy(self.q).requires_grad_(False)
 
     def forward(self, batch: TensorDict) -> torch.Tensor:
@@ -234,9 +233,8 @@ class DQNTrainer(StackedTrainer):
                  device: torch.device | str = "cpu") -> None:  # fmt: skip
         super().__init__(env_config, config, seeds=seeds, device=device)
         n = self.num_seeds
-        self.learner = StackedDQN(config, self.seeds, in_features=int(np.prod(self.observation_shape)),
-                                  num_actions=self.env_config.num_actions, input_dims=len(self.observation_shape),
-                                  device=self.device)  # fmt: skip
+        self.learner = StackedDQN(self.network(self.env_config.num_actions, self.seeds, hidden=config.hidden,
+                                               activation=config.activation, dueling=config.dueling), config)  # fmt: skip
         # fused: one elementwise kernel for every parameter (0.24 ms a step for 32 stacked
         # 2-64-64-5 MLPs against 1.0 ms for the CPU default, which loops over them).
         self.optimizer = torch.optim.Adam(self.learner.q.parameters(), lr=config.lr, fused=True)

@@ -49,6 +49,13 @@ the run's seed alone, and never the actor's draws (which come from the seed itse
 class PPOConfig:
     """The PPO learner of N stacked seeds (each field is a command-line option, ``--ppo.*``).
 
+    The defaults are the CleanRL / TorchRL PPO shape (64 robots, 32-step rollouts, 4 epochs of
+    512-row minibatches, clip 0.2, entropy 0.01, GAE lambda 0.95, a gradient clip of 0.5) with
+    the paper's gamma 0.9, a step size of 2e-3 and 131,072 steps a seed: chosen over seeds
+    0-31 on the validation starts (seed 7), where they caught 100.0% (worst seed 99%) at
+    1.24x the oracle's steps; at 3e-4 (CleanRL's) and 65,536 steps 99.4% (84%) at 2.11x,
+    its policies stepping 6 inches only (docs/reproduction.md).
+
     Attributes:
         frames: environment steps per seed (all its robots together).
         envs: robots per seed, stepped together.
@@ -68,12 +75,12 @@ class PPOConfig:
             images, flattened into the MLPs).
     """
 
-    frames: int = 65_536
+    frames: int = 131_072
     envs: int = 64
     frames_per_batch: int = 2048
     epochs: int = 4
     minibatch_size: int = 512
-    lr: float = 3e-4
+    lr: float = 2e-3
     gamma: float = 0.9
     lmbda: float = 0.95
     clip_epsilon: float = 0.2

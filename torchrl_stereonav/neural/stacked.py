@@ -21,7 +21,7 @@ from torch import nn
 
 from torchrl_stereonav.config import check_choice, check_int, check_seeds
 
-__all__ = ["ACTIVATIONS", "PADDED_OUTPUTS", "StackedMLP", "StackedQValue"]
+__all__ = ["ACTIVATIONS", "PADDED_OUTPUTS", "ColumnProfile", "StackedMLP", "StackedQValue"]
 
 ACTIVATIONS = {"relu": torch.relu, "tanh": torch.tanh}
 """The hidden layers' nonlinearities, by name."""
@@ -52,8 +52,6 @@ class StackedMLP(nn.Module):
         hidden: widths of the hidden layers.
         activation: ``"relu"`` or ``"tanh"``.
         dueling: the dueling head above.
-        input_dims: trailing dimensions of each row flattened into its ``in_features`` inputs
-            (3 for images ``[2, h, w]``).
         device: where the parameters live.
 
     Examples:
@@ -67,7 +65,7 @@ class StackedMLP(nn.Module):
     """
 
     def __init__(self, in_features: int, out_features: int, *, seeds: Sequence[int], hidden: Sequence[int] = (64, 64),
-                 activation: str = "relu", dueling: bool = False, input_dims: int = 1,
+                 activation: str = "relu", dueling: bool = False,
                  device: torch.device | str | None = None) -> None:  # fmt: skip
         super().__init__()
         check_int("in_features", in_features, 1)
@@ -77,8 +75,7 @@ class StackedMLP(nn.Module):
         for width in hidden:
             check_int("hidden", width, 1)
         check_choice("activation", activation, tuple(ACTIVATIONS))
-        check_int("input_dims", input_dims, 1)
-        self.in_features, self.out_features, self.input_dims = in_features, out_features, input_dims
+        self.in_features, self.out_features = in_features, out_features
         self.activation, self.dueling = activation, bool(dueling)
         self._heads = out_features + (1 if dueling else 0)
         sizes = (in_features, *hidden, self._heads)
@@ -103,11 +100,8 @@ class StackedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         n = self.num_seeds
-        if self.input_dims > 1 and x.dim() >= self.input_dims + 1:
-            x = x.flatten(-self.input_dims)
         if x.dim() < 2 or x.shape[0] != n or x.shape[-1] != self.in_features:
-            raise ValueError(f"StackedMLP takes [{n} seeds, ..., {self.in_features}] inputs (the last "
-                             f"{self.input_dims} dims flattened), got {tuple(x.shape)}")  # fmt: skip
+            raise ValueError(f"StackedMLP takes [{n} seeds, ..., {self.in_features}] inputs, got {tuple(x.shape)}")
         lead = x.shape[1:-1]
         h = x.reshape(n, -1, self.in_features)
         act = ACTIVATIONS[self.activation]
@@ -121,6 +115,56 @@ class StackedMLP(nn.Module):
             value, advantage = h[..., :1], h[..., 1:]
             h = value + advantage - advantage.mean(-1, keepdim=True)
         return h.reshape(n, *lead, self.out_features)
+
+
+class ColumnProfile(nn.Module):
+    """A network's view of the env's ``pixels`` (``[..., 2, h, w]`` grey levels): per camera,
+    the share of each block column the target covers, divided by the image's largest share,
+    and the log of that largest share: ``[..., 2 w + 2]``.
+
+    Why: the rows never enter the state (the paper's x_left and d' are columns), and a far
+    target covers a few percent of a column (15 cm tall at 4 m: 10 of 240 rows), a change of
+    about 1% of the raw grey level, which an MLP on raw pixels never picked out (0% caught
+    after 131,072 steps, validation starts). Divided by its peak, the profile says where the
+    target's edges are in both images (a partly covered block column keeps the sub-block
+    edge as a fraction); the log of the peak says how tall, so how far, it is.
+
+    Args:
+        background: the env's background grey level (0-255).
+        foreground: the target's grey level (0-255).
+
+    Examples:
+        >>> profile = ColumnProfile(200, 0)
+        >>> pixels = torch.full((2, 1, 4), 200 / 255)
+        >>> pixels[0, 0, 1], pixels[1, 0, 2] = 100 / 255, 150 / 255   # shares 0.5 and 0.25
+        >>> [round(v, 3) for v in profile(pixels).tolist()]
+        [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -0.693, -1.386]
+    """
+
+    def __init__(self, background: int, foreground: int) -> None:
+        super().__init__()
+        self.background = background / 255.0
+        self.scale = 255.0 / (background - foreground)
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        share = ((self.background - pixels) * self.scale).mean(-2)  # [..., 2, w]: the rows of each block column
+        peak = share.amax(-1, keepdim=True).clamp_min(1e-4)
+        return torch.cat(((share / peak).flatten(-2), peak.log().flatten(-2)), dim=-1)
+
+
+class ProfileMLP(nn.Module):
+    """:class:`ColumnProfile` then a :class:`StackedMLP` on it (``num_seeds`` as the MLP's)."""
+
+    def __init__(self, profile: ColumnProfile, mlp: StackedMLP) -> None:
+        super().__init__()
+        self.profile, self.mlp = profile, mlp
+
+    @property
+    def num_seeds(self) -> int:
+        return self.mlp.num_seeds
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        return self.mlp(self.profile(pixels))
 
 
 class StackedQValue(TensorDictModuleBase):

@@ -98,12 +98,16 @@ class StackedTrainer:
                                  for key in self.stored_keys)  # fmt: skip
 
     def network(self, out_features: int, seeds: Sequence[int], **layers) -> Any:
-        """A :class:`~torchrl_stereonav.neural.StackedMLP` on this trainer's observation (images
-        flattened), one per seed of ``seeds``."""
-        from torchrl_stereonav.neural.stacked import StackedMLP
+        """A :class:`~torchrl_stereonav.neural.StackedMLP` on this trainer's observation, one per
+        seed of ``seeds``: on the float observation, or on the images'
+        :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`."""
+        from torchrl_stereonav.neural.stacked import ColumnProfile, ProfileMLP, StackedMLP
 
-        return StackedMLP(int(np.prod(self.observation_shape)), out_features, seeds=seeds,
-                          input_dims=len(self.observation_shape), device=self.device, **layers)  # fmt: skip
+        if self.observation_key == "observation":
+            return StackedMLP(2, out_features, seeds=seeds, device=self.device, **layers)
+        width = self.observation_shape[-1]
+        mlp = StackedMLP(2 * width + 2, out_features, seeds=seeds, device=self.device, **layers)
+        return ProfileMLP(ColumnProfile(self.env_config.background, self.env_config.foreground), mlp)
 
     @property
     def num_seeds(self) -> int:
