@@ -4,10 +4,11 @@ Each row is a recipe run on ``--seeds`` (every seed's greedy tests from the 100 
 seed 2024, against the oracle):
 
 * ``best``: the tabular ``best`` preset (``recipes/state_map.py``), 400 episodes;
-* ``dqn_features``, ``ppo_features_equal``: the stacked DQN and PPO on (x_left, d') at the
-  tabular run's mean environment steps per seed (rounded up to whole batches);
-* ``ppo_features``, ``ppo_pixels``: PPO at its own default budget (``PPOConfig.frames``), on
-  the features and on the 2 x 80 column profiles of both images.
+* ``dqn_features_equal``, ``ppo_features_equal``: the stacked DQN and PPO on (x_left, d') at
+  the tabular run's mean environment steps per seed (rounded up to whole batches);
+* ``dqn_features``, ``ppo_features``, ``ppo_pixels``: DQN and PPO at their own default budgets
+  (``DQNConfig.frames``, ``PPOConfig.frames``), PPO on the features and on the 2 x 80 column
+  profiles of both images.
 
 Writes ``--out`` (per row: the caught share, steps / oracle and SPL as mean, 95% interval and
 IQM over seeds, the worst seed, the frames per seed and the recipe's wall time; the
@@ -52,12 +53,14 @@ class Args:
     runs: Path = field(default=Path("runs/tabular_vs_neural"), metadata={"help": "folder of the recipes' runs"})
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "run seeds"})
     episodes: int = field(default=400, metadata={"help": "the tabular run's learning episodes"})
+    dqn_frames: int = field(default=DQNConfig.frames, metadata={"help": "DQN's own budget, steps per seed"})
     ppo_frames: int = field(default=PPOConfig.frames, metadata={"help": "PPO's own budget, steps per seed"})
     eval_starts: int = field(default=100, metadata={"help": "greedy test starts (seed 2024)"})
 
     def __post_init__(self) -> None:
         self.seeds = check_seeds("seeds", self.seeds)
         check_int("episodes", self.episodes, 1)
+        check_int("dqn_frames", self.dqn_frames, DQNConfig.frames_per_batch)
         check_int("ppo_frames", self.ppo_frames, PPOConfig.frames_per_batch)
         check_int("eval_starts", self.eval_starts, 1)
 
@@ -90,8 +93,9 @@ def main(argv: list[str] | None = None) -> dict:
     dqn_frames = math.ceil(frames / DQNConfig.frames_per_batch) * DQNConfig.frames_per_batch
     ppo_equal = math.ceil(frames / PPOConfig.frames_per_batch) * PPOConfig.frames_per_batch
     runs = {
-        "dqn_features": (dqn_features, ["--dqn.frames", str(dqn_frames)], dqn_frames),
+        "dqn_features_equal": (dqn_features, ["--dqn.frames", str(dqn_frames)], dqn_frames),
         "ppo_features_equal": (ppo, ["--ppo.frames", str(ppo_equal)], ppo_equal),
+        "dqn_features": (dqn_features, ["--dqn.frames", str(args.dqn_frames)], args.dqn_frames),
         "ppo_features": (ppo, ["--ppo.frames", str(args.ppo_frames)], args.ppo_frames),
         "ppo_pixels": (ppo, ["--ppo.frames", str(args.ppo_frames), "--ppo.observation", "pixels"], args.ppo_frames),
     }

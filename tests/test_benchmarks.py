@@ -251,12 +251,14 @@ def test_tabular_vs_neural_writes_its_table(tmp_path: Path):
 
     out = tmp_path / "table.json"
     result = tabular_vs_neural.main(["--out", str(out), "--figure", str(tmp_path / "profile.png"), "--runs",
-                                     str(tmp_path / "runs"), "--seeds", "0-1", "--episodes", "2", "--ppo-frames",
-                                     "2048", "--eval-starts", "3"])  # fmt: skip
+                                     str(tmp_path / "runs"), "--seeds", "0-1", "--episodes", "2", "--dqn-frames", "128",
+                                     "--ppo-frames", "2048", "--eval-starts", "3"])  # fmt: skip
     table = result["table"]
-    assert list(table) == ["best", "dqn_features", "ppo_features_equal", "ppo_features", "ppo_pixels"]
+    assert list(table) == ["best", "dqn_features_equal", "ppo_features_equal", "dqn_features", "ppo_features",
+                           "ppo_pixels"]  # fmt: skip
     frames = table["best"]["frames_per_seed"]
-    assert table["dqn_features"]["frames_per_seed"] == -(-frames // 64) * 64  # equal steps, whole batches
+    assert table["dqn_features_equal"]["frames_per_seed"] == -(-frames // 64) * 64  # equal steps, whole batches
+    assert table["dqn_features"]["frames_per_seed"] == 128
     assert table["ppo_features_equal"]["frames_per_seed"] == -(-frames // 2048) * 2048
     for entry in table.values():
         caught = entry["per_seed_caught"]
