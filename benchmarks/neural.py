@@ -127,8 +127,9 @@ def pixel_env(steps: int) -> dict:
         td = env.reset()
         generator = torch.Generator().manual_seed(0)
         timed = steps if name != "full_render_320x240" else max(1, steps // 10)
-        for i in range(timed + 20):
-            if i == 20:
+        warmup = min(20, timed)
+        for i in range(timed + warmup):
+            if i == warmup:
                 started = time.perf_counter()
             td.set("action", torch.randint(0, 5, (64,), generator=generator))
             _, td = env.step_and_maybe_reset(td)

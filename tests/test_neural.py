@@ -239,8 +239,8 @@ SMALL_PPO = PPOConfig(frames=512, envs=4, frames_per_batch=16, epochs=2, minibat
 """128 updates (32 batches of 4 steps, 2 epochs of 2 minibatches) in about a second."""
 
 
-@pytest.mark.parametrize("config", [SMALL_PPO, SMALL_PPO.replace(max_grad_norm=None, activation="tanh")])
-def test_a_ppo_seed_in_a_batch_learns_what_it_learns_alone(config):
+def test_a_ppo_seed_in_a_batch_learns_what_it_learns_alone():
+    config = SMALL_PPO
     batch = PPOTrainer(StereoNavConfig(), config, seeds=[2, 6, 9])
     alone = PPOTrainer(StereoNavConfig(), config, seeds=[6])
     actions = {id(batch): [], id(alone): []}

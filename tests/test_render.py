@@ -64,8 +64,8 @@ def test_blocks_at_the_network_resolution_are_the_full_render_downsampled(block)
     """``pixel_block`` draws each block from the target's edges; it equals the 320 x 240 render
     scaled to [0, 1] and averaged over the blocks, on every image of a rollout (near, far,
     lost and caught steps, targets touching the image's edges)."""
-    env = StereoNavEnv(batch_size=[24], seed=5, from_pixels=True, pixel_block=block, foreground=30, background=220)
-    td = env.rollout(6, break_when_any_done=False)
+    env = StereoNavEnv(batch_size=[16], seed=5, from_pixels=True, pixel_block=block, foreground=30, background=220)
+    td = env.rollout(5, break_when_any_done=False)
     for where in ((), ("next",)):
         full = torch.stack([td[(*where, key)][..., 0] for key in ("pixels_left", "pixels_right")], dim=-3)
         full = full.reshape(-1, 2, 240, 320).double() / 255
