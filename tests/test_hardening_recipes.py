@@ -152,6 +152,10 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("dqn_features.py", ["--dqn.frames", "0"]),
         ("dqn_features.py", ["--dqn.lr", "nan"]),
         ("dqn_features.py", ["--device", "cuda:7"]),
+        ("dqn_features.py", ["--dqn.observation", "pixels"]),  # without --env.pixel_block
+        ("ppo.py", ["--device", "cuda:7"]),
+        ("ppo.py", ["--ppo.minibatch_size", "300"]),
+        ("ppo.py", ["--ppo.observation", "rgb"]),
         ("dqn_pixels.py", ["--dqn.buffer_size", "0"]),
         ("dqn_pixels.py", ["--downsample", "7"]),
         ("demo_rollout.py", ["--starts", "0"]),

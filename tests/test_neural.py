@@ -161,9 +161,10 @@ def seed_rows(trainer: DQNTrainer, index: int) -> TensorDict:
     return trainer.storage.get(torch.arange(written) * n + index)
 
 
-@pytest.mark.parametrize("config", [SMALL, SMALL.replace(n_steps=2, dueling=True, target_update="hard",
-                                                          loss="smooth_l1", max_grad_norm=1.0)])  # fmt: skip
-def test_a_seed_in_a_batch_learns_what_it_learns_alone(config):
+def test_a_seed_in_a_batch_learns_what_it_learns_alone():
+    # Every option that touches the arithmetic: 2-step returns, the dueling head, Huber, the
+    # per-seed clip; the hard target runs in the resume test below.
+    config = SMALL.replace(n_steps=2, dueling=True, double=True, loss="smooth_l1", max_grad_norm=1.0)
     batch = DQNTrainer(StereoNavConfig(), config, seeds=[3, 5, 8])
     alone = DQNTrainer(StereoNavConfig(), config, seeds=[5])
     together, single = batch.run(), alone.run()
@@ -177,16 +178,11 @@ def test_a_seed_in_a_batch_learns_what_it_learns_alone(config):
     assert torch.equal(together["catches"][:, 1], single["catches"][:, 0])
     for p, q in zip(batch.learner.q.parameters(), alone.learner.q.parameters()):
         assert torch.allclose(p[1], q[0], rtol=1e-4, atol=1e-5)
-
-
-def test_other_seeds_learn_otherwise():
-    trainer = DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1])
-    trainer.run()
-    assert not torch.equal(seed_rows(trainer, 0)["action"], seed_rows(trainer, 1)["action"])
+    assert not torch.equal(seed_rows(batch, 0)["action"], seed_rows(batch, 1)["action"])  # other seeds, other runs
 
 
 def test_resume_mid_run_gives_the_uninterrupted_run():
-    config = SMALL.replace(n_steps=3)
+    config = SMALL.replace(n_steps=3, target_update="hard", hard_period=7)
     whole = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
     whole.run()
     first = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
@@ -235,8 +231,8 @@ def test_bad_settings_and_devices_are_refused_with_their_names():
 
 # ---------------------------------------------------------------------------- the batched PPO
 
-SMALL_PPO = PPOConfig(frames=512, envs=4, frames_per_batch=16, epochs=2, minibatch_size=8, hidden=(16, 16))
-"""128 updates (32 batches of 4 steps, 2 epochs of 2 minibatches) in about a second."""
+SMALL_PPO = PPOConfig(frames=224, envs=4, frames_per_batch=16, epochs=4, minibatch_size=8, hidden=(16, 16))
+"""112 updates (14 batches of 4 steps, 4 epochs of 2 minibatches) in under a second."""
 
 
 def test_a_ppo_seed_in_a_batch_learns_what_it_learns_alone():
@@ -276,7 +272,7 @@ def test_ppo_resume_mid_run_gives_the_uninterrupted_run():
     whole = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
     whole.run()
     first = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
-    first.run(frames=256)
+    first.run(frames=112)
     buffer = io.BytesIO()
     torch.save(first.state_dict(), buffer)
     buffer.seek(0)

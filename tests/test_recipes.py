@@ -227,10 +227,17 @@ def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_pat
 
 
 def test_dqn_pixels_recipe(tmp_path: Path):
+    """TorchRL's DQN pipeline, one seed, on the full images; its collector gets an InitTracker
+    (TorchRL 0.14 warns "missing InitTracker" without one)."""
+    import warnings
+
     out = tmp_path / "dqn_pixels"
-    run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "256", "--dqn.envs", "4",
-               "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "128", "--dqn.envs", "4",
+                   "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
+    assert not [w for w in caught if "InitTracker" in str(w.message)]
     results = json.loads((out / "results.json").read_text())
     (run,) = results["runs"]
-    assert run["train_frames"] == 256 and results["summary"]["eval_success_rate"]["mean"] == run["eval_success_rate"]
+    assert run["train_frames"] == 128 and results["summary"]["eval_success_rate"]["mean"] == run["eval_success_rate"]
     assert any(out.rglob("loss.csv"))

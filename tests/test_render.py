@@ -59,21 +59,29 @@ def test_target_rows_follow_the_camera_height():
     assert rows.max().item() == int(120 + f * 0.10)
 
 
-@pytest.mark.parametrize("block", [(4, 4), (3, 8), (240, 4), (240, 1), (2, 2)])
-def test_blocks_at_the_network_resolution_are_the_full_render_downsampled(block):
-    """``pixel_block`` draws each block from the target's edges; it equals the 320 x 240 render
-    scaled to [0, 1] and averaged over the blocks, on every image of a rollout (near, far,
-    lost and caught steps, targets touching the image's edges)."""
-    env = StereoNavEnv(batch_size=[16], seed=5, from_pixels=True, pixel_block=block, foreground=30, background=220)
-    td = env.rollout(5, break_when_any_done=False)
-    for where in ((), ("next",)):
-        full = torch.stack([td[(*where, key)][..., 0] for key in ("pixels_left", "pixels_right")], dim=-3)
-        full = full.reshape(-1, 2, 240, 320).double() / 255
-        pooled = torch.nn.functional.avg_pool2d(full, block).reshape(td[(*where, "pixels")].shape)
-        small = td[(*where, "pixels")]
-        assert small.dtype == torch.float32
-        assert torch.allclose(small.double(), pooled, atol=1e-6, rtol=0)
-        assert (small < 220 / 255 - 1e-6).any(dim=(-1, -2)).all()  # every image shows the target
+def test_blocks_at_the_network_resolution_are_the_full_render_downsampled():
+    """``StereoRenderer.blocks`` draws each block from the target's edges; it equals the
+    320 x 240 render scaled to [0, 1] and averaged over the blocks, for every block shape, on
+    poses of a rollout (near, far, lost and caught steps, targets touching the image's edges)
+    and on a target behind the rig; the env's ``pixels`` are those blocks."""
+    from torchrl_stereonav.envs.render import StereoRenderer
+    from torchrl_stereonav.geometry import relative_target_position, target_edges
+
+    env = StereoNavEnv(batch_size=[24], seed=5, pixel_block=(4, 4), privileged_observations=True,
+                       foreground=30, background=220)  # fmt: skip
+    td = env.rollout(6, break_when_any_done=False)
+    pose = torch.cat((td["pose"].reshape(-1, 3), torch.tensor([[2.0, 1.0, -1.5708]], dtype=torch.float64)))
+    relative = relative_target_position(pose, torch.tensor([2.0, 2.0], dtype=torch.float64))
+    edges, depth = target_edges(env.rig, relative, 0.06), relative[..., 1]
+    renderer = StereoRenderer(env.rig, target_height=0.15, background=220, foreground=30)
+    left, right = renderer(edges, depth)
+    full = torch.stack((left[..., 0], right[..., 0]), dim=-3).double() / 255  # [n, 2, 240, 320]
+    for block in ((4, 4), (3, 8), (240, 4), (240, 1), (1, 1)):
+        small = renderer.blocks(edges, depth, block)
+        assert small.dtype == torch.float32 and small.shape == (pose.shape[0], 2, 240 // block[0], 320 // block[1])
+        assert torch.allclose(small.double(), torch.nn.functional.avg_pool2d(full, block), atol=1e-6, rtol=0), block
+    assert (full[:-1] < 220 / 255).any(dim=(-1, -2)).all() and not bool((full[-1] < 220 / 255).any())
+    assert torch.equal(td["pixels"].reshape(-1, 2, 60, 80), renderer.blocks(edges[:-1], depth[:-1], (4, 4)))
 
 
 def test_pixels_spec_and_refusals():

@@ -6,7 +6,6 @@ from __future__ import annotations
 import copy
 import json
 import pickle
-import warnings
 from pathlib import Path
 
 import pytest
@@ -177,15 +176,6 @@ def test_a_prioritized_buffer_samples_by_priority_and_relooks_up_cells():
     buffer.update_tensordict_priority(everything)
     picked = buffer.sample()["index"]
     assert (picked == 7).float().mean() > 0.9
-
-
-def test_the_dqn_recipe_gives_its_collector_an_init_tracker(tmp_path):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        run_recipe("dqn_pixels.py", "--out", str(tmp_path / "dqn"), "--seeds", "0", "--dqn.frames", "64",
-                   "--dqn.envs", "2", "--dqn.batch_size", "16", "--eval.starts", "1", "--env.max_episode_steps", "5",
-                   "--no-progress", "--no-figures")  # fmt: skip
-    assert not [w for w in caught if "InitTracker" in str(w.message)]
 
 
 def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
