@@ -38,6 +38,7 @@ import torch  # noqa: E402
 import torchrl  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
+from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import check_int, check_seeds  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig, DQNTrainer  # noqa: E402
@@ -142,7 +143,7 @@ def pixel_env(steps: int) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_config(Args, argv, description=__doc__.splitlines()[0])
     result = {
-        "benchmark": "neural",
+        "benchmark": "neural", **stamp(),
         "machine": {"processor": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
                     "torch": torch.__version__, "torchrl": torchrl.__version__},  # fmt: skip
         "pixel_env": pixel_env(args.env_steps),

@@ -34,6 +34,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 
 from recipes import dqn_features, ppo, state_map  # noqa: E402
+from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import check_int, check_seeds  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig, PPOConfig  # noqa: E402
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name, (recipe, options, budget) in runs.items():
         results = recipe.main(["--out", str(args.runs / name), "--seeds", *seeds, *options, *common])
         table[name] = row(results, budget)
-    result = {"benchmark": "tabular_vs_neural", "seeds": list(args.seeds), "test_set": {"starts": args.eval_starts,
+    result = {"benchmark": "tabular_vs_neural", **stamp(), "seeds": list(args.seeds), "test_set": {"starts": args.eval_starts,
               "seed": 2024}, "table": table}  # fmt: skip
     write_json(args.out, result)
     ax = plot_performance_profile({name: entry["per_seed_caught"] for name, entry in table.items()},

@@ -233,7 +233,7 @@ def test_the_neural_benchmark_writes_every_row(tmp_path: Path):
     out = tmp_path / "neural.json"
     result = neural.main(["--out", str(out), "--seeds", "0-1", "--reference-seeds", "1", "--frames", "128",
                           "--env-steps", "3", "--no-recipe"])  # fmt: skip
-    assert json.loads(out.read_text()) == result
+    assert json.loads(out.read_text()) == result and (result["commit"] is None or len(result["commit"].split("+")[0]) == 40)
     stacked, ref = result["dqn_stacked"], result["dqn_reference"]
     # Two batches of 64 steps; the 128-row samples start once 128 are stored: 4 updates, in the second.
     assert stacked["seeds"] == 2 and stacked["frames_per_seed"] == 128 and stacked["updates"] == 4
