@@ -42,8 +42,8 @@ from torchrl.envs import MultiStepTransform
 from torchrl_stereonav.config import check_choice, check_int, check_real
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
-from torchrl_stereonav.neural.stacked import ACTIVATIONS, StackedMLP, StackedQValue
-from torchrl_stereonav.neural.trainer import OBSERVATIONS, StackedTrainer, _to_cpu, replace_fields
+from torchrl_stereonav.neural.stacked import StackedMLP, StackedQValue
+from torchrl_stereonav.neural.trainer import StackedTrainer, _to_cpu, check_learner, replace_fields
 
 __all__ = ["DQNConfig", "StackedDQN", "DQNTrainer", "TARGET_UPDATES", "LOSSES"]
 
@@ -88,7 +88,7 @@ class DQNConfig:
         hidden: the MLP's hidden widths.
         activation: ``relu`` or ``tanh``.
         observation: ``features`` (x_left, d') or ``pixels`` (the env's ``pixel_block``
-            images, flattened into the MLP).
+            images, read through their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`).
     """
 
     frames: int = 22_016
@@ -115,31 +115,17 @@ class DQNConfig:
     observation: str = "features"
 
     def __post_init__(self) -> None:
-        check_choice("observation", self.observation, OBSERVATIONS)
-        for name in ("frames", "envs", "frames_per_batch", "updates_per_batch", "batch_size", "n_steps",
-                     "hard_period"):  # fmt: skip
-            check_int(name, getattr(self, name), 1)
-        if self.frames_per_batch % self.envs:
-            raise ValueError(f"frames_per_batch must be a multiple of envs ({self.envs}), got {self.frames_per_batch}")
+        check_learner(self, "updates_per_batch", "batch_size", "n_steps", "hard_period")
         check_int("buffer_size", self.buffer_size, self.batch_size)
-        check_real("lr", self.lr, 0.0, 1.0, open_low=True)
-        check_real("gamma", self.gamma, 0.0, 1.0)
         check_real("tau", self.tau, 0.0, 1.0, open_low=True)
         check_real("eps_init", self.eps_init, 0.0, 1.0)
         check_real("eps_end", self.eps_end, 0.0, 1.0)
         check_real("eps_fraction", self.eps_fraction, 0.0, 1.0, open_low=True)
-        if self.max_grad_norm is not None:
-            check_real("max_grad_norm", self.max_grad_norm, 0.0, float("inf"), open_low=True)
         check_choice("target_update", self.target_update, TARGET_UPDATES)
         check_choice("loss", self.loss, LOSSES)
-        check_choice("activation", self.activation, tuple(ACTIVATIONS))
         for name in ("double", "dueling"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        if not isinstance(self.hidden, tuple) or not self.hidden:
-            raise ValueError(f"hidden must be a non-empty tuple of widths, got {self.hidden!r}")
-        for width in self.hidden:
-            check_int("hidden", width, 1)
 
     replace = replace_fields
 

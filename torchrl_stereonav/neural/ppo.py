@@ -31,12 +31,12 @@ from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from torchrl_stereonav.config import check_choice, check_int, check_real
+from torchrl_stereonav.config import check_real
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM, stream_key
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.neural.dqn import clip_per_seed
-from torchrl_stereonav.neural.stacked import ACTIVATIONS, StackedQValue
-from torchrl_stereonav.neural.trainer import OBSERVATIONS, StackedTrainer, _to_cpu, replace_fields
+from torchrl_stereonav.neural.stacked import StackedQValue
+from torchrl_stereonav.neural.trainer import StackedTrainer, _to_cpu, check_learner, replace_fields
 
 __all__ = ["PPOConfig", "PPOTrainer"]
 
@@ -72,7 +72,7 @@ class PPOConfig:
         hidden: hidden widths of the actor's and the critic's MLPs.
         activation: ``relu`` or ``tanh``.
         observation: ``features`` (x_left, d') or ``pixels`` (the env's ``pixel_block``
-            images, flattened into the MLPs).
+            images, read through their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`).
     """
 
     frames: int = 131_072
@@ -92,27 +92,14 @@ class PPOConfig:
     observation: str = "features"
 
     def __post_init__(self) -> None:
-        check_choice("observation", self.observation, OBSERVATIONS)
-        for name in ("frames", "envs", "frames_per_batch", "epochs", "minibatch_size"):
-            check_int(name, getattr(self, name), 1)
-        if self.frames_per_batch % self.envs:
-            raise ValueError(f"frames_per_batch must be a multiple of envs ({self.envs}), got {self.frames_per_batch}")
+        check_learner(self, "epochs", "minibatch_size")
         if self.frames_per_batch % self.minibatch_size:
             raise ValueError(f"minibatch_size must divide frames_per_batch ({self.frames_per_batch}), "
                              f"got {self.minibatch_size}")  # fmt: skip
-        check_real("lr", self.lr, 0.0, 1.0, open_low=True)
-        for name in ("gamma", "lmbda"):
-            check_real(name, getattr(self, name), 0.0, 1.0)
+        check_real("lmbda", self.lmbda, 0.0, 1.0)
         check_real("clip_epsilon", self.clip_epsilon, 0.0, 1.0, open_low=True)
         check_real("entropy_coeff", self.entropy_coeff, 0.0, float("inf"))
         check_real("critic_coeff", self.critic_coeff, 0.0, float("inf"))
-        if self.max_grad_norm is not None:
-            check_real("max_grad_norm", self.max_grad_norm, 0.0, float("inf"), open_low=True)
-        check_choice("activation", self.activation, tuple(ACTIVATIONS))
-        if not isinstance(self.hidden, tuple) or not self.hidden:
-            raise ValueError(f"hidden must be a non-empty tuple of widths, got {self.hidden!r}")
-        for width in self.hidden:
-            check_int("hidden", width, 1)
 
     replace = replace_fields
 

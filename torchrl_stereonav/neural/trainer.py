@@ -18,11 +18,11 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_stereonav._checks import check_tensor, checked_device
-from torchrl_stereonav.config import check_int, check_seeds
+from torchrl_stereonav.config import check_choice, check_int, check_real, check_seeds
 from torchrl_stereonav.core.rng import stream_keys, uniforms
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig, StereoNavEnv
 
-__all__ = ["OBSERVATIONS", "StackedTrainer", "learning_task", "replace_fields"]
+__all__ = ["OBSERVATIONS", "StackedTrainer", "check_learner", "learning_task", "replace_fields"]
 
 OBSERVATIONS = ("features", "pixels")
 """What a stacked learner's networks read: ``features``, the env's float ``observation``
@@ -30,6 +30,28 @@ OBSERVATIONS = ("features", "pixels")
 
 FORMAT = 2
 """The checkpoint format of :meth:`StackedTrainer.state_dict`."""
+
+
+def check_learner(config, *counts: str) -> None:
+    """The checks every stacked learner's config shares: its ``observation``, the positive
+    ``frames``, ``envs``, ``frames_per_batch`` (a multiple of ``envs``) and ``counts``, ``lr``,
+    ``gamma``, ``max_grad_norm``, ``activation`` and ``hidden``; each error names its field."""
+    from torchrl_stereonav.neural.stacked import ACTIVATIONS
+
+    check_choice("observation", config.observation, OBSERVATIONS)
+    for name in ("frames", "envs", "frames_per_batch", *counts):
+        check_int(name, getattr(config, name), 1)
+    if config.frames_per_batch % config.envs:
+        raise ValueError(f"frames_per_batch must be a multiple of envs ({config.envs}), got {config.frames_per_batch}")
+    check_real("lr", config.lr, 0.0, 1.0, open_low=True)
+    check_real("gamma", config.gamma, 0.0, 1.0)
+    if config.max_grad_norm is not None:
+        check_real("max_grad_norm", config.max_grad_norm, 0.0, float("inf"), open_low=True)
+    check_choice("activation", config.activation, tuple(ACTIVATIONS))
+    if not isinstance(config.hidden, tuple) or not config.hidden:
+        raise ValueError(f"hidden must be a non-empty tuple of widths, got {config.hidden!r}")
+    for width in config.hidden:
+        check_int("hidden", width, 1)
 
 
 def replace_fields(self, **changes):
