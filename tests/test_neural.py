@@ -294,3 +294,14 @@ def test_ppo_settings_are_checked_by_name():
         PPOConfig(clip_epsilon=0.0)
     with pytest.raises(TypeError, match="config must be a PPOConfig"):
         PPOTrainer(StereoNavConfig(), SMALL, seeds=[0])
+
+
+def test_dqn_on_pixels_reads_the_column_profile():
+    env = StereoNavConfig(pixel_block=(240, 4))
+    trainer = DQNTrainer(env, SMALL.replace(frames=64, observation="pixels"), seeds=[0, 1])
+    records = trainer.run()
+    assert trainer.learner.q.mlp.weights[0].shape == (2, 2 * 80 + 2, 16)
+    assert seed_rows(trainer, 0)["pixels"].shape[1:] == (2, 1, 80)
+    assert bool(records["loss"][-1].isfinite().all()) and trainer.updates > 0
+    with pytest.raises(ValueError, match="pixel_block"):
+        DQNTrainer(StereoNavConfig(), SMALL.replace(observation="pixels"), seeds=[0])

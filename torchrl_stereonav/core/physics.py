@@ -412,10 +412,9 @@ def advance_rows(pose, turn, distance, arena):
     return out
 
 
+# Indices of the ``view`` array of the image kernels (:func:`view_params`): the rig's rows and the grey levels.
 (V_FOCAL, V_CY, V_CAMERA_HEIGHT, V_TARGET_HEIGHT, V_IMAGE_HEIGHT, V_IMAGE_WIDTH, V_BACKGROUND,
  V_FOREGROUND) = range(8)  # fmt: skip
-NUM_VIEW = 8
-"""The ``view`` array of the image kernels: the rig's rows and the two grey levels (indices ``V_*``)."""
 
 
 def view_params(rig, target_height: float, background: int = 0, foreground: int = 0) -> np.ndarray:

@@ -134,22 +134,22 @@ class StackedDQN(nn.Module):
     """The DQN loss of N stacked seeds: the online networks ``q`` (a :class:`StackedMLP`, or one
     behind a :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`) and a target copy.
 
-    :meth:`forward` takes a replay sample ``[N, batch]`` (``observation``, ``action``,
-    ``("next", "observation" | "reward" | "terminated")``, and ``steps_to_next_obs`` from
+    :meth:`forward` takes a replay sample ``[N, batch]`` (``observation_key``, ``action``,
+    ``("next", observation_key | "reward" | "terminated")``, and ``steps_to_next_obs`` from
     ``MultiStepTransform``) and returns each seed's loss, ``[N]``: the mean over its rows of
     ``(Q(s, a) - y)^2`` (or Huber), ``y = r + gamma^k (1 - terminated) Q_target(s', a')``,
     ``a'`` the online argmax with ``double``, else the target's. Truncated steps bootstrap.
     """
 
-    def __init__(self, q: nn.Module, config: DQNConfig) -> None:
+    def __init__(self, q: nn.Module, config: DQNConfig, observation_key: str = "observation") -> None:
         super().__init__()
         self.config = config
+        self.observation_key = observation_key
         self.q = q
         self.target = copy.deepcopy(self.q).requires_grad_(False)
 
     def forward(self, batch: TensorDict) -> torch.Tensor:
-        cfg = self.config
-        key = "pixels" if "pixels" in batch.keys() else "observation"
+        cfg, key = self.config, self.observation_key
         next_obs = batch.get(("next", key))
         value = self.q(batch.get(key)).gather(-1, batch.get("action").unsqueeze(-1)).squeeze(-1)
         with torch.no_grad():
@@ -163,9 +163,8 @@ class StackedDQN(nn.Module):
             discount = cfg.gamma if steps is None else cfg.gamma ** steps.squeeze(-1).to(value.dtype)
             alive = (~batch.get(("next", "terminated")).squeeze(-1)).to(value.dtype)
             target = batch.get(("next", "reward")).squeeze(-1) + discount * alive * next_value
-        error = value - target
         if cfg.loss == "l2":
-            per_row = error.square()
+            per_row = (value - target).square()
         else:
             per_row = nn.functional.smooth_l1_loss(value, target, reduction="none")
         return per_row.mean(-1)
@@ -220,7 +219,8 @@ class DQNTrainer(StackedTrainer):
         super().__init__(env_config, config, seeds=seeds, device=device)
         n = self.num_seeds
         self.learner = StackedDQN(self.network(self.env_config.num_actions, self.seeds, hidden=config.hidden,
-                                               activation=config.activation, dueling=config.dueling), config)  # fmt: skip
+                                               activation=config.activation, dueling=config.dueling), config,
+                                  observation_key=self.observation_key)  # fmt: skip
         # fused: one elementwise kernel for every parameter (0.24 ms a step for 32 stacked
         # 2-64-64-5 MLPs against 1.0 ms for the CPU default, which loops over them).
         self.optimizer = torch.optim.Adam(self.learner.q.parameters(), lr=config.lr, fused=True)
