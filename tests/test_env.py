@@ -177,7 +177,7 @@ def test_without_column_features():
         for _ in range(3):
             td = env.step(env.reset().set("action", torch.full(batch, 2)))
             full_td = full.step(full.reset().set("action", torch.full(batch, 2)))
-            assert set(td["next"].keys()) == {"physical_state", "lost", "pose",
+            assert set(td["next"].keys()) == {"physical_state", "lost", "pose", "start_pose", "target_position",
                                               "reward", "done", "terminated", "truncated"}  # fmt: skip
             for key in td["next"].keys():
                 assert torch.equal(td["next", key], full_td["next", key]), key
@@ -333,36 +333,45 @@ def test_serial_env():
     assert torch.equal(td["pose"][0, 0], first["pose"]) and torch.equal(td["pose"][1, 0], first["pose"])
 
 
+class _Turn:
+    """A deterministic policy (turn left), so that a worker's data can be replayed alone."""
+
+    def __call__(self, td):
+        return td.set("action", torch.zeros(td.batch_size, dtype=torch.int64))
+
+
+@pytest.mark.parametrize("buffers", [None, False], ids=["buffered", "no-buffers"])
 @pytest.mark.parametrize("kind", [SerialEnv, ParallelEnv])
-def test_batched_envs_without_buffers_pass_check_env_specs_and_carry_the_episode_state(kind):
-    # TorchRL 0.14's buffered batched envs copy back only observation and done entries from
-    # a reset, so the state-only start_pose / target_position go missing; without buffers
-    # (the configuration docs/torchrl.md recommends) every entry comes back.
-    env = kind(2, functools.partial(StereoNavEnv, seed=0), use_buffers=False)
+def test_batched_envs_carry_the_episode_state_under_a_collector(kind, buffers):
+    # Default (buffered) and unbuffered wrappers both return start_pose / target_position:
+    # they are observation as well as state entries, and buffers copy observations back.
+    kwargs = {} if buffers is None else {"use_buffers": buffers}
+    env = kind(2, functools.partial(StereoNavEnv, batch_size=[3], max_episode_steps=3), **kwargs)
     try:
         check_env_specs(env)
-        pose = torch.tensor([[1.0, 1.0, 0.6], [3.0, 1.0, 2.0]], dtype=torch.float64)
-        td = env.reset(TensorDict({"start_pose": pose}, [2]), set_state=True)  # the greedy tests' given starts
-        rollout = env.rollout(4, auto_reset=False, tensordict=td, break_when_any_done=False)
+        env.set_seed(0)  # worker 0 gets seed 0, worker 1 the seed env.set_seed(0) returns
+        collector = Collector(env, _Turn(), frames_per_batch=2 * 3 * 7, total_frames=2 * 3 * 7)
+        (batch,) = list(collector)
+        collector.shutdown()
+        pose = torch.tensor([[1.0, 1.0, 0.6], [3.0, 1.0, 2.0]], dtype=torch.float64).unsqueeze(1).expand(2, 3, 3)
+        td = env.reset(TensorDict({"start_pose": pose}, [2, 3]), set_state=True)  # the greedy tests' given starts
+        given = env.rollout(3, auto_reset=False, tensordict=td, break_when_any_done=False)
     finally:
-        env.close()
-    assert torch.equal(rollout["start_pose"], pose.unsqueeze(1).expand(2, 4, 3))
-    assert torch.equal(rollout["target_position"], torch.full((2, 4, 2), 2.0, dtype=torch.float64))
-    for row in range(2):
-        alone = StereoNavEnv(seed=0).reset(TensorDict({"start_pose": pose[row]}, []), set_state=True)
-        assert torch.equal(rollout[row, 0]["physical_state"], alone["physical_state"])
-
-
-def test_parallel_env():
-    env = ParallelEnv(2, functools.partial(StereoNavEnv, seed=0))
-    try:
-        env.set_seed(3)
-        td = env.rollout(10, break_when_any_done=False)
-        assert td.batch_size == (2, 10)
-        assert set(td["next", "reward"].unique().tolist()) <= {-1000.0, 0.0, 1000.0}
-        assert (td["next", "pseudo_disparity"] == td["next", "x_left"] - td["next", "x_right"]).all()
-    finally:
-        env.close()
+        if not env.is_closed:
+            env.close()
+    assert batch.batch_size == (2, 3, 7)
+    seeds = [0, StereoNavEnv(batch_size=[3]).set_seed(0)]
+    for worker, seed in enumerate(seeds):
+        alone = StereoNavEnv(batch_size=[3], seed=seed, max_episode_steps=3)
+        expected = alone.rollout(7, _Turn(), break_when_any_done=False)
+        for key in ("start_pose", "target_position", "physical_state", ("next", "start_pose"), ("next", "reward")):
+            assert torch.equal(batch[worker][key], expected[key]), (worker, key)
+    assert not torch.equal(batch[0]["start_pose"], batch[1]["start_pose"])  # distinct workers
+    assert (batch["start_pose"][..., :2] > 0).all() and (batch["target_position"] == 2.0).all()
+    assert torch.equal(given["start_pose"], pose.unsqueeze(2).expand(2, 3, 3, 3))
+    assert torch.equal(given["target_position"], torch.full((2, 3, 3, 2), 2.0, dtype=torch.float64))
+    first = StereoNavEnv(batch_size=[3]).reset(TensorDict({"start_pose": pose[1]}, [3]), set_state=True)
+    assert torch.equal(given[1, :, 0]["physical_state"], first["physical_state"])
 
 
 def test_collector_random_policy():

@@ -4,6 +4,7 @@ table, replay buffers that follow splits, loggers, InitTracker, batched envs."""
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import pickle
 from pathlib import Path
@@ -58,10 +59,6 @@ def test_set_seed_restarts_the_streams():
 
 def quantized_env():  # module level: the workers are spawned and unpickle it
     return TransformedEnv(StereoNavEnv(seed=0, max_episode_steps=20), HybridStateQuantizer(10, 7))
-
-
-def bare_env():
-    return StereoNavEnv(seed=0, max_episode_steps=60)
 
 
 def test_a_multi_process_collector_runs_the_table_policy():
@@ -257,8 +254,9 @@ def test_collector_workers_follow_the_learners_splits():
     trainer.run(frames=1500)
     policy = TensorDictSequential(CellLookup(trainer.quantizer), trainer.q,
                                   PaperExploration(generator=torch.Generator().manual_seed(0)))  # fmt: skip
-    make_env = bare_env  # the bare env: the policy maps
-    collector = MultiSyncCollector([make_env, make_env], policy, frames_per_batch=200, total_frames=1600,
+    # The bare env (the policy maps): two workers of two robots each, distinct seeds.
+    workers = [functools.partial(StereoNavEnv, batch_size=[2], seed=s, max_episode_steps=60) for s in (0, 1)]
+    collector = MultiSyncCollector(workers, policy, frames_per_batch=200, total_frames=1600,
                                    cat_results="stack")  # fmt: skip
     try:
         batches = iter(collector)
@@ -275,29 +273,43 @@ def test_collector_workers_follow_the_learners_splits():
         assert torch.equal(batch["state_index"], trainer.quantizer.lookup(batch["physical_state"]))
     # and the robots reach cells that the workers only know from the update
     assert any(bool((batch["state_index"] >= cells_before).any()) for batch in later)
-    # The stacked batches ([workers, T], one robot per worker) train Q(lambda) through the
-    # loss: each row runs on from the previous batch (the loss checks the trajectory ids).
-    learner = WatkinsQLambda(trainer.q)
-    loss = QLambdaLoss(learner, trigger=SplitTrigger(trainer.quantizer, [trainer.q, learner]))
-    assert [int(loss(batch)["steps"]) for batch in later] == [2 * 99] + [2 * 100] * 4
-    assert later[0].batch_size == (2, 100) and learner.updates == 5 * 100 - 1
+    # The stacked batches ([workers, robots, T]) train Q(lambda) through the loss as
+    # 2 x 2 robots: each row runs on from the previous batch (the loss checks the
+    # trajectory ids), and the same batches as [4, T] give the same table.
+    assert later[0].batch_size == (2, 2, 50)
+    assert not torch.equal(later[0]["start_pose"][0], later[0]["start_pose"][1])  # distinct workers
+    tables = []
+    for layout in ("stacked", "flat"):
+        q = copy.deepcopy(trainer.q)
+        quantizer = copy.deepcopy(trainer.quantizer)
+        learner = WatkinsQLambda(q)
+        loss = QLambdaLoss(learner, trigger=SplitTrigger(quantizer, [q, learner]))
+        feed = later if layout == "stacked" else [batch.reshape(4, 50) for batch in later]
+        assert [int(loss(batch)["steps"]) for batch in feed] == [4 * 49] + [4 * 50] * 4
+        assert learner.updates == 5 * 50 - 1
+        tables.append((q.table.detach().clone(), quantizer.num_cells))
+    assert torch.equal(tables[0][0], tables[1][0]) and tables[0][1] == tables[1][1]
+    assert not torch.equal(tables[0][0], trainer.q.table)  # it learned
 
 
 # ----------------------------------------------------------------------------- ground truth
-def test_ground_truth_is_state_not_observation_by_default():
+def test_episode_ground_truth_is_state_and_output_and_the_current_pose_only_on_request():
     from torchrl.envs.utils import check_env_specs
 
     env = StereoNavEnv(batch_size=[4], seed=0, max_episode_steps=3)
     check_env_specs(StereoNavEnv(batch_size=[4], seed=0))
-    # "Concatenate every observation" gets image features only.
+    # The camera's observations, plus the episode's start and target (TorchRL's Pendulum
+    # pattern: in the state spec too, so set-state resets reach the env through wrappers).
     observed = set(env.observation_spec.keys())
-    assert observed == {"x_left", "x_right", "pseudo_disparity", "disparity", "physical_state", "lost"}
+    assert observed == {"x_left", "x_right", "pseudo_disparity", "disparity", "physical_state", "lost",
+                        "start_pose", "target_position"}  # fmt: skip
     assert set(env.state_spec.keys()) == {"start_pose", "target_position"}
-    # The start and target ride along as the episode's state: constant within an episode,
-    # fresh after each auto-reset (every 3 steps here), equal to the env's own ground truth.
+    # Constant within an episode, fresh after each auto-reset (every 3 steps here), equal to
+    # the env's own ground truth; the current pose is never emitted by default.
     rollout = env.rollout(7, break_when_any_done=False)
-    assert "pose" not in rollout.keys() and "start_pose" not in rollout["next"].keys()
+    assert "pose" not in rollout.keys() and "pose" not in rollout["next"].keys()
     start = rollout["start_pose"]
+    assert torch.equal(rollout["next", "start_pose"][:, :2], start[:, :2])
     assert torch.equal(start[:, 1], start[:, 0]) and torch.equal(start[:, 2], start[:, 0])
     assert torch.equal(start[:, 5], start[:, 3]) and not (start[:, 3] == start[:, 0]).all(-1).any()
     assert not (start[:, 6] == start[:, 3]).all(-1).any()

@@ -115,12 +115,9 @@ class StereoNavConfig:
             the learning loop both ways). :class:`~torchrl_stereonav.transforms.WidthEquivalence`
             needs the columns.
         privileged_observations: also emit the robot's current ``pose`` as an
-            observation, every step (default False). The ground truth is kept out
-            of the observation spec by default, so that pipelines which feed every
-            observation to a network (``CatTensors`` over ``observation_spec``) do
-            not learn from it; the oracle policy and ground-truth plots turn it on.
-            The episode's ``start_pose`` and ``target_position`` are always in the
-            data, as the env's settable state (see :class:`StereoNavEnv`).
+            observation, every step (default False); the oracle policy and
+            ground-truth plots turn it on. The episode's ``start_pose`` and
+            ``target_position`` are always in the data (see :class:`StereoNavEnv`).
         float_observation: also emit ``observation``, float32 ``[2]``: ``physical_state``
             scaled for a network (:func:`scale_physical_state`: x_left to [-1, 1], d' / 32),
             what TorchRL's actors and losses read. It costs a fraction of the same through a
@@ -336,12 +333,18 @@ class StereoNavEnv(EnvBase):
         are then clipped to the image (a terminal observation is never
         bootstrapped from).
 
-    State (``state_spec``; written by every reset, carried unchanged by steps):
+    Episode state (in ``state_spec`` and in the observation spec, emitted by every
+    reset and step):
         ``start_pose`` (float64 ``[3]``), the pose the episode started from, and
         ``target_position`` (float64 ``[2]``), the episode's target: the
         simulator's ground truth, for given starts, the oracle's plans and
-        evaluation, never offered as observations (a learner must not read them).
-        ``env.pose`` and ``env.target_position`` give the current values.
+        evaluation. Like a Gym info dict, they are outputs, not inputs for a
+        learner: feed a network named keys (``CatTensors(in_keys=[...])``, never the
+        lazy "every 1-d observation"). Being observation entries, they come back
+        through the buffers of TorchRL's ``SerialEnv`` / ``ParallelEnv``; being
+        state entries, ``reset(td, set_state=True)`` reaches the env through
+        transforms and wrappers. ``env.pose`` and ``env.target_position`` give the
+        current values.
 
     Actions:
         ``Categorical(5)``, int64, shape ``batch_size``: 0 turn left 3 deg,
@@ -520,18 +523,22 @@ class StereoNavEnv(EnvBase):
             low, high = sorted((cfg.background / 255, cfg.foreground / 255))
             observation["pixels"] = Bounded(low, high, shape=(*shape, 2, cfg.image_height // rows, width // cols),
                                             dtype=torch.float32, device=device)  # fmt: skip
-        self.observation_spec = Composite(observation, shape=shape, device=device)
-        # The episode's start pose and target are the env's settable state, so that
-        # ``reset(td, set_state=True)`` reaches the env through TorchRL transforms and
-        # batched envs (TransformedEnv forwards only reset and state keys). Both are
-        # constant within an episode, so TorchRL's step_mdp carrying them from the
-        # root is exact; the current pose is an observation, and only on request.
-        self.state_spec = Composite(
+        # The episode's start pose and target are in both specs, as in TorchRL's
+        # Pendulum: as the env's settable state, ``reset(td, set_state=True)`` reaches
+        # the env through transforms and batched envs (TransformedEnv forwards only reset
+        # and state keys); as outputs of every reset and step, the buffers of
+        # SerialEnv / ParallelEnv (which copy back observation, reward and done entries
+        # only) carry them. They are ground truth, like a Gym info dict: a learner
+        # reads its own in_keys, never these.
+        episode = Composite(
             start_pose=pose.clone(),
             target_position=Unbounded(shape=(*shape, 2), dtype=torch.float64, device=device),
             shape=shape,
             device=device,
         )
+        observation.update(episode.clone())
+        self.observation_spec = Composite(observation, shape=shape, device=device)
+        self.state_spec = episode
         self.action_spec = Categorical(cfg.num_actions, shape=shape, dtype=torch.int64, device=device)
         self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
         flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=device)
@@ -608,6 +615,10 @@ class StereoNavEnv(EnvBase):
                 out["pixels"] = self._renderer.blocks(edges[..., :4], edges[..., 4], self.config.pixel_block)
         return out
 
+    def _episode(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The episodes' ``start_pose`` and ``target_position`` (copies)."""
+        return self._tensor(self._sim.start.copy(), 3), self._tensor(self._sim.target.copy(), 2)
+
     # ------------------------------------------------------------------ step
     def _check_action(self, action: torch.Tensor | None) -> np.ndarray:
         """The validated actions, int64 ``[N]`` on the CPU."""
@@ -647,6 +658,7 @@ class StereoNavEnv(EnvBase):
         out["terminated"] = self._tensor(terminated, 1)
         out["truncated"] = self._tensor(truncated, 1)
         out["done"] = self._tensor(terminated | truncated, 1)
+        out["start_pose"], out["target_position"] = self._episode()
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     # ------------------------------------------------------------------ reset
@@ -771,8 +783,8 @@ class StereoNavEnv(EnvBase):
         physical, column_values, disparity, edges, _, _ = physics.observe_rows(self._params, sim.pose, sim.target)
         out = self._observation(physical, column_values, disparity, edges, lost.copy())
         flag = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
-        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone(),
-                   start_pose=self._tensor(sim.start.copy(), 3), target_position=self._tensor(sim.target.copy(), 2))  # fmt: skip
+        out.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
+        out["start_pose"], out["target_position"] = self._episode()
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
     def arrays(self) -> tuple:
