@@ -108,7 +108,8 @@ def test_bad_batches_and_components_are_refused_with_what_is_wrong():
     loss = QLambdaLoss(holder.learner, trigger=holder.trigger)
     with pytest.raises(KeyError, match=r"lacks \[\('next', 'reward'\), 'ambiguous'\]"):
         loss(batch.exclude(("next", "reward"), "ambiguous"))
-    with pytest.raises(ValueError, match=r"a learner of 2 runs takes \[R=2, B, T\] batches, got \(2, 6\)"):
+    refused = r"a learner of 2 runs takes \[R=2, B, T\] batches \(or \[W, R, B, T\] of W stacked workers\), got \(2, 6\)"
+    with pytest.raises(ValueError, match=refused):
         loss(batch[:, 0])
     broken = batch.clone()
     broken["collector", "traj_ids"][0, 0, 3:] += 7

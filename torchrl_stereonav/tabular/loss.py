@@ -46,7 +46,9 @@ class QLambdaLoss(LossModule):
     as its last dimension: ``[T]`` for an env of batch ``()``, ``[B, T]`` for ``B``
     robots (``[R, B, T]`` for a table of R runs, an env of batch ``[R, B]``), and each
     row is one robot's consecutive steps (its ``("collector", "traj_ids")`` change
-    only after a ``done``). For every step, in time order (all robots of a step
+    only after a ``done``). The W workers of a ``MultiSyncCollector`` are more robots:
+    ``[W, B, T]`` is read as ``[W * B, T]``, and ``[W, R, B, T]`` (workers of an env of
+    batch ``[R, B]``) as run r's ``W * B`` robots, ``[R, W * B, T]``. For every step, in time order (all robots of a step
     together, as in :class:`~torchrl_stereonav.training.OnlineTrainer`'s step-by-step
     loop), :meth:`forward`:
 
@@ -252,12 +254,14 @@ class QLambdaLoss(LossModule):
             raise KeyError(f"the batch lacks {missing}; QLambdaLoss reads {self.in_keys} (the env's entries and "
                            "the policy's 'action' and 'ambiguous')")  # fmt: skip
         runs = self.learner.q.runs if self.learner.tabular else None
-        robots = tensordict.batch_size[:-1]
+        robots, steps = tensordict.batch_size[:-1], tensordict.batch_size[-1]
+        if runs is None and len(robots) > 1:  # [W, B, T] of stacked workers: W x B robots
+            return tensordict.reshape(-1, steps)
+        if runs is not None and len(robots) == 3 and robots[1] == runs:  # [W, R, B, T]: run r's robots
+            return tensordict.transpose(0, 1).reshape(runs, -1, steps)
         if runs is not None and (len(robots) != 2 or robots[0] != runs):
-            raise ValueError(f"a learner of {runs} runs takes [R={runs}, B, T] batches, got "
-                             f"{tuple(tensordict.batch_size)}")  # fmt: skip
-        if runs is None and len(robots) > 1:
-            raise ValueError(f"a learner without runs takes [T] or [B, T] batches, got {tuple(tensordict.batch_size)}")
+            raise ValueError(f"a learner of {runs} runs takes [R={runs}, B, T] batches (or [W, R, B, T] of W stacked "
+                             f"workers), got {tuple(tensordict.batch_size)}")  # fmt: skip
         return tensordict
 
     def _check_continues(self, traj_before, traj_after, done_before, where: str) -> None:
