@@ -150,11 +150,19 @@ def test_singular_widths_are_refused():
         WidthEquivalence(0.06, width=0.0805)
     with pytest.raises(ValueError, match="reference_width"):
         WidthEquivalence(0.08, width=0.03)
-    # An online estimate at the baseline (d' = 0 at d = 10 px means W = b).
-    td = TensorDict({"pseudo_disparity": torch.tensor([0]), "x_left": torch.tensor([5]),
-                     "disparity": torch.tensor([10.0])}, [1])  # fmt: skip
-    with pytest.raises(ValueError, match="WidthEquivalence: width must differ from the baseline"):
-        WidthEquivalence(0.06)(td)
+
+
+def test_online_estimates_at_or_past_the_baseline_are_the_nearest_admitted_width_and_counted():
+    # d' = 0 at d = 10 px means W = b; d' = -1 means W past b; d' = 2 at d = 16 px is 7 cm.
+    td = TensorDict({"pseudo_disparity": torch.tensor([0, -1, 2]), "x_left": torch.tensor([5, 5, 5]),
+                     "disparity": torch.tensor([10.0, 10.0, 16.0])}, [3])  # fmt: skip
+    eq = WidthEquivalence(0.06)
+    out = eq(td.clone())
+    torch.testing.assert_close(out["width_estimate"], torch.tensor([0.079, 0.079, 0.07]))
+    assert out["width_clipped"].tolist() == [True, True, False]
+    # eq. 5 at the nearest admitted width: d'_1 = (b - W1) d'_2 / min_gap; 0.02 * 2 / 0.01 = 4
+    assert out["pseudo_disparity"].tolist() == [0, -20, 4]
+    assert (eq.clipped_steps, eq.estimated_steps) == (2, 3)
 
 
 def test_width_equivalence_needs_the_column_features():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from torchrl_stereonav.geometry import equivalent_pseudo_disparity, equivalent_x_left
@@ -38,6 +38,13 @@ class WidthEquivalence(Transform):
     ``d'``, is ``b / d``: near views count more). The estimate restarts at each
     reset; it is written to ``width_estimate``.
 
+    An estimate at or past the baseline (``|b - W2| < min_gap``, or ``W2`` on the other
+    side of ``b`` from ``W1``) is the quantisation of a far target's one-pixel ``d'``,
+    not a width: the target's true width lies on the reference's side (StereoNavConfig
+    requires ``target_width < baseline``). It is taken as ``b -/+ min_gap`` (the
+    nearest width eq. 5 admits), flagged per robot in ``width_clipped`` and counted:
+    ``clipped_steps`` of ``estimated_steps`` robot-observations so far.
+
     Args:
         reference_width: ``W1``, the width the map and policy were learnt with (metres).
 
@@ -50,7 +57,8 @@ class WidthEquivalence(Transform):
             env's ``x_left`` spec (the transform must then sit in a ``TransformedEnv``).
 
     Raises:
-        ValueError: if a given or estimated width is within ``min_gap`` of the baseline.
+        ValueError: if a given width or the reference width is within ``min_gap`` of the
+            baseline.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -97,12 +105,15 @@ class WidthEquivalence(Transform):
                                         or image_width < 1):  # fmt: skip
             raise ValueError(f"image_width must be an int >= 1 or None, got {image_width!r}")
         in_keys = ["pseudo_disparity", "x_left"] + ([] if width is not None else ["disparity"])
-        out_keys = ["pseudo_disparity", "physical_state"] + ([] if width is not None else ["width_estimate"])
+        out_keys = ["pseudo_disparity", "physical_state"] + ([] if width is not None else ["width_estimate",
+                                                                                          "width_clipped"])
         super().__init__(in_keys=in_keys, out_keys=out_keys + (["x_left"] if shift_x_left else []))
         self.reference_width, self.width = reference_width, width
         self.baseline, self.min_gap = baseline, min_gap
         self.shift_x_left, self.image_width = shift_x_left, image_width
         self._sums: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.clipped_steps = 0
+        self.estimated_steps = 0
 
     def _width(
         self, tensordict: TensorDictBase, pseudo_disparity: torch.Tensor, rows: torch.Tensor | None
@@ -117,7 +128,14 @@ class WidthEquivalence(Transform):
             gap, total = gap * rows, total * rows
         self._sums = (self._sums[0] + gap, self._sums[1] + total)
         estimate = self.baseline * self._sums[0] / self._sums[1]
+        side = 1.0 if self.reference_width < self.baseline else -1.0
+        clipped = side * (self.baseline - estimate) < self.min_gap
+        estimate = torch.where(clipped, self.baseline - side * self.min_gap, estimate)
+        observed = clipped if rows is None else clipped & rows
+        self.clipped_steps += int(observed.sum())
+        self.estimated_steps += clipped.numel() if rows is None else int(rows.sum())
         tensordict.set("width_estimate", estimate.float())
+        tensordict.set("width_clipped", clipped)
         return estimate
 
     def _call(self, next_tensordict: TensorDictBase, rows: torch.Tensor | None = None) -> TensorDictBase:
@@ -193,4 +211,5 @@ class WidthEquivalence(Transform):
         )
         if self.width is None:
             observation_spec["width_estimate"] = Unbounded(shape=shape, dtype=torch.float32, device=device)
+            observation_spec["width_clipped"] = Categorical(2, shape=shape, dtype=torch.bool, device=device)
         return observation_spec
