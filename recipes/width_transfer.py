@@ -81,6 +81,18 @@ def main(argv: list[str] | None = None) -> dict:
 
     per_seed = [{} for _ in config.seeds]
     summary = {}
+
+    def results(summary: dict, complete: bool) -> dict:
+        return {
+            "train_width": train_width,
+            "widths": list(config.widths),
+            "complete": complete,  # False: the widths done so far (a later one failed or is running)
+            "runs": [{"seed": seed, "num_cells": trainer.quantizer.map.run_cells(run), "table": row}
+                     for run, (seed, row) in enumerate(zip(config.seeds, per_seed))],  # fmt: skip
+            "summary": summary,
+            "train_episodes": config.episodes,
+            "wall_seconds": time.perf_counter() - started,
+        }
     for width in config.widths:
         test_config = config.env.replace(target_width=width)
         transforms = {
@@ -99,9 +111,14 @@ def main(argv: list[str] | None = None) -> dict:
             for row, test in zip(per_seed, tests):
                 row.setdefault(f"{width:g}", {})[mode] = {k: test[k] for k in FIGURES}
             summary[f"{width:g}"][mode] = {k: figure_ci(k, (t[k] for t in tests)) for k in FIGURES}
+            if mode.startswith("estimated"):  # estimates at or past the baseline, taken as b - min_gap
+                estimate = transforms[mode]
+                summary[f"{width:g}"][mode]["clipped_estimates"] = {"steps": estimate.clipped_steps,
+                                                                    "of": estimate.estimated_steps}  # fmt: skip
             logger.log_scalar(f"eval/{mode}_mean_steps_w{width}", summary[f"{width:g}"][mode]["mean_steps"]["mean"],
                               step=0)  # fmt: skip
         summary[f"{width:g}"]["oracle_mean_steps"] = float(oracle.double().mean())
+        write_json(config.out / "results.json", results(summary, complete=False))  # each width as it is done
 
     if config.figures:
         fig, ax = plt.subplots(figsize=(7, 4))
@@ -120,20 +137,12 @@ def main(argv: list[str] | None = None) -> dict:
         ax.legend(fontsize="small")
         save_figure(fig, config.out / "width_transfer.png")
 
-    results = {
-        "train_width": train_width,
-        "widths": list(config.widths),
-        "runs": [{"seed": seed, "num_cells": trainer.quantizer.map.run_cells(run), "table": row}
-                 for run, (seed, row) in enumerate(zip(config.seeds, per_seed))],  # fmt: skip
-        "summary": summary,
-        "train_episodes": config.episodes,
-        "wall_seconds": time.perf_counter() - started,
-    }
-    write_json(config.out / "results.json", results)
+    out = results(summary, complete=True)
+    write_json(config.out / "results.json", out)
     run_dir.complete()
     brief = {w: {m: round(r[m]["mean_steps"]["mean"], 1) for m in MODES} for w, r in summary.items()}
     print(f"mean steps over seeds: {brief}")
-    return results
+    return out
 
 
 if __name__ == "__main__":

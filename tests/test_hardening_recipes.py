@@ -241,7 +241,7 @@ def test_a_full_disk_is_one_clear_line_and_the_previous_checkpoint_stays(tmp_pat
     assert results(out) == results(whole)
 
 
-def test_resume_checkpoints_are_written_once_per_checkpoint_seconds_and_always_on_ctrl_c(tmp_path, monkeypatch):
+def test_resume_checkpoints_are_written_once_per_checkpoint_seconds_at_the_end_and_on_ctrl_c(tmp_path, monkeypatch):
     from torchrl_stereonav.rundir import RunDirectory
     from torchrl_stereonav.training import loop as training
 
@@ -253,7 +253,8 @@ def test_resume_checkpoints_are_written_once_per_checkpoint_seconds_and_always_o
     assert len(saves) == 4 and saves[-1] == 24  # when the slower seed reaches 3, 6, 9, 12 episodes
     saves.clear()
     run_recipe("state_map.py", "--out", str(tmp_path / "never"), *args, "--checkpoint-seconds", "1e6")
-    assert saves == []
+    assert saves == [24]  # the end of training only
+    saves.clear()
     interrupt_at(monkeypatch, 40)
     with pytest.raises(SystemExit) as stopped:
         run_recipe("state_map.py", "--out", str(tmp_path / "cut"), *args, "--checkpoint-seconds", "1e6")

@@ -152,16 +152,43 @@ def test_initial_resolution_recipe(tmp_path: Path):
     assert alone["summary"]["paper"]["3"] == results["summary"]["paper"]["3"]
 
 
-def test_width_transfer_recipe(tmp_path: Path):
+def test_width_transfer_recipe(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    from torchrl_stereonav.sweep import load_script
+
+    recipe = load_script(RECIPES / "width_transfer.py")
     out = tmp_path / "width"
-    run_recipe("width_transfer.py", "--out", str(out), "--seeds", "0-1", "--episodes", "2", "--eval.starts", "4",
-               "--widths", "0.03", "0.06", "--no-progress")  # fmt: skip
+    # 0.0785 m is the widest the task takes (d' >= 1 px at the catch zone): its online
+    # estimates reach the baseline at a distance, and are counted, not a traceback.
+    args = ["--out", str(out), "--seeds", "0-1", "--episodes", "2", "--eval.starts", "4",
+            "--widths", "0.03", "0.06", "0.0785", "--no-progress"]  # fmt: skip
+    original, calls = recipe.test_runs, [0]
+
+    def fails_on_the_last_width(*a, **k):  # a later stage fails once: nothing done before is lost
+        calls[0] += 1
+        if calls[0] == 11:
+            raise RuntimeError("a failure in the third width")
+        return original(*a, **k)
+
+    monkeypatch.setattr(recipe, "test_runs", fails_on_the_last_width)
+    with pytest.raises(RuntimeError, match="third width"):
+        run_recipe("width_transfer.py", *args)
+    monkeypatch.undo()
+    partial = json.loads((out / "results.json").read_text())
+    assert not partial["complete"] and set(partial["summary"]) == {"0.03", "0.06"}
+    assert torch.load(out / "resume.pt", weights_only=True)["stage"] == "train"  # the training is kept
+    run_recipe("width_transfer.py", *args, "--resume")
     results = json.loads((out / "results.json").read_text())
+    assert results["complete"] and results["summary"]["0.06"] == partial["summary"]["0.06"]
     summary = results["summary"]
-    assert set(summary) == {"0.03", "0.06"}
+    assert set(summary) == {"0.03", "0.06", "0.0785"}
     for row in summary.values():
         assert set(row) == {"raw", "given_width", "estimated_width", "given_width_shifted", "estimated_width_shifted",
                             "oracle_mean_steps"}  # fmt: skip
+        for mode in ("estimated_width", "estimated_width_shifted"):
+            counted = row[mode]["clipped_estimates"]
+            assert 0 <= counted["steps"] <= counted["of"] and counted["of"] > 0
+    assert summary["0.0785"]["estimated_width"]["clipped_estimates"]["steps"] > 0
+    assert summary["0.03"]["estimated_width"]["clipped_estimates"]["steps"] == 0
     # On the training width the given-width mapping is the identity, seed by seed; the tests run
     # on each width's own target.
     for run in results["runs"]:

@@ -225,15 +225,17 @@ class CheckpointOptions(TrainOptions):
         checkpoint_every: episodes between the points at which a resume checkpoint may be
             written (the slowest run's multiples of it).
         checkpoint_seconds: a resume checkpoint is written at such a point only when this
-            many seconds have passed since the last one (or since the start); Ctrl-C always
-            writes one. 0: at every point. A checkpoint of 64 runs is about 80 MB, and the
-            Figure 6 recipe's 400 episodes take a few seconds, so by default a short run
-            writes none unless interrupted.
+            many seconds have passed since the last one (or since the start); Ctrl-C and the
+            end of training always write one (so a failing test stage loses no training; a
+            complete run deletes it). 0: at every point. A checkpoint of 64 runs is about
+            80 MB, and the Figure 6 recipe's 400 episodes take a few seconds, so by default
+            a short run writes only the last.
     """
 
     checkpoint_every: int = dataclasses.field(default=50, metadata={"help": "episodes between resume checkpoint points"})
     checkpoint_seconds: float = dataclasses.field(
-        default=60.0, metadata={"help": "seconds between resume checkpoints (0: at every point; Ctrl-C: always)"})
+        default=60.0, metadata={"help": "seconds between resume checkpoints (0: at every point; Ctrl-C and the end of "
+                                   "training: always)"})
 
     def __post_init__(self) -> None:
         from torchrl_stereonav.config import check_int, check_real

@@ -115,7 +115,8 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
     the slowest run reaches the next multiple of ``every`` episodes, while the faster
     runs are wherever they are (a run's results depend only on its seed, so where the
     checkpoints fall changes nothing). After each such stop that comes at least ``seconds``
-    after the last save (or the start; 0: after every stop), and when Ctrl-C asks to
+    after the last save (or the start; 0: after every stop), at the end of the stage (so
+    a later stage that fails loses no training), and when Ctrl-C asks to
     stop (:class:`~torchrl_stereonav.rundir.Interrupt`), it saves ``{"stage", "trainer",
     "records", "extra"}`` to the run directory (the records as columns,
     :func:`~torchrl_stereonav.training.records_to_tensors`; ``extra()``: the recipe's own
@@ -156,7 +157,8 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             records.extend(new)
             bar.update(min(slowest(), episodes) - bar.n)
             records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were stepped
-            if interrupt() or time.monotonic() - saved_at >= seconds:
+            finished = slowest() >= goal() >= episodes  # saved too: a later stage's failure loses nothing
+            if interrupt() or finished or time.monotonic() - saved_at >= seconds:
                 run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
                           "extra": extra() if extra is not None else {}})  # fmt: skip
                 saved_at = time.monotonic()

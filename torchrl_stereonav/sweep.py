@@ -177,6 +177,13 @@ def run_script(path: str | Path, args: Sequence[str]) -> None:
     second run reuses its module and tyro's parse of its config's help, which would cost
     30-60 ms a run on a 2-core CPU. Recipes keep no state between runs in their modules.
     """
+    module = load_script(path)
+    with exit_on_interrupt():
+        module.main(list(args))
+
+
+def load_script(path: str | Path):
+    """The recipe script at ``path`` as a module, loaded once per process (see :func:`run_script`)."""
     import importlib.util
 
     path = Path(path).resolve()
@@ -195,8 +202,7 @@ def run_script(path: str | Path, args: Sequence[str]) -> None:
             del sys.modules[spec.name]
             raise
         _SCRIPTS[path] = module
-    with exit_on_interrupt():
-        module.main(list(args))
+    return module
 
 
 def run_cell(recipe: str | Path, cell: Cell) -> list[dict]:
