@@ -8,7 +8,10 @@ Measures, in one run and on one machine:
   doing the same step with no framework around it;
 * at B=1, the cost of one ``env.step`` (and of ``env.step`` + ``step_mdp``) for
   StereoNavEnv and for a trivial ``EnvBase`` that returns constant tensors
-  (TorchRL's own floor).
+  (TorchRL's own floor);
+* 64 robots under TorchRL's ``Collector`` with a random policy: the env's own
+  ``batch_size=[64]`` beside ``SerialEnv`` / ``ParallelEnv`` of 2 workers x 32
+  robots, buffered (TorchRL's default) and with ``use_buffers=False``.
 
 Each figure is the median of ``--repeats`` timed windows of at least
 ``--seconds`` each. Usage::
@@ -36,6 +39,7 @@ from torchrl.envs.utils import step_mdp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from benchmarks._stamp import stamp  # noqa: E402
 from benchmarks.numpy_reference import NumpyStereoNav  # noqa: E402
 from torchrl_stereonav.cli import write_json  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
@@ -130,6 +134,46 @@ def floor(seconds: float, repeats: int) -> dict:
     return out
 
 
+WRAPPERS = ("native", "serial_buffered", "serial_no_buffers", "parallel_buffered", "parallel_no_buffers")
+
+
+def wrappers(seconds: float, repeats: int, names=WRAPPERS, robots: int = 64, workers: int = 2) -> dict:
+    """Collector frames/s of ``robots`` robots: native batch against TorchRL's batched wrappers."""
+    from functools import partial
+
+    from torchrl.collectors import Collector
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    frames = robots * 50
+    kinds = {
+        "native": lambda: StereoNavEnv(batch_size=[robots], seed=0),
+        "serial_buffered": lambda: SerialEnv(workers, partial(StereoNavEnv, batch_size=[robots // workers])),
+        "serial_no_buffers": lambda: SerialEnv(
+            workers, partial(StereoNavEnv, batch_size=[robots // workers]), use_buffers=False
+        ),
+        "parallel_buffered": lambda: ParallelEnv(workers, partial(StereoNavEnv, batch_size=[robots // workers])),
+        "parallel_no_buffers": lambda: ParallelEnv(
+            workers, partial(StereoNavEnv, batch_size=[robots // workers]), use_buffers=False
+        ),
+    }
+    out = {}
+    for name in names:
+        env = kinds[name]()
+        env.set_seed(0)
+        collector = Collector(env, None, frames_per_batch=frames, total_frames=-1)
+        batches = iter(collector)
+        next(batches)  # warm-up (and worker start-up)
+        rates = []
+        for _ in range(repeats):
+            count, start = 0, time.perf_counter()
+            while count == 0 or time.perf_counter() - start < seconds:
+                count += next(batches).numel()
+            rates.append(count / (time.perf_counter() - start))
+        collector.shutdown()
+        out[name] = statistics.median(rates)
+    return {"robots": robots, "workers": workers, "collector_frames_per_s": out}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="JSON file to write")
@@ -137,14 +181,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--pixel-batch-sizes", type=int, nargs="*", default=[1, 64, 1024, 4096])
     parser.add_argument("--seconds", type=float, default=1.0, help="length of one timed window")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--wrappers", nargs="*", choices=WRAPPERS, default=list(WRAPPERS),
+                        help="the Collector rows: the native batch and TorchRL's batched wrappers")
     args = parser.parse_args(argv)
     rows = [throughput(b, False, args.seconds, args.repeats) for b in args.batch_sizes]
     rows += [throughput(b, True, args.seconds, args.repeats) for b in args.pixel_batch_sizes]
     result = {
-        "benchmark": "env_throughput",
+        "benchmark": "env_throughput", **stamp(),
         "unit": "env steps per second (robots x env.step calls per second, with step_mdp)",
         "rows": rows,
         "b1_framework_floor": floor(args.seconds, args.repeats),
+        "wrappers": wrappers(args.seconds, args.repeats, args.wrappers),
         "targets": {
             "b4096_ratio_torchrl_over_numpy_at_least": 1.0,
             "b1_step_ratio_to_trivial_env_at_most": 3.0,

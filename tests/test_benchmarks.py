@@ -18,7 +18,7 @@ from torchrl_stereonav.transforms import HybridStateQuantizer
 def test_env_throughput_writes_its_table(tmp_path: Path):
     out = tmp_path / "env.json"
     env_throughput.main(["--out", str(out), "--batch-sizes", "1", "8", "--pixel-batch-sizes", "2",
-                         "--seconds", "0.05", "--repeats", "1"])  # fmt: skip
+                         "--seconds", "0.05", "--repeats", "1", "--wrappers", "native", "serial_buffered"])  # fmt: skip
     result = json.loads(out.read_text())
     assert [(r["batch_size"], r["pixels"]) for r in result["rows"]] == [(1, False), (8, False), (2, True)]
     for row in result["rows"]:
@@ -28,6 +28,8 @@ def test_env_throughput_writes_its_table(tmp_path: Path):
         )
     floor = result["b1_framework_floor"]["step"]
     assert floor["ratio_to_floor"] == pytest.approx(floor["stereo_nav_env_us"] / floor["trivial_env_us"])
+    rates = result["wrappers"]["collector_frames_per_s"]
+    assert set(rates) == {"native", "serial_buffered"} and all(rate > 0 for rate in rates.values())
 
 
 def test_learner_benchmark_writes_its_table(tmp_path: Path):

@@ -1,44 +1,67 @@
-"""The docs' code runs as written, without warnings."""
+"""Every Python snippet of the README and docs runs as written, without a warning."""
 
 from __future__ import annotations
 
 import re
+import textwrap
 import warnings
 from pathlib import Path
 
 import pytest
+import torchrl.collectors  # noqa: F401  (TorchRL's own import-time deprecations, before any capture)
 
-DOCS = Path(__file__).resolve().parent.parent / "docs"
+ROOT = Path(__file__).resolve().parent.parent
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
-
-def python_blocks(page: str, section: str) -> list[str]:
-    """The ```python blocks of a docs page's ``## section`` (dedented)."""
-    import textwrap
-
-    text = (DOCS / page).read_text()
-    body = text.split(f"\n## {section}\n", 1)[1].split("\n## ", 1)[0]
-    return [textwrap.dedent(block) for block in re.findall(r"```python\n(.*?)```", body, flags=re.S)]
+# Budgets the tests shrink: (page, text in the snippet, what the test runs instead).
+# Each text must be in its snippet, so a docs edit that drops it fails here.
+SHORTER = {"torchrl.md": [("total_frames=4 * 7040", "total_frames=4 * 64")]}
 
 
-NETWORK_SNIPPETS = python_blocks("torchrl.md", "Networks")
+def snippets() -> list[tuple[str, str]]:
+    """``(name, code)`` of every ```python block, dedented, with the budgets shrunk."""
+    out = []
+    for page in PAGES:
+        blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+        for i, block in enumerate(blocks):
+            code = textwrap.dedent(block)
+            for text, shorter in SHORTER.get(page.name, []):
+                code = code.replace(text, shorter)
+            out.append((f"{page.name}[{i}]", code))
+    return out
 
 
-def test_the_networks_section_has_its_three_compositions():
-    assert len(NETWORK_SNIPPETS) == 3
-    assert "ClipPPOLoss" in NETWORK_SNIPPETS[0] and "DQNLoss" in NETWORK_SNIPPETS[1]
-    assert "DQNTrainer" in NETWORK_SNIPPETS[2]
+SNIPPETS = snippets()
 
 
-@pytest.mark.parametrize("index", range(len(NETWORK_SNIPPETS)))
-def test_the_network_compositions_run_without_warnings(index):
+def test_every_shrunk_budget_is_in_its_page():
+    for page, pairs in SHORTER.items():
+        text = (ROOT / "docs" / page).read_text()
+        assert all(old in text for old, _ in pairs), page
+
+
+def test_the_pages_hold_the_snippets_users_copy():
+    names = [name for name, _ in SNIPPETS]
+    assert sum(name.startswith("README.md") for name in names) == 1
+    codes = "\n".join(code for _, code in SNIPPETS)
+    for needle in ("ClipPPOLoss", "DQNLoss", "DQNTrainer", "agent.loss()", "SerialEnv", "OnlineTrainer"):
+        assert needle in codes, needle
+
+
+@pytest.mark.parametrize("name,code", SNIPPETS, ids=[name for name, _ in SNIPPETS])
+def test_the_snippet_runs_without_warnings(name, code):
     namespace: dict = {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        exec(compile(NETWORK_SNIPPETS[index], f"docs/torchrl.md#networks[{index}]", "exec"), namespace)
-    own = [w for w in caught if not issubclass(w.category, DeprecationWarning)]
-    assert not own, [str(w.message) for w in own]
+        exec(compile(code, name, "exec"), namespace)
+    assert not caught, [f"{w.category.__name__}: {w.message}" for w in caught]
     if "losses" in namespace:  # a loss was computed, finite
         values = [v for k, v in namespace["losses"].items() if k.startswith("loss")]
         assert values and all(bool(v.isfinite().all()) for v in values)
+    if "metrics" in namespace:  # QLambdaLoss ran and applied steps
+        assert int(namespace["metrics"]["steps"]) > 0 and bool(namespace["metrics"]["td_error"].isfinite())
     if "tests" in namespace:
-        assert len(namespace["tests"]) == 4 and all(0.0 <= t["success_rate"] <= 1.0 for t in namespace["tests"])
+        assert namespace["tests"] and all(0.0 <= t["success_rate"] <= 1.0 for t in namespace["tests"])
+    env = namespace.get("env")
+    if env is not None and hasattr(env, "close") and not getattr(env, "is_closed", True):
+        env.close()
