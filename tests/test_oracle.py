@@ -109,7 +109,7 @@ def test_plans_are_memoized_by_task_depth_and_starts_and_handed_out_as_copies(mo
 
     searches = []
     real = oracle._search
-    monkeypatch.setattr(oracle, "_search", lambda *a: searches.append(1) or real(*a))
+    monkeypatch.setattr(oracle, "_search", lambda *a, **k: searches.append(1) or real(*a, **k))
     monkeypatch.setattr(oracle, "_CACHE", type(oracle._CACHE)())
     far = torch.tensor([[1.0, 2.0, 0.0], [0.6, 2.0, 0.0]], dtype=torch.float64)
     first = plan(CFG, far)
@@ -125,3 +125,35 @@ def test_plans_are_memoized_by_task_depth_and_starts_and_handed_out_as_copies(mo
     for k in range(3):
         plan(CFG, far[:1] + k * 0.01)
     assert len(oracle._CACHE) == 2
+
+
+def test_a_search_over_its_memory_budget_is_split_and_a_single_start_over_it_reports_minus_one(monkeypatch):
+    import torchrl_stereonav.oracle as oracle
+    from torchrl_stereonav.training import evaluate, evaluation_starts
+    from torchrl_stereonav.training import OnlineTrainer
+
+    config = StereoNavConfig()
+    starts = evaluation_starts(config, 100, 2024)  # one start's layers peak at 141k rows, all 100 at 425k
+    whole = plan(config, starts["start_pose"], starts["target_position"])
+    monkeypatch.setattr(oracle, "_CACHE", type(oracle._CACHE)())
+    monkeypatch.setattr(oracle, "_MAX_LAYER_ROWS", 150_000)  # each start alone fits, 100 together do not
+    searches, original = [], oracle._search
+    monkeypatch.setattr(oracle, "_search", lambda *a, **k: searches.append(a[1].shape[0]) or original(*a, **k))
+    split = plan(config, starts["start_pose"], starts["target_position"])
+    assert searches[0] == 100 and len(searches) > 1
+    assert torch.equal(split.steps, whole.steps) and torch.equal(split.first_action, whole.first_action)
+    monkeypatch.setattr(oracle, "_MAX_LAYER_ROWS", 50)  # no start's search fits past a few layers
+    oracle._CACHE.clear()
+    cut = plan(config, starts["start_pose"], starts["target_position"])
+    assert ((cut.steps == whole.steps) | (cut.steps == -1)).all() and (cut.steps == -1).any()
+    # The tests' oracle figures are over the planned starts alone, and say how many were not.
+    trainer = OnlineTrainer(StereoNavEnv(seed=0))
+    trainer.run(episodes=5)
+    test = evaluate(config, trainer.quantizer, trainer.q, starts, oracle_steps=cut.steps)
+    planned = cut.steps >= 0
+    assert test["oracle_unplanned"] == int((~planned).sum())
+    assert test["oracle_mean_steps"] == pytest.approx(float(cut.steps[planned].double().mean()))
+    counted = torch.tensor([s if s >= 0 else config.max_episode_steps for s in test["steps"]]).double()
+    assert test["steps_ratio_to_oracle"] == pytest.approx(float(counted[planned].mean()) / test["oracle_mean_steps"])
+    nothing = evaluate(config, trainer.quantizer, trainer.q, starts, oracle_steps=torch.full((100,), -1))
+    assert nothing["oracle_mean_steps"] is None and nothing["steps_ratio_to_oracle"] is None and nothing["spl"] is None

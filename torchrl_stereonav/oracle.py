@@ -36,6 +36,12 @@ __all__ = ["OraclePlan", "OraclePolicy", "plan"]
 _POSITION_QUANTUM = 1e-6  # metres: poses closer than this are merged
 _MAX_STARTS_PER_SEARCH = 2048  # starts searched together (bounded by the merge keys' range too)
 _CACHE_SIZE = 64  # plans kept (a few KB each for a hundred starts)
+# Expanded rows one breadth-first layer may hold (about 100 bytes each): a search whose layer
+# would exceed it is split into halves of its starts, and a single start beyond it (tiny
+# moves and turns make millions of distinct poses) reports -1, as a start deeper than
+# max_steps does. In the paper's task one start's layers peak at 141k rows (the worst of 200
+# test starts), and 2,048 starts together at 6.7M.
+_MAX_LAYER_ROWS = 2**20
 _CACHE: OrderedDict[tuple, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
 
 
@@ -45,7 +51,9 @@ class OraclePlan:
 
     Attributes:
         steps: ``[N]`` int64, fewest actions that catch the target; ``-1`` where
-            no plan of at most ``max_steps`` actions exists.
+            no plan of at most ``max_steps`` actions exists, or where one start's search
+            outgrows the oracle's memory budget (about 1M poses a layer: tiny moves and
+            turns in a large arena).
         first_action: ``[N]`` int64, the smallest first action among the
             shortest plans; ``-1`` where ``steps`` is ``-1`` or ``0``.
     """
@@ -111,8 +119,10 @@ def plan(
     found = _CACHE.get(key)
     if found is None:
         results = [
-            _search(config, pose[i : i + per_search], target_position[i : i + per_search], max_steps)
+            result
             for i in range(0, pose.shape[0], per_search)
+            for result in _search_within_budget(config, pose[i : i + per_search], target_position[i : i + per_search],
+                                                max_steps)  # fmt: skip
         ]
         found = _CACHE[key] = (torch.cat([r[0].cpu() for r in results]), torch.cat([r[1].cpu() for r in results]))
         while len(_CACHE) > _CACHE_SIZE:
@@ -135,7 +145,18 @@ def _merge_keys(owner, turns, x, y, turn_span: int, cells: int) -> torch.Tensor:
     return ((owner * turn_span + turns) * cells + qx) * cells + qy
 
 
-def _search(config, pose, target, max_steps):
+def _search_within_budget(config, pose, target, max_steps) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """``_search`` of the starts, in halves where a layer of them together would exceed the
+    row budget (the starts are independent, so the split changes no result)."""
+    found = _search(config, pose, target, max_steps, split_if_over=pose.shape[0] > 1)
+    if found is not None:
+        return [found]
+    half = pose.shape[0] // 2
+    return (_search_within_budget(config, pose[:half], target[:half], max_steps)
+            + _search_within_budget(config, pose[half:], target[half:], max_steps))  # fmt: skip
+
+
+def _search(config, pose, target, max_steps, split_if_over: bool = False):
     out_device, device = pose.device, torch.device("cpu")
     pose, target = pose.cpu().contiguous(), target.cpu().contiguous()
     n = pose.shape[0]
@@ -160,6 +181,10 @@ def _search(config, pose, target, max_steps):
         if owner.numel() == 0:
             break
         m = owner.numel()
+        if m * num_actions > _MAX_LAYER_ROWS:
+            if split_if_over:
+                return None
+            break  # one start beyond the budget: unsolved starts stay -1
         act = actions.repeat(m)
         rep = lambda v: v.repeat_interleave(num_actions)  # noqa: E731
         owner_e, first_e = rep(owner), rep(first)
