@@ -143,9 +143,19 @@ def difference_ci(values: Iterable[float], reference: Iterable[float], *,
     return {"difference": difference, "ci95_low": difference - half, "ci95_high": difference + half}
 
 
-def figure_ci(name: str, values: Iterable[float]) -> dict:
-    """:func:`mean_ci` of the figure ``name``, bounded where :data:`BOUNDS` names it."""
-    return mean_ci(values, bounds=BOUNDS.get(name))
+def figure_ci(name: str, values: Iterable[float | None]) -> dict:
+    """:func:`mean_ci` of the figure ``name``, bounded where :data:`BOUNDS` names it, over
+    the runs that have it (a test figure is None where it is undefined: the oracle's
+    ratios where the oracle planned no start); ``n`` says how many; all None gives None.
+
+    Examples:
+        >>> figure_ci("spl", [None, None])
+        {'mean': None, 'ci95_low': None, 'ci95_high': None, 'n': 0}
+    """
+    defined = [v for v in values if v is not None]
+    if not defined:
+        return {"mean": None, "ci95_low": None, "ci95_high": None, "n": 0}
+    return mean_ci(defined, bounds=BOUNDS.get(name))
 
 
 def _iqm(x: np.ndarray) -> np.ndarray:

@@ -249,10 +249,12 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
     """The figures of one run's greedy tests (``actions`` and ``lost``: ``[n, T]``, the rollout's)."""
     success = steps >= 0
     counted = torch.where(success, steps, max_steps).double()
+    # The oracle's figures are over the starts it planned (-1: beyond its depth or budget).
+    planned = oracle_steps >= 0
     oracle = oracle_steps.double()
     # Success weighted by path length (Anderson et al. 2018): S * l / max(p, l).
-    spl = torch.where(success, oracle / torch.maximum(counted, oracle), 0.0)
-    oracle_mean = float(oracle.mean())
+    spl = torch.where(success, oracle / torch.maximum(counted, oracle), 0.0)[planned]
+    oracle_mean = float(oracle[planned].mean()) if bool(planned.any()) else None
     # Per caught test, how often each action was taken (None when none was caught).
     taken = (torch.arange(actions.shape[-1]) < steps.unsqueeze(-1)) & success.unsqueeze(-1)
     counts = torch.bincount(actions[taken].long(), minlength=num_actions).double()
@@ -270,8 +272,9 @@ def _test_figures(steps: torch.Tensor, oracle_steps: torch.Tensor, max_steps: in
         "success_rate": float(success.double().mean()),
         "mean_steps_success": float(steps[success].double().mean()) if bool(success.any()) else None,
         "oracle_mean_steps": oracle_mean,
-        "steps_ratio_to_oracle": float(counted.mean()) / oracle_mean,
-        "spl": float(spl.mean()),
+        "steps_ratio_to_oracle": float(counted[planned].mean()) / oracle_mean if oracle_mean else None,
+        "spl": float(spl.mean()) if oracle_mean else None,
+        "oracle_unplanned": int((~planned).sum()),
         "caught_actions": caught_actions,
         "failures": {"lost_loop": int(lost_loop.sum()), "turn_loop": int(turn_loop.sum()),
                      "other": int((~success).sum() - lost_loop.sum() - turn_loop.sum())},
