@@ -49,12 +49,22 @@ def test_config_refuses_values_that_break_the_task(overrides, names):
         ({"arena_size": 0.05, "target_position": (0.02, 0.02), "target_margin": 0.0}, ["arena_size"]),
     ],
 )
-def test_a_config_without_valid_starts_raises_instead_of_hanging(batch_size, overrides, names):
-    env = StereoNavEnv(batch_size=batch_size, seed=0, **overrides)
+def test_a_config_without_valid_starts_is_refused_at_construction(batch_size, overrides, names):
     with pytest.raises(ValueError, match="no valid start pose") as error:
-        env.reset()
+        StereoNavEnv(batch_size=batch_size, seed=0, **overrides)
     for name in names:
         assert name in str(error.value)
+
+
+def test_a_config_whose_starts_are_rare_is_refused_before_a_reset_can_fail_mid_training():
+    # Found by the property tests: about 1 candidate in 10^4 valid, so the first resets may
+    # succeed and a later one fail after 16,384 candidates; the construction-time probe of
+    # 64 starts refuses it at once, naming the fields.
+    rare = {"arena_size": 1.0, "target_width": 0.04, "image_width": 40, "image_height": 6, "hfov_deg": 10.0,
+            "random_target": True, "target_margin": 0.125, "target_position": (0.5, 0.5)}  # fmt: skip
+    with pytest.raises(ValueError, match=r"no valid start pose.*hfov_deg \(10.0\).*arena_size \(1.0\)"):
+        StereoNavEnv(batch_size=[2], seed=0, **rare)
+    StereoNavEnv(batch_size=[2], seed=0, **{**rare, "hfov_deg": 60.0}).reset()  # common starts pass
 
 
 def test_wide_lenses_and_small_targets_stay_allowed():

@@ -5,13 +5,16 @@ The strategies draw each field over a range wider than the validators' own (so b
 of every bound are drawn) and combine fields freely, so that cross-field rules (a width
 near the baseline, a catch zone beyond the image, a target at the arena's edge, a map
 smaller than its grid) are met too. The example budgets are fixed (``derandomize``: the
-same examples every run, so CI is reproducible); ``benchmarks/properties.py`` runs more.
+same examples every run, so CI is reproducible): 2 x 30 drawn configs through the whole
+pipeline and 150 refusals. A longer run draws more, and other, examples:
+``STEREONAV_PROPERTY_EXAMPLES=500 python -m pytest tests/test_properties.py``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tempfile
 from pathlib import Path
 
@@ -28,7 +31,8 @@ from torchrl_stereonav.training.checkpoint import save_checkpoint, trainer_from_
 
 ENV_FIELDS = {f.name for f in dataclasses.fields(StereoNavConfig) if f.init}
 AGENT_FIELDS = {f.name for f in dataclasses.fields(AgentConfig)}
-BUDGET = settings(max_examples=30, deadline=None, derandomize=True, database=None,
+EXAMPLES = int(os.environ.get("STEREONAV_PROPERTY_EXAMPLES", "30"))
+BUDGET = settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES == 30, database=None,
                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])  # fmt: skip
 
 
@@ -186,7 +190,7 @@ PAST = {
 }
 
 
-@settings(max_examples=150, deadline=None, derandomize=True, database=None)
+@settings(max_examples=5 * EXAMPLES, deadline=None, derandomize=EXAMPLES == 30, database=None)
 @given(field=st.sampled_from(sorted(PAST)), data=st.data())
 def test_a_field_past_its_bound_is_refused_naming_it(field, data):
     value = data.draw(st.sampled_from(PAST[field]))

@@ -19,7 +19,7 @@ import numpy as np
 
 from torchrl_stereonav.core import lock_caches
 
-__all__ = ["EXPLORATION_STREAM", "REPLAY_STREAM", "START_STREAM", "TEST_STREAM", "stream_key", "stream_keys", "uniform",
+__all__ = ["EXPLORATION_STREAM", "REPLAY_STREAM", "START_PROBE_STREAM", "START_STREAM", "TEST_STREAM", "stream_key", "stream_keys", "uniform",
            "uniforms"]
 
 START_STREAM = 0
@@ -30,6 +30,8 @@ TEST_STREAM = 2
 """Stream of a run's greedy-test tie-breaks."""
 REPLAY_STREAM = 3
 """Stream of a run's replay-buffer sample indices (the neural learners)."""
+START_PROBE_STREAM = 5
+"""Stream of the env's check, at construction, that its config's starts are not too rare."""
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)

@@ -17,7 +17,7 @@ from torchrl.envs import EnvBase
 from torchrl_stereonav import geometry
 from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
 from torchrl_stereonav.core import as_array, physics
-from torchrl_stereonav.core.rng import START_STREAM, stream_keys
+from torchrl_stereonav.core.rng import START_PROBE_STREAM, START_STREAM, stream_keys
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "DISPARITY_SCALE", "StereoNavConfig", "StereoNavEnv", "motion_table",
@@ -375,9 +375,10 @@ class StereoNavEnv(EnvBase):
         rule, adopted early: 0.14 would honour it with a ``FutureWarning``), so
         ``env.reset(env.step_mdp(td).set("_reset", done))`` draws fresh starts.
         The target is at ``config.target_position`` unless ``config.random_target``.
-        A config under which no valid start exists raises a ``ValueError`` naming
-        the fields to check after 16,384 candidates (about 1 in 7 is valid in the
-        paper's set-up). Each candidate takes 3 numbers of the run's stream (a
+        A config under which valid starts are absent or rare raises a ``ValueError``
+        naming the fields to check, at construction: a fixed probe of 64 starts (its
+        own stream) must find each within the sampler's 16,384 candidates (about 1 in
+        7 is valid in the paper's set-up), so no reset fails in the middle of training. Each candidate takes 3 numbers of the run's stream (a
         random target 2 more), so a run's starts depend on its seed alone.
 
     Episode end:
@@ -477,7 +478,29 @@ class StereoNavEnv(EnvBase):
         # pose and its heading's direction (cos, sin), so forward moves compute no cosine.
         self._sim = SimpleNamespace(pose=None, target=None, start=None, steps=None)
         self._all_rows = np.ones(self._num_rows, dtype=np.bool_)
+        self._check_starts_exist()
         self._make_spec()
+
+    _PROBE_ROWS = 64
+    _probed: dict[str, int] = {}  # repr(config) -> the probe's status (0: starts are common enough)
+
+    def _check_starts_exist(self) -> None:
+        """Refuses, at construction, a config whose valid starts are so rare that a reset in
+        the middle of training could fail: a fixed probe of 64 starts (its own stream, so no
+        run's draws change) must find each within the sampler's 16,384 candidates. That passes
+        where a candidate is valid with probability above about 1 in 2,000 (the paper's
+        set-up: 1 in 7), where a reset fails with probability below 1e-3 per 10^6 resets."""
+        key = repr(self.config)
+        status = self._probed.get(key)
+        if status is None:
+            n = self._PROBE_ROWS
+            pose, start = np.zeros((n, 5)), np.zeros((n, 3))
+            target, steps = np.zeros((n, 2)), np.zeros(n, dtype=np.int64)
+            status, _ = physics.reset_rows(self._params, stream_keys([0], START_PROBE_STREAM), np.zeros(1, np.int64),
+                                           n, np.ones(n, np.bool_), pose, target, start, steps)  # fmt: skip
+            self._probed[key] = status = int(status)
+        if status:
+            raise self._no_start_error(status)
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
