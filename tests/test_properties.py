@@ -198,3 +198,29 @@ def test_a_field_past_its_bound_is_refused_naming_it(field, data):
     with pytest.raises(ValueError) as error:
         target(**{field: value})
     assert field in str(error.value), (field, value, str(error.value))
+
+
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES == 30, database=None)
+@given(fraction=reals(0.01, 0.99), reference=reals(0.01, 0.079), seed=st.integers(0, 2**32))
+def test_width_equivalence_on_any_width_the_task_takes_is_finite_and_counts_its_clipped_estimates(
+    fraction, reference, seed
+):
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_stereonav.transforms import WidthEquivalence
+
+    try:  # widths across (0, b): those the task refuses (d' under 1 px) are refused by name
+        config = StereoNavConfig(target_width=0.08 * fraction)
+    except ValueError as error:
+        assert "target_width" in str(error)
+        return
+    for estimate in (WidthEquivalence(reference), WidthEquivalence(reference, width=config.target_width,
+                                                                   shift_x_left=True)):  # fmt: skip
+        env = TransformedEnv(StereoNavEnv(config, batch_size=[4], seed=seed, max_episode_steps=8), estimate)
+        td = env.rollout(12, break_when_any_done=False)
+        bound = env.observation_spec["pseudo_disparity"].space.high.max()
+        assert bool((td["next", "pseudo_disparity"].abs() <= bound).all())
+        if estimate.width is None:
+            assert bool(torch.isfinite(td["next", "width_estimate"]).all())
+            assert int(td["next", "width_clipped"].sum()) <= estimate.clipped_steps <= estimate.estimated_steps
+            assert bool((td["next", "width_estimate"] < 0.08).all())
