@@ -348,6 +348,10 @@ def test_batched_envs_carry_the_episode_state_under_a_collector(kind, buffers):
     kwargs = {} if buffers is None else {"use_buffers": buffers}
     env = kind(2, functools.partial(StereoNavEnv, batch_size=[3], max_episode_steps=3), **kwargs)
     try:
+        # Seeded: TorchRL 0.14's check_env_specs on an unbuffered wrapper fails on its own when
+        # its 3-step rollout ends early (a catch in step 1; 1 of 40 seeds measured).
+        env.set_seed(0)
+        torch.manual_seed(0)
         check_env_specs(env)
         env.set_seed(0)  # worker 0 gets seed 0, worker 1 the seed env.set_seed(0) returns
         collector = Collector(env, _Turn(), frames_per_batch=2 * 3 * 7, total_frames=2 * 3 * 7)
