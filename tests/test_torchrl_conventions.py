@@ -353,3 +353,27 @@ def test_the_oracle_policy_asks_for_the_privileged_pose():
         StereoNavEnv(seed=0).rollout(3, OraclePolicy(StereoNavEnv().config))
     td = StereoNavEnv(seed=0, privileged_observations=True).rollout(50, OraclePolicy(StereoNavEnv().config))
     assert bool(td["next", "terminated"][-1]) and not bool(td["next", "lost"].any())
+
+
+def test_log_records_writes_the_csv_files_one_log_scalar_at_a_time_would(tmp_path):
+    from torchrl.record.loggers import CSVLogger
+
+    from torchrl_stereonav.cli import start_logger
+    from torchrl_stereonav.training.state import log_records
+
+    trainer = OnlineTrainer(StereoNavEnv(batch_size=[3, 1], seed=[4, 5, 6], max_episode_steps=40))
+    records = trainer.run(episodes=6)
+    ours, theirs = start_logger("csv", tmp_path / "ours", "exp"), CSVLogger("exp", log_dir=str(tmp_path / "theirs"))
+    log_records(ours, records, runs=True)  # each name's points in one log_scalars call
+    log_records(theirs, records, runs=True)  # TorchRL's logger: one log_scalar a point
+    ours.flush()
+
+    def files(root):
+        return {str(p.relative_to(root)): p.read_text() for p in sorted(root.rglob("*.csv"))}
+
+    written = files(tmp_path / "ours")
+    assert written == files(tmp_path / "theirs") and len(written) == 3 * 5
+    assert ours.state_dict()["local"] == theirs.state_dict()["local"]
+    steps = written["exp/scalars/seed5/train/episode_steps.csv"].splitlines()
+    assert [line.split(",") for line in steps] == [[str(r["frame"]), str(float(r["steps"]))] for r in records
+                                                   if r["seed"] == 5]  # fmt: skip

@@ -156,9 +156,11 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
             new = trainer.run(episodes=max(0, episodes - goal()), stop=lambda: interrupt() or slowest() >= mark)
             records.extend(new)
             bar.update(min(slowest(), episodes) - bar.n)
-            records.sort(key=lambda r: (r["run"], r["episode"]))  # one order, however the runs were stepped
             finished = slowest() >= goal() >= episodes  # saved too: a later stage's failure loses nothing
             if interrupt() or finished or time.monotonic() - saved_at >= seconds:
+                # One order, however the runs were stepped; a stable sort, so sorting at the
+                # saves alone orders the records as sorting after every chunk would.
+                records.sort(key=_run_episode)
                 run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
                           "extra": extra() if extra is not None else {}})  # fmt: skip
                 saved_at = time.monotonic()
@@ -168,6 +170,10 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
                 raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
         bar.close()
     return records
+
+
+def _run_episode(record: dict) -> tuple[int, int]:
+    return record["run"], record["episode"]
 
 
 def _per_run(value) -> list[int]:

@@ -42,6 +42,14 @@ class _BufferedExperiment(CSVExperiment):
         if time.monotonic() - self._flushed >= _FLUSH_SECONDS:
             self.flush()
 
+    def add_scalars(self, name: str, steps: list[int], values: list[float]) -> None:
+        """``add_scalar`` of each ``(step, value)`` in order, at once."""
+        values = [float(v) for v in values]
+        self.scalars[name].extend(zip(steps, values))
+        self._pending[name].extend(f"{step},{value}\n" for step, value in zip(steps, values))
+        if time.monotonic() - self._flushed >= _FLUSH_SECONDS:
+            self.flush()
+
     def flush(self) -> None:
         """Writes (and flushes) every row logged so far."""
         _write_rows(self._pending, self.files, self.log_dir)
@@ -57,7 +65,7 @@ def _write_rows(pending: dict[str, list[str]], files: dict, log_dir: str) -> Non
         if handle is None or handle.closed:
             os.makedirs(os.path.dirname(path), exist_ok=True)
             handle = files[path] = open(path, "a+")
-        handle.writelines(rows)
+        handle.write("".join(rows))  # one write: writelines pays the codec per row
         handle.flush()
         rows.clear()
 
@@ -78,6 +86,11 @@ class BufferedCSVLogger(CSVLogger):
         >>> logger.flush(); open(path).read()
         '7,1000.0\\n'
     """
+
+    def log_scalars(self, name: str, steps: list[int], values: list[float]) -> None:
+        """``log_scalar(name, value, step)`` for each pair, in order, in one call (what
+        :func:`~torchrl_stereonav.training.log_records` uses for a chunk's episodes)."""
+        self.experiment.add_scalars(name, steps, values)
 
     def _create_experiment(self) -> CSVExperiment:
         log_dir = str(os.path.join(self.log_dir, self.exp_name))

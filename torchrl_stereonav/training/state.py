@@ -78,12 +78,28 @@ def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
     """Logs episode records as the trainer does while it learns: ``train/episode_steps``,
     ``train/episode_return``, ``train/lost``, ``map/num_cells`` and ``map/splits`` against
     the run's frame count, prefixed ``seed{s}/`` when ``runs`` (a trainer of batch ``[R, B]``).
-    A resumed recipe replays its checkpointed records with it."""
+    A resumed recipe replays its checkpointed records with it.
+
+    Each scalar's points go in the records' order. A logger with a ``log_scalars(name,
+    steps, values)`` method (:class:`~torchrl_stereonav.loggers.BufferedCSVLogger`) gets
+    each name's points in one call; any other TorchRL logger one ``log_scalar`` a point."""
+    columns: dict[str, tuple[list, list]] = {}
+    fields = (("steps", "train/episode_steps"), ("return", "train/episode_return"), ("lost", "train/lost"),
+              ("num_cells", "map/num_cells"), ("splits", "map/splits"))  # fmt: skip
     for record in records:
         prefix = f"seed{record['seed']}/" if runs else ""
-        for key, name in (("steps", "train/episode_steps"), ("return", "train/episode_return"),
-                          ("lost", "train/lost"), ("num_cells", "map/num_cells"), ("splits", "map/splits")):  # fmt: skip
-            logger.log_scalar(prefix + name, float(record[key]), step=record["frame"])
+        frame = record["frame"]
+        for key, name in fields:
+            steps, values = columns.setdefault(prefix + name, ([], []))
+            steps.append(frame)
+            values.append(float(record[key]))
+    many = getattr(logger, "log_scalars", None)
+    for name, (steps, values) in columns.items():
+        if many is not None:
+            many(name, steps, values)
+        else:
+            for step, value in zip(steps, values):
+                logger.log_scalar(name, value, step=step)
 
 
 def select_run(state: dict, run: int) -> dict:
