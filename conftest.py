@@ -70,3 +70,44 @@ def pytest_configure(config):
     # the first ones run, not when the first worker is asked for (in each xdist worker too:
     # 67 s for the suite against 72 s when a worker starts its server at first use).
     multiprocessing.forkserver.ensure_running()
+
+
+# The slow tests: ``python -m pytest -m "not slow"`` runs the rest, the edit-test loop's
+# subset. Slow: the recipes, benchmarks, sweeps, property tests and every-option grids
+# (whole modules), and the tests over about 0.3 s warm elsewhere (processes, long learning
+# runs, brute-force searches, plots, help texts).
+SLOW_MODULES = {"test_benchmarks", "test_fused", "test_hardening_recipes", "test_properties", "test_recipes",
+                "test_sweep"}  # fmt: skip
+SLOW_TESTS = {
+    "test_runs_split_apart_and_joined_continue_as_one_batch", "test_brute_force_no_shorter_plan_exists",
+    "test_batched_envs_carry_the_episode_state_under_a_collector",
+    "test_one_step_batches_give_exactly_the_own_loops_tables_maps_and_traces",
+    "test_numpy_reference_matches_the_env", "test_collector_qlambda_recipe_agrees_with_the_own_loop_over_eight_seeds",
+    "test_resume_equals_uninterrupted_for_every_option", "test_tampered_checkpoints_are_refused_and_change_nothing",
+    "test_blocks_at_the_network_resolution_are_the_full_render_downsampled", "test_random_starts_are_all_solvable",
+    "test_pixels_agree_exactly_with_x_left_and_x_right", "test_random_split_sequences_keep_every_invariant",
+    "test_the_snippet_runs_without_warnings", "test_converges_to_q_star_on_a_deterministic_chain",
+    "test_a_search_over_its_memory_budget_is_split_and_a_single_start_over_it_reports_minus_one",
+    "test_ppo_resume_mid_run_gives_the_uninterrupted_run", "test_detector_equals_the_analytic_columns_on_clean_renders",
+    "test_a_seed_in_a_batch_learns_what_it_learns_alone", "test_resume_mid_run_gives_the_uninterrupted_run",
+    "test_collector_workers_follow_the_learners_splits", "test_a_ppo_seed_in_a_batch_learns_what_it_learns_alone",
+    "test_a_parallel_env_of_a_lambda_over_an_env_steps_as_that_env", "test_run_of_a_batch_equals_the_same_seed_alone",
+    "test_a_multi_process_collector_runs_the_table_policy", "test_learning_from_pixels_equals_learning_from_analytic_features",
+    "test_check_env_specs", "test_pipeline_from_pixels_gives_the_same_states_as_analytic_features",
+    "test_the_same_loop_learns_with_a_network_in_place_of_the_table", "test_the_iqm_and_the_quantile_are_scipys",
+    "test_envs_copy_at_every_batch_shape_and_the_copies_step_as_the_original", "test_loggers_come_from_torchrl_get_logger",
+    "test_every_option_shows_help_text_and_a_default", "test_unambiguous_cells_do_not_split",
+    "test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans",
+    "test_library_modules_import_nothing_from_the_cli", "test_greedy_tests_in_the_kernel_equal_a_step_by_step_torchrl_loop",
+    "test_following_the_oracle_catches_in_exactly_its_step_count", "test_joined_checkpoints_name_the_file_that_does_not_join",
+    "test_state_map_solid_initial_and_dashed_split_cells",
+}  # fmt: skip
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:  # tests/test_suite.py checks that every name above exists
+        module = item.module.__name__.rsplit(".", 1)[-1] if getattr(item, "module", None) else ""
+        if module in SLOW_MODULES or getattr(item, "originalname", item.name) in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)
