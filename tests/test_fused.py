@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from test_training import OPTIONS, assert_same_state
+from helpers import OPTIONS, assert_same_state
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import PRESETS, AgentConfig
 from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, load_checkpoint, save_checkpoint

@@ -14,7 +14,7 @@ from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.training import OnlineTrainer, load_checkpoint, save_checkpoint
 
-from test_training import assert_same_state
+from helpers import assert_same_state
 
 
 def trainer(seed=(0, 1), **env) -> OnlineTrainer:

@@ -4,14 +4,12 @@ is written, Ctrl-C checkpoints, and --resume gives the uninterrupted result."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 from pathlib import Path
 
 import pytest
 import torch
 
-from test_recipes import run_recipe
+from helpers import interrupt_at, run_recipe
 
 TIMINGS = ("wall_seconds", "train_seconds")
 
@@ -39,22 +37,6 @@ SMALL = {
 }  # fmt: skip
 
 
-def interrupt_at(monkeypatch, step: int) -> None:
-    """A real Ctrl-C (SIGINT to this process) at the trainer's ``step``-th step: the fused
-    loop runs one step per chunk, and the signal comes with the ``step``-th chunk."""
-    from torchrl_stereonav.training import loop as training
-    from torchrl_stereonav.core import loop
-
-    original, count = loop.train_chunk, [0]
-
-    def chunk_and_maybe_interrupt(*args):  # counts chunks: the call of the group of run 0 (args[-2], first_run)
-        count[0] += args[-2] == 0
-        if count[0] == step and args[-2] == 0:
-            os.kill(os.getpid(), signal.SIGINT)
-        return original(*args)
-
-    monkeypatch.setattr(training, "_CHUNK_ROBOT_STEPS", 1)
-    monkeypatch.setattr(loop, "train_chunk", chunk_and_maybe_interrupt)
 
 
 # Steps counted from each process's start (the runs take 587, 428 and 668 steps); the second
@@ -85,7 +67,7 @@ def test_ctrl_c_then_resume_equals_an_uninterrupted_run(tmp_path, monkeypatch, r
             name = f"checkpoints/seed{seed}.pt"
             import torch
 
-            from test_training import assert_same_state
+            from helpers import assert_same_state
 
             assert_same_state(torch.load(out / name, weights_only=True), torch.load(whole / name, weights_only=True))
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 from torchrl.collectors import Collector
 
-from test_recipes import run_recipe
+from helpers import run_recipe
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import ExperimentConfig
 from torchrl_stereonav.experiment import build_trainer

@@ -10,15 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from helpers import RECIPES, run_recipe
 from torchrl_stereonav.config import PRESETS
-from torchrl_stereonav.sweep import run_script
 
-RECIPES = Path(__file__).resolve().parent.parent / "recipes"
-
-
-def run_recipe(name: str, *args: str) -> None:
-    """``python recipes/name args``, in this process (:func:`torchrl_stereonav.sweep.run_script`)."""
-    run_script(RECIPES / name, args)
 
 
 def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):

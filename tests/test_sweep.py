@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from test_hardening_recipes import interrupt_at
-from test_recipes import run_recipe
+from helpers import interrupt_at, run_recipe
 from torchrl_stereonav import sweep
 
 VARIANTS = {"paper": {}, "lam0": {"agent.lam": 0, "agent.alpha_visits": 10}, "no_loops": {"agent.loop_window": None}}

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
-from test_recipes import run_recipe
+from helpers import run_recipe
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.statemap import SplitTrigger
 from torchrl_stereonav.tabular import PaperExploration, QLambdaLoss, TabularQ, WatkinsQLambda

@@ -13,6 +13,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
 from torchrl.record.loggers.csv import CSVLogger
 
+from helpers import OPTIONS, assert_same_state
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import BEST_STATIC
 from torchrl_stereonav.envs import StereoNavConfig
@@ -58,22 +59,6 @@ def same_learning(a: OnlineTrainer, b: OnlineTrainer, run_a: int = 0, run_b: int
     assert_same_state(run_view(a, run_a), run_view(b, run_b))
 
 
-def assert_same_state(a, b, path="state"):
-    """Recursive exact equality of two (nested) state dicts."""
-    if isinstance(a, dict):
-        assert a.keys() == b.keys(), path
-        for key in a:
-            assert_same_state(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            assert_same_state(x, y, f"{path}/{i}")
-    elif isinstance(a, torch.Tensor):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), path
-    else:
-        assert a == b, path
-
-
 def without_run(records):
     return [{k: v for k, v in r.items() if k != "run"} for r in records]
 
@@ -112,28 +97,6 @@ def test_same_seed_identical_q_and_map(batch):
     assert not torch.equal(other.q.values[0, :70], first.q.values[0, :70])
 
 
-OPTIONS = [
-    {}, {"trace": "replacing"}, {"loop_as_failure": True}, {"greedy_prob": 1.0}, {"n_x": 320},
-    {"split": False}, {"loop_window": None}, {"alpha_visits": 10}, {"lam": 0.0}, {"forgive_clean": False},
-    {"max_cells": 72}, {"n_d": 5, "alpha": 0.3, "gamma": 0.95, "initial_value": 50.0}, {"trace": "replacing_clear", "lost_credit": "pair"},
-    {"lost_credit": "pair", "alpha_visits": 10}, {"split_visits": 30, "loop_window": None},
-    {"split_mixed": True, "lost_credit": "pair", "alpha_visits": 10, "loop_window": None},
-    {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 1, "lost_credit": "pair", "loop_window": None},
-    {"boundary_visits": 4, "boundary_margin": 1.0, "boundary_min": 2, "boundary_values": True, "loop_window": None},
-    {"boundary_visits": 3, "boundary_margin": 5.0, "boundary_rule": "value", "lost_credit": "pair"},
-    {"lost_credit": "pair", "lost_trace_weight": 0.25, "alpha_visits": 10},
-    {"split_visits": 30, "loop_window": None, "lost_credit": "pair", "forgive_untried": True},
-    {"n_x": 3, "boundary_visits": 5, "boundary_margin": 5.0, "boundary_halve_above": 20, "loop_window": None,
-     "lost_credit": "pair", "forgive_untried": True},
-    {"n_x": 3, "split_visits": 20, "loop_window": None, "forgive_untried": True, "untried_value": 40.0},
-    {"n_x": 3, "split_visits": 40, "loop_window": 4, "loop_halves": True, "forgive_untried": True},
-    {"n_x": 3, "n_d": 2, "split_visits": 20, "loop_window": None, "forgive_untried": True, "shared_d_cuts": True},
-    {"shared_d_cuts": True, "split_mixed": True, "lost_credit": "pair", "max_cells": 90},
-    {"untried_bonus": 200.0, "lost_credit": "pair", "alpha_visits": 10},
-    {"boundary_visits": 4, "boundary_margin": 0.5, "boundary_min": 2, "boundary_rule": "ks", "loop_window": None},
-    {"boundary_visits": 5, "boundary_margin": 2.0, "boundary_rule": "variance", "lost_credit": "pair", "n_d": 6},
-    {"n_x": 3, "n_d": 4, "untried_bonus": 30.0, "split_visits": 25, "loop_window": None, "forgive_untried": True},
-]  # fmt: skip
 
 
 @pytest.mark.parametrize("agent", OPTIONS)
