@@ -178,12 +178,14 @@ def test_a_prioritized_buffer_samples_by_priority_and_relooks_up_cells():
 def test_loggers_come_from_torchrl_get_logger(tmp_path, capsys):
     args = ["--seeds", "0", "--episodes", "2", "--eval.starts", "2", "--env.max_episode_steps", "30", "--no-progress",
             "--no-figures"]  # fmt: skip
-    with pytest.raises(SystemExit, match="--logger must be one of"):
+    with pytest.raises(SystemExit) as refused:  # a refused option: exit code 2, as tyro's
         run_recipe("state_map.py", "--out", str(tmp_path / "a"), "--logger", "nonsense", *args)
+    assert refused.value.code == 2 and "--logger must be one of" in capsys.readouterr().err
     assert not (tmp_path / "a").exists()
     if __import__("importlib").util.find_spec("tensorboard") is None:
-        with pytest.raises(SystemExit, match="pip install tensorboard"):
+        with pytest.raises(SystemExit) as refused:
             run_recipe("state_map.py", "--out", str(tmp_path / "b"), "--logger", "tensorboard", *args)
+        assert refused.value.code == 2 and "pip install tensorboard" in capsys.readouterr().err
         assert not (tmp_path / "b").exists()
     run_recipe("state_map.py", "--out", str(tmp_path / "c"), "--logger", "csv", *args)
     assert any((tmp_path / "c").rglob("episode_steps.csv"))

@@ -312,14 +312,18 @@ def start_run(cls: type[T], argv: Sequence[str] | None, *, description: str, exp
 
 
 def check_logger(kind: str) -> None:
-    """Refuses (``SystemExit``, one line) a ``--logger`` that is not one of :data:`LOGGERS` or
-    whose package is not installed."""
+    """Refuses a ``--logger`` that is not one of :data:`LOGGERS` or whose package is not
+    installed: one line on stderr and exit code 2, as every refused option."""
     import importlib.util
 
+    message = None
     if kind not in LOGGERS:
-        raise SystemExit(f"error: --logger must be one of {sorted(LOGGERS)}, got {kind!r}")
-    if LOGGERS[kind] is not None and importlib.util.find_spec(LOGGERS[kind]) is None:
-        raise SystemExit(f"error: --logger {kind} needs the {LOGGERS[kind]} package: pip install {LOGGERS[kind]}")
+        message = f"error: --logger must be one of {sorted(LOGGERS)}, got {kind!r}"
+    elif LOGGERS[kind] is not None and importlib.util.find_spec(LOGGERS[kind]) is None:
+        message = f"error: --logger {kind} needs the {LOGGERS[kind]} package: pip install {LOGGERS[kind]}"
+    if message is not None:
+        print(message, file=sys.stderr)
+        raise SystemExit(2)
 
 
 def start_logger(kind: str, folder: Path, exp_name: str):
