@@ -181,18 +181,24 @@ def test_a_seed_in_a_batch_learns_what_it_learns_alone():
     assert not torch.equal(seed_rows(batch, 0)["action"], seed_rows(batch, 1)["action"])  # other seeds, other runs
 
 
-def test_resume_mid_run_gives_the_uninterrupted_run():
-    config = SMALL.replace(n_steps=3, target_update="hard", hard_period=7)
-    whole = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+def whole_and_resumed(make, frames: int):
+    """``(a trainer run through, one stopped after frames, saved, loaded into a fresh one and run on)``."""
+    whole = make()
     whole.run()
-    first = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
-    first.run(frames=400)
+    first = make()
+    first.run(frames=frames)
     buffer = io.BytesIO()
     torch.save(first.state_dict(), buffer)
     buffer.seek(0)
-    resumed = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+    resumed = make()
     resumed.load_state_dict(torch.load(buffer, weights_only=True))
     resumed.run()
+    return whole, resumed
+
+
+def test_resume_mid_run_gives_the_uninterrupted_run():
+    config = SMALL.replace(n_steps=3, target_update="hard", hard_period=7)
+    whole, resumed = whole_and_resumed(lambda: DQNTrainer(StereoNavConfig(), config, seeds=[0, 1]), 400)
     for key in ("frames", "catches", "loss"):
         assert torch.equal(resumed.records[key], whole.records[key]) or torch.allclose(
             resumed.records[key].double(), whole.records[key].double(), equal_nan=True, rtol=0, atol=0)
@@ -269,22 +275,13 @@ def test_ppo_actions_follow_the_policy():
 
 
 def test_ppo_resume_mid_run_gives_the_uninterrupted_run():
-    whole = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
-    whole.run()
-    first = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
-    first.run(frames=112)
-    buffer = io.BytesIO()
-    torch.save(first.state_dict(), buffer)
-    buffer.seek(0)
-    resumed = PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1])
-    resumed.load_state_dict(torch.load(buffer, weights_only=True))
-    resumed.run()
+    whole, resumed = whole_and_resumed(lambda: PPOTrainer(StereoNavConfig(), SMALL_PPO, seeds=[0, 1]), 112)
     assert torch.equal(resumed.records["catches"], whole.records["catches"])
     assert torch.equal(resumed.records["loss"], whole.records["loss"])
     for p, q in zip(resumed.actor_net.parameters(), whole.actor_net.parameters()):
         assert torch.equal(p, q)
     with pytest.raises(ValueError, match="'learner' is 'PPOTrainer'"):
-        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1]).load_state_dict(first.state_dict())
+        DQNTrainer(StereoNavConfig(), SMALL, seeds=[0, 1]).load_state_dict(whole.state_dict())
 
 
 def test_ppo_settings_are_checked_by_name():

@@ -1,12 +1,12 @@
 """Property tests over configs: every config the validators accept trains, tests, checkpoints
 and resumes with finite values; every config they refuse is refused naming its field.
 
-The strategies draw each field over a range wider than the validators' own (so both sides
-of every bound are drawn) and combine fields freely, so that cross-field rules (a width
-near the baseline, a catch zone beyond the image, a target at the arena's edge, a map
-smaller than its grid) are met too. The example budgets are fixed (``derandomize``: the
-same examples every run, so CI is reproducible): 2 x 30 drawn configs through the whole
-pipeline and 150 refusals. A longer run draws more, and other, examples:
+Whole configs are drawn mostly inside the validators' ranges and combined freely, so that
+the cross-field rules (a width up to the baseline, a catch zone against the lens, a target
+at the arena's edge, rare starts) are met on both sides; single fields are pushed past
+their bounds (``PAST``). The example budgets are fixed (``derandomize``: the same examples
+every run, so CI is reproducible): 2 x 30 whole configs through the pipeline, 150 fields
+past their bounds and 30 width equivalences. A longer run draws more, and other, examples:
 ``STEREONAV_PROPERTY_EXAMPLES=500 python -m pytest tests/test_properties.py``.
 """
 
@@ -103,18 +103,13 @@ def names_a_field(error: Exception) -> bool:
     return any(name in str(error) for name in FIELDS)
 
 
-def finite(tensors) -> bool:
-    return all(bool(torch.isfinite(t).all()) for t in tensors if t.is_floating_point())
-
-
 def check_pipeline(env_kwargs: dict, agent_kwargs: dict, seed: int) -> None:
     """Refused before any training with a ValueError naming a field, or: trains, tests
     greedily, checkpoints and resumes, every value finite."""
     try:
         config, agent = StereoNavConfig(**env_kwargs), AgentConfig(**agent_kwargs)
         env = StereoNavEnv(config, batch_size=[2, 1], seed=[seed, seed + 1])
-        trainer = OnlineTrainer(env, agent)
-        env.reset()  # a config under which no start exists is refused here, naming fields
+        trainer = OnlineTrainer(env, agent)  # absent or rare starts are refused by the env, naming fields
     except ValueError as error:
         assert names_a_field(error), error
         return
@@ -133,7 +128,7 @@ def check_pipeline(env_kwargs: dict, agent_kwargs: dict, seed: int) -> None:
         twin = trainer_from_checkpoint(path)
     assert torch.equal(twin.q.values, trainer.q.values) and twin.quantizer.num_cells == trainer.quantizer.num_cells
     assert trainer.run(episodes=1) == twin.run(episodes=1)  # the resumed run goes on as the original
-    assert torch.equal(twin.q.values, trainer.q.values) and finite([trainer.q.values])
+    assert torch.equal(twin.q.values, trainer.q.values) and bool(torch.isfinite(trainer.q.values).all())
 
 
 # Two halves of the accepted-config examples, so that xdist's workers share them.
@@ -190,7 +185,7 @@ PAST = {
 }
 
 
-@settings(max_examples=5 * EXAMPLES, deadline=None, derandomize=EXAMPLES == 30, database=None)
+@settings(BUDGET, max_examples=5 * EXAMPLES)
 @given(field=st.sampled_from(sorted(PAST)), data=st.data())
 def test_a_field_past_its_bound_is_refused_naming_it(field, data):
     value = data.draw(st.sampled_from(PAST[field]))
@@ -200,7 +195,7 @@ def test_a_field_past_its_bound_is_refused_naming_it(field, data):
     assert field in str(error.value), (field, value, str(error.value))
 
 
-@settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES == 30, database=None)
+@BUDGET
 @given(fraction=reals(0.01, 0.99), reference=reals(0.01, 0.079), seed=st.integers(0, 2**32))
 def test_width_equivalence_on_any_width_the_task_takes_is_finite_and_counts_its_clipped_estimates(
     fraction, reference, seed

@@ -48,9 +48,9 @@ class QLambdaLoss(LossModule):
     row is one robot's consecutive steps (its ``("collector", "traj_ids")`` change
     only after a ``done``). The W workers of a ``MultiSyncCollector`` are more robots:
     ``[W, B, T]`` is read as ``[W * B, T]``, and ``[W, R, B, T]`` (workers of an env of
-    batch ``[R, B]``) as run r's ``W * B`` robots, ``[R, W * B, T]``. For every step, in time order (all robots of a step
-    together, as in :class:`~torchrl_stereonav.training.OnlineTrainer`'s step-by-step
-    loop), :meth:`forward`:
+    batch ``[R, B]``) as run r's ``W * B`` robots, ``[R, W * B, T]``. For every step, in
+    time order (all robots of a step together, as in
+    :class:`~torchrl_stereonav.training.OnlineTrainer`'s step-by-step loop), :meth:`forward`:
 
     1. looks ``physical_state`` and ``("next", "physical_state")`` up in the map *as
        it is now* (the cells the policy saw may have been split since, by earlier
