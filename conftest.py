@@ -34,12 +34,8 @@ def pytest_sessionstart(session):
     from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts
 
     # The kernels' variants (numba compiles one per type of their None-or-True arguments):
-    # the paper's (list cuts), best's (count-based halving, compiled without the cuts) and
-    # the experiments' code (any option of SplitTrigger.experiments or the untried bonus
-    # compiles all of it). The few tests of halving with an experiment compile theirs in
-    # a worker (compiling it here too made the suite no faster: 2 min 21 s against 2 min 18 s).
-    experiments = PRESETS["paper"].replace(shared_d_cuts=True, untried_bonus=1.0)
-    for agent in (PRESETS["paper"], PRESETS["best"], experiments):
+    # the paper's (list cuts) and best's (count-based halving, compiled without the cuts).
+    for agent in (PRESETS["paper"], PRESETS["best"]):
         for fused in (True, False):  # the fused loop, and every adapter's kernel
             env = StereoNavEnv(batch_size=[2, 1], seed=[0, 1], max_episode_steps=20)
             trainer = OnlineTrainer(env, agent)

@@ -428,13 +428,8 @@ def cases() -> list[Case]:
         c("config", "AgentConfig(loop_window=1)", lambda f: AgentConfig(loop_window=1), ("loop_window",)),
         c("config", "AgentConfig(max_cells=10)", lambda f: AgentConfig(max_cells=10), ("max_cells",)),
         c("config", "AgentConfig(alpha_visits=0)", lambda f: AgentConfig(alpha_visits=0), ("alpha_visits",)),
-        c("config", "AgentConfig(boundary_visits=0)", lambda f: AgentConfig(boundary_visits=0), ("boundary_visits",)),
-        c("config", "AgentConfig(boundary_margin=-1)", lambda f: AgentConfig(boundary_margin=-1.0),
-          ("boundary_margin",)),  # fmt: skip
-        c("config", "AgentConfig(boundary_rule='gini')", lambda f: AgentConfig(boundary_rule="gini"),
-          ("boundary_rule",)),  # fmt: skip
-        c("config", "AgentConfig(boundary_visits=5, split_visits=5)",
-          lambda f: AgentConfig(boundary_visits=5, split_visits=5), ("boundary_visits", "split_visits")),  # fmt: skip
+        c("config", "AgentConfig(split_visits=0)", lambda f: AgentConfig(split_visits=0), ("split_visits",)),
+        c("config", "AgentConfig(boundary_visits=5)", lambda f: AgentConfig(boundary_visits=5), ("boundary_visits",)),
         c("config", "EvalConfig(starts=0)", lambda f: EvalConfig(starts=0), ("starts",)),
         c("config", "EvalConfig(seed=2**70)", lambda f: EvalConfig(seed=2**70), ("seed",)),
         c("config", "EvalConfig(ties='lowest')", lambda f: EvalConfig(ties="lowest"), ("ties",)),

@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> dict:
                          "num_cells": cells.run_cells(run), "new_cells": cells.run_cells(run) - cells.initial_cells,
                          "ambiguous_triggers": int(trigger.ambiguous_triggers[run]),
                          "loop_triggers": int(trigger.loop_triggers[run]),
-                         "mixed_triggers": int(trigger.mixed_triggers[run]), "frames": trainer.run_frames[run]}  # fmt: skip
+                         "frames": trainer.run_frames[run]}  # fmt: skip
                 points[run].append(point)
                 log_point(name, segments, config.seeds[run], point)
             bar.update(1)

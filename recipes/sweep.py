@@ -14,7 +14,7 @@ sweep.png, sweep.json (timings), and cells/ (every cell's recipe folder; the cel
 draw no figures unless ``--cell-figures``). ``--resume`` continues an interrupted sweep:
 finished cells are not rerun.
 
-    python recipes/sweep.py --variants benchmarks/variants/baselines.json --seeds 0-31 --out runs/sweep
+    python recipes/sweep.py --variants experiments/variants/baselines.json --seeds 0-31 --out runs/sweep
     python recipes/sweep.py --recipe initial_resolution --variants FILE --common segments=10 --engine ray
 """
 

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from benchmarks import bad_inputs, baselines, cell_policy_bound, cell_policy_search, early_coverage, env_throughput, learner, learner_variants
+from benchmarks import bad_inputs, env_throughput, learner
+from experiments import baselines, learner_variants
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.training import evaluation_starts
@@ -53,42 +54,6 @@ def test_learner_benchmark_writes_its_table(tmp_path: Path):
     ratio = result["cost_ratio_320_over_70"]
     assert ratio["preset"] == "best_static" and ratio["runs_b1"] > 0 and ratio["big_batch"] > 0
 
-def test_cell_policy_bound_writes_its_table(tmp_path: Path):
-    out = tmp_path / "bound.json"
-    cell_policy_bound.main(["--out", str(out), "--robots", "40", "--episodes", "2"])
-    result = json.loads(out.read_text())
-    rows = {row["map"].split(" (")[0]: row for row in result["rows"]}
-    assert rows["static 10 x 7"]["cells"] == 70 and rows["full physical grid"]["cells"] == 320 * 160
-    # Refining a partition can only raise the share of visits that agree with their cell's vote:
-    # the learnt map refines the 10 x 7 grid, and the full grid refines every map.
-    learnt = next(row for row in result["rows"] if row["map"].startswith("Figure 6"))
-    assert rows["static 10 x 7"]["vote_agreement"] <= learnt["vote_agreement"]
-    for row in result["rows"]:
-        assert row["vote_agreement"] <= rows["full physical grid"]["vote_agreement"]
-    for row in result["rows"]:
-        for policy in ("oracle_vote", "value_iteration"):
-            assert 0.0 <= row[policy]["success_rate"] <= 1.0
-
-
-def test_q_iteration_on_hand_made_transitions():
-    """Two sampled states: one catches with action 0, the other reaches the first with it."""
-    quantizer = HybridStateQuantizer(10, 7)
-    state = torch.tensor([[0, 0], [100, 0]])
-    nxt = torch.stack([torch.tensor([[0, 0], [0, 0]])] + [state] * 4)  # other actions stay put
-    reward = torch.zeros(5, 2, dtype=torch.float64)
-    reward[0, 0] = 1000.0
-    terminated = torch.zeros(5, 2, dtype=torch.bool)
-    terminated[0, 0] = True
-    table = cell_policy_bound.iterated_policy(
-        quantizer, {"state": state, "next": nxt, "reward": reward, "terminated": terminated}
-    ).table
-    first, second = quantizer.lookup(state).tolist()
-    assert table[first, 0] == 1000.0 and table[second, 0] == pytest.approx(900.0)
-    assert table[first, 1:].tolist() == pytest.approx([900.0] * 4)  # stay, then catch
-    assert table[second, 1:].tolist() == pytest.approx([810.0] * 4)
-    assert table[5].tolist() == [-1e9] * 5  # never sampled
-
-
 def test_learner_variants_writes_its_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     out = tmp_path / "variants.json"
     variants = tmp_path / "variants_file.json"
@@ -100,7 +65,7 @@ def test_learner_variants_writes_its_table(tmp_path: Path, monkeypatch: pytest.M
     runs = result["variants"]["lambda_0"]["runs"]
     assert [r["seed"] for r in runs] == [0, 1]
     assert all(r["after_1"]["new_cells"] <= r["after_2"]["new_cells"] for r in runs)
-    assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 and r["mixed_triggers"] == 0 for r in runs)
+    assert all(r["ambiguous_triggers"] >= 0 and r["loop_triggers"] >= 0 for r in runs)
     for r in runs:  # the failed tests that ended in loops are some of the failed tests
         for n in (1, 2):
             after = r[f"after_{n}"]
@@ -176,57 +141,6 @@ def test_baselines_writes_its_table(tmp_path: Path):
     assert 0.0 <= low <= table["best"]["caught"]["mean"] <= high <= 1.0  # a bounded figure's interval
     assert table["best"]["caught"]["iqm"] == pytest.approx(sum(r["eval_success_rate"] for r in best) / 2)
     assert (tmp_path / "profile.png").stat().st_size > 5000
-
-
-def test_early_coverage_counts_what_the_runs_visited(tmp_path: Path):
-    out = tmp_path / "coverage.json"
-    result = early_coverage.main(["--out", str(out), "--seeds", "0-1", "--episodes", "2", "--eval-starts", "4"])
-    assert json.loads(out.read_text()) == result and [r["lam"] for r in result["rows"]] == [0.8, 0.0]
-    for row in result["rows"]:
-        assert 0.0 < row["visited_pairs"]["mean"] <= row["visited_cells"]["mean"] <= 1.0
-        # A visited pair is one update: at most one per environment step.
-        assert row["visited_pairs"]["mean"] * 350 <= row["frames"]["mean"]
-        # Values start at 0 and move only on updates: a positive pair was visited, and a cell
-        # with a positive value holds between one and five of them.
-        mean = {k: row[k]["mean"] for k in ("positive_pairs", "visited_pairs", "committed_cells", "visited_cells")}
-        assert mean["positive_pairs"] <= mean["visited_pairs"] and mean["committed_cells"] <= mean["visited_cells"]
-        assert mean["positive_pairs"] <= mean["committed_cells"] <= 5 * mean["positive_pairs"] + 1e-12
-        failed = 4 * (1 - row["caught"]["mean"])  # of 4 tests per run
-        assert row["lost_loops"]["mean"] + row["turn_loops"]["mean"] <= failed + 1e-9
-
-
-def test_cell_policy_search_only_keeps_changes_that_shorten_the_search_tests(tmp_path: Path):
-    out = tmp_path / "search.json"
-    result = cell_policy_search.main(["--out", str(out), "--seeds", "0-1", "--episodes", "2", "--search-starts", "6",
-                                      "--sweeps", "2", "--cells", "3"])  # fmt: skip
-    assert json.loads(out.read_text()) == result and result["search"]["cells"] == 3
-    config = StereoNavEnv().config
-    starts = evaluation_starts(config, 6, 99)
-    oracle = plan(config, starts["start_pose"], starts["target_position"]).steps
-    for run in result["runs"]:
-        history = run["search_mean_steps"]
-        assert all(later <= earlier for earlier, later in zip(history, history[1:])) and len(history) <= 3
-        assert run["changed_cells"] <= 3
-        # The last figure is the searched policy's own, tested again from scratch.
-        policy = torch.tensor(run["policy"])
-        assert cell_policy_search.policy_tests(config, policy.unsqueeze(0), starts, oracle)[0]["mean_steps"] == history[-1]
-    figure = result["summary"]["test_searched"]["spl"]
-    assert [r["cells"] for r in result["runs"]] == [70, 70] and result["split_mixed"] is False
-    assert figure["mean"] == pytest.approx(sum(r["test_searched"]["spl"] for r in result["runs"]) / 2)
-
-
-def test_cell_policy_search_copies_one_runs_learnt_map():
-    from torchrl_stereonav.training import OnlineTrainer
-
-    trainer = OnlineTrainer(StereoNavEnv(batch_size=[2, 1], seed=[0, 1]))  # the paper's settings split early
-    trainer.run(episodes=3)
-    assert trainer.quantizer.map.num_cells[1] > 70
-    copies = cell_policy_search.replicated(trainer.quantizer, 1, 3)
-    states = torch.stack(torch.meshgrid(torch.arange(0, 320, 7), torch.arange(-32, 128, 5), indexing="ij"), -1)
-    states = states.reshape(-1, 2)
-    theirs = trainer.quantizer.lookup(states.expand(2, -1, -1))[1]
-    assert torch.equal(copies.lookup(states.expand(3, -1, -1)), theirs.expand(3, -1))
-    assert copies.map.num_cells == [trainer.quantizer.map.num_cells[1]] * 3
 
 
 def test_the_neural_benchmark_writes_every_row(tmp_path: Path):

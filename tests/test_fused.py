@@ -20,9 +20,8 @@ def trainer(batch, seeds, **agent) -> OnlineTrainer:
     return OnlineTrainer(StereoNavEnv(batch_size=batch, seed=seeds, max_episode_steps=60), AgentConfig(**agent))
 
 
-# Every option with one robot a run; the options users choose between (the presets' and the
-# paper's alternatives, OPTIONS[:15]) with two as well.
-@pytest.mark.parametrize("agent, robots", [(a, 1) for a in OPTIONS] + [(a, 2) for a in OPTIONS[:15]])
+# Every option with one robot a run and with two.
+@pytest.mark.parametrize("agent, robots", [(a, r) for a in OPTIONS for r in (1, 2)])
 def test_the_fused_loop_equals_the_torchrl_pipeline_for_every_option(agent, robots):
     """R = 4 runs through the kernels' loop (chunks of 7 steps) and through
     ``TransformedEnv`` + ``TensorDictSequential(TabularQ, PaperExploration)`` +

@@ -46,7 +46,7 @@ def same_learning_state(a, b) -> None:
 
 
 @pytest.mark.parametrize("preset, agent", [("paper", {}), ("best", {}),
-                                           ("paper", {"trace": "replacing_clear", "split_mixed": True})])  # fmt: skip
+                                           ("paper", {"trace": "replacing_clear", "lost_credit": "pair"})])  # fmt: skip
 def test_one_step_batches_give_exactly_the_own_loops_tables_maps_and_traces(preset, agent):
     """With one step per batch the collector's policy acts with the table the own loop acts
     with, so Collector + QLambdaLoss is OnlineTrainer, bit for bit (splits included)."""

@@ -131,24 +131,6 @@ def test_lost_credit_pair_teaches_only_the_undone_pair():
     assert learner.live_traces == 0
 
 
-def test_a_lost_trace_weight_shares_the_lost_td_error_with_the_traces():
-    """The steps above with lost_trace_weight 0.25: the lost step (delta -1000) moves its own
-    pair by 0.5 * -1000 = -500 and, along e(0, 0) = 0.72, Q(0, 0) by 0.25 * 0.72 * 0.5 * -1000
-    = -90; the traces stay as they were, so the next step (delta 10) adds 0.5 * 10 * 0.72 = 3.6."""
-    q = TabularQ(3, 2)
-    learner = WatkinsQLambda(q, alpha=0.5, gamma=0.9, lam=0.8, lost_credit="pair", lost_trace_weight=0.25)
-    learner.update(lost_transition(0, 0, 0.0, 1, 1, False))
-    learner.update(lost_transition(1, 1, -1000.0, 1, 0, True))
-    assert q.table[0, 0].item() == pytest.approx(-90.0) and q.table[1, 1].item() == pytest.approx(-500.0)
-    learner.update(lost_transition(1, 0, 10.0, 2, 0, False))
-    assert q.table[0, 0].item() == pytest.approx(-86.4) and q.table[1, 0].item() == pytest.approx(5.0)
-    assert learner.live_traces == 2
-    for kwargs, match in (({"lost_trace_weight": 1.5, "lost_credit": "pair"}, "must lie in"),
-                          ({"lost_trace_weight": 0.5}, "lost_credit='pair'")):  # fmt: skip
-        with pytest.raises(ValueError, match=match):
-            WatkinsQLambda(TabularQ(3, 2), **kwargs)
-
-
 def test_lost_credit_pair_on_a_network_steps_only_the_lost_pairs_gradient():
     """A linear network on one-hot features, hand-computed: a lost (undone) step moves only
     its own action's weights by alpha * delta * grad Q(s, a) and leaves the traces as they were."""
@@ -265,24 +247,6 @@ def test_a_split_forgives_clean_and_with_forgive_untried_untried_actions():
     assert rows[True, True] == ([0.0, 0.0, 2.0, -1.0], [0.0, 0.0, 2.0, -1.0])
     with pytest.raises(ValueError, match="forgive_untried must be a bool"):
         TabularQ(3, 4, forgive_untried=1)
-    # untried_value 3: an untried action below 3 is raised to it (part 0's action 1: -3 -> 3;
-    # part 1's actions 0 and 1: -5 -> 3, -3 -> 3); clean ones still only go to 0, and an
-    # inherited value above 3 would stay (action 2's 2 is not untried anywhere).
-    q = TabularQ(3, 4, forgive_untried=True, untried_value=3.0)
-    with torch.no_grad():
-        q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
-    q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried)])
-    assert (q.table[1].tolist(), q.table[2].tolist()) == ([0.0, 3.0, 2.0, -1.0], [3.0, 3.0, 2.0, -1.0])
-    untried_high = torch.tensor([[False, False, True, False], [False, False, False, False]])
-    q = TabularQ(3, 4, forgive_untried=True, untried_value=1.0)
-    with torch.no_grad():
-        q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
-    q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried_high)])
-    assert q.table[1].tolist() == [0.0, -3.0, 2.0, -1.0]  # 2 > 1 stays; clean action 0 to 0
-    with pytest.raises(ValueError, match="untried_value must be a finite number >= 0"):
-        TabularQ(3, 4, forgive_untried=True, untried_value=-1.0)
-    with pytest.raises(ValueError, match="untried_value=3.0 needs forgive_untried=True"):
-        TabularQ(3, 4, untried_value=3.0)
 
 
 # ----------------------------------------------------------------------------- convergence
@@ -339,39 +303,6 @@ def test_all_negative_is_ambiguous_and_random():
     assert freq.tolist() == pytest.approx([0.2] * 5, abs=0.01) and ambiguous.all()
     freq, ambiguous = draw([-1.0, -2.0, -0.5, -3.0, -1.0], greedy_prob=1.0, ambiguous="greedy")
     assert freq.tolist() == [0.0, 0.0, 1.0, 0.0, 0.0] and ambiguous.all()
-
-
-def test_untried_bonus_raises_the_actions_never_taken_in_the_cell():
-    """Cell 9 has taken action 1 once (a succeed point). With untried_bonus 50 the greedy rule
-    sees [10, 30, -5, 0, 20] + 50 on actions 0, 2, 3, 4: [60, 30, 45, 50, 70], action 4; the
-    values themselves are unchanged. All-negative values [-100 .. -500] stay ambiguous with
-    50 ([-50, -200, -250, -350, -450]) and are not with 150 (action 0 at 50). The deterministic
-    rule ignores the bonus."""
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from torchrl_stereonav.config import AgentConfig
-
-    cells = HybridStateMap(10, 7)
-    SplitTrigger(cells, loop_window=None, split=False).observe(TensorDict({
-        "physical_state": torch.tensor([[40, 3]]), "state_index": torch.tensor([9]), "action": torch.tensor([1]),
-        "ambiguous": torch.tensor([False]),
-        "next": {"reward": torch.tensor([[0.0]]), "done": torch.tensor([[False]])}}, [1]))  # fmt: skip
-
-    def act(values, bonus, **kwargs):
-        rule = PaperExploration(greedy_prob=1.0, seed=0, untried_bonus=bonus, state_map=cells, **kwargs)
-        td = rule(TensorDict({"action_value": torch.tensor([values]), "state_index": torch.tensor([9])}, [1]))
-        return td["action"].item(), td["ambiguous"].item(), td["action_value"][0].tolist()
-
-    assert act([10.0, 30.0, -5.0, 0.0, 20.0], 50.0) == (4, False, [10.0, 30.0, -5.0, 0.0, 20.0])
-    assert act([10.0, 30.0, -5.0, 0.0, 20.0], 0.0)[:2] == (1, False)
-    negative = [-100.0, -200.0, -300.0, -400.0, -500.0]
-    assert act(negative, 50.0, ambiguous="greedy")[:2] == (0, True) and act(negative, 150.0)[:2] == (0, False)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        assert act([10.0, 30.0, -5.0, 0.0, 20.0], 50.0)[:2] == (1, False)
-    with pytest.raises(ValueError, match="untried_bonus needs state_map"):
-        PaperExploration(untried_bonus=1.0)
-    with pytest.raises(ValueError, match="untried_bonus must be a number"):
-        AgentConfig(untried_bonus=-1.0)
 
 
 def test_greedy_only_and_single_allowed_action():
@@ -511,22 +442,6 @@ def test_left_right_loop_triggers_a_split():
     # The history restarts after a trigger.
     assert trigger.observe(step_at(quantizer, 20, 0)).tolist() == []
     assert [trigger.observe(step_at(quantizer, 20, a)).tolist() for a in (2, 0, 1, 0)][-1] == []
-
-
-def test_loop_as_failure_enters_the_loop_into_the_fail_lists():
-    quantizer = HybridStateMap()
-    trigger = SplitTrigger(quantizer, loop_window=4, loop_as_failure=True)
-    for a in (0, 1, 0):
-        trigger.observe(step_at(quantizer, 20, a))
-    assert not quantizer.fail.any()
-    assert trigger.observe(step_at(quantizer, 20, 1)).tolist() == [[0, 20]]
-    fail, _ = quantizer.experience(20)
-    assert fail.flatten(1).any(1).tolist() == [True, True, False, False, False]
-    plain = HybridStateMap()
-    plain_trigger = SplitTrigger(plain, loop_window=4)
-    for a in (0, 1, 0, 1):
-        plain_trigger.observe(step_at(plain, 20, a))
-    assert not plain.fail.any()  # the paper's trigger only splits
 
 
 def test_trigger_records_fail_and_succeed():

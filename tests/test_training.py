@@ -97,8 +97,6 @@ def test_same_seed_identical_q_and_map(batch):
     assert not torch.equal(other.q.values[0, :70], first.q.values[0, :70])
 
 
-
-
 @pytest.mark.parametrize("agent", OPTIONS)
 def test_resume_equals_uninterrupted_for_every_option(tmp_path, agent):
     assert {k for option in OPTIONS for k in option} == {f.name for f in dataclasses.fields(AgentConfig)}
@@ -154,7 +152,7 @@ def test_runs_split_apart_and_joined_continue_as_one_batch(agent):
     assert whole.run(episodes=1) == joined.run(episodes=1)
 
 
-@pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10}, {"loop_as_failure": True}])
+@pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10}, {"split_visits": 30}])
 def test_runs_that_have_not_stepped_join_runs_that_have(agent):
     """A run that never stepped holds no traces, visit counts or loop windows: joined with
     one that did, it gets them empty, and the batch goes on as the runs would alone."""
@@ -405,8 +403,6 @@ def test_the_same_loop_learns_with_a_network_in_place_of_the_table():
     t.run(frames=40)
     resumed.run(frames=40)
     assert all(torch.equal(a, b) for a, b in zip(net.parameters(), other.parameters()))
-    with pytest.raises(ValueError, match="untried_bonus reads the map's experience counts"):
-        OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(untried_bonus=10.0), q_module=q)
 
 
 def test_run_arguments():
@@ -503,29 +499,3 @@ def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():
     short = oracle_actions(config, starts, 3)  # the first 3 actions of each plan
     assert torch.equal(short, best[:, :3])
 
-
-@pytest.mark.parametrize("fused", [True, False])
-def test_an_optimistic_table_starts_at_its_initial_value_and_its_first_updates_are_hand_computed(fused):
-    """initial_value=100 on the best_static preset (alpha 0.6, gamma 0.9, lost steps update only
-    their pair, alpha_visits: the first visit's step is alpha): each first update of a
-    pair is Q = 100 + 0.6 (r + 0.9 * 100 - 100), a loss 100 + 0.6 (-1000 - 10) = -506;
-    the untouched entries keep 100."""
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
-    agent = BEST_STATIC.replace(initial_value=100.0)
-    t = OnlineTrainer(StereoNavEnv(seed=0, max_episode_steps=60), agent, replay_buffer=buffer)
-    assert bool((t.q.table == 100.0).all())
-    t.run(frames=3, fused=fused)
-    steps = buffer[:3]
-    cells, actions, rewards = steps["state_index"], steps["action"], steps["next", "reward"].flatten()
-    assert len({(int(c), int(a)) for c, a in zip(cells, actions)}) == 3  # three first visits
-    expected = 100 + 0.6 * (rewards.double() + 0.9 * 100 - 100)  # no step reaches a catch here
-    assert not bool(steps["next", "terminated"].any())
-    changed = (t.q.table != 100.0).nonzero().tolist()
-    assert sorted(changed) == sorted([[int(c), int(a)] for c, a in zip(cells, actions)])
-    # accumulating traces: a later step's update also moves the earlier pairs it keeps on its trace,
-    # unless the step was lost (its own pair only) or exploratory (the trace was cut)
-    assert float(t.q.table[int(cells[-1]), int(actions[-1])]) == pytest.approx(float(expected[-1]))
-    with pytest.raises(ValueError, match="initial_value"):
-        BEST_STATIC.replace(initial_value=-1.0)
-    with pytest.raises(ValueError, match="initial_value"):
-        TabularQ(4, 2, initial_value=float("nan"))

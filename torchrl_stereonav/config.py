@@ -15,13 +15,10 @@ from dataclasses import dataclass, field
 from torchrl_stereonav._checks import checked_device, is_seed
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 
-__all__ = ["BEST", "BEST_STATIC", "BOUNDARY_RULES", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
+__all__ = ["BEST", "BEST_STATIC", "PAPER", "PRESETS", "AgentConfig", "EvalConfig", "ExperimentConfig", "check_choice", "check_device", "check_int", "check_real", "check_seed", "check_seeds"]
 
 TRACES = ("accumulating", "replacing", "replacing_clear")
-BOUNDARY_RULES = ("policy", "value", "ks", "variance")  # SplitTrigger(boundary_rule=...); the index is the kernel's rule number
 LOST_CREDITS = ("traces", "pair")
-SHARED_D_CUTS_CONFLICT = ("shared_d_cuts and boundary_values cannot be combined: a shared cut of a part that "
-                          "starts at its own targets would inherit values that depend on when the targets are applied")
 TIES = ("random", "first")
 
 
@@ -94,75 +91,25 @@ class AgentConfig:
         trace: ``"accumulating"`` (paper), ``"replacing"`` or ``"replacing_clear"``
             (Singh and Sutton: replacing, and the other actions of the visited cell
             cleared); see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`.
-        lost_credit: experiment, not the paper: ``"traces"`` (the paper's Figure 2:
-            the TD error of a step that lost the target flows along every trace) or
-            ``"pair"`` (it updates only the undone pair; see
-            :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
+        lost_credit: ``"traces"`` (the paper's Figure 2: the TD error of a step that lost
+            the target flows along every trace) or ``"pair"`` (it updates only the undone
+            pair; see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
         loop_window: alternating-turn length that triggers a split (None: never).
         split: split cells at all (False keeps the static map: no trigger splits).
         forgive_clean: reset inherited negative values of succeed-only actions after a split.
-        forgive_untried: experiment, not the paper: also reset an inherited negative value
-            of an action a new part has neither failed nor succeeded (see
-            :class:`~torchrl_stereonav.tabular.TabularQ`). The paper's rule avoids negative
-            values while another action is >= 0, so a part that inherits its parent's failure
-            of the forward steps never tries them again; on a coarse start with halving that
-            leaves turn loops (docs/reproduction.md).
+        forgive_untried: also reset an inherited negative value of an action a new part has
+            neither failed nor succeeded (see :class:`~torchrl_stereonav.tabular.TabularQ`).
+            The paper's rule avoids negative values while another action is >= 0, so a
+            part that inherits its parent's failure of the forward steps never tries them
+            again; with halving that leaves turn loops (docs/reproduction.md).
         max_cells: capacity of each run's map (splits past it are refused, learning goes on).
-        loop_as_failure: experiment, not the paper (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
-        split_visits: a baseline, not the paper: count-based adaptive splitting (AdaQL):
-            a cell is halved once its run has taken this many steps from it, instead of
-            the paper's triggers (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
-            None (the paper) keeps the paper's triggers.
-        alpha_visits: experiment, not the paper: a step size decaying with the visits
-            of each (cell, action) (see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`);
-            None keeps alpha constant.
-        split_mixed: experiment, not the paper: an action that failed in a cell where it
-            also succeeded triggers a split of the cell (see
-            :class:`~torchrl_stereonav.statemap.SplitTrigger`).
-        initial_value: experiment, not the paper: the value every table entry starts at
-            (the paper's table starts at 0). Above 0 it is optimistic: an untried (cell,
-            action) looks better than a tried one that earned nothing yet, so the greedy
-            choice tries every action of a cell (optimistic initial values, Sutton & Barto
-            2018, section 2.6), a coverage device for short training. A split's new cells
-            inherit their parent's values, untried ones included. Must be >= 0: below 0
-            every state would start ambiguous under the paper's rule.
-        boundary_visits: experiment, not the paper: decision-boundary splits
-            (Reynolds 2000): every this many steps from a cell, it is cut in two where
-            its halves prefer different actions by the mean TD targets recorded per
-            physical state (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
-            None (the paper) never checks. Not with ``split_visits``.
-        boundary_margin: the least preference of both halves for their own best action
-            (mean TD target, reward units) for a decision-boundary cut; with
-            ``boundary_rule="ks"`` the critical value of the scaled KS statistic (1.36: 5%).
-        boundary_min: the fewest TD targets of an action in a half for it to count.
-        boundary_values: experiment: the parts of a decision-boundary cut start at their
-            own mean TD targets instead of their parent's values.
-        lost_trace_weight: experiment: with ``lost_credit="pair"``, the share of a lost
-            step's TD error that also flows along the traces (0: ``"pair"`` itself; see
-            :class:`~torchrl_stereonav.tabular.WatkinsQLambda`).
-        boundary_rule: experiment: ``"policy"`` (the halves prefer different actions),
-            ``"value"`` (the halves' state values differ by more than ``boundary_margin``) or
-            ``"ks"`` (a Kolmogorov-Smirnov test of the halves' TD targets, after Continuous
-            U-Tree; :func:`~torchrl_stereonav.core.statemap.ks_cut`) or ``"variance"`` (halve
-            where influence times the value's spread exceeds ``boundary_margin``, after Munos
-            & Moore; :func:`~torchrl_stereonav.core.statemap.variance_cut`).
-        boundary_halve_above: experiment: with ``boundary_visits``, a due cell whose longer
-            side (pixels of x_left or d') exceeds this is halved instead of checked for a
-            decision boundary (see :class:`~torchrl_stereonav.statemap.SplitTrigger`);
-            None keeps every check a decision-boundary check.
-        untried_value: experiment: with ``forgive_untried``, the value an untried action of
-            a new part is raised to where it inherited less (default 0: only negative values
-            are reset); above 0 an optimistic start for a split's parts (see
-            :class:`~torchrl_stereonav.tabular.TabularQ`).
-        loop_halves: experiment: with ``split_visits`` and ``loop_window``, an action loop
-            halves the looping cell at once (see :class:`~torchrl_stereonav.statemap.SplitTrigger`).
-        untried_bonus: experiment (0, the paper's rule): during training the action rule sees
-            each action the run has never taken in the cell as this much better (a count
-            bonus for untried pairs; see :class:`~torchrl_stereonav.tabular.PaperExploration`).
-            Tabular learners only.
-        shared_d_cuts: experiment: a split's new d' edges cut every other cell of the run
-            that spans them (a d' band shared across x_left, see
-            :class:`~torchrl_stereonav.statemap.SplitTrigger`). Not with ``boundary_values``.
+        split_visits: count-based adaptive splitting (AdaQL), not the paper: a cell is
+            halved once its run has taken this many steps from it, instead of the paper's
+            triggers (see :class:`~torchrl_stereonav.statemap.SplitTrigger`); None (the
+            paper) keeps the paper's triggers.
+        alpha_visits: not the paper: a step size decaying with the visits of each (cell,
+            action) (see :class:`~torchrl_stereonav.tabular.WatkinsQLambda`); None keeps
+            alpha constant.
     """
 
     n_x: int = 10
@@ -178,22 +125,8 @@ class AgentConfig:
     forgive_clean: bool = True
     forgive_untried: bool = False
     max_cells: int = 4096
-    loop_as_failure: bool = False
     split_visits: int | None = None
     alpha_visits: int | None = None
-    split_mixed: bool = False
-    initial_value: float = 0.0
-    boundary_visits: int | None = None
-    boundary_margin: float = 100.0
-    boundary_min: int = 5
-    boundary_values: bool = False
-    boundary_rule: str = "policy"
-    lost_trace_weight: float = 0.0
-    boundary_halve_above: int | None = None
-    untried_value: float = 0.0
-    loop_halves: bool = False
-    shared_d_cuts: bool = False
-    untried_bonus: float = 0.0
 
     def __post_init__(self) -> None:
         check_int("n_x", self.n_x, 1)
@@ -206,8 +139,7 @@ class AgentConfig:
         check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         if self.loop_window is not None:
             check_int("loop_window", self.loop_window, 2)
-        for name in ("split", "forgive_clean", "forgive_untried", "loop_as_failure", "split_mixed", "boundary_values",
-                     "loop_halves", "shared_d_cuts"):
+        for name in ("split", "forgive_clean", "forgive_untried"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int("max_cells", self.max_cells, self.n_x * self.n_d)
@@ -215,29 +147,6 @@ class AgentConfig:
             check_int("alpha_visits", self.alpha_visits, 1)
         if self.split_visits is not None:
             check_int("split_visits", self.split_visits, 1)
-        check_real("initial_value", self.initial_value, 0.0, 1e6)
-        if self.boundary_visits is not None:
-            check_int("boundary_visits", self.boundary_visits, 1)
-            if self.split_visits is not None:
-                raise ValueError("boundary_visits and split_visits both count a cell's steps: give at most one")
-        check_real("boundary_margin", self.boundary_margin, 0.0, 1e6, open_low=True)
-        check_int("boundary_min", self.boundary_min, 1)
-        check_choice("boundary_rule", self.boundary_rule, BOUNDARY_RULES)
-        check_real("untried_value", self.untried_value, 0.0, 1e6)
-        check_real("untried_bonus", self.untried_bonus, 0.0, 1e6)
-        if self.loop_halves and (self.split_visits is None or self.loop_window is None):
-            raise ValueError("loop_halves needs split_visits and loop_window (it halves a looping cell as the counts do)")
-        if self.untried_value and not self.forgive_untried:
-            raise ValueError(f"untried_value={self.untried_value!r} needs forgive_untried=True")
-        if self.boundary_halve_above is not None:
-            check_int("boundary_halve_above", self.boundary_halve_above, 1)
-            if self.boundary_visits is None:
-                raise ValueError("boundary_halve_above needs boundary_visits (it halves at the decision-boundary checks)")
-        if self.shared_d_cuts and self.boundary_values:
-            raise ValueError(SHARED_D_CUTS_CONFLICT)
-        check_real("lost_trace_weight", self.lost_trace_weight, 0.0, 1.0)
-        if self.lost_trace_weight > 0 and self.lost_credit != "pair":
-            raise ValueError(f"lost_trace_weight > 0 needs lost_credit='pair', got lost_credit={self.lost_credit!r}")
 
     def replace(self, **changes) -> AgentConfig:
         """A copy with some fields changed; unknown names raise ``TypeError``."""
@@ -322,8 +231,7 @@ PAPER = AgentConfig()
 """The paper's settings (section 3, Figure 6)."""
 
 BEST_STATIC = AgentConfig(lost_credit="pair", alpha_visits=10, loop_window=None)
-"""The best configuration found on the paper's static 10 x 7 grid (docs/reproduction.md);
-the ``best`` preset until 2026-12-22.
+"""The best configuration found on the paper's static 10 x 7 grid (docs/reproduction.md).
 
 The paper's 10 x 7 map with ambiguous-state splits, its exploration rule and
 Watkins Q(lambda) with alpha 0.6, gamma 0.9, lambda 0.8, with three changes:

@@ -81,7 +81,6 @@ def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) 
             "split_events": int(trigger.splits[run]) if trigger is not None else 0,
             "ambiguous_triggers": int(trigger.ambiguous_triggers[run]) if trigger is not None else 0,
             "loop_triggers": int(trigger.loop_triggers[run]) if trigger is not None else 0,
-            "mixed_triggers": int(trigger.mixed_triggers[run]) if trigger is not None else 0,
             "refused_splits": int(trigger.refused[run]) if trigger is not None else 0,
             "train_episodes": len(mine),
             "train_frames": frames[run],

@@ -37,49 +37,21 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 
 @numba.njit(**_KERNEL)
 def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
-                     tvisits, tcounters, robots, run, cell, cuts, forgive_clean, forgive_untried, untried_value,
-                     children, clean, untried, target_sum, target_count, trigger_options, trigger_settings,
-                     shared):  # fmt: skip
+                     tvisits, tcounters, robots, run, cell, cuts, forgive_clean, forgive_untried, children, clean,
+                     untried):  # fmt: skip
     """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
     traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
-    forgiving what ``forgive_clean`` / ``forgive_untried`` (up to ``untried_value``) say; after a decision-boundary cut
-    with ``boundary_values``, their own mean targets: :func:`tabular.start_at_targets`), and
-    every trace on the split cells is cleared (:func:`tabular.clear_cells`). ``shared``:
-    None, or (with the trigger options compiled only on request, ``experiments``) the
-    scratch ``(parents, children, clean, untried)`` of :func:`statemap.share_d_cuts`; with
-    ``shared_d_cuts`` (``trigger_options[12]``) the split's new d' edges then cut the other
-    cells of the run, each cut followed the same way, in order. Returns the number of parts
-    of the key's split (0: refused)."""
-    boundary = False  # a halving run (cuts None) never cuts at a decision boundary: the config refuses both
-    if cuts is not None:  # (pruned at compile time when None)
-        boundary = statemap.boundary_due(tvisits, trigger_options, run, cell)  # before split_pair restarts it
-    d0, d1 = boxes[run, cell, 2], boxes[run, cell, 3]
+    forgiving what ``forgive_clean`` / ``forgive_untried`` say), and every trace on the
+    split cells is cleared (:func:`tabular.clear_cells`). Returns the number of parts of
+    the key's split (0: refused)."""
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, cuts,
-                            children, clean, target_sum, target_count, trigger_options, trigger_settings,
-                            shared)  # fmt: skip (shared: None, or the experiments' scratch)
+                            children, clean)  # fmt: skip
     if n > 1:
-        max_cells = boxes.shape[1]
         if forgive_untried:
             statemap.untried_actions(counts, run, children, n, untried)
-        tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried, untried_value)
-        if cuts is not None:  # (pruned at compile time when None)
-            if boundary and trigger_options[8]:
-                tabular.start_at_targets(q3, target_sum, target_count, boxes, run, children, n, trigger_options[7])
+        tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried)
         tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
-                            counts.shape[2], children[:n] + run * max_cells, n)  # fmt: skip
-        if shared is not None and trigger_options[12]:  # (the code is pruned at compile time when None)
-            shared_parent, shared_child, shared_clean, shared_untried = shared
-            made = statemap.share_d_cuts(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run,
-                                         d0, d1, children, n, shared_parent, shared_child, shared_clean,
-                                         shared_untried, np.empty((0, 2, 4), dtype=np.int64))  # fmt: skip
-            pair = np.empty(2, dtype=np.int64)
-            two = np.int64(2)  # not a literal: that would compile inherit and clear_cells once more
-            for k in range(made):
-                pair[0], pair[1] = shared_parent[k], shared_child[k]
-                tabular.inherit(q3, run, pair[0], pair, two, shared_clean[k], forgive_clean, shared_untried[k],
-                                forgive_untried, untried_value)  # fmt: skip
-                tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
-                                    counts.shape[2], pair + run * max_cells, two)  # fmt: skip
+                            counts.shape[2], children[:n] + run * boxes.shape[1], n)  # fmt: skip
     return n
 
 
@@ -113,10 +85,9 @@ def count_step(robots, active, reward, lost, done, terminated, cells, tcounters,
 @numba.njit(nogil=True, **_KERNEL)  # nogil: groups of runs step in threads (OnlineTrainer)
 def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_counters,
                 d_low, table, boxes, parents, cells, fail, succeed, counts,
-                q, q3, explore_keys, explore_counters, greedy_prob, bonus,
+                q, q3, explore_keys, explore_counters, greedy_prob,
                 visits, trace_index, trace_value, trace_length, shares, settings, options,
-                history, states, tvisits, tcounters, trigger_options, target_sum, target_count, trigger_settings,
-                cuts, forgive_clean, forgive_untried, untried_value, experiments,
+                history, tvisits, tcounters, trigger_options, cuts, forgive_clean, forgive_untried,
                 pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
                 episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
                 robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
@@ -128,12 +99,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     calls on disjoint groups of runs may run at the same time (the kernel releases the
     GIL), and runs never interact, so the groups give what one call on all runs gives.
 
-    ``bonus``: the exploration rule's ``untried_bonus`` (0: none), or None without
-    ``experiments``. ``experiments``: True for the options whose code is compiled only on
-    request (``shared_d_cuts``, the ks and variance rules: ``SplitTrigger.experiments``; the
-    untried bonus), None without: the kernel is then compiled without that code. ``cuts``:
-    None for a count-based run (``split_visits``: every split halves), True otherwise; the
-    halving variant compiles without the list and boundary cuts (:func:`statemap.split_cell`).
+    ``cuts``: None for a count-based run (``split_visits``: every split halves), True
+    otherwise; the halving variant compiles without the list cuts (:func:`statemap.split_cell`).
 
     ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
@@ -177,17 +144,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     children = np.empty(max_cells, dtype=np.int64)
     clean = np.empty((max_cells, num_actions), dtype=np.bool_)
     untried = np.zeros((max_cells, num_actions), dtype=np.bool_)
-    if experiments is None:
-        shared = None
-    else:
-        shared = (np.empty(max_cells, dtype=np.int64), np.empty(max_cells, dtype=np.int64),
-                  np.empty((max_cells, 2, num_actions), dtype=np.bool_),
-                  np.empty((max_cells, 2, num_actions), dtype=np.bool_))  # fmt: skip
     failed = np.zeros(n, dtype=np.bool_)
-    if bonus is None:
-        choice_values = pending_values
-    else:
-        choice_values = np.empty((n, num_actions), dtype=np.float64)
     active[:] = False
     # np.int64 / np.bool_ rather than literals below: a literal argument compiles its callee once
     # more (count_step, choose, first_best, step_row, observe_row), seconds of a cold start.
@@ -248,10 +205,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 pending_lost[row] = lost[row]
             for a in range(num_actions):
                 pending_values[row, a] = q3[run, pending_cell[row], a]
-            if bonus is not None:  # (pruned at compile time when None)
-                tabular.untried_bonus(pending_values, row, counts, run, pending_cell[row], bonus, choice_values)
             pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
-                choice_values, row, explore_keys[run], explore_counters[run], greedy_prob, random_ambiguous)
+                pending_values, row, explore_keys[run], explore_counters[run], greedy_prob, random_ambiguous)
         # 4. Watkins Q(lambda), the robots of a run in turn.
         for row in range(lo, hi):
             run = row // robots
@@ -268,23 +223,20 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         # 5. The trigger records the step (fail/succeed lists, loops) and splits.
         for row in range(lo, hi):
             failed[row] = reward[row] < 0
-        count = statemap.observe_rows(table, fail, succeed, counts, history, states, tvisits, tcounters,
-                                      trigger_options, d_low, robots, physical, cell, action, failed, done, ambiguous,
-                                      stepping, keys, target_sum, target_count, trigger_settings, q3, reward,
-                                      next_cell, terminated)  # sorted by (run, cell)  # fmt: skip
+        count = statemap.observe_rows(table, fail, succeed, counts, history, tvisits, tcounters, trigger_options,
+                                      d_low, robots, physical, cell, action, failed, done, ambiguous, stepping,
+                                      keys)  # sorted by (run, cell)  # fmt: skip
         split = False
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            if not (cuts is None or statemap.boundary_due(tvisits, trigger_options, run, parent)
-                    or statemap.may_split(counts, run, parent)):  # fmt: skip
+            if not (cuts is None or statemap.may_split(counts, run, parent)):
                 # Nothing to cut (split_cell would say so too): a leaf check, since calling
                 # split_and_follow costs a reference count per array, ~2 us per trigger.
                 continue
             split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
                                       trace_value, trace_length, tvisits, tcounters, robots, run, parent, cuts,
-                                      forgive_clean, forgive_untried, untried_value, children, clean, untried, target_sum,
-                                      target_count, trigger_options, trigger_settings, shared) > 1  # fmt: skip
+                                      forgive_clean, forgive_untried, children, clean, untried) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):
                 run = row // robots

@@ -17,7 +17,7 @@ import numpy as np
 from torchrl_stereonav.core import lock_caches
 from torchrl_stereonav.core.rng import uniform
 
-__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "qlambda_rows", "untried_bonus", "untried_bonus_rows"]
+__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "clear_cells", "inherit", "qlambda_rows"]
 
 _KERNEL = dict(cache=True, error_model="numpy")
 # Kernels that allocate nothing skip numba's reference counting: a call passing arrays
@@ -101,28 +101,6 @@ def first_best(values, row):
     return action, not allowed
 
 
-@numba.njit(**_LEAF)
-def untried_bonus(values, row, counts, run, cell, bonus, out):
-    """``untried_bonus``: ``out[row] = values[row]``, plus ``bonus`` for each action the run
-    has never taken anywhere in ``cell`` (no fail or succeed point of the pair:
-    ``counts[run, cell, a, 2] == 0``, the map's experience counts as
-    :func:`torchrl_stereonav.core.statemap.record` keeps them). The action rule then sees
-    untried pairs as that much better (a count bonus for untried pairs, in the choice
-    only: the table, the targets and the greedy tests never see it)."""
-    for a in range(values.shape[1]):
-        out[row, a] = values[row, a] + (bonus if counts[run, cell, a, 2] == 0 else 0.0)
-
-
-@numba.njit(**_KERNEL)
-def untried_bonus_rows(values, counts, cells, rows_per_run, bonus):
-    """:func:`untried_bonus` for ``[N, A]`` values at cells ``[N]``, row ``n`` in run
-    ``n // rows_per_run``; returns the ``[N, A]`` values the rule sees."""
-    out = np.empty_like(values)
-    for row in range(values.shape[0]):
-        untried_bonus(values, row, counts, row // rows_per_run, cells[row], bonus, out)
-    return out
-
-
 @numba.njit(**_KERNEL)
 def choose_rows(values, keys, counters, rows_per_run, active, greedy_prob, random_ambiguous, deterministic):
     """:func:`choose` (or :func:`first_best`) for ``[N, A]`` values, row ``n`` in run
@@ -177,17 +155,15 @@ def _append(trace_index, trace_value, trace_length, row, state, visited, kind, n
 
 
 @numba.njit(**_LEAF)
-def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, own, by, traces_too):
+def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, own, by):
     """Adds ``by`` to the count of robots that update each entry robot ``row`` updates this
     step: its live trace entries (each once, however many slots hold it), or its own pair
-    ``own`` (>= 0: a lost step with ``lost_credit="pair"``; with ``traces_too``, a
-    ``lost_trace_weight`` above 0, its trace entries as well). ``marks`` holds the last
+    ``own`` (>= 0: a lost step with ``lost_credit="pair"``). ``marks`` holds the last
     ``stamp`` that counted an entry."""
     if own >= 0:
         shares[own] += by
         marks[own] = stamp
-        if not traces_too:
-            return
+        return
     for j in range(trace_length[row]):
         entry = trace_index[row, j]
         if trace_value[row, j] != 0.0 and marks[entry] != stamp:
@@ -202,7 +178,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
     ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
 
     ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
-    ``[4]`` = (alpha, gamma, lambda, lost_trace_weight); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
+    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
     or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
     scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
     last element a call counter); ``shared``: whether robots may share a table (False with
@@ -226,13 +202,11 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
     already for one robot; 16 robots summing such steps diverge). With one robot per
     run ``shares`` is 1: the paper's algorithm. With ``lost_credit="pair"`` a lost
     (undone) step updates only its own pair and leaves the traces as they were, unless
-    the episode ends there; with ``lost_trace_weight = w > 0`` it also moves every live
-    trace entry by ``w alpha delta e`` (the traces still left as they were). With
-    ``alpha_visits = k`` the step size of an entry is
+    the episode ends there. With ``alpha_visits = k`` the step size of an entry is
     ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite TD error or value
     stops the update (status 1, ``entry`` the table entry).
     """
-    alpha, gamma, lam, lost_weight = settings[0], settings[1], settings[2], settings[3]
+    alpha, gamma, lam = settings[0], settings[1], settings[2]
     kind, alpha_visits, pair_credit, num_actions = options[0], options[1], options[2], options[3]
     n = state.shape[0]
     counts, marks = shares[0], shares[1]
@@ -254,7 +228,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, (generation << 32) + row, row, own[row],
-                       np.int64(1), lost_weight > 0)  # fmt: skip (np.int64: a literal compiles _share once more)
+                       np.int64(1))  # fmt: skip (np.int64: a literal compiles _share once more)
     for row in range(n):  # the updates, in turn
         if not active[row]:
             continue
@@ -269,19 +243,17 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         if not math.isfinite(value):
             status, failed_row, failed_entry = NON_FINITE, row, visited
             break
-        weight = 1.0  # of the TD error along the traces
-        if own[row] >= 0:
+        if own[row] >= 0:  # a lost step with lost_credit "pair": its own pair only
             q[visited] += _step_size(alpha, alpha_visits, visits, visited) * value / (counts[visited] if shared else 1)
             if not math.isfinite(q[visited]):
                 status, failed_row, failed_entry = NON_FINITE, row, visited
                 break
-            weight = lost_weight
-        if weight > 0.0:
+        else:
             for j in range(trace_length[row]):
                 trace = trace_value[row, j]
                 if trace != 0.0:
                     entry = trace_index[row, j]
-                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value * weight) / \
+                    q[entry] += trace * (_step_size(alpha, alpha_visits, visits, entry) * value) / \
                         (counts[entry] if shared else 1)  # fmt: skip
                     if not math.isfinite(q[entry]):
                         status, failed_row, failed_entry = NON_FINITE, row, entry
@@ -294,7 +266,7 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
         for row in range(n):
             if active[row]:
                 _share(trace_index, trace_value, trace_length, counts, marks, ((generation + 1) << 32) + row, row,
-                       own[row], np.int64(-1), lost_weight > 0)  # fmt: skip
+                       own[row], np.int64(-1))  # fmt: skip
     if status != OK:
         return status, failed_row, failed_entry
     for row in range(n):  # decay, or cut after an exploratory action and at an episode end
@@ -326,14 +298,12 @@ def clear_cells(trace_index, trace_value, trace_length, first_row, last_row, num
 
 
 @numba.njit(**_LEAF)
-def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, forgive_untried, untried_value=0.0):
+def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, forgive_untried):
     """New cells take their parent's row; an inherited negative value is reset to 0 with
     ``forgive_clean`` for an action that succeeded and never failed in the part
-    (``clean[i, a]``), and with ``forgive_untried`` an inherited value below
-    ``untried_value`` (default 0: a negative one) is raised to it for an action the part
-    has neither failed nor succeeded (``untried[i, a]``,
-    :func:`torchrl_stereonav.core.statemap.untried_actions`); above 0 that is an optimistic
-    start for the part's untried actions."""
+    (``clean[i, a]``), and with ``forgive_untried`` for an action the part has neither
+    failed nor succeeded (``untried[i, a]``,
+    :func:`torchrl_stereonav.core.statemap.untried_actions`)."""
     num_actions = q3.shape[2]
     # The parent's row is the source: the new cells first, the parent (children[0]) last.
     for i in range(count - 1, -1, -1):
@@ -341,29 +311,9 @@ def inherit(q3, run, parent, children, count, clean, forgive_clean, untried, for
             value = q3[run, parent, a]
             if value < 0 and forgive_clean and clean[i, a]:
                 value = 0.0
-            if forgive_untried and untried[i, a] and value < untried_value:
-                value = untried_value
+            if value < 0 and forgive_untried and untried[i, a]:
+                value = 0.0
             q3[run, children[i], a] = value
-
-
-@numba.njit(**_LEAF)
-def start_at_targets(q3, target_sum, target_count, boxes, run, children, count, min_count):
-    """The parts of a decision-boundary cut start at their own mean TD targets: the value
-    of action ``a`` in part ``children[i]`` becomes the mean of the targets recorded for
-    ``a`` over the part's box (``target_sum`` / ``target_count`` ``[R, A, W, D]``, see
-    :func:`torchrl_stereonav.core.statemap.observe_row`), where it has ``min_count`` or
-    more of them; the others keep what the part inherited."""
-    for i in range(count):
-        child = children[i]
-        x0, x1, d0, d1 = boxes[run, child, 0], boxes[run, child, 1], boxes[run, child, 2], boxes[run, child, 3]
-        for a in range(q3.shape[2]):
-            total, n = 0.0, 0
-            for x in range(x0, x1):
-                for d in range(d0, d1):
-                    total += target_sum[run, a, x, d]
-                    n += target_count[run, a, x, d]
-            if n >= min_count:
-                q3[run, child, a] = total / n
 
 
 lock_caches(globals())  # this module's kernels' cache files, under a lock (see core/__init__.py)

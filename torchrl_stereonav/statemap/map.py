@@ -346,16 +346,6 @@ class HybridStateMap(nn.Module):
         fail, succeed = self.experience(cell, run)
         return fail.flatten(1).any(1) & succeed.flatten(1).any(1)
 
-    def mixed(self, cells: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Bool, the shape of ``cells``: the (cell, action) has both fail and succeed points.
-
-        ``cells`` and ``actions``: int64 tensors of one shape (``[R, ...]`` with runs),
-        read from the per-cell counts (exact), without touching the grids.
-        """
-        mixed = kernels.mixed_rows(self._counts.numpy(), self._run_of_rows(cells.shape), as_array(cells, np.int64),
-                                   as_array(actions, np.int64))  # fmt: skip
-        return torch.from_numpy(mixed).reshape(cells.shape)
-
     # ------------------------------------------------------------------ splitting
     def may_split(self, cell: int, run: int = 0) -> bool:
         """False where :meth:`split` certainly finds nothing to cut: no action of the cell

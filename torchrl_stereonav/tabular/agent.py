@@ -20,20 +20,17 @@ from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 __all__ = ["TabularAgent", "make_exploration", "make_learner"]
 
 
-def make_exploration(agent: AgentConfig, seeds: Sequence[int], runs: int | None, state_map=None) -> PaperExploration:
-    """The paper's exploration rule of ``agent``: one stream (``runs`` None) or one per run
-    (``state_map``: the map whose counts ``agent.untried_bonus`` reads)."""
-    bonus = dict(untried_bonus=agent.untried_bonus, state_map=state_map) if agent.untried_bonus > 0 else {}
+def make_exploration(agent: AgentConfig, seeds: Sequence[int], runs: int | None) -> PaperExploration:
+    """The paper's exploration rule of ``agent``: one stream (``runs`` None) or one per run."""
     if runs is None:
-        return PaperExploration(greedy_prob=agent.greedy_prob, seed=seeds[0], **bonus)
-    return PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(seeds), **bonus)
+        return PaperExploration(greedy_prob=agent.greedy_prob, seed=seeds[0])
+    return PaperExploration(greedy_prob=agent.greedy_prob, seeds=list(seeds))
 
 
 def make_learner(agent: AgentConfig, q_module: torch.nn.Module) -> WatkinsQLambda:
     """Watkins Q(lambda) with ``agent``'s settings on a table or a network."""
     return WatkinsQLambda(q_module, alpha=agent.alpha, gamma=agent.gamma, lam=agent.lam, trace=agent.trace,
-                          alpha_visits=agent.alpha_visits, lost_credit=agent.lost_credit,
-                          lost_trace_weight=agent.lost_trace_weight)  # fmt: skip
+                          alpha_visits=agent.alpha_visits, lost_credit=agent.lost_credit)  # fmt: skip
 
 
 class TabularAgent:
@@ -88,17 +85,12 @@ class TabularAgent:
         self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=runs, max_cells=agent.max_cells,
                                               image_width=image_width, num_actions=num_actions)  # fmt: skip
         self.q = TabularQ(agent.max_cells, num_actions, runs=runs, forgive_clean=agent.forgive_clean,
-                          forgive_untried=agent.forgive_untried, untried_value=agent.untried_value,
-                          initial_value=agent.initial_value)  # fmt: skip
-        self.exploration = make_exploration(agent, seeds, runs, self.quantizer.map)
+                          forgive_untried=agent.forgive_untried)  # fmt: skip
+        self.exploration = make_exploration(agent, seeds, runs)
         self.learner = make_learner(agent, self.q)
         self.trigger = SplitTrigger(
             self.quantizer.map, [self.q, self.learner], loop_window=agent.loop_window, split=agent.split,
-            loop_as_failure=agent.loop_as_failure, split_visits=agent.split_visits, split_mixed=agent.split_mixed,
-            boundary_visits=agent.boundary_visits, boundary_margin=agent.boundary_margin,
-            boundary_min=agent.boundary_min, boundary_values=agent.boundary_values, boundary_rule=agent.boundary_rule,
-            boundary_halve_above=agent.boundary_halve_above, loop_halves=agent.loop_halves,
-            shared_d_cuts=agent.shared_d_cuts, values=self.q, gamma=agent.gamma,
+            split_visits=agent.split_visits,
         )  # fmt: skip
 
     def collector_policy(self, env: EnvBase) -> TensorDictSequential:

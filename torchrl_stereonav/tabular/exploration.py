@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from torchrl_stereonav.config import PAPER, check_real
+from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import tabular as kernels
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, stream_keys
@@ -65,16 +65,6 @@ class PaperExploration(TensorDictModuleBase):
         stream: the stream's purpose (:data:`~torchrl_stereonav.core.rng.EXPLORATION_STREAM`;
             the greedy tests use another), so that the runs' streams for different
             purposes are independent.
-        untried_bonus: an experiment (0, the default: the paper's rule): in the random
-            rule only, each action the run has never taken anywhere in the row's cell
-            counts ``untried_bonus`` higher (a count bonus for untried (cell, action) pairs,
-            :func:`~torchrl_stereonav.core.tabular.untried_bonus`), so the rule tries a
-            cell's actions before it settles; a non-negative bonus value also leaves the
-            state non-ambiguous. The deterministic (test) rule never adds it. Reads
-            ``"state_index"`` and needs ``state_map``.
-        state_map: the :class:`~torchrl_stereonav.statemap.HybridStateMap` (or a quantizer
-            holding it as ``.map``) whose experience counts say which pairs were taken
-            (``untried_bonus`` only).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -95,8 +85,6 @@ class PaperExploration(TensorDictModuleBase):
         seeds: Sequence[int] | None = None,
         stream: int = EXPLORATION_STREAM,
         in_key: str = "action_value",
-        untried_bonus: float = 0.0,
-        state_map=None,
     ) -> None:
         super().__init__()
         if isinstance(greedy_prob, bool) or not isinstance(greedy_prob, (int, float)) or not 0.0 <= greedy_prob <= 1.0:
@@ -119,15 +107,7 @@ class PaperExploration(TensorDictModuleBase):
         self.register_buffer("keys", torch.zeros(len(seeds), dtype=torch.int64))  # uint64 keys, as int64 bits
         self.register_buffer("counters", torch.zeros(len(seeds), dtype=torch.int64))
         self.set_seed(seeds)
-        check_real("untried_bonus", untried_bonus, 0.0, 1e6)
-        state_map = getattr(state_map, "map", state_map)
-        if untried_bonus > 0 and not hasattr(state_map, "arrays"):
-            raise ValueError(f"untried_bonus needs state_map (the HybridStateMap whose counts say which pairs were "
-                             f"taken), got {state_map!r}")  # fmt: skip
-        self.untried_bonus = float(untried_bonus)
-        # A plain attribute, not a submodule: the map's buffers belong to its owner's state dict.
-        self._counts_of = (state_map,) if untried_bonus > 0 else ()
-        self.in_keys = [in_key, "state_index"] if untried_bonus > 0 else [in_key]
+        self.in_keys = [in_key]
         self.out_keys = ["action", "ambiguous"]
 
     def set_seed(self, seed: int | Sequence[int]) -> None:
@@ -153,10 +133,6 @@ class PaperExploration(TensorDictModuleBase):
         active = np.ones(runs, dtype=np.bool_) if stepping is None else \
             as_array(stepping, np.bool_, runs, -1).any(-1)  # fmt: skip
         deterministic = exploration_type() not in (ExplorationType.RANDOM, None)
-        if self.untried_bonus > 0 and not deterministic:
-            cells = as_array(tensordict.get("state_index"), np.int64, -1)
-            flat = kernels.untried_bonus_rows(flat, self._counts_of[0].arrays()[6], cells,
-                                              max(flat.shape[0] // runs, 1), self.untried_bonus)  # fmt: skip
         action, ambiguous = kernels.choose_rows(
             flat, self.keys.numpy().view(np.uint64), self.counters.numpy(), max(flat.shape[0] // runs, 1), active,
             self.greedy_prob, self.ambiguous == "random", deterministic,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 import numpy as np
@@ -29,7 +28,7 @@ class TabularQ(TensorDictModuleBase):
     The table has a fixed capacity of ``max_cells`` rows (the map's capacity):
     cells created by splits take rows that already exist, so the table's size
     never changes while the map grows. Values start at zero (the paper gives no
-    initial values; ``initial_value`` sets another start, e.g. an optimistic one). All actions of an unvisited cell then tie; the exploration
+    initial values). All actions of an unvisited cell then tie; the exploration
     module breaks ties uniformly at random, so no action index is favoured.
 
     It follows the map's splits (:class:`~torchrl_stereonav.statemap.SplitFollower`):
@@ -37,13 +36,10 @@ class TabularQ(TensorDictModuleBase):
     negative value is reset to 0 in a part where that action only ever
     succeeded (``SplitResult.clean_actions``): the negative value came from the
     part it was split away from, and keeping it would leave the part as
-    "ambiguous" as its parent. With ``forgive_untried`` (an experiment, not the
-    paper) the same holds for an action the part has neither failed nor succeeded
+    "ambiguous" as its parent. With ``forgive_untried`` (not the paper; the ``best``
+    preset's) the same holds for an action the part has neither failed nor succeeded
     (``SplitResult.untried_actions``): under the paper's rule a negative value keeps
     an action untried while another is >= 0, so the part would never learn it.
-    ``untried_value`` (an experiment; default 0) raises such an action's inherited
-    value to it instead of to 0 where it is below: above 0, an optimistic start that
-    makes the greedy choice try the part's untried actions first.
 
     Args:
         max_cells: rows (the map's capacity).
@@ -54,11 +50,9 @@ class TabularQ(TensorDictModuleBase):
             or R (``table`` is ``[R, max_cells, A]``, ids ``[R, ...]``, one table per run).
         forgive_clean: see above.
         forgive_untried: see above.
-        untried_value: see above (a finite number >= 0; only with ``forgive_untried``).
         trainable: the table (an ``nn.Parameter``) requires gradients, so that a TorchRL
             loss trains it, e.g. ``DQNLoss(QValueActor(TabularQ(..., trainable=True), ...))``.
             The Watkins learner and splits update it in place (under ``no_grad``) either way.
-        initial_value: every entry's start (default 0, the paper's).
         dtype: of the values (float64 keeps long tabular runs exactly reproducible).
         in_key, out_key: the entries read and written.
 
@@ -82,9 +76,7 @@ class TabularQ(TensorDictModuleBase):
         runs: int | None = None,
         forgive_clean: bool = True,
         forgive_untried: bool = False,
-        untried_value: float = 0.0,
         trainable: bool = False,
-        initial_value: float = 0.0,
         dtype: torch.dtype = torch.float64,
         in_key: str = "state_index",
         out_key: str = "action_value",
@@ -99,23 +91,13 @@ class TabularQ(TensorDictModuleBase):
                            ("trainable", trainable)):  # fmt: skip
             if not isinstance(flag, bool):
                 raise ValueError(f"{name} must be a bool, got {flag!r}")
-        if isinstance(initial_value, bool) or not isinstance(initial_value, (int, float)) or \
-                not math.isfinite(initial_value):  # fmt: skip
-            raise ValueError(f"initial_value must be a finite number, got {initial_value!r}")
-        if isinstance(untried_value, bool) or not isinstance(untried_value, (int, float)) or \
-                not (0 <= untried_value < math.inf):  # fmt: skip
-            raise ValueError(f"untried_value must be a finite number >= 0, got {untried_value!r}")
-        if untried_value and not forgive_untried:
-            raise ValueError(f"untried_value={untried_value!r} needs forgive_untried=True (it is the value untried "
-                             "actions of a new part are raised to)")  # fmt: skip
         self.runs, self.forgive_clean, self.forgive_untried = runs, forgive_clean, forgive_untried
-        self.untried_value = float(untried_value)
         self.in_keys, self.out_keys = [in_key], [out_key]
         shape = (max_cells, num_actions) if runs is None else (runs, max_cells, num_actions)
         # A parameter, so that TorchRL losses (DQNLoss on QValueActor(TabularQ)) find and
         # train it; frozen unless ``trainable``. The Watkins learner and splits write it in
         # place under no_grad either way.
-        self.table = nn.Parameter(torch.full(shape, float(initial_value), dtype=dtype), requires_grad=trainable)
+        self.table = nn.Parameter(torch.zeros(shape, dtype=dtype), requires_grad=trainable)
         self._offsets: dict = {}  # cached run offsets of flat_index
 
     @property
@@ -184,4 +166,4 @@ class TabularQ(TensorDictModuleBase):
             untried = (result.untried_actions.numpy().astype(np.bool_) if result.untried_actions is not None
                        else np.zeros_like(clean))  # fmt: skip
             kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean,
-                            untried, self.forgive_untried, self.untried_value)  # fmt: skip
+                            untried, self.forgive_untried)  # fmt: skip

@@ -104,13 +104,6 @@ class WatkinsQLambda:
             undone step had not happened but for its own lesson. With ``"traces"``
             the -1000 also flows back along every live trace and turns good earlier
             actions negative, which the paper's rule then avoids.
-        lost_trace_weight: with ``lost_credit="pair"`` (tables only; an experiment, not
-            the paper), the share ``w`` in [0, 1] of a lost step's TD error that also flows
-            along the live traces (``Q += w alpha delta e``; the traces are still left as
-            they were). 0, the default, is ``"pair"`` itself; 1 credits the traces as fully
-            as ``"traces"`` does (without appending the undone pair to them). A small ``w``
-            makes the turns that led to a loss slightly negative, which the paper's rule
-            then avoids while another action is >= 0.
         alpha_visits: ``None`` (the paper: a constant step size) or an int ``k >= 1``
             (tables only; an experiment, not the paper): the step size of a pair
             ``(s, a)`` is ``alpha * k / (k + n(s, a))``, ``n`` the number of earlier
@@ -142,7 +135,6 @@ class WatkinsQLambda:
         trace: str = PAPER.trace,
         alpha_visits: int | None = None,
         lost_credit: str = PAPER.lost_credit,
-        lost_trace_weight: float = 0.0,
         state_key: str = "state_index",
         value_key: str = "action_value",
     ) -> None:
@@ -164,14 +156,7 @@ class WatkinsQLambda:
                              "gradients (trace='accumulating')")  # fmt: skip
         if lost_credit not in LOST_CREDITS:
             raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {lost_credit!r}")
-        if isinstance(lost_trace_weight, bool) or not isinstance(lost_trace_weight, (int, float)) or not (
-                0.0 <= lost_trace_weight <= 1.0):  # fmt: skip
-            raise ValueError(f"lost_trace_weight must lie in [0, 1], got {lost_trace_weight!r}")
-        if lost_trace_weight > 0 and (lost_credit != "pair" or not isinstance(q_module, TabularQ)):
-            raise ValueError(f"lost_trace_weight={lost_trace_weight!r} shares a lost step's TD error with the traces "
-                             f"under lost_credit='pair' on a TabularQ (got lost_credit={lost_credit!r}, "
-                             f"{type(q_module).__name__})")  # fmt: skip
-        self.lost_credit, self.lost_trace_weight = lost_credit, float(lost_trace_weight)
+        self.lost_credit = lost_credit
         self.alpha_visits = alpha_visits
         self._visits: torch.Tensor | None = None  # [num_cells * A] update counts
         self.q = q_module
@@ -183,7 +168,7 @@ class WatkinsQLambda:
         self._index = self._value = self._length = None  # sparse table traces (NumPy, [robots, capacity])
         self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
         self._shares: np.ndarray | None = None
-        self._settings = np.array([self.alpha, self.gamma, self.lam, self.lost_trace_weight], dtype=np.float64)
+        self._settings = np.array([self.alpha, self.gamma, self.lam], dtype=np.float64)
         kind = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
                 "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
         num_actions = q_module.num_actions if self.tabular else 0
@@ -368,8 +353,7 @@ class WatkinsQLambda:
     def state_dict(self) -> dict:
         """Traces and settings (tensors and plain numbers only)."""
         state = {"alpha": self.alpha, "gamma": self.gamma, "lam": self.lam, "trace": self.trace,
-                 "alpha_visits": self.alpha_visits, "lost_credit": self.lost_credit,
-                 "lost_trace_weight": self.lost_trace_weight, "robots": self._robots}  # fmt: skip
+                 "alpha_visits": self.alpha_visits, "lost_credit": self.lost_credit, "robots": self._robots}
         if self._visits is not None:
             state["visits"] = self._visits.clone()
         if self.tabular and self._robots:
@@ -386,9 +370,8 @@ class WatkinsQLambda:
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; settings must match this learner's."""
-        defaults = {"lost_credit": PAPER.lost_credit, "lost_trace_weight": 0.0}  # (checkpoints from before them)
-        for name in ("alpha", "gamma", "lam", "trace", "alpha_visits", "lost_credit", "lost_trace_weight"):
-            if state.get(name, defaults.get(name)) != getattr(self, name):
+        for name in ("alpha", "gamma", "lam", "trace", "alpha_visits", "lost_credit"):
+            if state.get(name) != getattr(self, name):
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )

@@ -145,9 +145,6 @@ class OnlineTrainer:
         self.tabular = q_module is None
         if not self.tabular and self.runs is not None:
             raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
-        if not self.tabular and agent.untried_bonus > 0:
-            raise ValueError("untried_bonus reads the map's experience counts, which only the tabular trigger keeps: "
-                             "not with a network q_module")  # fmt: skip
         num_actions = env.config.num_actions
         if self.tabular:  # the map, table, exploration, learner and trigger, wired (the env holds none of it)
             self.tabular_agent = TabularAgent(agent, seeds=self.seeds, runs=self.runs, num_actions=num_actions,
@@ -313,12 +310,7 @@ class OnlineTrainer:
         transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
         agent = self.agent
         goal = target.numpy()
-        # The kernel's compiled variants: without the list and boundary cuts for a count-based
-        # run (the trigger's cuts None), and the experiments' code (SplitTrigger.experiments, the
-        # untried bonus) only when one is on.
-        cuts = self.trigger.cuts
-        experiments = True if self.trigger.experiments or self.exploration.untried_bonus > 0 else None
-        bonus = self.exploration.untried_bonus if experiments else None
+        cuts = self.trigger.cuts  # None compiles the kernel without the list cuts (a count-based run)
         refused = self.trigger.refused.clone()
         learner_arrays = self.learner.arrays()
         shares = [learner_arrays[4]] + self._thread_shares(learner_arrays[4], num_groups - 1)
@@ -330,9 +322,9 @@ class OnlineTrainer:
                 q = self.q.array()
                 head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
                         self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
-                        agent.greedy_prob, bonus, *learner_arrays[:4])  # fmt: skip
+                        agent.greedy_prob, *learner_arrays[:4])  # fmt: skip
                 tail = (*learner_arrays[5:], *self.trigger.arrays(), cuts, agent.forgive_clean, agent.forgive_untried,
-                        float(agent.untried_value), experiments, *pending,
+                        *pending,
                         self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                         self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
 

@@ -3,7 +3,7 @@
 A sweep (``recipes/sweep.py``) of the Figure 7 recipe with one resolution
 (``segments=[10]``, the paper's 10 x 7 map) and test points after 10 and 400
 episodes (the reproduction issue's two checkpoints), over the variants of
-``--variants`` (default ``benchmarks/variants/learner_variants.json``: AgentConfig
+``--variants`` (default ``experiments/variants/presets.json``: AgentConfig
 changes from the paper's settings; the ``n_x`` variants set ``segments`` instead, and a
 variant whose preset starts from another ``n_x`` than 10 must give its ``segments``).
 Every variant's seeds learn together as one batch of runs (B = 1) and every run is
@@ -12,8 +12,8 @@ and, to ``--out``, each variant's figures after 10 and 400 episodes as the mean 
 95% interval over seeds, with the worst seed. A diagnostic for the reproduction work,
 not a paper figure.
 
-    python benchmarks/learner_variants.py --out results/learner_variants.json
-    python benchmarks/learner_variants.py --variants benchmarks/variants/eight.json --engine ray --chunk 8
+    python experiments/learner_variants.py --out results/learner_variants.json
+    python experiments/learner_variants.py --variants experiments/variants/eight.json --engine ray --chunk 8
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ class Config:
 
     out: Path = field(default=Path("results/learner_variants.json"), metadata={"help": "JSON output"})
     sweep_out: Path = field(default=Path("runs/learner_variants"), metadata={"help": "the sweep's folder"})
-    variants: Path = field(default=ROOT / "benchmarks" / "variants" / "learner_variants.json",
+    variants: Path = field(default=ROOT / "experiments" / "variants" / "presets.json",
                            metadata={"help": "variants file"})  # fmt: skip
     seeds: str = field(default="0-31", metadata={"help": "run seeds, e.g. 0-31"})
     checkpoints: tuple[int, ...] = field(default=(10, 400), metadata={"help": "episodes of the test points"})
@@ -83,8 +83,7 @@ def main(argv: list[str] | None = None) -> dict:
         runs = [{"seed": r["seed"],
                  **{f"after_{n}": {k: _at(r, k, n) for k in FIGURES} for n in args.checkpoints},
                  "ambiguous_triggers": _at(r, "ambiguous_triggers", args.checkpoints[-1]),
-                 "loop_triggers": _at(r, "loop_triggers", args.checkpoints[-1]),
-                 "mixed_triggers": _at(r, "mixed_triggers", args.checkpoints[-1])}
+                 "loop_triggers": _at(r, "loop_triggers", args.checkpoints[-1])}
                 for r in rows if r["variant"] == name]  # fmt: skip
         entry = {"changes": changes, "runs": runs,
                  "seconds": sum(c["seconds"] for c in swept["cells"] if c["cell"].startswith(name + "/"))}  # fmt: skip

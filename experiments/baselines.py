@@ -2,7 +2,7 @@
 
 Runs the Figure 6 recipe (``recipes/state_map.py``: 400 episodes, then 100 greedy
 tests from the fixed starts of seed 2024) as a sweep over
-``benchmarks/variants/baselines.json`` (the paper's exact settings, static
+``experiments/variants/baselines.json`` (the paper's exact settings, static
 10 x 7 and 20 x 7 maps without splitting, count-based adaptive splitting as in
 AdaQL with the paper's learner, the best preset from three start resolutions, and the
 best_static preset with its neighbours),
@@ -15,7 +15,7 @@ test set the IQM with its bootstrap interval), the worst seed, the cells and the
 wall time, and to ``--figure`` the performance profile of every row's per-seed
 caught fractions.
 
-    python benchmarks/baselines.py --out results/baselines.json
+    python experiments/baselines.py --out results/baselines.json
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ class Config:
 
     out: Path = field(default=Path("results/baselines.json"), metadata={"help": "JSON output"})
     sweep_out: Path = field(default=Path("runs/baselines"), metadata={"help": "the sweep's folder"})
-    variants: Path = field(default=ROOT / "benchmarks" / "variants" / "baselines.json",
+    variants: Path = field(default=ROOT / "experiments" / "variants" / "baselines.json",
                            metadata={"help": "variants file"})  # fmt: skip
     seeds: str = field(default="0-31", metadata={"help": "run seeds, e.g. 0-31"})
     second_starts: int = field(default=300, metadata={"help": "starts of the second test set"})
