@@ -500,7 +500,7 @@ def cases() -> list[Case]:
         c("recipe", "state_map --preset fast", recipe("state_map.py", *tiny("--preset", "fast")), ("preset",)),
         c("recipe", "evaluate --run of no finished run", recipe("evaluate.py", "--run", "runs/no_such_run",
                                                                  "--no-progress"), ("checkpoints",)),
-        c("recipe", "evaluate --starts 0", recipe("evaluate.py", "--starts", "0", "--no-progress"), ("starts",)),
+        c("recipe", "evaluate --eval.starts 0", recipe("evaluate.py", "--eval.starts", "0", "--no-progress"), ("starts",)),
         c("recipe", "state_map --episodes -1", recipe("state_map.py", *tiny("--episodes", "-1")), ("episodes",)),
         c("recipe", "state_map --episodes 0", recipe("state_map.py", *tiny("--episodes", "0")), ("episodes",)),
         c("recipe", "state_map --eval.starts 0", recipe("state_map.py", *tiny("--eval.starts", "0")), ("starts",)),

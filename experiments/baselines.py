@@ -87,8 +87,8 @@ def main(argv: list[str] | None = None) -> dict:
         runs = [r for r in swept["rows"] if r["variant"] == name]
         # One cell per variant (the sweep's default chunk: every seed in one batch).
         (cell,) = cells
-        second = evaluate.main(["--run", str(args.sweep_out / "cells" / cell["cell"]), "--starts",
-                                str(args.second_starts), "--starts-seed", str(args.second_seed), "--no-progress"])
+        second = evaluate.main(["--run", str(args.sweep_out / "cells" / cell["cell"]), "--eval.starts",
+                                str(args.second_starts), "--eval.seed", str(args.second_seed), "--no-progress"])
         table[name] = {"changes": changes, **row(runs, cell["seconds"], second)}
     for k, budget_of in enumerate(args.dqn_frames_of if args.dqn_seeds != "none" else ()):
         if budget_of not in table:

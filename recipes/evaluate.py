@@ -4,8 +4,8 @@ Every seed's checkpoint in ``--run``'s ``checkpoints/seed{s}.pt`` (written by
 ``recipes/state_map.py``) is rebuilt from the file alone
 (:func:`~torchrl_stereonav.training.trainer_from_checkpoints`: env config, agent,
 map, table; every seed joined into one trainer of runs) and tested greedily, all seeds in one
-kernel call, as the recipe tests it, on ``--starts`` starts
-drawn with ``--starts-seed`` in the run's own task: a validation set, or a second
+kernel call, as the recipe tests it, on ``--eval.starts`` starts
+drawn with ``--eval.seed`` in the run's own task: a validation set, or a second
 test set beside the recipe's own. Nothing is learned and no map changes. Writes
 JSON to ``--out``: ``runs`` (one entry per seed: the test figures, the actions
 of the caught tests, how the failed ones ended, and the map's cells), ``summary``
@@ -18,8 +18,8 @@ step by step, as ``RUN/test_K.gif``. ``--seeds`` tests some of the run's seeds o
 each seed's figures are also logged through ``--logger`` into ``RUN``
 (experiment ``evaluate_N_S``).
 
-    python recipes/evaluate.py --run runs/state_map --starts 300 --starts-seed 7 --out runs/state_map/eval_7.json
-    python recipes/evaluate.py --run runs/state_map --starts 100 --starts-seed 2024 --paths 6 --animate 0
+    python recipes/evaluate.py --run runs/state_map --eval.starts 300 --eval.seed 7 --out runs/state_map/eval_7.json
+    python recipes/evaluate.py --run runs/state_map --eval.starts 100 --eval.seed 2024 --paths 6 --animate 0
 """
 
 from __future__ import annotations
@@ -45,16 +45,31 @@ FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "cells"
 
 
 @dataclass
+class Tests:
+    """The greedy tests (``--eval.*``, as in the training recipes; None: the run's own)."""
+
+    starts: int = field(default=300, metadata={"help": "test starts"})
+    seed: int = field(default=7, metadata={"help": "seed of the start set"})
+    max_steps: int | None = field(default=None, metadata={"help": "step cap of a test (default: the run's)"})
+    ties: str | None = field(default=None, metadata={"help": "tie-break of the tests: random or first "
+                                                             "(default: the run's)"})
+
+    def __post_init__(self) -> None:
+        check_int("starts", self.starts, 1)
+        check_seed("seed", self.seed)
+        if self.max_steps is not None:
+            check_int("max_steps", self.max_steps, 1)
+        if self.ties is not None:
+            check_choice("ties", self.ties, TIES)
+
+
+@dataclass
 class Config:
     """Evaluation settings (each field is a command-line option)."""
 
     run: Path = field(default=Path("runs/state_map"), metadata={"help": "a finished run directory"})
-    starts: int = field(default=300, metadata={"help": "test starts"})
-    starts_seed: int = field(default=7, metadata={"help": "seed of the start set"})
+    eval: Tests = field(default_factory=Tests)
     out: Path | None = field(default=None, metadata={"help": "JSON output (default: RUN/evaluate_N_S.json)"})
-    max_steps: int | None = field(default=None, metadata={"help": "step cap of a test (default: the run's)"})
-    ties: str | None = field(default=None, metadata={"help": "tie-break of the tests: random or first "
-                                                             "(default: the run's)"})
     paths: int = field(default=0, metadata={"help": "draw the first seed's greedy paths from the first N starts, "
                                                    "beside the oracle's, to RUN/paths.png (0: none)"})
     animate: int | None = field(default=None, metadata={"help": "write test K of the first seed (arena and both "
@@ -66,23 +81,19 @@ class Config:
                                                          "logged into RUN"})
 
     def __post_init__(self) -> None:
-        check_int("starts", self.starts, 1)
+        if not isinstance(self.eval, Tests):
+            raise TypeError(f"eval must be a Tests, got {type(self.eval).__name__}")
         if self.seeds is not None:
             self.seeds = tuple(self.seeds)
             if not self.seeds or len(set(self.seeds)) != len(self.seeds):
                 raise ValueError(f"seeds must name distinct seeds of the run, got {self.seeds!r}")
         check_int("paths", self.paths, 0)
-        if self.paths > self.starts:
-            raise ValueError(f"paths must be <= starts ({self.starts}), got {self.paths}")
+        if self.paths > self.eval.starts:
+            raise ValueError(f"paths must be <= eval.starts ({self.eval.starts}), got {self.paths}")
         if self.animate is not None:
             check_int("animate", self.animate, 0)
-            if self.animate >= self.starts:
-                raise ValueError(f"animate must be a test in [0, {self.starts - 1}], got {self.animate}")
-        check_seed("starts_seed", self.starts_seed)
-        if self.max_steps is not None:
-            check_int("max_steps", self.max_steps, 1)
-        if self.ties is not None:
-            check_choice("ties", self.ties, TIES)
+            if self.animate >= self.eval.starts:
+                raise ValueError(f"animate must be a test in [0, {self.eval.starts - 1}], got {self.animate}")
 
 
 def run_config(run: Path) -> dict:
@@ -124,12 +135,12 @@ def main(argv: list[str] | None = None) -> dict:
             sys.exit(f"evaluate.py: error: --seeds {missing} are not seeds of the run in {config.run} "
                      f"(it has {[seed for seed, _ in found]})")  # fmt: skip
         found = [(seed, path) for seed, path in found if seed in config.seeds]
-    out = config.out or config.run / f"evaluate_{config.starts}_{config.starts_seed}.json"
-    logger = start_logger(config.logger, config.run, f"evaluate_{config.starts}_{config.starts_seed}")
+    out = config.out or config.run / f"evaluate_{config.eval.starts}_{config.eval.seed}.json"
+    logger = start_logger(config.logger, config.run, f"evaluate_{config.eval.starts}_{config.eval.seed}")
     # The run's own test step cap unless one is given.
-    max_steps = config.max_steps if config.max_steps is not None else saved.get("eval", {}).get("max_steps")
-    ties = config.ties if config.ties is not None else saved.get("eval", {}).get("ties", "random")
-    tests = EvalConfig(starts=config.starts, seed=config.starts_seed, max_steps=max_steps, ties=ties)
+    max_steps = config.eval.max_steps if config.eval.max_steps is not None else saved.get("eval", {}).get("max_steps")
+    ties = config.eval.ties if config.eval.ties is not None else saved.get("eval", {}).get("ties", "random")
+    tests = EvalConfig(starts=config.eval.starts, seed=config.eval.seed, max_steps=max_steps, ties=ties)
     try:  # every seed's checkpoint, joined into one trainer of runs: all tested in one kernel call
         trainer = trainer_from_checkpoints(tqdm([path for _, path in found], disable=not config.progress,
                                                 desc="checkpoints"))  # fmt: skip
@@ -152,8 +163,8 @@ def main(argv: list[str] | None = None) -> dict:
     results = {
         "run": str(config.run),
         "config": config_to_dict(config),
-        "starts": config.starts,
-        "starts_seed": config.starts_seed,
+        "starts": config.eval.starts,
+        "starts_seed": config.eval.seed,
         "max_steps": tests.max_steps,
         "ties": tests.ties,
         "oracle_mean_steps": float(oracle.double().mean()),
@@ -165,7 +176,7 @@ def main(argv: list[str] | None = None) -> dict:
     results["failures"] = {kind: sum(r["failures"][kind] for r in runs) for kind in runs[0]["failures"]}
     write_json(out, results)
     logger.flush()
-    print(f"{len(runs)} seeds on {config.starts} starts (seed {config.starts_seed}): caught "
+    print(f"{len(runs)} seeds on {config.eval.starts} starts (seed {config.eval.seed}): caught "
           f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "
           f"{interval(results['summary']['steps_ratio_to_oracle'], '.2f')} -> {out}")  # fmt: skip
     return results

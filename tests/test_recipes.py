@@ -61,7 +61,7 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert any(out.rglob("episode_steps.csv"))
     # recipes/evaluate.py rebuilds every seed from its checkpoint: on the recipe's own start
     # set it gives the recipe's figures exactly; another start seed is another set.
-    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--out",
+    run_recipe("evaluate.py", "--run", str(out), "--eval.starts", "5", "--eval.seed", "2024", "--out",
                str(tmp_path / "same.json"), "--no-progress")  # fmt: skip
     same = json.loads((tmp_path / "same.json").read_text())
     assert [r["seed"] for r in same["runs"]] == [3, 5, 6] and same["max_steps"] is None and same["ties"] == "random"
@@ -77,26 +77,26 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert same["failures"] == {k: sum(r["failures"][k] for r in same["runs"]) for k in ("lost_loop", "turn_loop", "other")}
     logged = (out / "evaluate_5_2024" / "scalars" / "evaluate" / "spl.csv").read_text().split()
     assert logged == [f"{r['seed']},{float(r['spl'])}" for r in same["runs"]]  # each seed's figures, by seed
-    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--seeds", "5-6",
+    run_recipe("evaluate.py", "--run", str(out), "--eval.starts", "5", "--eval.seed", "2024", "--seeds", "5-6",
                "--out", str(tmp_path / "some.json"), "--no-progress")  # fmt: skip
     assert json.loads((tmp_path / "some.json").read_text())["runs"] == same["runs"][1:]
     with pytest.raises(SystemExit, match=r"--seeds \[4\] are not seeds of the run"):
         run_recipe("evaluate.py", "--run", str(out), "--seeds", "4-5", "--no-progress")
-    run_recipe("evaluate.py", "--run", str(out), "--starts", "7", "--starts-seed", "9", "--ties", "first", "--no-progress")
+    run_recipe("evaluate.py", "--run", str(out), "--eval.starts", "7", "--eval.seed", "9", "--eval.ties", "first", "--no-progress")
     other = json.loads((out / "evaluate_7_9.json").read_text())
     assert other["starts"] == 7 and other["oracle_mean_steps"] != same["oracle_mean_steps"] and other["ties"] == "first"
     # The first seed's greedy paths beside the oracle's, and one test as an animation.
-    run_recipe("evaluate.py", "--run", str(out), "--starts", "5", "--starts-seed", "2024", "--paths", "3",
-               "--animate", "1", "--max-steps", "6", "--out", str(tmp_path / "drawn.json"), "--no-progress")  # fmt: skip
+    run_recipe("evaluate.py", "--run", str(out), "--eval.starts", "5", "--eval.seed", "2024", "--paths", "3",
+               "--animate", "1", "--eval.max-steps", "6", "--out", str(tmp_path / "drawn.json"), "--no-progress")  # fmt: skip
     from PIL import Image
 
     assert (out / "paths.png").stat().st_size > 5000
     with Image.open(out / "test_1.gif") as gif:  # a frame per step, the start first
         assert 2 <= gif.n_frames <= 7 and gif.size == (720, 302)
-    for bad, message in ((["--paths", "6"], "paths must be <= starts"), (["--animate", "5"], r"animate must be a test in \[0, 4\]")):
+    for bad, message in ((["--paths", "6"], "paths must be <= eval.starts"), (["--animate", "5"], r"animate must be a test in \[0, 4\]")):
         capsys.readouterr()
         with pytest.raises(SystemExit):
-            run_recipe("evaluate.py", "--run", str(out), "--starts", "5", *bad, "--no-progress")
+            run_recipe("evaluate.py", "--run", str(out), "--eval.starts", "5", *bad, "--no-progress")
         assert re.search(message, capsys.readouterr().err)
     (out / "checkpoints" / "seed5.pt").unlink()
     with pytest.raises(SystemExit, match=r"lacks the checkpoints of seeds \[5\]"):
