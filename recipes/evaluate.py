@@ -36,7 +36,7 @@ import torchrl_stereonav  # noqa: F401  (first: torch, tensordict and torchrl th
 from tqdm import tqdm
 
 from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, run_main, start_logger, write_json
-from torchrl_stereonav.config import TIES, EvalConfig, ExperimentConfig, check_choice, check_int, check_seed
+from torchrl_stereonav.config import EvalConfig, ExperimentConfig, check_int
 from torchrl_stereonav.experiment import test_runs, test_starts
 from torchrl_stereonav.stats import summarize
 from torchrl_stereonav.training import trainer_from_checkpoints
@@ -55,12 +55,8 @@ class Tests:
                                                              "(default: the run's)"})
 
     def __post_init__(self) -> None:
-        check_int("starts", self.starts, 1)
-        check_seed("seed", self.seed)
-        if self.max_steps is not None:
-            check_int("max_steps", self.max_steps, 1)
-        if self.ties is not None:
-            check_choice("ties", self.ties, TIES)
+        # EvalConfig's checks (None, the run's own tie rule, is checked as the default)
+        EvalConfig(self.starts, self.seed, self.max_steps, "random" if self.ties is None else self.ties)
 
 
 @dataclass

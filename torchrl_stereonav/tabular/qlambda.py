@@ -370,8 +370,9 @@ class WatkinsQLambda:
 
     def load_state_dict(self, state: dict) -> None:
         """Restores :meth:`state_dict`; settings must match this learner's."""
+        defaults = {"lost_credit": PAPER.lost_credit}  # (checkpoints from before it)
         for name in ("alpha", "gamma", "lam", "trace", "alpha_visits", "lost_credit"):
-            if state.get(name) != getattr(self, name):
+            if state.get(name, defaults.get(name)) != getattr(self, name):
                 raise ValueError(
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )
