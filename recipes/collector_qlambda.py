@@ -47,6 +47,7 @@ from torchrl_stereonav.envs import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, run_results, test_runs, test_starts  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
 from torchrl_stereonav.stats import BOUNDS, difference_ci, summarize  # noqa: E402
+from torchrl_stereonav.training import empty_records  # noqa: E402
 
 COMPARED = ("eval_success_rate", "steps_ratio_to_oracle", "spl")
 """The greedy-test figures the two loops are compared on."""
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
         else:
             trainer = train_collector(config, logger, config.progress)
         seconds = time.perf_counter() - started
-        runs = run_results(trainer, [], test_runs(trainer, config, starts, oracle))
+        runs = run_results(trainer, empty_records(), test_runs(trainer, config, starts, oracle))
         for row in runs:  # the collector path's trainer counted no frames: both took config.frames
             row["train_frames"] = config.frames
             del row["train_episodes"], row["train_success_rate_last_50"]

@@ -152,13 +152,13 @@ def main(argv: list[str] | None = None) -> dict:
         for seed, mine in zip(config.seeds, points):
             for point in mine:
                 log_point(name, segments, seed, point)
-        records: list[dict] = []
+        records = None  # the curve's records so far
         for i, n in enumerate(config.episodes):
             if i < len(points[0]):  # tested before the interruption
                 bar.update(1)
                 continue
-            train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
-                           seconds=config.checkpoint_seconds, extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
+            records = train_episodes(trainer, n, run_dir, records, stage=stage, every=config.checkpoint_every,
+                                     seconds=config.checkpoint_seconds, extra=lambda: {"runs": runs, "summary": summary, "points": points})  # fmt: skip
             for run, test in enumerate(test_runs(trainer, run_config, starts, oracle)):
                 cells, trigger = trainer.quantizer.map, trainer.trigger
                 point = {"episodes": n, "mean_steps": test["mean_steps"], "success_rate": test["success_rate"],

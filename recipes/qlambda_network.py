@@ -87,7 +87,7 @@ def train_and_test(config: Config, seed: int) -> tuple[dict, list, float]:
     records = trainer.run(episodes=config.episodes, progress=config.progress)
     train_seconds = time.perf_counter() - started
     result = test_network(env.config, q, config.eval)
-    curve = [(int(r["frame"]), float(r["caught"])) for r in records]  # (frame, caught) per episode
+    curve = list(zip(records["frame"].tolist(), records["caught"].double().tolist()))  # (frame, caught) per episode
     return result, curve, train_seconds
 
 

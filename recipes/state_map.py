@@ -40,6 +40,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
 
 from torchrl_stereonav import ACTION_NAMES, StereoNavConfig  # noqa: E402
 from torchrl_stereonav.cli import CheckpointOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
@@ -69,11 +70,10 @@ class Config(ExperimentConfig, CheckpointOptions):
         check_int("episodes", self.episodes, 1)
 
 
-def learning_curve(records: list[dict], runs: int, path: Path) -> None:
+def learning_curve(records: TensorDict, runs: int, path: Path) -> None:
     """Steps per learning episode: mean over seeds with a 95% band."""
-    per_run: list[list[int]] = [[] for _ in range(runs)]
-    for record in records:  # one pass, in the records' order
-        per_run[record["run"]].append(record["steps"])
+    run_of, steps = records["run"], records["steps"]
+    per_run = [steps[run_of == run].tolist() for run in range(runs)]  # in the records' order
     length = min(len(steps) for steps in per_run)
     stats = [mean_ci(steps[i] for steps in per_run) for i in range(length)]
     mean = [s["mean"] for s in stats]
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    records = train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
+    records = train_episodes(trainer, config.episodes, run_dir, every=config.checkpoint_every,
                              seconds=config.checkpoint_seconds, progress=config.progress)  # fmt: skip
     train_seconds = time.perf_counter() - started
     starts, oracle = test_starts(config)

@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
     started = time.perf_counter()
 
     trainer = build_trainer(config, logger=logger)
-    train_episodes(trainer, config.episodes, run_dir, [], every=config.checkpoint_every,
+    train_episodes(trainer, config.episodes, run_dir, every=config.checkpoint_every,
                    seconds=config.checkpoint_seconds, progress=config.progress)  # fmt: skip
     train_width = config.env.target_width
     widest = config.env.replace(target_width=max(config.widths))

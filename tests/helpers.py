@@ -41,6 +41,13 @@ def assert_same_state(a, b, path="state"):
         assert a == b, path
 
 
+def same_records(a, b) -> bool:
+    """Whether two episode-record TensorDicts hold the same episodes in the same order,
+    column for column (dtypes too)."""
+    return (a.batch_size == b.batch_size and sorted(a.keys()) == sorted(b.keys())
+            and all(a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]) for k in a.keys()))  # fmt: skip
+
+
 def run_recipe(name: str, *args: str) -> None:
     """``python recipes/name args``, in this process (:func:`torchrl_stereonav.sweep.run_script`)."""
     run_script(RECIPES / name, args)

@@ -181,3 +181,37 @@ def test_tabular_vs_neural_writes_its_table(tmp_path: Path):
         assert entry["caught"]["mean"] == pytest.approx(sum(caught) / 2) and entry["worst_seed_caught"] == min(caught)
         assert entry["profile"]["1.0"] == sum(c >= 1.0 for c in caught) / 2
     assert json.loads(out.read_text()) == result and (tmp_path / "profile.png").stat().st_size > 5000
+
+
+
+@pytest.mark.slow
+def test_long_runs_writes_its_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The main job in a fresh process (2 seeds, 2 episodes), then the table of two episode
+    counts for this tree and a reference tree, their rows interleaved and compared with
+    the first count's."""
+    from benchmarks import long_runs
+    from benchmarks._stamp import ROOT
+
+    row = long_runs.one_run(ROOT, 2, "0-1")
+    assert row["episodes"] == 2 and 0 < row["train_seconds"] < 60 and row["peak_rss_mib"] > 100
+    assert 0 <= row["eval_success_rate"] <= 1
+    calls = []
+
+    def fake(tree, episodes, seeds):  # each tree's memory and time double with the episodes
+        calls.append((tree, episodes, seeds))
+        return {"episodes": episodes, "train_seconds": episodes / 10, "peak_rss_mib": 500.0 + episodes,
+                "eval_success_rate": 1.0}  # fmt: skip
+
+    monkeypatch.setattr(long_runs, "one_run", fake)
+    out = tmp_path / "long.json"
+    result = long_runs.main(["--out", str(out), "--episodes", "10", "20", "--base", "20", "--seeds", "0-3",
+                             "--reference", str(ROOT)])  # fmt: skip
+    assert json.loads(out.read_text()) == json.loads(json.dumps(result))
+    warm, rows = [(ROOT, 1, "0-3"), (ROOT.resolve(), 1, "0-3")], [(ROOT, 10, "0-3"), (ROOT.resolve(), 10, "0-3")]
+    assert calls == warm + rows + [(ROOT, 20, "0-3"), (ROOT.resolve(), 20, "0-3")]
+    for name in ("this", "reference"):
+        assert [(r["growth_mib"], r["time_vs_base"]) for r in result["rows"][name]] == [(0.0, 0.5), (10.0, 1.0)]
+    with pytest.raises(SystemExit):
+        long_runs.main(["--out", str(out), "--episodes", "10", "--base", "20"])
+    with pytest.raises(SystemExit):
+        long_runs.main(["--out", str(out), "--reference", str(tmp_path)])

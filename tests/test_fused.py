@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from helpers import OPTIONS, assert_same_state
+from helpers import OPTIONS, assert_same_state, same_records
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import PRESETS, AgentConfig
 from torchrl_stereonav.training import OnlineTrainer, evaluate, evaluation_starts, load_checkpoint, save_checkpoint
@@ -31,18 +31,18 @@ def test_the_fused_loop_equals_the_torchrl_pipeline_for_every_option(agent, robo
     fused, stepped = trainer([4, robots], seeds, **agent), trainer([4, robots], seeds, **agent)
     fused_records = fused.run(episodes=4, chunk=7)
     stepped_records = stepped.run(episodes=4, fused=False)
-    assert fused_records == stepped_records and len(fused_records) >= 16
+    assert same_records(fused_records, stepped_records) and len(fused_records) >= 16
     assert_same_state(fused.state_dict(), stepped.state_dict())
     # and the two go on from each other's state: a pipeline step after fused chunks
     more_fused, more_stepped = fused.run(episodes=1, fused=False), stepped.run(episodes=1, chunk=3)
-    assert more_fused == more_stepped
+    assert same_records(more_fused, more_stepped)
     assert_same_state(fused.state_dict(), stepped.state_dict())
 
 
 def test_any_chunk_size_gives_the_same_run():
     runs = [trainer([3, 2], [5, 6, 7], **PRESETS["paper"].__dict__) for _ in range(3)]
     records = [t.run(episodes=12, chunk=chunk) for t, chunk in zip(runs, (1, 13, None))]
-    assert records[0] == records[1] == records[2]
+    assert same_records(records[0], records[1]) and same_records(records[0], records[2])
     assert_same_state(runs[0].state_dict(), runs[1].state_dict())
     assert_same_state(runs[0].state_dict(), runs[2].state_dict())
     assert runs[0].quantizer.num_cells != [70] * 3  # the runs split
@@ -54,8 +54,9 @@ def test_any_thread_count_gives_the_same_runs(robots):
     stream as one kernel call over all runs gives (threads 1 to 5 over 4 runs, 3 cuts)."""
     runs = [trainer([4, robots], [3, 0, 7, 1], **PRESETS["paper"].__dict__) for _ in range(4)]
     records = [t.run(episodes=9, chunk=11, threads=threads) for t, threads in zip(runs, (1, 2, 3, 5))]
-    assert len(records[0]) == 36 and all(r == records[0] for r in records[1:])
-    assert [r["run"] for r in records[0]] != sorted(r["run"] for r in records[0])  # interleaved, in step order
+    assert len(records[0]) == 36 and all(same_records(r, records[0]) for r in records[1:])
+    run_order = records[0]["run"].tolist()
+    assert run_order != sorted(run_order)  # interleaved, in step order
     for t in runs[1:]:
         assert_same_state(t.state_dict(), runs[0].state_dict())
     assert runs[0].quantizer.num_cells != [70] * 4  # the runs split
@@ -82,7 +83,7 @@ def test_stopped_mid_run_checkpointed_and_resumed_equals_uninterrupted(tmp_path)
     resumed = trainer([2, 2], [0, 1])
     load_checkpoint(resumed, tmp_path / "cut.pt")
     second = resumed.run(episodes=0, chunk=9)  # the goal stays: finish it
-    assert first + second == straight_records
+    assert same_records(torch.cat([first, second]), straight_records)
     assert_same_state(resumed.state_dict(), straight.state_dict())
 
 

@@ -23,6 +23,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 import pytest
 
+from helpers import same_records
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.oracle import plan
@@ -114,8 +115,9 @@ def check_pipeline(env_kwargs: dict, agent_kwargs: dict, seed: int) -> None:
         assert names_a_field(error), error
         return
     records = trainer.run(episodes=2)
-    assert sorted((r["run"], r["episode"]) for r in records) == [(0, 1), (0, 2), (1, 1), (1, 2)]
-    assert all(math.isfinite(r["return"]) and 1 <= r["steps"] <= config.max_episode_steps for r in records)
+    assert sorted(zip(records["run"].tolist(), records["episode"].tolist())) == [(0, 1), (0, 2), (1, 1), (1, 2)]
+    assert bool(records["return"].isfinite().all())
+    assert bool(((1 <= records["steps"]) & (records["steps"] <= config.max_episode_steps)).all())
     starts = evaluation_starts(config, 2, seed)
     depth = min(config.max_episode_steps, 10)  # starts needing more report -1, and are counted
     oracle = plan(config, starts["start_pose"], starts["target_position"], max_steps=depth)
@@ -127,7 +129,7 @@ def check_pipeline(env_kwargs: dict, agent_kwargs: dict, seed: int) -> None:
         save_checkpoint(trainer, path)
         twin = trainer_from_checkpoint(path)
     assert torch.equal(twin.q.values, trainer.q.values) and twin.quantizer.num_cells == trainer.quantizer.num_cells
-    assert trainer.run(episodes=1) == twin.run(episodes=1)  # the resumed run goes on as the original
+    assert same_records(trainer.run(episodes=1), twin.run(episodes=1))  # the resumed run goes on as the original
     assert torch.equal(twin.q.values, trainer.q.values) and bool(torch.isfinite(trainer.q.values).all())
 
 

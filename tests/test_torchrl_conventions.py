@@ -219,6 +219,33 @@ def test_the_csv_logger_writes_torchrls_csv_logger_files_in_batches(tmp_path, mo
     assert (tmp_path / "ours/exp/scalars/eval/spl.csv").read_text().endswith("2,0.5\n")
 
 
+def test_the_csv_loggers_points_are_compact_and_its_state_is_torchrls(tmp_path):
+    """The in-memory points are two arrays a name; the state_dict is CSVLogger's lists of
+    tuples (float steps too), and loads back into a logger that goes on as TorchRL's."""
+    from array import array
+
+    from torchrl.record.loggers import CSVLogger
+
+    from torchrl_stereonav.cli import start_logger
+
+    ours, theirs = start_logger("csv", tmp_path / "ours", "exp"), CSVLogger("exp", log_dir=str(tmp_path / "theirs"))
+    for logger in (ours, theirs):
+        logger.log_scalar("a", 1, step=2**40)
+        logger.log_scalar("b", 0.5, step=3)
+        logger.log_scalar("b", 2.5, step=4.5)  # a float step: the steps become a list
+    points = ours.experiment.scalars
+    assert isinstance(points["a"].steps, array) and isinstance(points["b"].steps, list)
+    assert list(points["b"]) == [(3, 0.5), (4.5, 2.5)] and points["a"][0] == (2**40, 1.0) and len(points["b"]) == 2
+    state = ours.state_dict()["local"]
+    assert state == theirs.state_dict()["local"] and type(state["scalars"]["a"]) is list
+    again = start_logger("csv", tmp_path / "again", "exp")
+    again.load_state_dict(ours.state_dict())
+    for logger in (again, theirs):
+        logger.log_scalar("a", 7.0)  # step None: the number of points so far
+    assert again.state_dict()["local"] == theirs.state_dict()["local"]
+    assert list(again.experiment.scalars["a"]) == [(2**40, 1.0), (1, 7.0)]
+
+
 def test_a_logger_that_cannot_start_writes_nothing_and_blocks_no_rerun(tmp_path, monkeypatch, capsys):
     import torchrl.record.loggers as loggers
 
@@ -377,5 +404,7 @@ def test_log_records_writes_the_csv_files_one_log_scalar_at_a_time_would(tmp_pat
     assert written == files(tmp_path / "theirs") and len(written) == 3 * 5
     assert ours.state_dict()["local"] == theirs.state_dict()["local"]
     steps = written["exp/scalars/seed5/train/episode_steps.csv"].splitlines()
-    assert [line.split(",") for line in steps] == [[str(r["frame"]), str(float(r["steps"]))] for r in records
-                                                   if r["seed"] == 5]  # fmt: skip
+    mine = records[records["seed"] == 5]
+    assert [line.split(",") for line in steps] == [[str(frame), str(float(n))] for frame, n in
+                                                   zip(mine["frame"].tolist(), mine["steps"].tolist())]  # fmt: skip
+    assert len(steps) == 6

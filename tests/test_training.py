@@ -13,16 +13,18 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose
 from torchrl.record.loggers.csv import CSVLogger
 
-from helpers import OPTIONS, assert_same_state
+from helpers import OPTIONS, assert_same_state, same_records
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.config import BEST_STATIC
 from torchrl_stereonav.envs import StereoNavConfig
 from torchrl_stereonav.transforms import HybridStateQuantizer
 from torchrl_stereonav.tabular import PaperExploration, TabularQ
 from torchrl_stereonav.training import (
+    RECORD_KEYS,
     AgentConfig,
     OnlineTrainer,
     concat_runs,
+    empty_records,
     evaluate,
     evaluation_starts,
     load_checkpoint,
@@ -32,6 +34,7 @@ from torchrl_stereonav.training import (
     replay,
     save_checkpoint,
     select_run,
+    sort_records,
 )
 
 
@@ -59,8 +62,9 @@ def same_learning(a: OnlineTrainer, b: OnlineTrainer, run_a: int = 0, run_b: int
     assert_same_state(run_view(a, run_a), run_view(b, run_b))
 
 
-def without_run(records):
-    return [{k: v for k, v in r.items() if k != "run"} for r in records]
+def of_run(records, run):
+    """Run ``run``'s records without their ``run`` column (a run alone is run 0)."""
+    return records[records["run"] == run].exclude("run")
 
 
 @pytest.mark.parametrize("robots", [1, 2])
@@ -78,7 +82,7 @@ def test_run_r_of_a_batch_equals_the_same_seed_alone(robots):
         alone = OnlineTrainer(StereoNavEnv(batch_size=[robots], seed=seed))
         alone_records = alone.run(episodes=6)
         same_learning(batch, alone, r, 0)
-        assert without_run([x for x in records if x["run"] == r]) == without_run(alone_records)
+        assert same_records(of_run(records, r), of_run(alone_records, 0))
         assert tests[r] == evaluate(alone.base_env.config, alone.quantizer, alone.q, starts, oracle_steps=oracle)
     assert batch.quantizer.num_cells != [70] * 4  # they did split
     assert len({tuple(view["q"].flatten().tolist()) for view in map(lambda r: run_view(batch, r), range(4))}) == 4
@@ -111,7 +115,7 @@ def test_resume_equals_uninterrupted_for_every_option(tmp_path, agent):
     second = resumed.run(episodes=5)
     assert_same_state(straight.state_dict(), resumed.state_dict())
     for run in (0, 1):  # the runs' records interleave differently when one waits for the other
-        assert [r for r in first + second if r["run"] == run] == [r for r in straight_records if r["run"] == run]
+        assert same_records(of_run(torch.cat([first, second]), run), of_run(straight_records, run))
 
 
 def test_a_run_checkpoint_continues_alone_as_in_the_batch(tmp_path):
@@ -124,7 +128,7 @@ def test_a_run_checkpoint_continues_alone_as_in_the_batch(tmp_path):
     later = batch.run(episodes=3)
     alone_later = alone.run(episodes=3)
     same_learning(batch, alone, 1, 0)
-    assert without_run([r for r in later if r["run"] == 1]) == without_run(alone_later)
+    assert same_records(of_run(later, 1), of_run(alone_later, 0))
     assert_same_state(batch.run_state_dict(1), alone.state_dict())
     with pytest.raises(ValueError, match="seeds"):
         load_checkpoint(trainer((1, 2), [4], alpha_visits=5), tmp_path / "seed8.pt")
@@ -149,7 +153,7 @@ def test_runs_split_apart_and_joined_continue_as_one_batch(agent):
     joined = trainer((3, 2), seeds, **agent)
     joined.load_state_dict(concat_runs([first.state_dict(), rest.state_dict()]))
     assert_same_state(joined.state_dict(), whole.state_dict())
-    assert whole.run(episodes=1) == joined.run(episodes=1)
+    assert same_records(whole.run(episodes=1), joined.run(episodes=1))
 
 
 @pytest.mark.parametrize("agent", [{}, {"alpha_visits": 10}, {"split_visits": 30}])
@@ -183,7 +187,7 @@ def test_loaded_leftovers_past_the_traces_change_nothing():
     traces["value"] = torch.where(leftovers, 0.5, traces["value"])
     other = trainer((64,), 0)
     other.load_state_dict(noisy)
-    assert other.run(frames=2000) == t.run(frames=2000)
+    assert same_records(other.run(frames=2000), t.run(frames=2000))
     assert_same_state(other.state_dict(), t.state_dict())
 
 
@@ -201,10 +205,10 @@ def test_chunked_runs_equal_an_uninterrupted_one_at_b64():
     straight = trainer((64,), 0)
     straight_records = straight.run(episodes=300)
     chunked = trainer((64,), 0)
-    records = chunked.run(episodes=118) + chunked.run(episodes=182)
-    assert records == straight_records and len(records) >= 300
+    records = torch.cat([chunked.run(episodes=118), chunked.run(episodes=182)])
+    assert same_records(records, straight_records) and len(records) >= 300
     assert_same_state(chunked.state_dict(), straight.state_dict())
-    assert max(r["steps"] for r in records) <= 200  # every finished robot's counter was reset
+    assert int(records["steps"].max()) <= 200  # every finished robot's counter was reset
 
 
 def test_split_false_keeps_the_static_map():
@@ -358,8 +362,8 @@ def test_logger_and_replay_buffer(tmp_path):
     assert set(sample["next", "reward"].unique().tolist()) <= {-1000.0, 0.0, 1000.0}
     steps_file = next(tmp_path.rglob("train/episode_steps.csv"))
     logged = [float(line.split(",")[1]) for line in steps_file.read_text().splitlines() if line]
-    assert logged == [float(r["steps"]) for r in records]
-    assert all(r["steps"] >= 1 for r in records)
+    assert logged == records["steps"].double().tolist()
+    assert bool((records["steps"] >= 1).all())
 
 
 def test_learning_from_pixels_equals_learning_from_analytic_features():
@@ -394,7 +398,7 @@ def test_the_same_loop_learns_with_a_network_in_place_of_the_table():
     after = list(net.parameters())
     assert any(not torch.equal(b, a) for b, a in zip(before, after))
     assert all(torch.isfinite(a).all() for a in after)
-    assert t.frames == 150 and all(r["splits"] == 0 for r in records)
+    assert t.frames == 150 and not records["splits"].any()
     # Its checkpoint (network weights and per-robot parameter traces) resumes exactly.
     other = nn.Sequential(Features(), nn.Linear(2, 16), nn.Tanh(), nn.Linear(16, 5)).double()
     resumed = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(alpha=1e-6),
@@ -447,13 +451,14 @@ def test_episode_records_round_trip_as_columns_and_bad_columns_are_named(tmp_pat
     records = t.run(episodes=3)
     columns = records_to_tensors(records)
     assert columns["seed"].dtype == torch.uint64 and columns["return"].dtype == torch.float64
-    assert columns["steps"].tolist() == [r["steps"] for r in records]
+    assert set(columns) == set(RECORD_KEYS) and all(torch.equal(columns[k], records[k]) for k in RECORD_KEYS)
     path = tmp_path / "records.pt"
     torch.save(columns, path)
     again = records_from_tensors(torch.load(path, weights_only=True))
-    assert again == records and {r["seed"] for r in again} == {0, 2**64 - 1}
-    assert all(type(r["caught"]) is bool and type(r["return"]) is float for r in again)
-    assert records_from_tensors(records_to_tensors([])) == []
+    assert same_records(again, records) and set(again["seed"].tolist()) == {0, 2**64 - 1}
+    assert same_records(records_from_tensors(records_to_tensors(empty_records())), empty_records())
+    assert sort_records(records)["run"].tolist() == [0, 0, 0, 1, 1, 1]  # by run, then episode
+    assert sort_records(records)["episode"].tolist() == [1, 2, 3, 1, 2, 3]
     short = dict(columns, frame=columns["frame"][:-1])
     with pytest.raises(ValueError, match="records\\['frame'\\] has 5 rows"):
         records_from_tensors(short)
@@ -462,7 +467,7 @@ def test_episode_records_round_trip_as_columns_and_bad_columns_are_named(tmp_pat
     with pytest.raises(ValueError, match="records\\['splits'\\] must be .* got None"):
         records_from_tensors({k: v for k, v in columns.items() if k != "splits"})
     with pytest.raises(ValueError, match="records must be a dict of tensors"):
-        records_from_tensors(records)
+        records_from_tensors([])
 
 
 def test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans():

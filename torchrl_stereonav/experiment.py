@@ -14,6 +14,7 @@ import time
 from typing import Any, Callable
 
 import torch
+from tensordict import TensorDict, TensorDictBase
 from tqdm import tqdm
 
 from torchrl_stereonav.rundir import Interrupt, RunDirectory
@@ -21,8 +22,9 @@ from torchrl_stereonav.config import ExperimentConfig, check_real
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
 from torchrl_stereonav.training import (
-    OnlineTrainer, evaluate, evaluation_starts, log_records, records_from_tensors, records_to_tensors,
-)
+    OnlineTrainer, cat_records, evaluate, evaluation_starts, log_records, records_from_tensors, records_to_tensors,
+    sort_records,
+)  # fmt: skip
 
 __all__ = ["SUMMARY_KEYS", "build_trainer", "resumed_stage", "run_results", "test_runs", "test_starts", "train_episodes"]
 
@@ -60,17 +62,15 @@ def test_runs(trainer: OnlineTrainer, config: ExperimentConfig, starts, oracle_s
     return results if isinstance(results, list) else [results]
 
 
-def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) -> list[dict]:
+def run_results(trainer: OnlineTrainer, records: TensorDict, tests: list[dict]) -> list[dict]:
     """One row per run: its seed, map growth, triggers, training and test figures."""
     cells = trainer.quantizer.map
     trigger = trainer.trigger
     frames = trainer.run_frames
-    by_run: list[list[dict]] = [[] for _ in trainer.seeds]
-    for record in records:  # one pass, in the records' order
-        by_run[record["run"]].append(record)
+    run_of, caught = records["run"].numpy(), records["caught"].numpy()
     rows = []
     for run, seed in enumerate(trainer.seeds):
-        mine = by_run[run]
+        mine = caught[run_of == run]  # in the records' order
         last = mine[-50:]
         test = tests[run]
         rows.append({
@@ -82,9 +82,9 @@ def run_results(trainer: OnlineTrainer, records: list[dict], tests: list[dict]) 
             "ambiguous_triggers": int(trigger.ambiguous_triggers[run]) if trigger is not None else 0,
             "loop_triggers": int(trigger.loop_triggers[run]) if trigger is not None else 0,
             "refused_splits": int(trigger.refused[run]) if trigger is not None else 0,
-            "train_episodes": len(mine),
+            "train_episodes": int(mine.shape[0]),
             "train_frames": frames[run],
-            "train_success_rate_last_50": sum(r["caught"] for r in last) / max(1, len(last)),
+            "train_success_rate_last_50": int(last.sum()) / max(1, last.shape[0]),
             "eval_mean_steps": test["mean_steps"],
             "eval_success_rate": test["success_rate"],
             "eval_mean_steps_success": test["mean_steps_success"],
@@ -103,43 +103,48 @@ def resumed_stage(run: RunDirectory, stage: str) -> dict | None:
     return state if state is not None and state.get("stage") == stage else None
 
 
-def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, records: list[dict], *,
+def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, records: TensorDict | None = None, *,
                    stage: str = "train", every: int = 50, seconds: float = 0.0, progress: bool = False,
-                   extra: Callable[[], dict] | None = None) -> list[dict]:  # fmt: skip
+                   extra: Callable[[], dict] | None = None) -> TensorDict:  # fmt: skip
     """Trains every run of ``trainer`` to ``episodes`` episodes in all, checkpointed and resumable.
 
-    Sets every run's goal to ``episodes`` at once and appends the episode records to
-    ``records``. The runs never wait for each other: a checkpoint is taken at the first
-    chunk boundary of the fused loop (the step boundary of the step-by-step one) after
-    the slowest run reaches the next multiple of ``every`` episodes, while the faster
-    runs are wherever they are (a run's results depend only on its seed, so where the
-    checkpoints fall changes nothing). After each such stop that comes at least ``seconds``
-    after the last save (or the start; 0: after every stop), at the end of the stage (so
-    a later stage that fails loses no training), and when Ctrl-C asks to
-    stop (:class:`~torchrl_stereonav.rundir.Interrupt`), it saves ``{"stage", "trainer",
-    "records", "extra"}`` to the run directory (the records as columns,
+    Sets every run's goal to ``episodes`` at once. The runs never wait for each other: a
+    checkpoint is taken at the first chunk boundary of the fused loop (the step boundary
+    of the step-by-step one) after the slowest run reaches the next multiple of ``every``
+    episodes, while the faster runs are wherever they are (a run's results depend only on
+    its seed, so where the checkpoints fall changes nothing). After each such stop that
+    comes at least ``seconds`` after the last save (or the start; 0: after every stop), at
+    the end of the stage (so a later stage that fails loses no training), and when Ctrl-C
+    asks to stop (:class:`~torchrl_stereonav.rundir.Interrupt`), it saves ``{"stage",
+    "trainer", "records", "extra"}`` to the run directory (the records' columns,
     :func:`~torchrl_stereonav.training.records_to_tensors`; ``extra()``: the recipe's own
-    data of this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted and
-    raises ``KeyboardInterrupt``.
+    data of this stage, e.g. its test points). After a Ctrl-C it marks the run interrupted
+    and raises ``KeyboardInterrupt``.
 
     If the run directory was resumed in ``stage`` (:func:`resumed_stage`), the first
-    call loads the checkpoint: the trainer's state, ``records`` (replayed to the
+    call loads the checkpoint: the trainer's state and the records (replayed to the
     trainer's logger); the recipe restores its ``extra`` itself. Records, logs and
     the learnt state then equal an uninterrupted run's (tested).
 
     Returns:
-        ``records``.
+        ``records`` (the earlier stages' records of a recipe that trains in steps; None:
+        none) followed by this call's, by run and then episode
+        (:func:`~torchrl_stereonav.training.sort_records`): a TensorDict of batch
+        ``[episodes]`` with the columns of :meth:`OnlineTrainer.run`.
     """
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise ValueError(f"every must be an int >= 1, got {every!r}")
     check_real("seconds", seconds, 0.0, math.inf)
+    if records is not None and not isinstance(records, TensorDictBase):
+        raise TypeError(f"records must be None or the TensorDict train_episodes returned, got {type(records).__name__}")
     saved = resumed_stage(run, stage)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
-        records[:] = records_from_tensors(saved["records"])
+        records = records_from_tensors(saved["records"])
         if trainer.logger is not None:
             log_records(trainer.logger, records, runs=trainer.runs is not None)
         run.state = None  # consumed: later calls and stages go on from the trainer
+    parts = [records] if records is not None else []
 
     def slowest() -> int:
         return min(trainer.run_episodes)
@@ -152,15 +157,14 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
         bar = tqdm(total=episodes, initial=min(slowest(), episodes), disable=not progress, desc=f"{stage}: episodes")
         while not slowest() >= goal() >= episodes:
             mark = min(episodes, (slowest() // every + 1) * every)
-            new = trainer.run(episodes=max(0, episodes - goal()), stop=lambda: interrupt() or slowest() >= mark)
-            records.extend(new)
+            parts.append(trainer.run(episodes=max(0, episodes - goal()), stop=lambda: interrupt() or slowest() >= mark))
             bar.update(min(slowest(), episodes) - bar.n)
             finished = slowest() >= goal() >= episodes  # saved too: a later stage's failure loses nothing
             if interrupt() or finished or time.monotonic() - saved_at >= seconds:
-                # One order, however the runs were stepped; a stable sort, so sorting at the
-                # saves alone orders the records as sorting after every chunk would.
-                records.sort(key=_run_episode)
-                run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(records),
+                merged = cat_records(parts)
+                parts.clear()  # one copy of the records: the parts go before the sort
+                parts.append(sort_records(merged))  # columns: nothing to convert
+                run.save({"stage": stage, "trainer": trainer.state_dict(), "records": records_to_tensors(parts[0]),
                           "extra": extra() if extra is not None else {}})  # fmt: skip
                 saved_at = time.monotonic()
             if interrupt():
@@ -168,11 +172,7 @@ def train_episodes(trainer: OnlineTrainer, episodes: int, run: RunDirectory, rec
                 bar.close()
                 raise KeyboardInterrupt(f"interrupted: the run is saved in {run.path}; continue it with --resume")
         bar.close()
-    return records
-
-
-def _run_episode(record: dict) -> tuple[int, int]:
-    return record["run"], record["episode"]
+    return sort_records(cat_records(parts))
 
 
 def _per_run(value) -> list[int]:

@@ -5,9 +5,11 @@ it, for every scalar. A recipe logs five per episode and seed (the Figure 6 reci
 128,000), and those calls took 2.4 s of its 8 s on a 2-core CPU (cProfile). Here the rows
 wait in memory and are written together: at :meth:`flush` (TorchRL's ``Logger.flush``,
 which the recipes' run directory calls at every checkpoint, interrupt and completion), at
-least once a second while scalars keep coming, and when the process ends. The files, their
-rows and the in-memory ``experiment.scalars`` (the logger's ``state_dict``) are exactly
-``CSVLogger``'s; only when the rows reach the disk changes.
+least once a second while scalars keep coming, and when the process ends. The in-memory
+copy of every point (``experiment.scalars``, which TorchRL keeps for the logger's
+``state_dict``) is two arrays a name, 16 bytes a point instead of about 120 as a list of
+tuples (64 seeds x 16,000 episodes log 5.1M points). The files, their rows and the
+``state_dict`` are exactly ``CSVLogger``'s; only when the rows reach the disk changes.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ from __future__ import annotations
 import os
 import time
 import weakref
+from array import array
 from collections import defaultdict
+from collections.abc import Iterable
 
 from torchrl.record.loggers.csv import CSVExperiment, CSVLogger
 
@@ -24,11 +28,55 @@ __all__ = ["BufferedCSVLogger"]
 _FLUSH_SECONDS = 1.0
 
 
+class _Points:
+    """One scalar's ``(step, value)`` points in two arrays, read as ``CSVExperiment``'s list
+    of tuples (``len``, iteration, indexing, ``list(points)``). Integer steps are int64;
+    the first step that is not an int turns the steps into a plain list."""
+
+    __slots__ = ("steps", "values")
+
+    def __init__(self) -> None:
+        self.steps: array | list = array("q")
+        self.values = array("d")
+
+    def append(self, point: tuple) -> None:
+        self.extend((point,))
+
+    def extend(self, points: Iterable[tuple]) -> None:
+        points = list(points)
+        steps = [step for step, _ in points]
+        if isinstance(self.steps, array):
+            try:
+                steps = array("q", steps)
+            except (TypeError, OverflowError):  # a float (or huge) step: keep every step as given
+                self.steps = self.steps.tolist()
+        self.steps.extend(steps)
+        self.values.extend(value for _, value in points)
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def __iter__(self):
+        return zip(self.steps, self.values)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return list(zip(self.steps[index], self.values[index]))
+        return self.steps[index], self.values[index]
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+    def __repr__(self) -> str:
+        return f"_Points({list(self)!r})"
+
+
 class _BufferedExperiment(CSVExperiment):
     """A ``CSVExperiment`` whose scalar rows are written at :meth:`flush` (and once a second)."""
 
     def __init__(self, log_dir: str, **kwargs) -> None:
         super().__init__(log_dir, **kwargs)
+        self.scalars = defaultdict(_Points)
         self._pending: dict[str, list[str]] = defaultdict(list)
         self._flushed = time.monotonic()
         weakref.finalize(self, _write_rows, self._pending, self.files, self.log_dir)  # at exit, too
@@ -95,3 +143,16 @@ class BufferedCSVLogger(CSVLogger):
     def _create_experiment(self) -> CSVExperiment:
         log_dir = str(os.path.join(self.log_dir, self.exp_name))
         return _BufferedExperiment(log_dir, video_format=self.video_format, video_fps=self.video_fps)
+
+    def _checkpoint_state(self) -> dict:
+        """``CSVLogger``'s: each name's points as a list of ``(step, value)`` tuples."""
+        state = super()._checkpoint_state()
+        state["scalars"] = {name: list(points) for name, points in state["scalars"].items()}
+        return state
+
+    def _load_checkpoint_state(self, state_dict) -> None:
+        super()._load_checkpoint_state(state_dict)
+        scalars = self.experiment.scalars
+        for name, points in list(scalars.items()):  # back into arrays
+            kept = scalars[name] = _Points()
+            kept.extend(points)

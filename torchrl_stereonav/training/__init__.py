@@ -7,8 +7,9 @@ from torchrl_stereonav.training.checkpoint import load_checkpoint, save_checkpoi
 from torchrl_stereonav.training.evaluation import LOOP_TAIL, evaluate, evaluation_starts, oracle_actions, replay
 from torchrl_stereonav.training.loop import OnlineTrainer
 from torchrl_stereonav.training.state import (
-    RECORD_KEYS, concat_runs, log_records, records_from_tensors, records_to_tensors, select_run,
-)
+    RECORD_KEYS, cat_records, concat_runs, empty_records, log_records, records_from_tensors, records_to_tensors,
+    select_run, sort_records,
+)  # fmt: skip
 
 __all__ = [
     "AgentConfig",
@@ -16,7 +17,9 @@ __all__ = [
     "LOOP_TAIL",
     "OnlineTrainer",
     "RECORD_KEYS",
+    "cat_records",
     "concat_runs",
+    "empty_records",
     "evaluate",
     "evaluation_starts",
     "load_checkpoint",
@@ -27,6 +30,7 @@ __all__ = [
     "replay",
     "save_checkpoint",
     "select_run",
+    "sort_records",
     "trainer_from_checkpoint",
     "trainer_from_checkpoints",
 ]

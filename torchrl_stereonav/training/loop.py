@@ -48,7 +48,7 @@ from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.tabular.agent import TabularAgent, make_exploration, make_learner
 from torchrl_stereonav.tabular.loss import learn_step
-from torchrl_stereonav.training.state import log_records, select_run
+from torchrl_stereonav.training.state import cat_records, log_records, records_from_rows, select_run
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
 
 __all__ = ["OnlineTrainer"]
@@ -142,6 +142,7 @@ class OnlineTrainer:
         self.num_runs = env.num_runs
         self.robots = env.batch_size[-1] if env.batch_dims else 1
         self.seeds = env.seeds
+        self._seed_array = np.array(self.seeds, dtype=np.uint64)  # a record's seed: seeds[run]
         self.tabular = q_module is None
         if not self.tabular and self.runs is not None:
             raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
@@ -220,7 +221,7 @@ class OnlineTrainer:
 
     def run(self, *, episodes: int | None = None, frames: int | None = None,
             progress: bool = False, stop: Callable[[], bool] | None = None, fused: bool | None = None,
-            chunk: int | None = None, threads: int | None = None) -> list[dict]:  # fmt: skip
+            chunk: int | None = None, threads: int | None = None) -> TensorDict:  # fmt: skip
         """Learns until every run has finished ``episodes`` more episodes (or taken ``frames`` more steps).
 
         ``stop`` (e.g. a Ctrl-C flag) is asked before every step (every chunk of the fused
@@ -235,9 +236,11 @@ class OnlineTrainer:
         process may use, at most one per run; one with a replay buffer, whose transitions
         keep the order of one step after another); no thread count changes a result.
 
-        Returns one record per finished episode, in the order they ended: ``run``,
-        ``seed``, ``episode``, ``frame``, ``steps``, ``return``, ``lost``, ``caught``,
-        ``num_cells`` and ``splits`` (``frame``, ``num_cells`` and ``splits`` of that run).
+        Returns the records of the finished episodes, a TensorDict of batch ``[episodes]``
+        in the order they ended, one column per key: ``run``, ``seed`` (uint64),
+        ``episode``, ``frame``, ``steps``, ``return`` (float64), ``lost``, ``caught``
+        (bool), ``num_cells`` and ``splits`` (``frame``, ``num_cells`` and ``splits`` of
+        that run); the others int64.
         """
         if stop is not None and not callable(stop):
             raise TypeError(f"stop must be a callable returning a bool, got {stop!r}")
@@ -266,7 +269,7 @@ class OnlineTrainer:
             target, counter = self._frames + frames, self._frames
         total = int((target - counter).clamp_min(0).sum())
         bar = tqdm(total=total, disable=not progress, desc="episodes" if episodes is not None else "frames")
-        records: list[dict] = []
+        records: list[TensorDict] = []
         if fused:
             self._run_fused(target, counter, frames is not None, bar, stop, records, chunk, threads)
         while not fused:
@@ -280,10 +283,10 @@ class OnlineTrainer:
         if frames is not None:  # the next episode goal counts from here
             self._episode_goal = self._episodes.clone()
         bar.close()
-        return records
+        return cat_records(records)
 
     def _run_fused(self, target: torch.Tensor, counter: torch.Tensor, count_frames: bool, bar, stop,
-                   records: list[dict], chunk: int | None, threads: int) -> None:  # fmt: skip
+                   records: list[TensorDict], chunk: int | None, threads: int) -> None:  # fmt: skip
         """:meth:`run` through :func:`torchrl_stereonav.core.loop.train_chunk`, chunk by chunk.
 
         With ``threads > 1`` (and no replay buffer) the runs are cut into that many
@@ -386,19 +389,14 @@ class OnlineTrainer:
         step = (rows[:, 2].astype(np.int64) - frames_before[run]) // self.robots
         return rows[np.lexsort((run, step))]  # stable: a run's robots keep their row order
 
-    def _append_records(self, rows: np.ndarray, records: list[dict]) -> None:
+    def _append_records(self, rows: np.ndarray, records: list[TensorDict]) -> None:
         """Episode records of :func:`~torchrl_stereonav.core.loop.count_step`'s rows
-        (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`), logged."""
+        (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`) as columns, logged."""
         if not rows.shape[0]:  # most steps of the step-by-step loop end no episode
             return
-        ints = rows[:, [0, 1, 2, 3, 5, 7, 8]].astype(np.int64).T.tolist()  # run, episode, frame, steps, lost, cells, splits
-        seeds = self.seeds
-        fresh = [{"run": run, "seed": seeds[run], "episode": episode, "frame": frame, "steps": steps, "return": ret,
-                  "lost": lost, "caught": caught, "num_cells": cells, "splits": splits}
-                 for run, episode, frame, steps, lost, cells, splits, ret, caught in
-                 zip(*ints, rows[:, 4].tolist(), (rows[:, 6] != 0).tolist())]  # fmt: skip
-        records.extend(fresh)
-        if self.logger is not None and fresh:
+        fresh = records_from_rows(rows, self._seed_array)
+        records.append(fresh)
+        if self.logger is not None:
             log_records(self.logger, fresh, runs=self.runs is not None)
 
     def _store(self, rows: np.ndarray) -> None:
@@ -421,7 +419,7 @@ class OnlineTrainer:
             stored.set("run", column["run"].long())
         self.replay_buffer.extend(stored)
 
-    def _step(self, active: torch.Tensor | None, records: list[dict]) -> None:
+    def _step(self, active: torch.Tensor | None, records: list[TensorDict]) -> None:
         """One step of every run (of the ``active`` runs: the others stand still)."""
         td = self._td
         mask = None if active is None else self._mask(active)
@@ -454,7 +452,7 @@ class OnlineTrainer:
         self._td = td_next
         self._count(transition.get("next"), None if mask is None else mask.reshape(-1).cpu(), records)
 
-    def _count(self, nxt: TensorDictBase, stepped: torch.Tensor | None, records: list[dict]) -> None:
+    def _count(self, nxt: TensorDictBase, stepped: torch.Tensor | None, records: list[TensorDict]) -> None:
         """Episode bookkeeping of one step (:func:`~torchrl_stereonav.core.loop.count_step`, the
         fused loop's); appends a record per finished episode."""
         rows = self.base_env.batch_size.numel()

@@ -1,5 +1,6 @@
-"""What a checkpoint holds beside the components' own state: the episode records as
-tensors, and one run's slice of a batch of runs' state (and the join of such slices).
+"""What a checkpoint holds beside the components' own state: the episode records (a
+TensorDict of one column per key), and one run's slice of a batch of runs' state (and
+the join of such slices).
 
 A trainer of R runs (batch ``[R, B]``) checkpoints once; :func:`select_run` slices one
 run out of that state (a per-seed checkpoint) and :func:`concat_runs` joins runs into one
@@ -14,41 +15,82 @@ from typing import Any
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 
+from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.statemap import SplitTrigger
 from torchrl_stereonav.tabular.qlambda import WatkinsQLambda
 
-__all__ = ["RECORD_KEYS", "concat_runs", "log_records", "records_from_tensors", "records_to_tensors", "runs_mismatch", "select_run"]
+__all__ = [
+    "RECORD_KEYS", "cat_records", "concat_runs", "empty_records", "log_records", "records_from_rows", "records_from_tensors",
+    "records_to_tensors", "runs_mismatch", "select_run", "sort_records",
+]  # fmt: skip
 
 
 RECORD_KEYS = ("run", "seed", "episode", "frame", "steps", "return", "lost", "caught", "num_cells", "splits")
-"""The keys of an episode record of :meth:`~torchrl_stereonav.training.OnlineTrainer.run`."""
+"""The keys of the episode records of :meth:`~torchrl_stereonav.training.OnlineTrainer.run`."""
 _RECORD_DTYPES = {"seed": torch.uint64, "return": torch.float64, "caught": torch.bool}  # the others: int64
-_NUMPY_DTYPES = {torch.uint64: np.uint64, torch.float64: np.float64, torch.bool: np.bool_, torch.int64: np.int64}
+_LOGGED = (("steps", "train/episode_steps"), ("return", "train/episode_return"), ("lost", "train/lost"),
+           ("num_cells", "map/num_cells"), ("splits", "map/splits"))  # fmt: skip
 
 
-def records_to_tensors(records: list[dict]) -> dict[str, torch.Tensor]:
-    """Episode records as one tensor per key (:data:`RECORD_KEYS`, row ``i`` = record ``i``):
-    how checkpoints hold them. ``torch.save`` writes a tensor at once, where a list of
-    dicts costs a pickle call per value (a recipe's resume checkpoints, each holding every
-    record so far, grew quadratic). :func:`records_from_tensors` is the exact inverse.
+def empty_records() -> TensorDict:
+    """No episode records: a TensorDict of batch ``[0]`` with every key of :data:`RECORD_KEYS`."""
+    return TensorDict({key: torch.zeros(0, dtype=_RECORD_DTYPES.get(key, torch.int64)) for key in RECORD_KEYS},
+                      batch_size=[0])  # fmt: skip
+
+
+def records_from_rows(rows: np.ndarray, seeds: np.ndarray) -> TensorDict:
+    """Episode records of the kernels' record rows (:data:`~torchrl_stereonav.core.loop.RECORD_FIELDS`,
+    float64 with exact ints), one column per key of :data:`RECORD_KEYS`; ``seeds[run]`` is
+    each run's seed (uint64)."""
+    column = {name: rows[:, k] for k, name in enumerate(fused_loop.RECORD_FIELDS)}
+    run = column["run"].astype(np.int64)
+    data = {key: torch.from_numpy(column[key].astype(np.int64)) for key in RECORD_KEYS if key not in _RECORD_DTYPES}
+    data["run"] = torch.from_numpy(run)
+    data["seed"] = torch.from_numpy(seeds[run])
+    data["return"] = torch.from_numpy(column["return"].copy())
+    data["caught"] = torch.from_numpy(column["caught"] != 0)
+    return TensorDict({key: data[key] for key in RECORD_KEYS}, batch_size=[rows.shape[0]])
+
+
+def cat_records(parts: list[TensorDict]) -> TensorDict:
+    """The records of ``parts`` one after another (:func:`empty_records` for none)."""
+    parts = [part for part in parts if part.numel()]
+    if not parts:
+        return empty_records()
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
+
+
+def sort_records(records: TensorDict) -> TensorDict:
+    """``records`` by run, then episode (what a recipe's records and checkpoints hold: one
+    order however the runs were stepped), in place: one column at a time, so sorting
+    takes one column's memory more, not a second copy of the records."""
+    order = np.lexsort((records["episode"].numpy(), records["run"].numpy()))
+    if not (order == np.arange(order.shape[0])).all():
+        index = torch.from_numpy(order)
+        for key in RECORD_KEYS:
+            column = records.get(key)
+            column.copy_(column[index])
+    return records
+
+
+def records_to_tensors(records: TensorDict) -> dict[str, torch.Tensor]:
+    """Episode records as a plain dict of one tensor per key (:data:`RECORD_KEYS`), how
+    checkpoints hold them (``torch.load(weights_only=True)`` reads it back);
+    :func:`records_from_tensors` is the exact inverse.
 
     Examples:
-        >>> records = [{"run": 0, "seed": 2**64 - 1, "episode": 1, "frame": 7, "steps": 7, "return": 1000.0,
-        ...             "lost": 0, "caught": True, "num_cells": 70, "splits": 0}]
-        >>> records_from_tensors(records_to_tensors(records)) == records
-        True
+        >>> records = records_from_tensors({key: torch.tensor([v], dtype=_RECORD_DTYPES.get(key, torch.int64))
+        ...     for key, v in zip(RECORD_KEYS, (0, 2**64 - 1, 1, 7, 7, 1000.0, 0, True, 70, 0))})
+        >>> records_to_tensors(records)["seed"].tolist()
+        [18446744073709551615]
     """
-    columns = {}
-    for key in RECORD_KEYS:  # through NumPy: about 10x faster than torch.tensor on a list here
-        dtype = _RECORD_DTYPES.get(key, torch.int64)
-        values = np.array([record[key] for record in records], dtype=_NUMPY_DTYPES[dtype])
-        columns[key] = torch.from_numpy(values)
-    return columns
+    return {key: records.get(key) for key in RECORD_KEYS}
 
 
-def records_from_tensors(columns: dict) -> list[dict]:
-    """The episode records of :func:`records_to_tensors`'s columns.
+def records_from_tensors(columns: dict) -> TensorDict:
+    """The episode records (a TensorDict of batch ``[n]``) of :func:`records_to_tensors`'s columns.
 
     Raises:
         ValueError: naming the key, unless ``columns`` holds a 1-d tensor of the right
@@ -64,8 +106,7 @@ def records_from_tensors(columns: dict) -> list[dict]:
         if length is not None and value.shape[0] != length:
             raise ValueError(f"records[{key!r}] has {value.shape[0]} rows, records[{RECORD_KEYS[0]!r}] {length}")
         length = value.shape[0]
-    values = [columns[key].tolist() for key in RECORD_KEYS]
-    return [dict(zip(RECORD_KEYS, row)) for row in zip(*values)]
+    return TensorDict({key: columns[key] for key in RECORD_KEYS}, batch_size=[length])
 
 
 def _describe(value: Any) -> str:
@@ -74,7 +115,7 @@ def _describe(value: Any) -> str:
     return repr(value) if value is None else type(value).__name__
 
 
-def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
+def log_records(logger: Any, records: TensorDict, *, runs: bool) -> None:
     """Logs episode records as the trainer does while it learns: ``train/episode_steps``,
     ``train/episode_return``, ``train/lost``, ``map/num_cells`` and ``map/splits`` against
     the run's frame count, prefixed ``seed{s}/`` when ``runs`` (a trainer of batch ``[R, B]``).
@@ -83,23 +124,27 @@ def log_records(logger: Any, records: list[dict], *, runs: bool) -> None:
     Each scalar's points go in the records' order. A logger with a ``log_scalars(name,
     steps, values)`` method (:class:`~torchrl_stereonav.loggers.BufferedCSVLogger`) gets
     each name's points in one call; any other TorchRL logger one ``log_scalar`` a point."""
-    columns: dict[str, tuple[list, list]] = {}
-    fields = (("steps", "train/episode_steps"), ("return", "train/episode_return"), ("lost", "train/lost"),
-              ("num_cells", "map/num_cells"), ("splits", "map/splits"))  # fmt: skip
-    for record in records:
-        prefix = f"seed{record['seed']}/" if runs else ""
-        frame = record["frame"]
-        for key, name in fields:
-            steps, values = columns.setdefault(prefix + name, ([], []))
-            steps.append(frame)
-            values.append(float(record[key]))
+    if not records.numel():
+        return
+    frames = records["frame"].numpy()
+    if runs:  # each seed's rows, in the records' order (a stable sort keeps it)
+        seeds = records["seed"].numpy()
+        order = np.argsort(seeds, kind="stable")
+        kept, first = np.unique(seeds[order], return_index=True)
+        groups = [(f"seed{seed}/", rows) for seed, rows in zip(kept.tolist(), np.split(order, first[1:]))]
+        groups.sort(key=lambda group: group[1][0])  # names in the order their first point came
+    else:
+        groups = [("", np.arange(frames.shape[0]))]
     many = getattr(logger, "log_scalars", None)
-    for name, (steps, values) in columns.items():
-        if many is not None:
-            many(name, steps, values)
-        else:
-            for step, value in zip(steps, values):
-                logger.log_scalar(name, value, step=step)
+    for prefix, rows in groups:
+        steps = frames[rows].tolist()
+        for key, name in _LOGGED:
+            values = records[key].numpy()[rows].astype(np.float64).tolist()
+            if many is not None:
+                many(prefix + name, steps, values)
+            else:
+                for step, value in zip(steps, values):
+                    logger.log_scalar(prefix + name, value, step=step)
 
 
 def select_run(state: dict, run: int) -> dict:
