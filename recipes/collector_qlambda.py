@@ -46,7 +46,7 @@ from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.envs import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, run_results, test_runs, test_starts  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
-from torchrl_stereonav.stats import BOUNDS, difference_ci, summarize  # noqa: E402
+from torchrl_stereonav.stats import BOUNDS, difference_ci, summarize, summary_line  # noqa: E402
 from torchrl_stereonav.training import empty_records  # noqa: E402
 
 COMPARED = ("eval_success_rate", "steps_ratio_to_oracle", "spl")
@@ -147,13 +147,14 @@ def main(argv: list[str] | None = None) -> dict:
     results = {**figures, "difference": difference, "agree": agree, "frames": config.frames, "frames_per_robot": config.frames_per_robot}
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    for name in ("own", "collector"):
-        summary = figures[name]["summary"]
-        print(f"{name}: " + ", ".join(f"{k} {v['mean']:.3g} [{v['ci95_low']:.3g}, {v['ci95_high']:.3g}]"
-                                      for k, v in summary.items() if v["ci95_low"] is not None)
-              + f"; {figures[name]['train_seconds']:.1f} s")  # fmt: skip
-    print("collector - own: " + ", ".join(f"{k} {v['difference']:.3g} [{v['ci95_low']:.3g}, {v['ci95_high']:.3g}]"
-                                          for k, v in difference.items()) + f"; the same figure: {agree}")  # fmt: skip
+    labels = {"eval_success_rate": ("caught", ".1%"), "steps_ratio_to_oracle": ("steps/oracle", ".2f"), "spl": ("SPL", ".2f")}
+    line = {f"{name} {label}": (figures[name]["summary"].get(key), spec)
+            for key, (label, spec) in labels.items() for name in ("own", "collector")}  # fmt: skip
+    line |= {f"collector - own {label}": ({**difference[key], "mean": difference[key]["difference"]}, spec)
+             for key, (label, spec) in labels.items()}  # fmt: skip
+    seconds = sum(figures[name]["train_seconds"] for name in ("own", "collector"))
+    same = ", ".join(labels[key][0] for key in COMPARED if agree[key]) or "none"
+    print(summary_line(line, seeds=len(config.seeds), seconds=seconds) + f" (the same figure: {same})")
     return results
 
 

@@ -1,10 +1,12 @@
 """Untrained baselines on StereoNavEnv: a uniform-random policy beside the oracle.
 
-From a fixed, seeded set of random starts, measures the oracle's fewest steps to
-catch the target and what a uniform-random policy achieves within the step cap.
-These are the yardsticks later learning results are read against.
+For each seed of ``--seeds``, from a seeded set of random starts, measures the
+oracle's fewest steps to catch the target and what a uniform-random policy achieves
+within the step cap (``runs``: one row per seed; ``summary``: mean and 95% interval
+over seeds). These are the yardsticks later learning results are read against.
 
     python recipes/demo_rollout.py --out runs/demo
+    python recipes/demo_rollout.py --seeds 0-7 --out runs/demo_8
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ from tqdm import tqdm
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run, write_json
-from torchrl_stereonav.config import check_int, check_seed
+from torchrl_stereonav.config import check_int, check_seeds
 from torchrl_stereonav.oracle import plan
+from torchrl_stereonav.stats import summarize, summary_line
 
 
 @dataclass
@@ -30,29 +33,29 @@ class Config(RunOptions):
     """Demo settings (each field is a command-line option)."""
 
     out: Path = field(default=Path("runs/demo"), metadata={"help": "output directory"})
-    starts: int = field(default=100, metadata={"help": "number of random start poses"})
-    seed: int = field(default=0, metadata={"help": "seed of the starts and the random policy"})
+    starts: int = field(default=100, metadata={"help": "number of random start poses per seed"})
+    seeds: tuple[int, ...] = field(default=(0,), metadata={"help": "seeds of the starts and the random policy, e.g. 0-7"})
     env: StereoNavConfig = field(default_factory=StereoNavConfig, metadata={"help": "the task"})
 
     def __post_init__(self) -> None:
         check_int("starts", self.starts, 1)
-        check_seed("seed", self.seed)
+        self.seeds = check_seeds("seeds", self.seeds)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="demo",
-                                        resumable=False)  # fmt: skip
-    print(f"config: {config_to_dict(config)}")
-    started = time.perf_counter()
+FIGURES = ("oracle_mean_steps", "random_success_rate", "random_mean_lost_events")
 
-    env = StereoNavEnv(config.env, batch_size=[config.starts], seed=config.seed)
+
+def rollout(config: Config, seed: int, progress: bool) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """One seed: its starts, the oracle's fewest steps and the random policy's episodes.
+    Returns its results row, the oracle's steps and the random policy's (-1: not caught)."""
+    env = StereoNavEnv(config.env, batch_size=[config.starts], seed=seed)
     td = env.reset()
     oracle = plan(env.config, td["start_pose"], td["target_position"]).steps
 
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(seed)
     caught_at = torch.full((config.starts,), -1)
     lost = torch.zeros(config.starts, dtype=torch.long)
-    for t in tqdm(range(env.config.max_episode_steps), disable=not config.progress, desc="random policy"):
+    for t in tqdm(range(env.config.max_episode_steps), disable=not progress, desc=f"random policy, seed {seed}"):
         td["action"] = torch.randint(0, env.config.num_actions, env.batch_size, generator=generator)
         stepped = env.step(td)
         out = stepped["next"]
@@ -64,12 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
         td = step_mdp(stepped)
 
     success = caught_at >= 0
-    for i in range(config.starts):
-        logger.log_scalar("demo/oracle_steps", float(oracle[i]), step=i)
-        logger.log_scalar("demo/random_steps", float(caught_at[i]), step=i)
-    results = {
-        "starts": config.starts,
-        "seed": config.seed,
+    row = {
+        "seed": seed,
         "oracle_mean_steps": round(float(oracle.double().mean()), 4),
         "oracle_min_steps": int(oracle.min()),
         "oracle_max_steps": int(oracle.max()),
@@ -78,12 +77,38 @@ def main(argv: list[str] | None = None) -> dict:
             round(float(caught_at[success].double().mean()), 4) if bool(success.any()) else None
         ),
         "random_mean_lost_events": round(float(lost.double().mean()), 4),
-        "max_episode_steps": env.config.max_episode_steps,
+    }
+    return row, oracle, caught_at
+
+
+def main(argv: list[str] | None = None) -> dict:
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="demo",
+                                        resumable=False)  # fmt: skip
+    print(f"config: {config_to_dict(config)}")
+    started = time.perf_counter()
+    runs = []
+    for seed in config.seeds:
+        row, oracle, caught_at = rollout(config, seed, config.progress)
+        runs.append(row)
+        prefix = f"seed{seed}/" if len(config.seeds) > 1 else ""
+        for i in range(config.starts):
+            logger.log_scalar(f"{prefix}demo/oracle_steps", float(oracle[i]), step=i)
+            logger.log_scalar(f"{prefix}demo/random_steps", float(caught_at[i]), step=i)
+    summary = summarize(runs, FIGURES)
+    results = {
+        "starts": config.starts,
+        "seeds": list(config.seeds),
+        "runs": runs,
+        "summary": summary,
+        "max_episode_steps": config.env.max_episode_steps,
         "wall_seconds": time.perf_counter() - started,
     }
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    print(f"results: {results}")
+    print(summary_line({"oracle steps": (summary["oracle_mean_steps"], ".2f"),
+                        "random caught": (summary["random_success_rate"], ".1%"),
+                        "random lost events": (summary["random_mean_lost_events"], ".2f")},
+                       seeds=len(runs), seconds=results["wall_seconds"]))  # fmt: skip
     return results
 
 

@@ -30,7 +30,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 from torchrl_stereonav.cli import StackedOptions, config_to_dict, run_main, start_run  # noqa: E402
-from torchrl_stereonav.dqn import summary_line  # noqa: E402
+from torchrl_stereonav.stats import headline, summary_line  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig, DQNTrainer  # noqa: E402
 from torchrl_stereonav.neural.experiment import run_stacked  # noqa: E402
 
@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> dict:
     trainer = DQNTrainer(config.env, config.dqn, seeds=config.seeds, device=config.device)
     results = run_stacked(config, trainer, run, logger, method=METHOD,
                           title="DQN on (x_left, d') features, seeds as one program")  # fmt: skip
-    print(summary_line(results))
+    print(summary_line(headline(results["summary"], results["runs"]), seeds=len(results["runs"]),
+                       seconds=results["wall_seconds"]))  # fmt: skip
     return results
 
 

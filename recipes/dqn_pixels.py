@@ -32,8 +32,9 @@ from torchrl.modules import MLP, ConvNet  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
-from torchrl_stereonav.dqn import DQNRecipeConfig, run_seeds, summary_line, test_network, train_dqn  # noqa: E402
+from torchrl_stereonav.dqn import DQNRecipeConfig, run_seeds, test_network, train_dqn  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig  # noqa: E402
+from torchrl_stereonav.stats import headline, summary_line  # noqa: E402
 from torchrl_stereonav.transforms import DownsampleImage  # noqa: E402
 
 IMAGES = ["pixels_left", "pixels_right"]
@@ -113,7 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"config: {config_to_dict(config)}")
     results = run_seeds(config, run_dir, lambda seed: train_and_test(config, seed, logger), method=METHOD,
                         title="DQN on stereo pixels", logger=logger)  # fmt: skip
-    print(summary_line(results))
+    print(summary_line(headline(results["summary"], results["runs"]), seeds=len(results["runs"]),
+                       seconds=results["wall_seconds"]))  # fmt: skip
     return results
 
 

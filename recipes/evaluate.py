@@ -38,7 +38,7 @@ from tqdm import tqdm
 from torchrl_stereonav.cli import check_logger, config_to_dict, parse_config, run_main, start_logger, write_json
 from torchrl_stereonav.config import EvalConfig, ExperimentConfig, check_int
 from torchrl_stereonav.experiment import test_runs, test_starts
-from torchrl_stereonav.stats import summarize
+from torchrl_stereonav.stats import headline, summarize, summary_line
 from torchrl_stereonav.training import trainer_from_checkpoints
 
 FIGURES = ("success_rate", "mean_steps", "steps_ratio_to_oracle", "spl", "cells")
@@ -172,9 +172,8 @@ def main(argv: list[str] | None = None) -> dict:
     results["failures"] = {kind: sum(r["failures"][kind] for r in runs) for kind in runs[0]["failures"]}
     write_json(out, results)
     logger.flush()
-    print(f"{len(runs)} seeds on {config.eval.starts} starts (seed {config.eval.seed}): caught "
-          f"{interval(results['summary']['success_rate'], '.1%')}, steps/oracle "
-          f"{interval(results['summary']['steps_ratio_to_oracle'], '.2f')} -> {out}")  # fmt: skip
+    print(summary_line(headline(results["summary"], runs, success="success_rate"), seeds=len(runs),
+                       seconds=results["wall_seconds"]) + f" ({config.eval.starts} starts of seed {config.eval.seed}) -> {out}")  # fmt: skip
     return results
 
 
@@ -200,13 +199,6 @@ def draw(config: Config, env_config, starts, actions, seed: int, max_steps: int)
         path = replay(env_config.replace(max_episode_steps=max_steps), starts[k : k + 1], actions[k : k + 1],
                       from_pixels=True)[0]  # fmt: skip
         animate_test(env_config.arena_size, target, path, config.run / f"test_{k}.gif", title=f"seed {seed}, test {k}:")
-
-
-def interval(figure: dict, spec: str) -> str:
-    """``mean [low, high]`` of a :func:`~torchrl_stereonav.stats.mean_ci` figure."""
-    if figure["ci95_low"] is None:
-        return format(figure["mean"], spec)
-    return f"{figure['mean']:{spec}} [{figure['ci95_low']:{spec}}, {figure['ci95_high']:{spec}}]"
 
 
 if __name__ == "__main__":

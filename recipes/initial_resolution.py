@@ -39,7 +39,7 @@ from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig, ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, resumed_stage, test_runs, test_starts, train_episodes  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
-from torchrl_stereonav.stats import figure_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci, summary_line  # noqa: E402
 
 
 @dataclass
@@ -195,9 +195,10 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    final = {f"{name}/{k}": round(v[-1]["mean_steps"]["mean"], 1) for name, by_segments in summary.items()
+    final = {f"{name} {k}x": (v[-1]["mean_steps"], ".1f") for name, by_segments in summary.items()
              for k, v in by_segments.items()}  # fmt: skip
-    print(f"mean steps after {config.episodes[-1]} episodes: {final}; wall {results['wall_seconds']:.0f} s")
+    print(summary_line(final, seeds=len(config.seeds), seconds=results["wall_seconds"])
+          + f" (mean steps after {config.episodes[-1]} episodes; preset, x segments)")  # fmt: skip
     return results
 
 

@@ -38,7 +38,8 @@ from torchrl.envs import RewardScaling  # noqa: E402
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run  # noqa: E402
 from torchrl_stereonav.config import BEST_STATIC, AgentConfig, EvalConfig, check_device, check_int, check_real, check_seeds  # noqa: E402
-from torchrl_stereonav.dqn import StateFeatures, run_seeds, summary_line, test_network  # noqa: E402
+from torchrl_stereonav.dqn import StateFeatures, run_seeds, test_network  # noqa: E402
+from torchrl_stereonav.stats import headline, summary_line  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer  # noqa: E402
 
 NETWORK = BEST_STATIC.replace(alpha=1e-3, alpha_visits=None)
@@ -100,7 +101,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"config: {config_to_dict(config)}")
     results = run_seeds(config, run_dir, lambda seed: train_and_test(config, seed), method=METHOD,
                         title="Watkins Q(lambda) on an MLP (the paper's loop)", logger=logger)  # fmt: skip
-    print(summary_line(results))
+    print(summary_line(headline(results["summary"], results["runs"]), seeds=len(results["runs"]),
+                       seconds=results["wall_seconds"]))  # fmt: skip
     return results
 
 

@@ -3,8 +3,9 @@
 Draws the arena with the robot, its field of view, the catch zone and the
 target (a), and the simulated left (b) and right (c) images from the env's
 pixels, with the measured x_left / x_right marked. Writes config.json,
-results.json (the physical state and the width recovered by eq. 6), the TorchRL
-CSV logs and scene.png to ``--out``.
+results.json (``runs``: per seed of ``--seeds``, the physical state and the width
+recovered by eq. 6), the TorchRL CSV logs and scene.png (scene_seed{s}.png with
+several seeds) to ``--out``.
 
     python recipes/scene.py --out runs/scene
 """
@@ -29,8 +30,9 @@ from tensordict import TensorDict  # noqa: E402
 
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, run_main, start_run, write_json  # noqa: E402
-from torchrl_stereonav.config import check_seed  # noqa: E402
+from torchrl_stereonav.config import check_seeds  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.stats import summary_line  # noqa: E402
 from torchrl_stereonav.geometry import estimate_width, pseudo_disparity_model  # noqa: E402
 
 
@@ -40,25 +42,23 @@ class Config(RunOptions):
 
     out: Path = field(default=Path("runs/scene"), metadata={"help": "output directory"})
     pose: tuple[float, ...] = field(default=(1.1, 1.4, 0.45), metadata={"help": "robot x y heading"})
-    seed: int = field(default=0, metadata={"help": "env seed (unused with a given pose)"})
+    seeds: tuple[int, ...] = field(default=(0,), metadata={
+        "help": "env seeds, one scene each (they draw the target with --env.random-target; else every scene is alike)"})
     env: StereoNavConfig = field(default_factory=StereoNavConfig, metadata={"help": "the task"})
 
     def __post_init__(self) -> None:
-        check_seed("seed", self.seed)
+        self.seeds = check_seeds("seeds", self.seeds)
         if len(self.pose) != 3:
             raise ValueError(f"pose must be three numbers (x y heading), got {self.pose}")
         # The env says whether the target is wholly in view from it (before anything is written).
-        StereoNavEnv(self.env, seed=self.seed).reset(TensorDict({"start_pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
-                                           set_state=True)  # fmt: skip
+        for seed in self.seeds:
+            StereoNavEnv(self.env, seed=seed).reset(TensorDict({"start_pose": torch.tensor(self.pose, dtype=torch.float64)}, []),
+                                                    set_state=True)  # fmt: skip
 
 
-def main(argv: list[str] | None = None) -> dict:
-    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="scene",
-                                        resumable=False)  # fmt: skip
-    print(f"config: {config_to_dict(config)}")
-    started = time.perf_counter()
-
-    env = StereoNavEnv(config.env.replace(from_pixels=True), seed=config.seed)
+def scene(config: Config, seed: int, path: Path) -> dict:
+    """Seed ``seed``'s scene drawn to ``path`` (unless ``--no-figures``); returns its figures."""
+    env = StereoNavEnv(config.env.replace(from_pixels=True), seed=seed)
     pose = torch.tensor(config.pose, dtype=torch.float64)
     td = env.reset(TensorDict({"start_pose": pose}, []), set_state=True)
     cfg, rig = env.config, env.rig
@@ -97,12 +97,13 @@ def main(argv: list[str] | None = None) -> dict:
         axi.set_title(f"{title}: {column} = {int(td[column])}")
         axi.set_xlabel("column (px)")
     if config.figures:
-        save_figure(fig, config.out / "scene.png")
+        save_figure(fig, path)
     else:
         plt.close(fig)
 
     depth = rig.focal * rig.baseline / float(td["disparity"])
-    results = {
+    return {
+        "seed": seed,
         "pose": config.pose,
         "target_position": [tx, ty],
         "x_left": int(td["x_left"]),
@@ -116,13 +117,28 @@ def main(argv: list[str] | None = None) -> dict:
         ),
         "target_width_m": cfg.target_width,
         "focal_px": rig.focal,
-        "wall_seconds": time.perf_counter() - started,
     }
-    for key in ("x_left", "x_right", "pseudo_disparity", "disparity"):
-        logger.log_scalar(f"scene/{key}", float(results[key]), step=0)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    config, logger, run_dir = start_run(Config, argv, description=__doc__.splitlines()[0], exp_name="scene",
+                                        resumable=False)  # fmt: skip
+    print(f"config: {config_to_dict(config)}")
+    started = time.perf_counter()
+    runs = []
+    for seed in config.seeds:
+        name = "scene.png" if len(config.seeds) == 1 else f"scene_seed{seed}.png"
+        runs.append(scene(config, seed, config.out / name))
+        prefix = f"seed{seed}/" if len(config.seeds) > 1 else ""
+        for key in ("x_left", "x_right", "pseudo_disparity", "disparity"):
+            logger.log_scalar(f"{prefix}scene/{key}", float(runs[-1][key]), step=0)
+    results = {"runs": runs, "wall_seconds": time.perf_counter() - started}
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    print(f"results: {results}")
+    first = runs[0]
+    print(summary_line({"x_left": (first["x_left"], "d"), "x_right": (first["x_right"], "d"),
+                        "d'": (first["pseudo_disparity"], "d"), "width by eq. 6 (m)": (first["width_estimate_eq6_m"], ".4f")},
+                       seeds=len(runs), seconds=results["wall_seconds"]) + (" (the first seed)" if len(runs) > 1 else ""))  # fmt: skip
     return results
 
 

@@ -49,7 +49,7 @@ from torchrl_stereonav.experiment import (  # noqa: E402
     SUMMARY_KEYS, build_trainer, run_results, test_runs, test_starts, train_episodes,
 )  # fmt: skip
 from torchrl_stereonav.plotting import plot_state_map, save_figure  # noqa: E402
-from torchrl_stereonav.stats import mean_ci, summarize  # noqa: E402
+from torchrl_stereonav.stats import headline, mean_ci, summarize, summary_line  # noqa: E402
 from torchrl_stereonav.training import save_checkpoint  # noqa: E402
 
 
@@ -126,8 +126,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json(config.out / "results.json", results)
     run_dir.complete()
-    print("summary: " + ", ".join(f"{k} {v['mean']:.3g}" for k, v in summary.items()))
-    print(f"wall seconds: {results['wall_seconds']:.1f}")
+    print(summary_line({**headline(summary, runs), "new cells": (summary["new_cells"], ".1f")}, seeds=len(runs),
+                       seconds=results["wall_seconds"]))  # fmt: skip
     return results
 
 

@@ -38,6 +38,7 @@ from tqdm import tqdm  # noqa: E402
 from torchrl_stereonav.cli import RunOptions, config_to_dict, parse_config, run_main, start_run, write_json  # noqa: E402
 from torchrl_stereonav.config import check_int  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
+from torchrl_stereonav.stats import summary_line  # noqa: E402
 from torchrl_stereonav.sweep import (  # noqa: E402
     DEFAULT_METRICS, InProcessEngine, RayEngine, load_variants, override_args, plan_cells, plot_summary,
     summarize_rows, write_tables,
@@ -158,7 +159,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     write_json(run_dir.path / "sweep.json", results)
     run_dir.complete()
-    print(f"{len(cells)} cells, {len(rows)} rows, {results['wall_seconds']:.1f} s ({engine.name})")
+    print(summary_line({"cells": (len(cells), "d"), "rows": (len(rows), "d")}, seeds=len(config.seeds),
+                       seconds=results["wall_seconds"]) + f" ({engine.name})")  # fmt: skip
     return {**results, "rows": rows, "summary": summary}
 
 

@@ -37,7 +37,7 @@ from torchrl_stereonav.config import ExperimentConfig, check_int  # noqa: E402
 from torchrl_stereonav.experiment import build_trainer, test_runs, train_episodes  # noqa: E402
 from torchrl_stereonav.oracle import plan  # noqa: E402
 from torchrl_stereonav.plotting import save_figure  # noqa: E402
-from torchrl_stereonav.stats import figure_ci  # noqa: E402
+from torchrl_stereonav.stats import figure_ci, summary_line  # noqa: E402
 from torchrl_stereonav.training import evaluation_starts  # noqa: E402
 from torchrl_stereonav.transforms import WidthEquivalence  # noqa: E402
 
@@ -140,8 +140,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = results(summary, complete=True)
     write_json(config.out / "results.json", out)
     run_dir.complete()
-    brief = {w: {m: round(r[m]["mean_steps"]["mean"], 1) for m in MODES} for w, r in summary.items()}
-    print(f"mean steps over seeds: {brief}")
+    steps = {f"{float(w) * 100:g} cm {mode}": (r[mode]["mean_steps"], ".1f") for w, r in summary.items() for mode in MODES}
+    print(summary_line(steps, seeds=len(config.seeds), seconds=out["wall_seconds"]) + " (mean steps)")
     return out
 
 

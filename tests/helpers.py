@@ -48,6 +48,16 @@ def same_records(a, b) -> bool:
             and all(a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]) for k in a.keys()))  # fmt: skip
 
 
+def summary_of(stdout: str, seeds: int) -> str:
+    """A recipe's last line, checked to be its summary line
+    (:func:`~torchrl_stereonav.stats.summary_line`): ``summary: name figure, ..., N seeds, X s``."""
+    import re
+
+    last = stdout.strip().splitlines()[-1]
+    assert re.match(rf"summary: (.+ \S+(?: \[\S+, \S+\])?, )+{seeds} seeds?, \d+\.\d s", last), last
+    return last
+
+
 def run_recipe(name: str, *args: str) -> None:
     """``python recipes/name args``, in this process (:func:`torchrl_stereonav.sweep.run_script`)."""
     run_script(RECIPES / name, args)

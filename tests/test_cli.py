@@ -17,7 +17,6 @@ from torchrl_stereonav.config import BEST, ExperimentConfig
 RECIPES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "recipes").glob("*.py")
                  if not p.name.startswith("_"))  # fmt: skip
 WITH_AGENT = {"state_map", "initial_resolution", "width_transfer", "collector_qlambda"}
-WITH_SEEDS = WITH_AGENT | {"dqn_features", "dqn_pixels", "ppo", "qlambda_network", "sweep", "evaluate"}
 WITH_ENV = WITH_AGENT | {"dqn_features", "dqn_pixels", "ppo", "qlambda_network", "scene", "demo_rollout"}
 
 
@@ -46,14 +45,14 @@ def help_entries(name: str, monkeypatch) -> dict[str, str]:
 
 
 def test_the_recipes_are_the_ones_this_file_knows():
-    assert set(RECIPES) == WITH_SEEDS | WITH_ENV
+    assert set(RECIPES) == WITH_ENV | {"sweep", "evaluate"}
 
 
 @pytest.mark.parametrize("name", RECIPES)
 def test_every_option_shows_help_text_and_a_default(name, monkeypatch):
     entries = help_entries(name, monkeypatch)
     names = option_names(recipe(name).Config)
-    assert "logger" in names and ("seeds" in names) == (name in WITH_SEEDS)
+    assert "logger" in names and "seeds" in names and "seed" not in names  # --seeds in every recipe
     assert ("preset" in names) == (name in WITH_AGENT) and ("env.max_episode_steps" in names) == (name in WITH_ENV)
     for option in names:
         flag = "--" + option.replace("_", "-")

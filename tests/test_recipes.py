@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from helpers import RECIPES, run_recipe
+from helpers import RECIPES, run_recipe, summary_of
 from torchrl_stereonav.config import PRESETS
 
 
@@ -22,12 +22,16 @@ def test_demo_rollout(tmp_path: Path, capsys: pytest.CaptureFixture):
     results = json.loads((out / "results.json").read_text())
     config = json.loads((out / "config.json").read_text())
     assert config["starts"] == 12 and config["env"]["max_episode_steps"] == 30
-    assert results["starts"] == 12
-    assert 1 <= results["oracle_min_steps"] <= results["oracle_mean_steps"] <= results["oracle_max_steps"]
-    assert 0.0 <= results["random_success_rate"] <= 1.0
+    assert results["starts"] == 12 and results["seeds"] == [0] and len(results["runs"]) == 1
+    (run,) = results["runs"]
+    assert 1 <= run["oracle_min_steps"] <= run["oracle_mean_steps"] <= run["oracle_max_steps"]
+    assert 0.0 <= run["random_success_rate"] <= 1.0
+    assert results["summary"]["random_success_rate"]["mean"] == run["random_success_rate"]
     assert results["wall_seconds"] > 0
     assert any(out.rglob("*.csv")), "the TorchRL CSV logger wrote no metrics"
-    assert "config:" in capsys.readouterr().out
+    stdout = capsys.readouterr().out
+    assert "config:" in stdout
+    assert summary_of(stdout, 1).startswith(f"summary: oracle steps {run['oracle_mean_steps']:.2f}, random caught ")
 
 
 def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
@@ -55,6 +59,8 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
     assert mean["n"] == 3 and mean["mean"] == pytest.approx(sum(r["eval_mean_steps"] for r in runs) / 3)
     assert mean["ci95_low"] <= mean["mean"] <= mean["ci95_high"]
     assert results["wall_seconds"] > 0
+    caught = results["summary"]["eval_success_rate"]
+    assert f"summary: caught {caught['mean']:.1%} [{caught['ci95_low']:.1%}, " in summary_of(capsys.readouterr().out, 3)
     for figure in ("state_map.png", "learning_curve.png"):
         assert (out / figure).stat().st_size > 5000, figure
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["seed3.pt", "seed5.pt", "seed6.pt"]
@@ -108,7 +114,7 @@ def test_state_map_recipe(tmp_path: Path, capsys: pytest.CaptureFixture):
 def test_scene_recipe(tmp_path: Path):
     out = tmp_path / "scene"
     run_recipe("scene.py", "--out", str(out))
-    results = json.loads((out / "results.json").read_text())
+    (results,) = json.loads((out / "results.json").read_text())["runs"]
     assert results["pseudo_disparity"] == results["x_left"] - results["x_right"]
     assert abs(results["pseudo_disparity"] - results["pseudo_disparity_eq4"]) <= 1.0
     assert abs(results["width_estimate_eq6_m"] - results["target_width_m"]) < 0.01

@@ -27,7 +27,7 @@ from torchrl_stereonav.neural.dqn import DQNConfig
 from torchrl_stereonav.neural.observation import scale_physical_state
 
 __all__ = ["SUMMARY_KEYS", "DQNRecipeConfig", "StateFeatures", "dqn_results", "plot_catches", "run_seeds",
-           "summary_line", "test_network", "train_dqn"]
+           "test_network", "train_dqn"]
 
 
 @dataclass
@@ -167,32 +167,6 @@ def plot_catches(curves: dict[int, list[tuple[int, float]]], path: Path, title: 
     if len(curves) <= 10:
         ax.legend(fontsize="small")
     save_figure(fig, path)
-
-
-def summary_line(results: dict) -> str:
-    """One line of a network recipe's results: caught share, steps / oracle and SPL, each the
-    mean [95% interval] over seeds, the worst seed's caught share and the seed count.
-
-    Examples:
-        >>> runs = [{"eval_success_rate": r, "steps_ratio_to_oracle": 1.5, "spl": 0.8, "eval_mean_steps": 9.0,
-        ...          "train_catches": 5} for r in (1.0, 0.9, 0.8)]
-        >>> from torchrl_stereonav.stats import summarize
-        >>> summary_line({"summary": summarize(runs, SUMMARY_KEYS), "runs": runs})
-        'summary: caught % 90.0 [80.0, 100.0], worst seed 80%, steps/oracle 1.50 [1.50, 1.50], SPL 0.80 [0.80, 0.80], 3 seeds'
-    """
-    summary = results["summary"]
-
-    def figure(key: str, scale: float = 1.0, digits: int = 2) -> str:
-        entry = summary.get(key)
-        if entry is None:
-            return "n/a"
-        low, high = entry["ci95_low"], entry["ci95_high"]
-        interval = "" if low is None else f" [{low * scale:.{digits}f}, {high * scale:.{digits}f}]"
-        return f"{entry['mean'] * scale:.{digits}f}{interval}"
-
-    worst = min(r["eval_success_rate"] for r in results["runs"])
-    return (f"summary: caught % {figure('eval_success_rate', 100, 1)}, worst seed {worst * 100:.0f}%, "
-            f"steps/oracle {figure('steps_ratio_to_oracle')}, SPL {figure('spl')}, {len(results['runs'])} seeds")
 
 
 def train_dqn(

@@ -23,12 +23,13 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["BOUNDS", "difference_ci", "figure_ci", "iqm_ci", "mean_ci", "performance_profile", "summarize",
+__all__ = ["BOUNDS", "difference_ci", "figure_ci", "headline", "interval", "iqm_ci", "mean_ci", "performance_profile", "summarize", "summary_line",
            "t_quantile_975"]
 
 BOUNDS: dict[str, tuple[float, float]] = {
     "eval_success_rate": (0.0, 1.0),
     "success_rate": (0.0, 1.0),
+    "random_success_rate": (0.0, 1.0),
     "spl": (0.0, 1.0),
     "train_success_rate_last_50": (0.0, 1.0),
     "caught": (0.0, 1.0),
@@ -191,6 +192,53 @@ def summarize(runs: Sequence[dict], keys: Sequence[str]) -> dict:
         if values:
             summary[key] = {**figure_ci(key, values), **iqm_ci(values)}
     return summary
+
+
+def interval(figure: dict | float | None, spec: str) -> str:
+    """``mean [low, high]`` of a :func:`mean_ci` figure formatted with ``spec`` (the mean
+    alone where the interval is None); a plain number formatted alone; None as ``n/a``.
+
+    Examples:
+        >>> interval(mean_ci([1.0, 2.0, 3.0]), ".2f"), interval(mean_ci([3.0]), ".2f"), interval(7, "d")
+        ('2.00 [-0.48, 4.48]', '3.00', '7')
+    """
+    if figure is None:
+        return "n/a"
+    if not isinstance(figure, dict):
+        return format(figure, spec)
+    if figure.get("ci95_low") is None:
+        return format(figure["mean"], spec)
+    return f"{figure['mean']:{spec}} [{figure['ci95_low']:{spec}}, {figure['ci95_high']:{spec}}]"
+
+
+def summary_line(figures: dict[str, tuple[dict | float | None, str]], *, seeds: int, seconds: float | None = None) -> str:
+    """The one line every recipe ends with: ``summary: name mean [low, high], ..., N seeds, X.X s``.
+
+    ``figures`` maps each name to ``(figure, spec)``, written by :func:`interval`.
+
+    Examples:
+        >>> caught = mean_ci([1.0, 0.9, 0.8], bounds=(0, 1))  # a bootstrap interval inside [0, 1]
+        >>> summary_line({"caught": (caught, ".0%"), "worst seed": (0.8, ".0%")}, seeds=3, seconds=1.25)
+        'summary: caught 90% [80%, 100%], worst seed 80%, 3 seeds, 1.2 s'
+    """
+    parts = [f"{name} {interval(figure, spec)}" for name, (figure, spec) in figures.items()]
+    parts.append(f"{seeds} seed{'s' if seeds != 1 else ''}")
+    if seconds is not None:
+        parts.append(f"{seconds:.1f} s")
+    return "summary: " + ", ".join(parts)
+
+
+def headline(summary: dict, runs: Sequence[dict], *, success: str = "eval_success_rate") -> dict:
+    """The figures a learning recipe's :func:`summary_line` leads with: the caught share
+    (``summary[success]``) and the worst seed's, steps over the oracle's and SPL.
+
+    Examples:
+        >>> runs = [{"eval_success_rate": r, "steps_ratio_to_oracle": 1.5, "spl": 0.8} for r in (1.0, 0.9, 0.8)]
+        >>> summary_line(headline(summarize(runs, ("eval_success_rate", "steps_ratio_to_oracle", "spl")), runs), seeds=3)
+        'summary: caught 90.0% [80.0%, 100.0%], worst seed 80.0%, steps/oracle 1.50 [1.50, 1.50], SPL 0.80 [0.80, 0.80], 3 seeds'
+    """
+    return {"caught": (summary.get(success), ".1%"), "worst seed": (min(r[success] for r in runs), ".1%"),
+            "steps/oracle": (summary.get("steps_ratio_to_oracle"), ".2f"), "SPL": (summary.get("spl"), ".2f")}
 
 
 def performance_profile(scores: Sequence[float], thresholds: Sequence[float]) -> list[float]:
