@@ -113,7 +113,7 @@ def tiny(*extra: str) -> tuple[str, ...]:
 
 
 def dqn(*extra: str) -> tuple[str, ...]:
-    return ("--seeds", "0", "--dqn.frames", "128", "--dqn.envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
+    return ("--seeds", "0", "--frames", "128", "--dqn.envs", "2", "--dqn.batch_size", "16", "--eval.starts", "2",
             "--no-progress", "--no-figures", *extra)  # fmt: skip
 
 
@@ -515,7 +515,7 @@ def cases() -> list[Case]:
           recipe("initial_resolution.py", "--seeds", "0", "--preset", "fast", "--no-progress"), ("preset",)),
         c("recipe", "dqn_features --eval.starts 0", recipe("dqn_features.py", *dqn("--eval.starts", "0")),
           ("starts",)),  # fmt: skip
-        c("recipe", "dqn_features --dqn.frames 0", recipe("dqn_features.py", *dqn("--dqn.frames", "0")), ("frames",)),
+        c("recipe", "dqn_features --frames 0", recipe("dqn_features.py", *dqn("--frames", "0")), ("frames",)),
         c("recipe", "dqn_features --device cuda", recipe("dqn_features.py", *dqn("--device", "cuda")), ("device",)),
         c("recipe", "dqn_pixels --dqn.buffer_size 0", recipe("dqn_pixels.py", *dqn("--dqn.buffer_size", "0")),
           ("buffer_size",)),  # fmt: skip

@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
         "dqn_stacked": stacked(args.frames, args.seeds),
     }
     if args.recipe:
-        result["dqn_recipe"] = recipe_process("dqn_features", args.seeds, "--dqn.frames", str(args.frames))
+        result["dqn_recipe"] = recipe_process("dqn_features", args.seeds, "--frames", str(args.frames))
         result["ppo_recipe"] = recipe_process("ppo", args.seeds)
         result["ppo_pixels_recipe"] = recipe_process("ppo", args.seeds, "--ppo.observation", "pixels")
     if args.reference_seeds:

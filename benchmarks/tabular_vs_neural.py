@@ -94,11 +94,11 @@ def main(argv: list[str] | None = None) -> dict:
     dqn_frames = math.ceil(frames / DQNConfig.frames_per_batch) * DQNConfig.frames_per_batch
     ppo_equal = math.ceil(frames / PPOConfig.frames_per_batch) * PPOConfig.frames_per_batch
     runs = {
-        "dqn_features_equal": (dqn_features, ["--dqn.frames", str(dqn_frames)], dqn_frames),
-        "ppo_features_equal": (ppo, ["--ppo.frames", str(ppo_equal)], ppo_equal),
-        "dqn_features": (dqn_features, ["--dqn.frames", str(args.dqn_frames)], args.dqn_frames),
-        "ppo_features": (ppo, ["--ppo.frames", str(args.ppo_frames)], args.ppo_frames),
-        "ppo_pixels": (ppo, ["--ppo.frames", str(args.ppo_frames), "--ppo.observation", "pixels"], args.ppo_frames),
+        "dqn_features_equal": (dqn_features, ["--frames", str(dqn_frames)], dqn_frames),
+        "ppo_features_equal": (ppo, ["--frames", str(ppo_equal)], ppo_equal),
+        "dqn_features": (dqn_features, ["--frames", str(args.dqn_frames)], args.dqn_frames),
+        "ppo_features": (ppo, ["--frames", str(args.ppo_frames)], args.ppo_frames),
+        "ppo_pixels": (ppo, ["--frames", str(args.ppo_frames), "--ppo.observation", "pixels"], args.ppo_frames),
     }
     for name, (recipe, options, budget) in runs.items():
         results = recipe.main(["--out", str(args.runs / name), "--seeds", *seeds, *options, *common])

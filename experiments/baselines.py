@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> dict:
         frames = round(table[budget_of]["train_frames"]["mean"])
         seeds_arg = [str(s) for s in parse_seeds(args.dqn_seeds)]
         result = dqn_features.main(["--out", str(args.sweep_out / name), "--seeds", *seeds_arg,
-                                    "--dqn.frames", str(frames), "--no-progress", "--overwrite"])  # fmt: skip
+                                    "--frames", str(frames), "--no-progress", "--overwrite"])  # fmt: skip
         table[name] = {"changes": {"recipe": "dqn_features", "frames": frames, "budget_of": budget_of},
                        **row(result["runs"], result["wall_seconds"], None)}  # fmt: skip
     result = {"benchmark": "baselines", "sweep": str(args.sweep_out), "seeds": list(seeds),

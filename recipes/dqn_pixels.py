@@ -69,7 +69,7 @@ def image_pipeline(factor: int) -> Compose:
 
 
 def train_and_test(config: Config, seed: int, logger) -> tuple[dict, list, float]:
-    """One seed: DQN on the images for ``config.dqn.frames`` steps, then the greedy tests."""
+    """One seed: DQN on the images for ``config.dqn.frames`` steps (``--frames``), then the greedy tests."""
     started = time.perf_counter()
     torch.manual_seed(seed)
     device = torch.device(config.device)

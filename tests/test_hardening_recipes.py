@@ -131,7 +131,7 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("initial_resolution.py", ["--segments", "400"]),
         ("initial_resolution.py", ["--agent.n_x", "20"]),  # segments set n_x: refused, not overridden
         ("dqn_features.py", ["--eval.starts", "0"]),
-        ("dqn_features.py", ["--dqn.frames", "0"]),
+        ("dqn_features.py", ["--frames", "0"]),
         ("dqn_features.py", ["--dqn.lr", "nan"]),
         ("dqn_features.py", ["--device", "cuda:7"]),
         ("dqn_features.py", ["--dqn.observation", "pixels"]),  # without --env.pixel_block
@@ -156,7 +156,7 @@ def test_bad_options_are_refused_before_anything_is_written(tmp_path, capsys, re
 
 
 def test_dqn_resume_mid_run_gives_the_uninterrupted_run(tmp_path, monkeypatch):
-    args = ["--seeds", "0-2", "--dqn.frames", "512", "--dqn.envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
+    args = ["--seeds", "0-2", "--frames", "512", "--dqn.envs", "4", "--dqn.batch_size", "32", "--eval.starts", "4",
             "--no-progress", "--no-figures", "--checkpoint-seconds", "0"]  # fmt: skip
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     run_recipe("dqn_features.py", "--out", str(whole), *args)

@@ -201,7 +201,7 @@ def test_width_transfer_recipe(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
 
 def test_dqn_features_recipe_trains_its_seeds_as_one_program(tmp_path: Path):
     out = tmp_path / "dqn"
-    run_recipe("dqn_features.py", "--out", str(out), "--seeds", "0-1", "--dqn.frames", "512", "--dqn.envs", "4",
+    run_recipe("dqn_features.py", "--out", str(out), "--seeds", "0-1", "--frames", "512", "--dqn.envs", "4",
                "--dqn.batch_size", "32", "--eval.starts", "4", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     runs = results["runs"]
@@ -221,7 +221,7 @@ def test_dqn_features_recipe_trains_its_seeds_as_one_program(tmp_path: Path):
 @pytest.mark.parametrize("observation", ["features", "pixels"])
 def test_ppo_recipe_trains_its_seeds_as_one_program(tmp_path: Path, observation):
     out = tmp_path / "ppo"
-    run_recipe("ppo.py", "--out", str(out), "--seeds", "3-4", "--ppo.frames", "256", "--ppo.envs", "8",
+    run_recipe("ppo.py", "--out", str(out), "--seeds", "3-4", "--frames", "256", "--ppo.envs", "8",
                "--ppo.frames-per-batch", "128", "--ppo.minibatch-size", "64", "--ppo.observation", observation,
                "--eval.starts", "3", "--no-progress", "--no-figures")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
@@ -261,7 +261,7 @@ def test_dqn_pixels_recipe(tmp_path: Path):
     out = tmp_path / "dqn_pixels"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--dqn.frames", "128", "--dqn.envs", "4",
+        run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--frames", "128", "--dqn.envs", "4",
                    "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
     assert not [w for w in caught if "InitTracker" in str(w.message)]
     results = json.loads((out / "results.json").read_text())

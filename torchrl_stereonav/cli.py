@@ -87,16 +87,22 @@ def _registry() -> ConstructorRegistry:
 
 
 def _options(cls: type, prefix: str = "") -> dict[str, Any]:
-    """``{dotted name: type hint}`` of every init field of ``cls``, nested dataclasses expanded."""
-    hints = typing.get_type_hints(cls)
+    """``{dotted name: type hint}`` of every init field of ``cls``, nested dataclasses
+    expanded; a field marked ``tyro.conf.arg(prefix_name=False)`` (a learner's ``frames``:
+    :data:`~torchrl_stereonav.neural.trainer.BUDGET`) goes by its own name, as tyro shows it."""
+    hints = typing.get_type_hints(cls, include_extras=True)
     options: dict[str, Any] = {}
     for field in dataclasses.fields(cls):
         if not field.init:
             continue
-        if dataclasses.is_dataclass(hints[field.name]):
-            options.update(_options(hints[field.name], f"{prefix}{field.name}."))
+        hint, marks = hints[field.name], ()
+        if typing.get_origin(hint) is typing.Annotated:
+            hint, *marks = typing.get_args(hint)
+        if dataclasses.is_dataclass(hint):
+            options.update(_options(hint, f"{prefix}{field.name}."))
         else:
-            options[f"{prefix}{field.name}"] = hints[field.name]
+            own = any(getattr(mark, "prefix_name", None) is False for mark in marks)
+            options[field.name if own else f"{prefix}{field.name}"] = hint
     return options
 
 

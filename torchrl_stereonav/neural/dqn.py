@@ -30,7 +30,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Annotated, Any, Sequence
 
 import numpy as np
 import torch
@@ -43,7 +43,7 @@ from torchrl_stereonav.config import check_choice, check_int, check_real
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.neural.stacked import StackedMLP, StackedQValue
-from torchrl_stereonav.neural.trainer import StackedTrainer, _to_cpu, check_learner, replace_fields
+from torchrl_stereonav.neural.trainer import BUDGET, StackedTrainer, _to_cpu, check_learner, replace_fields
 
 __all__ = ["DQNConfig", "StackedDQN", "DQNTrainer", "TARGET_UPDATES", "LOSSES"]
 
@@ -65,7 +65,8 @@ class DQNConfig:
     and twice the frames measured no better (docs/reproduction.md).
 
     Attributes:
-        frames: environment steps per seed (all its robots together).
+        frames: environment steps per seed (all its robots together); ``--frames`` on the
+            command line, the budget's name in every recipe.
         envs: robots per seed, stepped together.
         frames_per_batch: steps per seed between two rounds of updates (a multiple of ``envs``).
         updates_per_batch: gradient steps per round.
@@ -91,7 +92,7 @@ class DQNConfig:
             images, read through their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`).
     """
 
-    frames: int = 22_016
+    frames: Annotated[int, BUDGET] = 22_016
     envs: int = 8
     frames_per_batch: int = 64
     updates_per_batch: int = 4

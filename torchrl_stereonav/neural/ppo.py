@@ -21,7 +21,7 @@ float rounding (tested).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Annotated, Sequence
 
 import numpy as np
 import torch
@@ -36,7 +36,7 @@ from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM, stream
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.neural.dqn import clip_per_seed
 from torchrl_stereonav.neural.stacked import StackedQValue
-from torchrl_stereonav.neural.trainer import StackedTrainer, _to_cpu, check_learner, replace_fields
+from torchrl_stereonav.neural.trainer import BUDGET, StackedTrainer, _to_cpu, check_learner, replace_fields
 
 __all__ = ["PPOConfig", "PPOTrainer"]
 
@@ -57,7 +57,8 @@ class PPOConfig:
     its policies stepping 6 inches only (docs/reproduction.md).
 
     Attributes:
-        frames: environment steps per seed (all its robots together).
+        frames: environment steps per seed (all its robots together); ``--frames`` on the
+            command line, the budget's name in every recipe.
         envs: robots per seed, stepped together.
         frames_per_batch: steps per seed between two rounds of updates (a multiple of ``envs``).
         epochs: passes over each batch.
@@ -75,7 +76,7 @@ class PPOConfig:
             images, read through their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`).
     """
 
-    frames: int = 131_072
+    frames: Annotated[int, BUDGET] = 131_072
     envs: int = 64
     frames_per_batch: int = 2048
     epochs: int = 4

@@ -15,6 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+import tyro
 from tensordict import TensorDict
 
 from torchrl_stereonav._checks import check_tensor, checked_device
@@ -30,6 +31,11 @@ OBSERVATIONS = ("features", "pixels")
 
 FORMAT = 2
 """The checkpoint format of :meth:`StackedTrainer.state_dict`."""
+
+
+BUDGET = tyro.conf.arg(prefix_name=False)
+"""How a learner config's ``frames`` shows on the command line: ``--frames``, the budget's
+one name in every recipe, not ``--dqn.frames`` (``Annotated[int, BUDGET]``)."""
 
 
 def check_learner(config, *counts: str) -> None:
