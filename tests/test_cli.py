@@ -17,7 +17,8 @@ from torchrl_stereonav.config import BEST, ExperimentConfig
 RECIPES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "recipes").glob("*.py")
                  if not p.name.startswith("_"))  # fmt: skip
 WITH_AGENT = {"state_map", "initial_resolution", "width_transfer", "collector_qlambda"}
-WITH_ENV = WITH_AGENT | {"dqn_features", "dqn_pixels", "ppo", "qlambda_network", "scene", "demo_rollout"}
+NETWORKS = {"dqn_features", "dqn_pixels", "ppo", "qlambda_network"}  # where a device applies (the table is CPU code)
+WITH_ENV = WITH_AGENT | NETWORKS | {"scene", "demo_rollout"}
 
 
 def recipe(name: str):
@@ -53,6 +54,9 @@ def test_every_option_shows_help_text_and_a_default(name, monkeypatch):
     entries = help_entries(name, monkeypatch)
     names = option_names(recipe(name).Config)
     assert "logger" in names and "seeds" in names and "seed" not in names  # --seeds in every recipe
+    assert ("device" in names) == (name in NETWORKS)
+    budgets = {option for option in names if option in ("episodes", "frames") or option.endswith(".frames")}
+    assert budgets <= {"episodes", "frames"}  # the budget's one name a unit
     assert ("preset" in names) == (name in WITH_AGENT) and ("env.max_episode_steps" in names) == (name in WITH_ENV)
     for option in names:
         flag = "--" + option.replace("_", "-")
