@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import io
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -16,6 +17,7 @@ from torchrl.envs import Compose, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.core.tabular import inherit
 from torchrl_stereonav.statemap import HybridStateMap, MapFullError, SplitTrigger, log_edges, uniform_edges
 from torchrl_stereonav.tabular import TabularQ
 from torchrl_stereonav.transforms import HybridStateQuantizer
@@ -119,7 +121,9 @@ def test_random_split_sequences_keep_every_invariant(rounds, shape):
         before_boxes, before_q = q.run_boxes().clone(), q_table.clone()
         parent_box = q.run_boxes()[cell].tolist()
         result = q.split(cell)
-        table.follow_split([result])
+        children = np.array(result.children, dtype=np.int64)  # the table follows as split_and_follow has it
+        no = np.zeros((len(children), q.num_actions), dtype=np.bool_)
+        inherit(table.array(), 0, cell, children, len(children), no, False, no, False)
         created += len(result.new_cells)
         check_partition(q)
         assert q.num_cells == q.initial_cells + created

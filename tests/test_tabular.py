@@ -8,7 +8,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from torchrl_stereonav.statemap import HybridStateMap, SplitResult, SplitTrigger
+from torchrl_stereonav.core.tabular import clear_cells, inherit
+from torchrl_stereonav.statemap import HybridStateMap, SplitTrigger
 from torchrl_stereonav.tabular import PaperExploration, TabularQ, WatkinsQLambda
 
 
@@ -220,8 +221,8 @@ def test_visit_count_step_size_averages_the_targets():
     q3 = TabularQ(3, 2)
     thirds = WatkinsQLambda(q3, alpha=1.0, gamma=0.9, lam=0.0, alpha_visits=2)
     thirds.update(transition(0, 0, 4.0, 1, 0, terminated=True))
-    q3.follow_split([SplitResult(0, 0, (0, 2), torch.zeros(2, 4, dtype=torch.long),
-                                 torch.zeros(2, 2, dtype=torch.bool))])  # fmt: skip
+    no = np.zeros((2, 2), dtype=np.bool_)
+    inherit(q3.array(), 0, 0, np.array([0, 2]), 2, no, False, no, False)  # cell 0 split into 0 and 2
     assert q3.table[2].tolist() == q3.table[0].tolist() == [4.0, 0.0]
     thirds.update(transition(2, 0, 1.0, 1, 0, terminated=True))
     assert thirds.visit_counts().tolist() == [1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
@@ -238,7 +239,9 @@ def test_a_split_forgives_clean_and_with_forgive_untried_untried_actions():
         q = TabularQ(3, 4, forgive_clean=forgive_clean, forgive_untried=forgive_untried)
         with torch.no_grad():
             q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
-        q.follow_split([SplitResult(0, 1, (1, 2), torch.zeros(2, 4, dtype=torch.long), clean, untried)])
+        arrays = q.follow_arrays()  # what SplitTrigger.split hands the split kernel
+        inherit(arrays["q3"], 0, 1, np.array([1, 2]), 2, clean.numpy(), arrays["forgive_clean"], untried.numpy(),
+                arrays["forgive_untried"])  # fmt: skip
         rows[forgive_clean, forgive_untried] = (q.table[1].tolist(), q.table[2].tolist())
         assert q.table[0].tolist() == [0.0] * 4  # other rows never change
     assert rows[False, False] == ([-5.0, -3.0, 2.0, -1.0], [-5.0, -3.0, 2.0, -1.0])
@@ -382,6 +385,37 @@ def test_ambiguous_state_triggers_a_split_and_the_table_follows():
     assert trigger.splits.tolist() == [1]
 
 
+def test_the_table_follows_inside_the_split_kernel_and_other_followers_get_the_results():
+    """SplitTrigger.split: the table's new rows are the parent's (through split_and_follow),
+    a follow_split follower gets the same SplitResults, and anything else is refused."""
+    quantizer = HybridStateMap()
+    q = TabularQ(4096, 5)
+    with torch.no_grad():
+        q.table[20] = torch.tensor([1.0, -2.0, -3.0, 0.5, 4.0])
+
+    class Recorder:
+        def __init__(self):
+            self.seen = []
+
+        def follow_split(self, results):
+            self.seen.append(results)
+
+    recorder = Recorder()
+    trigger = SplitTrigger(quantizer, [q, recorder], loop_window=4)
+    separable_cell(quantizer, 20)
+    results = trigger.split(torch.tensor([[0, 20]]))
+    assert len(results) == 1 and recorder.seen == [results] and results[0].children[0] == 20
+    children = list(results[0].children)
+    assert len(children) == 2
+    # Action 2 failed in one part and succeeded in the other: the clean part forgives its -3
+    # (forgive_clean); the untried action 1 keeps its -2 (forgive_untried is off).
+    assert sorted(q.table[children, 2].tolist()) == [-3.0, 0.0]
+    assert q.table[children][:, [0, 1, 3, 4]].tolist() == [[1.0, -2.0, 0.5, 4.0]] * 2
+    assert q.table[children[-1] + 1].tolist() == [0.0] * 5
+    with pytest.raises(TypeError, match="followers must have follow_arrays"):
+        SplitTrigger(quantizer, [object()])
+
+
 def test_split_false_never_splits():
     quantizer = HybridStateMap()
     trigger = SplitTrigger(quantizer, loop_window=4, split=False)
@@ -426,8 +460,10 @@ def test_follow_split_zeroes_exactly_the_traces_on_the_split_cells(robots):
     learner._value[:, :8] = (torch.rand(2 * robots, 8, generator=generator, dtype=q.table.dtype) + 0.5).numpy()
     learner._length[:] = 8
     before = learner._value.copy()
-    learner.follow_split([SplitResult(1, 3, (3, 15), torch.zeros(2, 4, dtype=torch.long),
-                                      torch.zeros(2, 5, dtype=torch.bool))])  # fmt: skip
+    arrays = learner.follow_arrays()  # what SplitTrigger.split hands the split kernel: run 1's cell 3 split into 3, 15
+    assert arrays["robots"] == robots
+    clear_cells(arrays["trace_index"], arrays["trace_value"], arrays["trace_length"], robots, 2 * robots, 5,
+                np.array([16 + 3, 16 + 15]), 2)  # fmt: skip
     split = torch.isin(index // 5, torch.tensor([16 + 3, 16 + 15])).numpy()  # run 1's rows
     assert split.any() and (~split).any() and not split[:robots].any()
     assert (learner._value[:, :8] == np.where(split, 0.0, before[:, :8])).all()

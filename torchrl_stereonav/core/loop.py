@@ -43,7 +43,8 @@ def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, tr
     traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
     forgiving what ``forgive_clean`` / ``forgive_untried`` say), and every trace on the
     split cells is cleared (:func:`tabular.clear_cells`). Returns the number of parts of
-    the key's split (0: refused)."""
+    the key's split (0: refused). The one way a split is followed: :func:`train_chunk`
+    calls it, and so does :meth:`~torchrl_stereonav.statemap.SplitTrigger.split`."""
     n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, cuts,
                             children, clean)  # fmt: skip
     if n > 1:

@@ -1,8 +1,10 @@
 """How the map tells the rest of the learner about a split.
 
 A split changes which cell a physical state belongs to. Everything that keeps
-per-cell data (the Q table, the learner's traces and visit counts) follows it
-through one protocol: :meth:`SplitFollower.follow_split` receives the
+per-cell data follows it. The Q table and the learner's traces follow inside the split
+kernel (:func:`torchrl_stereonav.core.loop.split_and_follow`, the same call in the fused
+loop and in :meth:`~torchrl_stereonav.statemap.SplitTrigger.split`); anything else
+follows through :meth:`SplitFollower.follow_split`, which receives the
 :class:`SplitResult` of every split of a step, in order.
 """
 

@@ -51,8 +51,9 @@ class SplitTrigger:
       action was taken in; the robot's history restarts after a trigger and at
       every episode end.
 
-    Every split is passed to the ``followers`` (the Q table, the learner: see
-    :class:`~torchrl_stereonav.statemap.SplitFollower`). A map at its capacity
+    The ``followers`` follow every split: the Q table and the learner inside the split's
+    kernel (:meth:`split`), anything else that keeps per-cell state through
+    :class:`~torchrl_stereonav.statemap.SplitFollower`. A map at its capacity
     stops splitting: the refused splits are counted per run (``refused``) and
     logged once per run through :mod:`logging`; learning goes on.
 
@@ -61,7 +62,8 @@ class SplitTrigger:
 
     Args:
         state_map: the map (a :class:`HybridStateMap`, or a quantizer holding one as ``.map``).
-        followers: told about every split, in order.
+        followers: follow every split: objects with ``follow_arrays()`` (:class:`~torchrl_stereonav.tabular.TabularQ`,
+            :class:`~torchrl_stereonav.tabular.WatkinsQLambda`) or ``follow_split(results)``.
 
     Keyword Args:
         loop_window: length of the alternating turn pattern that counts as a loop
@@ -113,8 +115,9 @@ class SplitTrigger:
                                          or split_visits < 1):  # fmt: skip
             raise ValueError(f"split_visits must be an int >= 1 or None, got {split_visits!r}")
         for follower in followers:
-            if not isinstance(follower, SplitFollower):
-                raise TypeError(f"followers must have follow_split(results), got {type(follower).__name__}")
+            if not (hasattr(follower, "follow_arrays") or isinstance(follower, SplitFollower)):
+                raise TypeError(f"followers must have follow_arrays() (the table, the learner) or follow_split(results), "
+                                f"got {type(follower).__name__}")  # fmt: skip
         self.map, self.followers = state_map, list(followers)
         self.loop_window, self.split_ambiguous, self.split_enabled = loop_window, split_ambiguous, split
         self.split_visits = split_visits
@@ -133,6 +136,7 @@ class SplitTrigger:
         options[kernels.SPLIT_AMBIGUOUS], options[kernels.LOOP_WINDOW] = split_ambiguous, loop_window or 0
         options[kernels.SPLIT_VISITS], options[kernels.SPLIT_ENABLED] = split_visits or 0, split
         self._options = options
+        self._scratch: np.ndarray | None = None  # split_and_follow's table where no table follows
 
     splits = property(lambda self: self.counters[:, 0], doc="Splits that created cells, per run.")
     ambiguous_triggers = property(lambda self: self.counters[:, 1], doc="Ambiguous-state triggers, per run.")
@@ -182,25 +186,51 @@ class SplitTrigger:
         return torch.from_numpy(np.stack((keys // self.map.max_cells, keys % self.map.max_cells), axis=-1))
 
     def split(self, pairs: torch.Tensor) -> list[SplitResult]:
-        """Splits each ``(run, cell)`` of ``pairs`` and tells the followers.
+        """Splits each ``(run, cell)`` of ``pairs``, the followers following.
 
-        Returns the results of the splits that created cells.
+        Each pair goes through :func:`~torchrl_stereonav.core.loop.split_and_follow`, the
+        fused loop's kernel, with the arrays of the followers that have ``follow_arrays()``
+        (the table's values and forgiveness flags, the learner's traces); the other
+        followers get :meth:`~torchrl_stereonav.statemap.SplitFollower.follow_split` of the
+        results. Returns the results of the splits that created cells.
         """
+        from torchrl_stereonav.core.loop import split_and_follow  # the loop's kernels import these
+
+        follow = self._follow_arrays()
         results = []
         arrays, counters = self.map.arrays(), self.counters.numpy()
         visits = (self.visits if self.visits is not None else self._no_visits).numpy()
         children = np.empty(self.map.max_cells, dtype=np.int64)
         clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
+        untried = np.empty_like(clean)
         refused = self.refused.clone()
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
-            parts = kernels.split_pair(*arrays, visits, counters, run, cell, self.cuts, children, clean)
+            parts = split_and_follow(*arrays, follow["q3"], follow["trace_index"], follow["trace_value"],
+                                     follow["trace_length"], visits, counters, follow["robots"], run, cell, self.cuts,
+                                     follow["forgive_clean"], follow["forgive_untried"], children, clean, untried)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
         self.warn_full(refused)
         if results:
             for follower in self.followers:
-                follower.follow_split(results)
+                if not hasattr(follower, "follow_arrays"):
+                    follower.follow_split(results)
         return results
+
+    def _follow_arrays(self) -> dict:
+        """The split kernel's follower arguments: the followers' ``follow_arrays()`` over
+        stand-ins that follow nothing (a scratch table, no traces)."""
+        follow = {"trace_index": np.zeros((0, 1), dtype=np.int64), "trace_value": np.zeros((0, 1)),
+                  "trace_length": np.zeros(0, dtype=np.int64), "robots": 0, "forgive_clean": False,
+                  "forgive_untried": False, "q3": None}  # fmt: skip
+        for follower in self.followers:
+            given = follower.follow_arrays() if hasattr(follower, "follow_arrays") else None
+            follow.update(given or {})
+        if follow["q3"] is None:  # no table follows: its rows go to a scratch table of the map's shape
+            if self._scratch is None:
+                self._scratch = np.zeros((self.map.num_runs, self.map.max_cells, self.map.num_actions))
+            follow["q3"] = self._scratch
+        return follow
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -11,8 +9,6 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
-from torchrl_stereonav.core import tabular as kernels
-from torchrl_stereonav.statemap import SplitResult
 
 __all__ = ["TabularQ"]
 
@@ -155,15 +151,9 @@ class TabularQ(TensorDictModuleBase):
         """A NumPy view of the table as ``[runs, max_cells, A]`` (the kernels' layout; CPU)."""
         return self.values.detach().numpy()
 
-    @torch.no_grad()
-    def follow_split(self, results: Sequence[SplitResult]) -> None:
-        """New cells take their parent's row (forgiving clean actions, and untried ones with
-        ``forgive_untried``); other rows never change (:func:`torchrl_stereonav.core.tabular.inherit`)."""
-        values = self.array()
-        for result in results:
-            children = np.asarray(result.children, dtype=np.int64)
-            clean = result.clean_actions.numpy().astype(np.bool_)
-            untried = (result.untried_actions.numpy().astype(np.bool_) if result.untried_actions is not None
-                       else np.zeros_like(clean))  # fmt: skip
-            kernels.inherit(values, result.run, result.parent, children, len(children), clean, self.forgive_clean,
-                            untried, self.forgive_untried)  # fmt: skip
+    def follow_arrays(self) -> dict:
+        """What :func:`~torchrl_stereonav.core.loop.split_and_follow` needs of the table to
+        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): new
+        cells take their parent's row, forgiving clean actions, and untried ones with
+        ``forgive_untried``; other rows never change (:func:`torchrl_stereonav.core.tabular.inherit`)."""
+        return {"q3": self.array(), "forgive_clean": self.forgive_clean, "forgive_untried": self.forgive_untried}

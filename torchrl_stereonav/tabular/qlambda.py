@@ -226,17 +226,15 @@ class WatkinsQLambda:
                     for t in traces:
                         t.zero_()
 
-    def follow_split(self, results) -> None:
-        """Zeroes every trace on the rows of the split cells (all runs' splits of a step)
-        (:func:`torchrl_stereonav.core.tabular.clear_cells`)."""
-        if not self.tabular or self._robots == 0 or not results:
-            return
-        runs = self.q.runs or 1
-        robots = self._robots // runs
-        for result in results:
-            rows = np.asarray(result.children, dtype=np.int64) + result.run * self.q.max_cells
-            kernels.clear_cells(self._index, self._value, self._length, result.run * robots,
-                                (result.run + 1) * robots, self.q.num_actions, rows, len(rows))  # fmt: skip
+    def follow_arrays(self) -> dict | None:
+        """What :func:`~torchrl_stereonav.core.loop.split_and_follow` needs of the learner to
+        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): every
+        trace on the split cells is zeroed (:func:`torchrl_stereonav.core.tabular.clear_cells`).
+        None where there is nothing to follow (a network, or no traces yet)."""
+        if not self.tabular or self._robots == 0:
+            return None
+        robots = self._robots // (self.q.runs or 1)
+        return {"trace_index": self._index, "trace_value": self._value, "trace_length": self._length, "robots": robots}
 
     def visit_counts(self) -> torch.Tensor:
         """``[runs * max_cells * num_actions]`` update counts in the table's dtype
