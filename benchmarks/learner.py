@@ -150,7 +150,7 @@ def big_batch_floor(robots: int, steps: int) -> dict:
     trainer.run(frames=robots * max(steps // 10, 1))
     sim = trainer.base_env.arrays()
     head = tuple(a.copy() for a in sim)  # the floor steps its own copy of the env
-    rest = (trainer.quantizer.map.arrays()[0], trainer.quantizer.d_low, trainer.q.array(),
+    rest = (trainer.quantizer.map.arrays().table, trainer.quantizer.d_low, trainer.q.array(),
             trainer.exploration.keys.numpy().view(np.uint64), trainer.exploration.counters.numpy().copy(),
             trainer.agent.greedy_prob)  # fmt: skip
     rates = {}

@@ -118,7 +118,7 @@ def test_kernel_caches_are_stamped_with_every_kernel_file(tmp_path):
     from torchrl_stereonav import core
     from torchrl_stereonav.core import loop, statemap
 
-    locator = loop.train_chunk._cache._impl.locator
+    locator = loop._train_chunk._cache._impl.locator
     assert isinstance(locator, core._WholeCoreStamp) and locator.get_source_stamp() == core.core_stamp()
     copy = tmp_path / "core"
     copy.mkdir()
@@ -152,7 +152,7 @@ def test_every_kernel_saves_and_loads_its_cache_files_under_a_lock(tmp_path):
 
     kernels = [v for m in (loop, physics, rng, statemap, tabular) for v in vars(m).values()
                if isinstance(v, numba.core.registry.CPUDispatcher) and v.__module__ == m.__name__]  # fmt: skip
-    assert len(kernels) > 60 and loop.train_chunk in kernels and statemap.split_cell in kernels
+    assert len(kernels) > 60 and loop._train_chunk in kernels and statemap.split_cell in kernels
     assert all(isinstance(k._cache._cache_file, core._LockedIndexDataCacheFile) for k in kernels)
     plain_class = getattr(caching, "IndexDataCacheFile", None) or getattr(caching, "_IndexDataCacheFile")
     files = core._LockedIndexDataCacheFile(plain_class(str(tmp_path), "kernel", "stamp"))

@@ -239,9 +239,9 @@ def test_a_split_forgives_clean_and_with_forgive_untried_untried_actions():
         q = TabularQ(3, 4, forgive_clean=forgive_clean, forgive_untried=forgive_untried)
         with torch.no_grad():
             q.table[1] = torch.tensor([-5.0, -3.0, 2.0, -1.0])
-        arrays = q.follow_arrays()  # what SplitTrigger.split hands the split kernel
-        inherit(arrays["q3"], 0, 1, np.array([1, 2]), 2, clean.numpy(), arrays["forgive_clean"], untried.numpy(),
-                arrays["forgive_untried"])  # fmt: skip
+        table = q.follow_arrays()  # what SplitTrigger.split hands the split kernel
+        inherit(table.values, 0, 1, np.array([1, 2]), 2, clean.numpy(), table.forgive_clean, untried.numpy(),
+                table.forgive_untried)  # fmt: skip
         rows[forgive_clean, forgive_untried] = (q.table[1].tolist(), q.table[2].tolist())
         assert q.table[0].tolist() == [0.0] * 4  # other rows never change
     assert rows[False, False] == ([-5.0, -3.0, 2.0, -1.0], [-5.0, -3.0, 2.0, -1.0])
@@ -460,9 +460,9 @@ def test_follow_split_zeroes_exactly_the_traces_on_the_split_cells(robots):
     learner._value[:, :8] = (torch.rand(2 * robots, 8, generator=generator, dtype=q.table.dtype) + 0.5).numpy()
     learner._length[:] = 8
     before = learner._value.copy()
-    arrays = learner.follow_arrays()  # what SplitTrigger.split hands the split kernel: run 1's cell 3 split into 3, 15
-    assert arrays["robots"] == robots
-    clear_cells(arrays["trace_index"], arrays["trace_value"], arrays["trace_length"], robots, 2 * robots, 5,
+    traces = learner.follow_arrays()  # what SplitTrigger.split hands the split kernel: run 1's cell 3 split into 3, 15
+    assert traces.trace_length.shape == (2 * robots,)
+    clear_cells(traces.trace_index, traces.trace_value, traces.trace_length, robots, 2 * robots, 5,
                 np.array([16 + 3, 16 + 15]), 2)  # fmt: skip
     split = torch.isin(index // 5, torch.tensor([16 + 3, 16 + 15])).numpy()  # run 1's rows
     assert split.any() and (~split).any() and not split[:robots].any()

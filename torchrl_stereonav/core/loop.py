@@ -19,6 +19,9 @@ import numba
 import numpy as np
 
 from torchrl_stereonav.core import lock_caches, physics, statemap, tabular
+from torchrl_stereonav.core.arrays import (
+    Buffers, EnvArrays, ExploreArrays, LearnerArrays, MapArrays, Pending, Progress, TableArrays, TriggerArrays,
+)  # fmt: skip
 
 __all__ = ["RECORD_FIELDS", "TRANSITION_FIELDS", "count_step", "greedy_tests", "train_chunk"]
 
@@ -36,32 +39,36 @@ FAILED_START, FAILED_VALUE, FAILED_TRACE = 3, 4, 5
 
 
 @numba.njit(**_KERNEL)
-def split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index, trace_value, trace_length,
-                     tvisits, tcounters, robots, run, cell, cuts, forgive_clean, forgive_untried, children, clean,
-                     untried):  # fmt: skip
-    """One trigger key: the split (:func:`statemap.split_pair`) and what the table and the
-    traces do about it: the new cells inherit their parent's values (:func:`tabular.inherit`,
-    forgiving what ``forgive_clean`` / ``forgive_untried`` say), and every trace on the
-    split cells is cleared (:func:`tabular.clear_cells`). Returns the number of parts of
-    the key's split (0: refused). The one way a split is followed: :func:`train_chunk`
-    calls it, and so does :meth:`~torchrl_stereonav.statemap.SplitTrigger.split`."""
-    n = statemap.split_pair(table, boxes, parents, cells, fail, succeed, counts, tvisits, tcounters, run, cell, cuts,
-                            children, clean)  # fmt: skip
+def split_and_follow(grid, table, learner, trigger, robots, run, cell, cuts, children, clean, untried):
+    """One trigger key: the split of ``cell`` of ``run`` in the maps ``grid``
+    (:func:`statemap.split_pair`, counted in ``trigger``) and what the table and the
+    learner's traces do about it: the new cells inherit their parent's values
+    (:func:`tabular.inherit`, forgiving what ``table.forgive_clean`` / ``table.forgive_untried``
+    say), and every trace of the run's ``robots`` robots on the split cells is cleared
+    (:func:`tabular.clear_cells`). ``children``, ``clean`` and ``untried`` are scratch of
+    ``[max_cells]`` and ``[max_cells, A]``. Returns the number of parts of the key's split
+    (0: refused). The one way a split is followed: :func:`train_chunk` calls it, and so does
+    :meth:`~torchrl_stereonav.statemap.SplitTrigger.split`."""
+    n = statemap.split_pair(grid, trigger, run, cell, cuts, children, clean)
     if n > 1:
-        if forgive_untried:
-            statemap.untried_actions(counts, run, children, n, untried)
-        tabular.inherit(q3, run, cell, children, n, clean, forgive_clean, untried, forgive_untried)
-        tabular.clear_cells(trace_index, trace_value, trace_length, run * robots, (run + 1) * robots,
-                            counts.shape[2], children[:n] + run * boxes.shape[1], n)  # fmt: skip
+        if table.forgive_untried:
+            statemap.untried_actions(grid.counts, run, children, n, untried)
+        tabular.inherit(table.values, run, cell, children, n, clean, table.forgive_clean, untried,
+                        table.forgive_untried)  # fmt: skip
+        tabular.clear_cells(learner.trace_index, learner.trace_value, learner.trace_length, run * robots,
+                            (run + 1) * robots, grid.counts.shape[2], children[:n] + run * grid.boxes.shape[1], n)  # fmt: skip
     return n
 
 
 @numba.njit(**_LEAF)
-def count_step(robots, active, reward, lost, done, terminated, cells, tcounters, frames, episodes, episode_steps,
-               episode_return, episode_lost, records, written):  # fmt: skip
-    """The episode bookkeeping of one step of the runs where ``active``: frames, each robot's
-    steps, return and lost steps, and one record per finished episode, in row order, to
-    ``records`` from row ``written`` (:data:`RECORD_FIELDS`). Returns the rows written."""
+def count_step(robots, active, reward, lost, done, terminated, cells, tcounters, progress, records, written):
+    """The episode bookkeeping of one step of the runs where ``active``, in ``progress``
+    (:class:`~torchrl_stereonav.core.arrays.Progress`): frames, each robot's steps, return
+    and lost steps, and one record per finished episode, in row order, to ``records`` from
+    row ``written`` (:data:`RECORD_FIELDS`; ``cells`` and ``tcounters``: the maps' cell
+    counts and the trigger's counters). Returns the rows written."""
+    frames, episodes = progress.frames, progress.episodes
+    episode_steps, episode_return, episode_lost = progress.episode_steps, progress.episode_return, progress.episode_lost
     for run in range(active.shape[0]):
         if active[run]:
             frames[run] += robots
@@ -83,31 +90,48 @@ def count_step(robots, active, reward, lost, done, terminated, cells, tcounters,
     return written
 
 
-@numba.njit(nogil=True, **_KERNEL)  # nogil: groups of runs step in threads (OnlineTrainer)
-def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_counters,
-                d_low, table, boxes, parents, cells, fail, succeed, counts,
-                q, q3, explore_keys, explore_counters, greedy_prob,
-                visits, trace_index, trace_value, trace_length, shares, settings, options,
-                history, tvisits, tcounters, trigger_options, cuts, forgive_clean, forgive_untried,
-                pending_physical, pending_cell, pending_action, pending_ambiguous, pending_lost, pending_values,
-                episode_steps, episode_return, episode_lost, frames, episodes, goal, count_frames,
-                robots, max_steps, records, transitions, first_run, last_run):  # fmt: skip
+def train_chunk(env, grid, table, explore, learner, shares, trigger, pending, progress, buffers, cuts, count_frames,
+                robots, max_steps, first_run, last_run):  # fmt: skip
     """Up to ``max_steps`` steps of every run of ``first_run .. last_run - 1`` that has not
-    reached its ``goal``.
+    reached its ``goal``: :func:`_train_chunk`, the kernel, on the named tuples' fields.
+
+    numba types a plain tuple of arrays through its C fast path and a named tuple field by
+    field in Python, so the tuples cross into the kernel plain, to be named again inside
+    it: a call took 25.5 us with the named tuples, 12.7 us with every array an argument
+    of its own (one step of one robot, this 2-core CPU).
+    """
+    return _train_chunk(tuple(env), tuple(grid), tuple(table), tuple(explore), tuple(learner), shares, tuple(trigger),
+                        tuple(pending), tuple(progress), tuple(buffers), cuts, count_frames, robots, max_steps,
+                        first_run, last_run)  # fmt: skip
+
+
+@numba.njit(nogil=True, **_KERNEL)  # nogil: groups of runs step in threads (OnlineTrainer)
+def _train_chunk(env, grid, table, explore, learner, shares, trigger, pending, progress, buffers, cuts, count_frames,
+                 robots, max_steps, first_run, last_run):  # fmt: skip
+    """:func:`train_chunk`'s kernel: each state argument the plain tuple of a named tuple's
+    fields, named again here.
+
+    The state is the components' named tuples (:mod:`torchrl_stereonav.core.arrays`):
+    ``env`` (:class:`~torchrl_stereonav.core.arrays.EnvArrays`), ``grid`` (the maps),
+    ``table``, ``explore``, ``learner`` (with ``shares``, its scratch: one per caller),
+    ``trigger``, ``pending`` (the step each robot is about to take), ``progress`` (the
+    episode bookkeeping and each run's ``goal``) and ``buffers`` (records, transitions);
+    ``robots`` per run.
 
     Only those runs' rows (robots ``first_run * robots .. last_run * robots - 1``) and
-    per-run entries are read or written, besides the scratch ``shares`` (one per caller):
+    per-run entries are read or written, besides the scratch ``shares``:
     calls on disjoint groups of runs may run at the same time (the kernel releases the
     GIL), and runs never interact, so the groups give what one call on all runs gives.
 
     ``cuts``: None for a count-based run (``split_visits``: every split halves), True
     otherwise; the halving variant compiles without the list cuts (:func:`statemap.split_cell`).
+    numba prunes on a top-level None, so it is not in a tuple.
 
-    ``goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
+    ``progress.goal`` int64 ``[R]``: the episode count (or, with ``count_frames``, the frame
     count) each run works towards; a run that has reached it stands still (no step,
-    no update, no draw). Finished episodes are written to ``records`` (``[cap, 9]``,
+    no update, no draw). Finished episodes are written to ``buffers.records`` (``[cap, 9]``,
     :data:`RECORD_FIELDS`); the chunk stops early rather than overflow it. With
-    ``transitions`` of ``[cap, 13]`` rows (``[0, 13]``: none) every transition is
+    ``buffers.transitions`` of ``[cap, 13]`` rows (``[0, 13]``: none) every transition is
     written there (:data:`TRANSITION_FIELDS`).
 
     Returns ``(steps, records, transitions, reason, info)``: the steps taken, the rows
@@ -115,11 +139,21 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
     buffer) or failed (3 no valid start: ``info`` the status; 4 a non-finite value:
     ``info`` the table entry; 5 a full trace).
     """
+    env, grid, table, explore = EnvArrays(*env), MapArrays(*grid), TableArrays(*table), ExploreArrays(*explore)
+    learner, trigger, pending = LearnerArrays(*learner), TriggerArrays(*trigger), Pending(*pending)
+    progress, buffers = Progress(*progress), Buffers(*buffers)
+    params, motion, pose, target, start, env_steps = env.params, env.motion, env.pose, env.target, env.start, env.steps
+    env_keys, env_counters = env.keys, env.counters
+    q, q3, d_low = table.flat, table.values, grid.d_low
+    frames, episodes, goal = progress.frames, progress.episodes, progress.goal
+    records, transitions = buffers.records, buffers.transitions
+    pending_physical, pending_cell, pending_action = pending.physical, pending.cell, pending.action
+    pending_ambiguous, pending_lost, pending_values = pending.ambiguous, pending.lost, pending.values
     runs = env_keys.shape[0]
     n = pose.shape[0]
     lo, hi = first_run * robots, last_run * robots  # the group's rows
     num_actions = motion.shape[0]
-    max_cells = boxes.shape[1]
+    max_cells = grid.boxes.shape[1]
     store = transitions.shape[0] > 0
     active = np.empty(runs, dtype=np.bool_)
     # Where each robot acts in this step (the pending state) and where it lands.
@@ -174,7 +208,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 edges)  # fmt: skip
             reward[row] = np.float32(step_reward)  # the env's reward entry is float32
             done[row] = terminated[row] or truncated
-            next_cell[row] = statemap.lookup(table, run, next_physical[row, 0], next_physical[row, 1], d_low)
+            next_cell[row] = statemap.lookup(grid.table, run, next_physical[row, 0], next_physical[row, 1], d_low)
             if store:
                 t = transitions[stored]
                 t[0], t[1], t[2], t[3], t[4], t[5] = run, physical[row, 0], physical[row, 1], cell[row], action[row], \
@@ -197,7 +231,7 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 continue
             if done[row]:
                 physics.observe_row(params, pose, target, row, pending_physical, column_values, disparity, edges)
-                pending_cell[row] = statemap.lookup(table, run, pending_physical[row, 0], pending_physical[row, 1],
+                pending_cell[row] = statemap.lookup(grid.table, run, pending_physical[row, 0], pending_physical[row, 1],
                                                     d_low)  # fmt: skip
                 pending_lost[row] = False
             else:
@@ -206,8 +240,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
                 pending_lost[row] = lost[row]
             for a in range(num_actions):
                 pending_values[row, a] = q3[run, pending_cell[row], a]
-            pending_action[row], pending_ambiguous[row], explore_counters[run] = tabular.choose(
-                pending_values, row, explore_keys[run], explore_counters[run], greedy_prob, random_ambiguous)
+            pending_action[row], pending_ambiguous[row], explore.counters[run] = tabular.choose(
+                pending_values, row, explore.keys[run], explore.counters[run], explore.greedy_prob, random_ambiguous)
         # 4. Watkins Q(lambda), the robots of a run in turn.
         for row in range(lo, hi):
             run = row // robots
@@ -215,8 +249,8 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
             table_row[row] = run * max_cells + cell[row]
             next_table_row[row] = run * max_cells + next_cell[row]
         status, entry_row, entry = tabular.qlambda_rows(
-            q, visits, trace_index, trace_value, trace_length, shares, robots > 1, table_row, action, next_table_row,
-            pending_action, reward, terminated, done, lost, stepping, settings, options, deltas, scratch)  # fmt: skip
+            q, learner, shares, robots > 1, table_row, action, next_table_row, pending_action, reward, terminated, done,
+            lost, stepping, deltas, scratch)  # fmt: skip
         if status == tabular.NON_FINITE:
             return step, written, stored, FAILED_VALUE, entry
         if status == tabular.TRACE_FULL:
@@ -224,28 +258,26 @@ def train_chunk(params, motion, pose, target, start, env_steps, env_keys, env_co
         # 5. The trigger records the step (fail/succeed lists, loops) and splits.
         for row in range(lo, hi):
             failed[row] = reward[row] < 0
-        count = statemap.observe_rows(table, fail, succeed, counts, history, tvisits, tcounters, trigger_options,
-                                      d_low, robots, physical, cell, action, failed, done, ambiguous, stepping,
+        count = statemap.observe_rows(grid, trigger, robots, physical, cell, action, failed, done, ambiguous, stepping,
                                       keys)  # sorted by (run, cell)  # fmt: skip
         split = False
         for k in range(count):
             key = keys[k]
             run, parent = key // max_cells, key % max_cells
-            if not (cuts is None or statemap.may_split(counts, run, parent)):
+            if not (cuts is None or statemap.may_split(grid.counts, run, parent)):
                 # Nothing to cut (split_cell would say so too): a leaf check, since calling
                 # split_and_follow costs a reference count per array, ~2 us per trigger.
                 continue
-            split |= split_and_follow(table, boxes, parents, cells, fail, succeed, counts, q3, trace_index,
-                                      trace_value, trace_length, tvisits, tcounters, robots, run, parent, cuts,
-                                      forgive_clean, forgive_untried, children, clean, untried) > 1  # fmt: skip
+            split |= split_and_follow(grid, table, learner, trigger, robots, run, parent, cuts, children, clean,
+                                      untried) > 1  # fmt: skip
         if split:  # the pending states' cells in the new maps
             for row in range(lo, hi):
                 run = row // robots
-                pending_cell[row] = statemap.lookup(table, run, pending_physical[row, 0], pending_physical[row, 1],
+                pending_cell[row] = statemap.lookup(grid.table, run, pending_physical[row, 0], pending_physical[row, 1],
                                                     d_low)  # fmt: skip
         # 6. Episode bookkeeping: one record per finished episode, in row order.
-        written = count_step(robots, active, reward, lost, done, terminated, cells, tcounters, frames, episodes,
-                             episode_steps, episode_return, episode_lost, records, written)  # fmt: skip
+        written = count_step(robots, active, reward, lost, done, terminated, grid.cells, trigger.counters, progress,
+                             records, written)  # fmt: skip
     return max_steps, written, stored, STOPPED_CHUNK, 0
 
 

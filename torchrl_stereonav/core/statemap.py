@@ -293,8 +293,9 @@ def untried_actions(counts, run, children, count, out):
 
 
 @numba.njit(**_KERNEL)
-def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, cuts, children, clean):
-    """Splits ``cell`` of ``run`` by its experience lists (:func:`cut_box`) with ``cuts``
+def split_cell(grid, run, cell, cuts, children, clean):
+    """Splits ``cell`` of ``run`` of the maps ``grid`` (:class:`~torchrl_stereonav.core.arrays.MapArrays`)
+    by its experience lists (:func:`cut_box`) with ``cuts``
     True, or in halves across its longer side (:func:`halving`) with ``cuts`` None.
 
     None is a type of its own to numba, which prunes the ``is None`` tests at compile
@@ -307,6 +308,8 @@ def split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, c
     (``[max_parts, A]``). Returns the number of parts (1: nothing was cut), or -1 when
     the map's capacity (``boxes.shape[1]``) would be exceeded (nothing changes).
     """
+    table, boxes, parents, cells, fail, succeed, counts = (grid.table, grid.boxes, grid.parents, grid.cells, grid.fail,
+                                                           grid.succeed, grid.counts)  # fmt: skip
     x0, x1, d0, d1 = boxes[run, cell, 0], boxes[run, cell, 1], boxes[run, cell, 2], boxes[run, cell, 3]
     parts = np.empty((1, 4), dtype=np.int64)  # the box itself, unless a cut below
     parts[0, 0], parts[0, 1], parts[0, 2], parts[0, 3] = x0, x1, d0, d1
@@ -371,10 +374,10 @@ def alternating(history, row):
     return True
 
 
-@numba.njit(**_LEAF)
-def observe_row(table, fail, succeed, counts, history, visits, counters, options, d_low,
-                run, row, x_left, pseudo_disparity, cell, action, failed, done, ambiguous):  # fmt: skip
-    """The trigger's bookkeeping of one robot's step; returns whether it asks to split ``cell``.
+@numba.njit(inline="always", **_LEAF)  # inlined: a call would count references to the tuples' arrays, every row
+def observe_row(grid, trigger, run, row, x_left, pseudo_disparity, cell, action, failed, done, ambiguous):
+    """The trigger's bookkeeping of one robot's step (the maps ``grid``, the trigger's
+    :class:`~torchrl_stereonav.core.arrays.TriggerArrays`); returns whether it asks to split ``cell``.
 
     Records the step's physical state in the fail (negative reward) or succeed list,
     then asks for a split on an ambiguous state and on an action loop (the history
@@ -384,11 +387,13 @@ def observe_row(table, fail, succeed, counts, history, visits, counters, options
     :data:`SPLIT_AMBIGUOUS`, :data:`LOOP_WINDOW` (0: none), :data:`SPLIT_VISITS` (0: the
     paper's triggers) and :data:`SPLIT_ENABLED`.
     """
+    history, visits, counters, options = trigger.history, trigger.visits, trigger.counters, trigger.options
     window, split_visits = options[LOOP_WINDOW], options[SPLIT_VISITS]
-    record(fail, succeed, counts, run, cell, action, x_left, grid_row(pseudo_disparity, d_low, table.shape[2]), failed)
-    trigger = False
+    record(grid.fail, grid.succeed, grid.counts, run, cell, action, x_left,
+           grid_row(pseudo_disparity, grid.d_low, grid.table.shape[2]), failed)  # fmt: skip
+    asks = False
     if options[SPLIT_AMBIGUOUS] and ambiguous:
-        trigger = True
+        asks = True
         counters[run, AMBIGUOUS_TRIGGERS] += 1
     if window > 0:
         for k in range(window - 1):
@@ -397,14 +402,14 @@ def observe_row(table, fail, succeed, counts, history, visits, counters, options
         looping = alternating(history, row)
         if looping:
             counters[run, LOOP_TRIGGERS] += 1
-            trigger = True
+            asks = True
         if looping or done:
             for k in range(window):
                 history[row, k] = -1
     if split_visits > 0:
         visits[run, cell] += 1
         return options[SPLIT_ENABLED] != 0 and visits[run, cell] >= split_visits
-    return options[SPLIT_ENABLED] != 0 and trigger
+    return options[SPLIT_ENABLED] != 0 and asks
 
 
 @numba.njit(**_LEAF)
@@ -431,37 +436,35 @@ def _sift(values, root, end):
 
 
 @numba.njit(**_KERNEL)
-def split_pair(table, boxes, parents, cells, fail, succeed, counts, visits, counters, run, cell, cuts, children,
-               clean):  # fmt: skip
-    """A trigger's split of ``(run, cell)`` with its counters: :func:`split_cell`, counted in
+def split_pair(grid, trigger, run, cell, cuts, children, clean):
+    """A trigger's split of ``(run, cell)`` with its counters (``trigger``:
+    :class:`~torchrl_stereonav.core.arrays.TriggerArrays`): :func:`split_cell`, counted in
     ``splits`` when it created cells and in ``refused`` at capacity (then 0 is returned).
     A halving split (``cuts`` None: count-based) restarts the cell's visit count, split or
     not."""
     if cuts is None:  # (pruned at compile time: True in a run of the paper's triggers)
-        visits[run, cell] = 0
-    n = split_cell(table, boxes, parents, cells, fail, succeed, counts, run, cell, cuts, children, clean)
+        trigger.visits[run, cell] = 0
+    n = split_cell(grid, run, cell, cuts, children, clean)
     if n < 0:
-        counters[run, REFUSED] += 1
+        trigger.counters[run, REFUSED] += 1
         return 0
     if n > 1:
-        counters[run, SPLITS] += 1
+        trigger.counters[run, SPLITS] += 1
     return n
 
 
 @numba.njit(**_LEAF)
-def observe_rows(table, fail, succeed, counts, history, visits, counters, options, d_low, robots,
-                 physical, cell, action, failed, done, ambiguous, active, keys):  # fmt: skip
+def observe_rows(grid, trigger, robots, physical, cell, action, failed, done, ambiguous, active, keys):
     """:func:`observe_row` of every active row, in row order (row ``n`` in run ``n // robots``);
     writes the sorted, unique ``run * C + cell`` keys of the cells to split to ``keys``
     (int64 ``[N]``) and returns their number. Nothing is allocated."""
-    max_cells = counts.shape[1]
+    max_cells = grid.counts.shape[1]
     count = np.int64(0)  # (not the literal 0: that compiles heapsort once more)
     for row in range(physical.shape[0]):
         if active[row]:
             run = row // robots
-            if observe_row(table, fail, succeed, counts, history, visits, counters, options, d_low, run, row,
-                           physical[row, 0], physical[row, 1], cell[row], action[row], failed[row], done[row],
-                           ambiguous[row]):  # fmt: skip
+            if observe_row(grid, trigger, run, row, physical[row, 0], physical[row, 1], cell[row], action[row],
+                           failed[row], done[row], ambiguous[row]):  # fmt: skip
                 keys[count] = run * max_cells + cell[row]
                 count += 1
     heapsort(keys, count)

@@ -17,7 +17,8 @@ import numpy as np
 from torchrl_stereonav.core import lock_caches
 from torchrl_stereonav.core.rng import uniform
 
-__all__ = ["DRAWS_PER_DECISION", "choose", "choose_rows", "clear_cells", "inherit", "qlambda_rows"]
+__all__ = ["ALPHA", "ALPHA_VISITS", "DRAWS_PER_DECISION", "GAMMA", "LAMBDA", "NUM_ACTIONS", "PAIR_CREDIT", "TRACE_KIND",
+           "choose", "choose_rows", "clear_cells", "inherit", "qlambda_rows"]  # fmt: skip
 
 _KERNEL = dict(cache=True, error_model="numpy")
 # Kernels that allocate nothing skip numba's reference counting: a call passing arrays
@@ -30,6 +31,11 @@ random action of an ambiguous state), the explore chance, the pick among the oth
 
 ACCUMULATING, REPLACING, REPLACING_CLEAR = 0, 1, 2
 OK, NON_FINITE, TRACE_FULL = 0, 1, 2
+
+# The learner's settings, float64 [3], and options, int64 [4]
+# (:class:`~torchrl_stereonav.core.arrays.LearnerArrays`; WatkinsQLambda builds them).
+ALPHA, GAMMA, LAMBDA = 0, 1, 2
+TRACE_KIND, ALPHA_VISITS, PAIR_CREDIT, NUM_ACTIONS = 0, 1, 2, 3
 
 
 # ----------------------------------------------------------------------------- the action rule
@@ -172,14 +178,16 @@ def _share(trace_index, trace_value, trace_length, shares, marks, stamp, row, ow
 
 
 @numba.njit(**_LEAF)
-def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shared, state, action, next_state,
-                 next_action, reward, terminated, done, lost, active, settings, options, delta, scratch):  # fmt: skip
-    """One pass of the inner loop of the paper's Figure 2 for every active robot; writes
-    ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
+def qlambda_rows(q, learner, shares, shared, state, action, next_state, next_action, reward, terminated, done, lost,
+                 active, delta, scratch):  # fmt: skip
+    """One pass of the inner loop of the paper's Figure 2 for every active robot on the
+    flat table ``q``, with the learner's :class:`~torchrl_stereonav.core.arrays.LearnerArrays`;
+    writes ``delta`` (0 where inactive) and returns ``(status, row, entry)``.
 
-    ``state``, ``next_state``: table rows (``run * C + cell``). ``settings``: float64
-    ``[3]`` = (alpha, gamma, lambda); ``options``: int64 ``[4]`` = (trace kind, alpha_visits
-    or 0, lost_credit is "pair", number of actions). ``shares``: int64 ``[2, size + 1]``
+    ``state``, ``next_state``: table rows (``run * C + cell``). ``learner.settings``:
+    float64 ``[3]``, indexed by :data:`ALPHA`, :data:`GAMMA` and :data:`LAMBDA`;
+    ``learner.options``: int64 ``[4]``, indexed by :data:`TRACE_KIND`, :data:`ALPHA_VISITS`
+    (0: none), :data:`PAIR_CREDIT` (lost_credit is "pair") and :data:`NUM_ACTIONS`. ``shares``: int64 ``[2, size + 1]``
     scratch of the table's size (row 0 counts, zeros again on return; row 1 marks, its
     last element a call counter); ``shared``: whether robots may share a table (False with
     one robot per run: every entry's count is 1, so the counting is skipped, which changes
@@ -206,8 +214,12 @@ def qlambda_rows(q, visits, trace_index, trace_value, trace_length, shares, shar
     ``alpha k / (k + n)``, ``n`` its earlier visits. A non-finite TD error or value
     stops the update (status 1, ``entry`` the table entry).
     """
-    alpha, gamma, lam = settings[0], settings[1], settings[2]
-    kind, alpha_visits, pair_credit, num_actions = options[0], options[1], options[2], options[3]
+    visits, trace_index, trace_value, trace_length = learner.visits, learner.trace_index, learner.trace_value, \
+        learner.trace_length  # fmt: skip
+    settings, options = learner.settings, learner.options
+    alpha, gamma, lam = settings[ALPHA], settings[GAMMA], settings[LAMBDA]
+    kind, alpha_visits = options[TRACE_KIND], options[ALPHA_VISITS]
+    pair_credit, num_actions = options[PAIR_CREDIT], options[NUM_ACTIONS]
     n = state.shape[0]
     counts, marks = shares[0], shares[1]
     generation = marks[marks.shape[0] - 1] + 2  # stamps unique to this call, row and pass

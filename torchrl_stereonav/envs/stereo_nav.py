@@ -18,6 +18,7 @@ from torchrl_stereonav import geometry
 from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
 from torchrl_stereonav.core import as_array, physics
 from torchrl_stereonav.core.rng import START_PROBE_STREAM, START_STREAM, stream_keys
+from torchrl_stereonav.core.arrays import EnvArrays
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "DISPARITY_SCALE", "StereoNavConfig", "StereoNavEnv", "motion_table",
@@ -810,13 +811,13 @@ class StereoNavEnv(EnvBase):
         out["start_pose"], out["target_position"] = self._episode()
         return TensorDict._new_unsafe(out, batch_size=self.batch_size, device=self.device)
 
-    def arrays(self) -> tuple:
-        """The simulation's arrays for the kernels of :mod:`torchrl_stereonav.core`:
-        ``(params, motion, pose, target, start, steps, keys, counters)`` (after a reset)."""
+    def arrays(self) -> EnvArrays:
+        """The simulation's :class:`~torchrl_stereonav.core.arrays.EnvArrays` for the kernels
+        of :mod:`torchrl_stereonav.core` (after a reset)."""
         sim = self._sim
         if sim.pose is None:
             raise RuntimeError("the env has no state before its first reset")
-        return self._params, self._motion, sim.pose, sim.target, sim.start, sim.steps, self._keys, self._counters
+        return EnvArrays(self._params, self._motion, sim.pose, sim.target, sim.start, sim.steps, self._keys, self._counters)
 
     # ------------------------------------------------------------------ state
     def sim_state(self) -> dict[str, torch.Tensor]:

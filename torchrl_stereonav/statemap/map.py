@@ -52,6 +52,7 @@ from torch import nn
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
+from torchrl_stereonav.core.arrays import MapArrays
 from torchrl_stereonav.statemap.edges import log_edges, uniform_edges
 from torchrl_stereonav.statemap.protocol import MapFullError, SplitResult
 
@@ -264,12 +265,12 @@ class HybridStateMap(nn.Module):
         d = (physical_state[..., 1].long() - self.d_low).clamp(0, self.d_high - self.d_low)
         return x, d
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """NumPy views of ``(table, boxes, parents, cells, fail, succeed, counts)``, the
-        arrays the kernels of :mod:`torchrl_stereonav.core.statemap` work on (the map lives
-        on the CPU)."""
+    def arrays(self) -> MapArrays:
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.MapArrays`: NumPy views of the
+        table, boxes, parents, cell counts, fail / succeed lists and their counts, and
+        ``d_low`` (the map lives on the CPU)."""
         buffers = self._buffers  # (a dict lookup: nn.Module's attribute path costs more, every step)
-        return tuple([buffers[name].numpy() for name in _KERNEL_ARRAYS])
+        return MapArrays(*[buffers[name].numpy() for name in _KERNEL_ARRAYS], self.d_low)
 
     def _run_of_rows(self, shape: torch.Size) -> np.ndarray:
         """The run of every entry of ``shape`` (leading dim = runs), flat."""
@@ -328,8 +329,8 @@ class HybridStateMap(nn.Module):
                 raise ValueError(f"action must lie in [0, {self.num_actions - 1}]")
         rows = x.numel()
         keep = np.ones(rows, dtype=np.bool_) if mask is None else as_array(mask, np.bool_)
-        table, _, _, _, fail, succeed, counts = self.arrays()
-        kernels.record_rows(table, fail, succeed, counts, self._run_of_rows(x.shape),
+        grid = self.arrays()
+        kernels.record_rows(grid.table, grid.fail, grid.succeed, grid.counts, self._run_of_rows(x.shape),
                             as_array(physical_state, np.int64, -1, 2), as_array(action, np.int64),
                             as_array(failed, np.bool_), keep, self.d_low)  # fmt: skip
 
@@ -375,7 +376,7 @@ class HybridStateMap(nn.Module):
             raise ValueError(f"cell must be an id in [0, {count - 1}], got {cell!r}")
         children = np.empty(self.max_cells, dtype=np.int64)
         clean = np.empty((self.max_cells, self.num_actions), dtype=np.bool_)
-        parts = kernels.split_cell(*self.arrays(), run, cell, None if halve else True, children, clean)
+        parts = kernels.split_cell(self.arrays(), run, cell, None if halve else True, children, clean)
         if parts < 0:
             raise MapFullError(
                 f"splitting cell {cell} (run {run}) would exceed max_cells={self.max_cells}; build the map with a "

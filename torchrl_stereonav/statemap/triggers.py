@@ -12,6 +12,7 @@ from tensordict import TensorDictBase
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
+from torchrl_stereonav.core.arrays import LearnerArrays, TableArrays, TriggerArrays
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import SplitFollower, SplitResult
 
@@ -132,6 +133,7 @@ class SplitTrigger:
         # capacity (the columns of ``counters``, also as named views).
         self.counters = torch.zeros(runs, len(_COUNTERS), dtype=torch.int64)
         self._no_visits = torch.zeros(runs, 1, dtype=torch.int64)  # what the kernels get without split_visits
+        self._no_history = torch.full((0, 1), -1, dtype=torch.int64)  # before the first step: no robots yet
         options = np.zeros(4, dtype=np.int64)
         options[kernels.SPLIT_AMBIGUOUS], options[kernels.LOOP_WINDOW] = split_ambiguous, loop_window or 0
         options[kernels.SPLIT_VISITS], options[kernels.SPLIT_ENABLED] = split_visits or 0, split
@@ -155,11 +157,11 @@ class SplitTrigger:
         if self.history is None or self.history.shape[0] != rows:
             self.history = torch.full((rows, self.loop_window or 1), -1, dtype=torch.int64)
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """NumPy views of ``(history, visits, counters, options)`` for the kernels
-        (:meth:`ensure_rows` first)."""
+    def arrays(self) -> TriggerArrays:
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.TriggerArrays` (:meth:`ensure_rows` first)."""
         visits = self.visits if self.visits is not None else self._no_visits
-        return self.history.numpy(), visits.numpy(), self.counters.numpy(), self._options
+        history = self.history if self.history is not None else self._no_history
+        return TriggerArrays(history.numpy(), visits.numpy(), self.counters.numpy(), self._options)
 
     def observe(self, transition: TensorDictBase, active: torch.Tensor | None = None) -> torch.Tensor:
         """Records one step; returns the ``(run, cell)`` pairs to split, ``[K, 2]`` int64, sorted.
@@ -171,11 +173,10 @@ class SplitTrigger:
         rows = physical.shape[:-1].numel()
         self.ensure_rows(rows)
         ambiguous = transition.get("ambiguous", None) if self.split_ambiguous else None
-        table, _, _, _, fail, succeed, counts = self.map.arrays()
         keys = np.empty(rows, dtype=np.int64)
         reward = as_array(transition.get(("next", "reward")), np.float64, rows)
         count = kernels.observe_rows(
-            table, fail, succeed, counts, *self.arrays(), self.map.d_low, rows // self.map.num_runs,
+            self.map.arrays(), self.arrays(), rows // self.map.num_runs,
             as_array(physical, np.int64, rows, 2), as_array(transition.get("state_index"), np.int64),
             as_array(transition.get("action"), np.int64), reward < 0,
             as_array(transition.get(("next", "done")), np.bool_),
@@ -196,18 +197,17 @@ class SplitTrigger:
         """
         from torchrl_stereonav.core.loop import split_and_follow  # the loop's kernels import these
 
-        follow = self._follow_arrays()
+        table, learner = self._follow_arrays()
+        robots = learner.trace_length.shape[0] // self.map.num_runs
         results = []
-        arrays, counters = self.map.arrays(), self.counters.numpy()
-        visits = (self.visits if self.visits is not None else self._no_visits).numpy()
+        grid, trigger = self.map.arrays(), self.arrays()
         children = np.empty(self.map.max_cells, dtype=np.int64)
         clean = np.empty((self.map.max_cells, self.map.num_actions), dtype=np.bool_)
         untried = np.empty_like(clean)
         refused = self.refused.clone()
         for run, cell in pairs.tolist():  # (a cell with nothing to cut comes back whole)
-            parts = split_and_follow(*arrays, follow["q3"], follow["trace_index"], follow["trace_value"],
-                                     follow["trace_length"], visits, counters, follow["robots"], run, cell, self.cuts,
-                                     follow["forgive_clean"], follow["forgive_untried"], children, clean, untried)  # fmt: skip
+            parts = split_and_follow(grid, table, learner, trigger, robots, run, cell, self.cuts, children, clean,
+                                     untried)  # fmt: skip
             if parts > 1:
                 results.append(self.map.result(run, cell, children[:parts], clean[:parts]))
         self.warn_full(refused)
@@ -217,20 +217,24 @@ class SplitTrigger:
                     follower.follow_split(results)
         return results
 
-    def _follow_arrays(self) -> dict:
-        """The split kernel's follower arguments: the followers' ``follow_arrays()`` over
+    def _follow_arrays(self) -> tuple[TableArrays, LearnerArrays]:
+        """The split kernel's table and learner: the followers' ``follow_arrays()``, or
         stand-ins that follow nothing (a scratch table, no traces)."""
-        follow = {"trace_index": np.zeros((0, 1), dtype=np.int64), "trace_value": np.zeros((0, 1)),
-                  "trace_length": np.zeros(0, dtype=np.int64), "robots": 0, "forgive_clean": False,
-                  "forgive_untried": False, "q3": None}  # fmt: skip
+        table = learner = None
         for follower in self.followers:
             given = follower.follow_arrays() if hasattr(follower, "follow_arrays") else None
-            follow.update(given or {})
-        if follow["q3"] is None:  # no table follows: its rows go to a scratch table of the map's shape
+            if isinstance(given, TableArrays):
+                table = given
+            elif isinstance(given, LearnerArrays):
+                learner = given
+        if table is None:  # no table follows: its rows go to a scratch table of the map's shape
             if self._scratch is None:
                 self._scratch = np.zeros((self.map.num_runs, self.map.max_cells, self.map.num_actions))
-            follow["q3"] = self._scratch
-        return follow
+            table = TableArrays(self._scratch.reshape(-1), self._scratch, False, False)
+        if learner is None:
+            learner = LearnerArrays(np.zeros(0), np.zeros((0, 1), dtype=np.int64), np.zeros((0, 1)),
+                                    np.zeros(0, dtype=np.int64), np.zeros(3), np.zeros(4, dtype=np.int64))  # fmt: skip
+        return table, learner
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:

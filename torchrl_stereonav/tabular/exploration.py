@@ -13,6 +13,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import tabular as kernels
+from torchrl_stereonav.core.arrays import ExploreArrays
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, stream_keys
 
 __all__ = ["PaperExploration"]
@@ -119,6 +120,11 @@ class PaperExploration(TensorDictModuleBase):
             raise ValueError(f"seeds must be {count} ints >= 0 (one per run), got {seed!r}")
         self.keys.copy_(torch.from_numpy(stream_keys(seeds, self.stream).view(np.int64)))
         self.counters.zero_()
+
+    def arrays(self) -> ExploreArrays:
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.ExploreArrays`: each run's
+        stream key (uint64) and counter, and ``greedy_prob``."""
+        return ExploreArrays(self.keys.numpy().view(np.uint64), self.counters.numpy(), self.greedy_prob)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         values = tensordict.get(self.in_keys[0])

@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from torchrl_stereonav._checks import check_tensor
+from torchrl_stereonav.core.arrays import TableArrays
 
 __all__ = ["TabularQ"]
 
@@ -151,9 +152,16 @@ class TabularQ(TensorDictModuleBase):
         """A NumPy view of the table as ``[runs, max_cells, A]`` (the kernels' layout; CPU)."""
         return self.values.detach().numpy()
 
-    def follow_arrays(self) -> dict:
+    def arrays(self) -> TableArrays:
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.TableArrays`: :meth:`array`, the
+        same memory flat, and the forgiveness flags of a split."""
+        values = self.array()
+        return TableArrays(values.reshape(-1), values, self.forgive_clean, self.forgive_untried)
+
+    def follow_arrays(self) -> TableArrays:
         """What :func:`~torchrl_stereonav.core.loop.split_and_follow` needs of the table to
-        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): new
-        cells take their parent's row, forgiving clean actions, and untried ones with
-        ``forgive_untried``; other rows never change (:func:`torchrl_stereonav.core.tabular.inherit`)."""
-        return {"q3": self.array(), "forgive_clean": self.forgive_clean, "forgive_untried": self.forgive_untried}
+        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): its
+        :meth:`arrays`. New cells take their parent's row, forgiving clean actions, and
+        untried ones with ``forgive_untried``; other rows never change
+        (:func:`torchrl_stereonav.core.tabular.inherit`)."""
+        return self.arrays()

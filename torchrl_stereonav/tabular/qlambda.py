@@ -11,6 +11,7 @@ from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import LOST_CREDITS, PAPER, TRACES
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import tabular as kernels
+from torchrl_stereonav.core.arrays import LearnerArrays
 from torchrl_stereonav.tabular.q_table import TabularQ
 
 __all__ = ["NonFiniteValueError", "WatkinsQLambda"]
@@ -168,11 +169,14 @@ class WatkinsQLambda:
         self._index = self._value = self._length = None  # sparse table traces (NumPy, [robots, capacity])
         self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
         self._shares: np.ndarray | None = None
-        self._settings = np.array([self.alpha, self.gamma, self.lam], dtype=np.float64)
-        kind = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
-                "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
-        num_actions = q_module.num_actions if self.tabular else 0
-        self._options = np.array([kind, alpha_visits or 0, lost_credit == "pair", num_actions], dtype=np.int64)
+        self._settings = np.empty(3, dtype=np.float64)
+        self._settings[kernels.ALPHA], self._settings[kernels.GAMMA], self._settings[kernels.LAMBDA] = \
+            self.alpha, self.gamma, self.lam  # fmt: skip
+        self._options = np.empty(4, dtype=np.int64)
+        self._options[kernels.TRACE_KIND] = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
+                                             "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
+        self._options[kernels.ALPHA_VISITS], self._options[kernels.PAIR_CREDIT] = alpha_visits or 0, lost_credit == "pair"
+        self._options[kernels.NUM_ACTIONS] = q_module.num_actions if self.tabular else 0
 
     # ------------------------------------------------------------------ traces
     def _ensure(self, robots: int, device: torch.device) -> None:
@@ -203,13 +207,18 @@ class WatkinsQLambda:
             index[:, : self._index.shape[1]], value[:, : self._value.shape[1]] = self._index, self._value
             self._index, self._value = index, value
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """``(visits, trace_index, trace_value, trace_length, settings, options)`` for the
-        kernels (tables; :meth:`reserve` first)."""
+    def arrays(self) -> LearnerArrays:
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.LearnerArrays` (tables;
+        :meth:`reserve` first)."""
         visits = self.visit_counts().numpy() if self.alpha_visits is not None else np.zeros(0)
+        return LearnerArrays(visits, self._index, self._value, self._length, self._settings, self._options)
+
+    def shares(self) -> np.ndarray:
+        """:func:`~torchrl_stereonav.core.tabular.qlambda_rows`'s scratch ``shares`` of this
+        table's size (kept: its marks stay unique between calls)."""
         if self._shares is None or self._shares.shape[1] != self.q.table.numel() + 1:
-            self._shares = np.zeros((2, self.q.table.numel() + 1), dtype=np.int64)  # the kernel's scratch
-        return visits, self._index, self._value, self._length, self._shares, self._settings, self._options
+            self._shares = np.zeros((2, self.q.table.numel() + 1), dtype=np.int64)
+        return self._shares
 
     def reset_traces(self, robots: torch.Tensor | None = None) -> None:
         """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
@@ -226,15 +235,15 @@ class WatkinsQLambda:
                     for t in traces:
                         t.zero_()
 
-    def follow_arrays(self) -> dict | None:
+    def follow_arrays(self) -> LearnerArrays | None:
         """What :func:`~torchrl_stereonav.core.loop.split_and_follow` needs of the learner to
-        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): every
-        trace on the split cells is zeroed (:func:`torchrl_stereonav.core.tabular.clear_cells`).
-        None where there is nothing to follow (a network, or no traces yet)."""
+        follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): its
+        :meth:`arrays`, whose traces on the split cells are zeroed
+        (:func:`torchrl_stereonav.core.tabular.clear_cells`). None where there is nothing to
+        follow (a network, or no traces yet)."""
         if not self.tabular or self._robots == 0:
             return None
-        robots = self._robots // (self.q.runs or 1)
-        return {"trace_index": self._index, "trace_value": self._value, "trace_length": self._length, "robots": robots}
+        return self.arrays()
 
     def visit_counts(self) -> torch.Tensor:
         """``[runs * max_cells * num_actions]`` update counts in the table's dtype
@@ -305,12 +314,12 @@ class WatkinsQLambda:
         self.reserve(robots, 1)
         delta = np.zeros(robots, dtype=np.float64)
         status, _, entry = kernels.qlambda_rows(
-            q.values.detach().numpy().reshape(-1), *self.arrays()[:5], robots > (q.runs or 1), state,
+            q.values.detach().numpy().reshape(-1), self.arrays(), self.shares(), robots > (q.runs or 1), state,
             as_array(action, np.int64), next_state, as_array(next_action, np.int64), as_array(reward, np.float64),
             as_array(terminated, np.bool_), as_array(done, np.bool_),
             np.zeros(robots, dtype=np.bool_) if lost is None else as_array(lost, np.bool_),
             np.ones(robots, dtype=np.bool_) if active is None else as_array(active, np.bool_),
-            self._settings, self._options, delta, np.empty((2, robots), dtype=np.int64),
+            delta, np.empty((2, robots), dtype=np.int64),
         )  # fmt: skip
         if status == kernels.NON_FINITE:
             self.raise_non_finite(entry, self.updates)

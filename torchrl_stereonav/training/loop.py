@@ -45,6 +45,7 @@ from torchrl_stereonav._io import config_to_dict
 from torchrl_stereonav.config import AgentConfig
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import loop as fused_loop
+from torchrl_stereonav.core.arrays import Buffers, Pending, Progress
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
 from torchrl_stereonav.tabular.agent import TabularAgent, make_exploration, make_learner
 from torchrl_stereonav.tabular.loss import learn_step
@@ -295,10 +296,10 @@ class OnlineTrainer:
         groups' records are put back in the order one call writes them, (step, row)."""
         env, rows, robots = self.base_env, self.base_env.batch_size.numel(), self.robots
         td = self._td
-        pending = [as_array(td.get(key), dtype, rows, *shape).copy()  # copies: the kernel steps them in place
-                   for key, shape, dtype in (("physical_state", (2,), np.int64), ("state_index", (), np.int64),
-                                             ("action", (), np.int64), ("ambiguous", (), np.bool_),
-                                             ("lost", (), np.bool_), ("action_value", (-1,), np.float64))]  # fmt: skip
+        pending = Pending(*[as_array(td.get(key), dtype, rows, *shape).copy()  # copies: the kernel steps them in place
+                            for key, shape, dtype in (("physical_state", (2,), np.int64), ("state_index", (), np.int64),
+                                                      ("action", (), np.int64), ("ambiguous", (), np.bool_),
+                                                      ("lost", (), np.bool_), ("action_value", (-1,), np.float64))])  # fmt: skip
         steps = chunk if chunk is not None else max(1, _CHUNK_ROBOT_STEPS // rows)
         self.learner.reserve(rows, env.config.max_episode_steps)  # traces end with their episodes
         self.trigger.ensure_rows(rows)
@@ -311,29 +312,25 @@ class OnlineTrainer:
         group_records = [np.empty((max(2 * rows, min(steps, _GROUP_STEPS) * (last - first) * robots),
                                    len(fused_loop.RECORD_FIELDS))) for first, last in groups]  # fmt: skip
         transitions = np.empty((steps * rows if store else 0, len(fused_loop.TRANSITION_FIELDS)))
-        agent = self.agent
-        goal = target.numpy()
         cuts = self.trigger.cuts  # None compiles the kernel without the list cuts (a count-based run)
         refused = self.trigger.refused.clone()
-        learner_arrays = self.learner.arrays()
-        shares = [learner_arrays[4]] + self._thread_shares(learner_arrays[4], num_groups - 1)
+        learner = self.learner.arrays()
+        shares = [self.learner.shares()] + self._thread_shares(self.learner.shares(), num_groups - 1)
+        progress = Progress(self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
+                            self._frames.numpy(), self._episodes.numpy(), target.numpy())  # fmt: skip
         pool = ThreadPoolExecutor(num_groups - 1) if num_groups > 1 else None
         try:
             while not (stop is not None and stop()):
                 before = counter.clone()
                 frames_before = self._frames.numpy().copy()
-                q = self.q.array()
-                head = (*env.arrays(), self.quantizer.d_low, *self.quantizer.map.arrays(), q.reshape(-1), q,
-                        self.exploration.keys.numpy().view(np.uint64), self.exploration.counters.numpy(),
-                        agent.greedy_prob, *learner_arrays[:4])  # fmt: skip
-                tail = (*learner_arrays[5:], *self.trigger.arrays(), cuts, agent.forgive_clean, agent.forgive_untried,
-                        *pending,
-                        self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
-                        self._frames.numpy(), self._episodes.numpy(), goal, count_frames, robots, steps)  # fmt: skip
+                state = (env.arrays(), self.quantizer.map.arrays(), self.q.arrays(), self.exploration.arrays(), learner)
+                trigger = self.trigger.arrays()
 
                 def call(g: int) -> tuple:
                     first, last = groups[g]
-                    return fused_loop.train_chunk(*head, shares[g], *tail, group_records[g], transitions, first, last)
+                    return fused_loop.train_chunk(*state, shares[g], trigger, pending, progress,
+                                                  Buffers(group_records[g], transitions), cuts, count_frames, robots,
+                                                  steps, first, last)  # fmt: skip
 
                 futures = [pool.submit(call, g) for g in range(1, num_groups)] if pool is not None else []
                 results = [call(0)] + [f.result() for f in futures]
@@ -361,7 +358,7 @@ class OnlineTrainer:
             if pool is not None:
                 pool.shutdown()
         # The pending step as a TensorDict, as the step-by-step loop leaves it.
-        physical, cell, action, ambiguous, lost, values = (torch.from_numpy(a) for a in pending)
+        physical, cell, action, ambiguous, lost, values = (torch.from_numpy(a) for a in pending)  # (its fields in order)
         batch = env.batch_size
         td = self.quantizer._call(env.current_observation(lost.reshape(batch)))
         td.set("action_value", values.reshape(*batch, -1).to(td.device))
@@ -461,11 +458,11 @@ class OnlineTrainer:
             stepped.view(self.num_runs, -1).any(-1).numpy()  # fmt: skip
         counters = self.trigger.counters.numpy() if self.trigger is not None else self._no_trigger
         buffer = np.empty((rows, len(fused_loop.RECORD_FIELDS)))
+        progress = Progress(self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
+                            self._frames.numpy(), self._episodes.numpy(), self._episode_goal.numpy())  # fmt: skip
         written = fused_loop.count_step(
             self.robots, active, flat("reward", np.float64), flat("lost", np.bool_), flat("done", np.bool_),
-            flat("terminated", np.bool_), self.quantizer.map.cells.numpy(), counters, self._frames.numpy(),
-            self._episodes.numpy(), self._episode_steps.numpy(), self._episode_return.numpy(),
-            self._episode_lost.numpy(), buffer, 0,
+            flat("terminated", np.bool_), self.quantizer.map.cells.numpy(), counters, progress, buffer, np.int64(0),
         )  # fmt: skip
         self._append_records(buffer[:written], records)
 
