@@ -56,6 +56,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import plain_python  # noqa: E402
+from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav import StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import PRESETS, AgentConfig  # noqa: E402
@@ -271,6 +272,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.cold:
         recipe = Path(__file__).resolve().parent.parent / "recipes" / "state_map.py"
         result["first_command_empty_cache"] = cold_first_command(recipe, args.figure6_out.with_name("first_command"))
+    result["stamp"] = stamp()
     write_json(args.out, result)
     return result
 
