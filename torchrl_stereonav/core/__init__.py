@@ -15,9 +15,9 @@ kernels directly. The kernels run on the CPU and are cached on disk (numba's ``c
 so a second process pays no compile.
 
 numba's cache stamps each function with its own file only, so a cached
-``loop.train_chunk`` kept the old version of a ``statemap`` kernel it calls after that
-file changed (a wrong result, no error: found on 2026-12-21 when the fused loop and the
-step-by-step pipeline disagreed after an edit). Kernels of this package are therefore
+``loop._train_chunk`` would keep the old version of a ``statemap`` kernel it calls after
+that file changed (a wrong result, no error: the fused loop and the step-by-step
+pipeline would disagree). Kernels of this package are therefore
 cached under the stamp of all its kernel files together (:func:`core_stamp`): any change
 to any of them recompiles them all, in a source checkout, after an upgrade, and under
 ``NUMBA_CACHE_DIR`` alike.
