@@ -315,7 +315,8 @@ class OnlineTrainer:
         cuts = self.trigger.cuts  # None compiles the kernel without the list cuts (a count-based run)
         refused = self.trigger.refused.clone()
         learner = self.learner.arrays()
-        shares = [self.learner.shares()] + self._thread_shares(self.learner.shares(), num_groups - 1)
+        own = self.learner.shares()
+        shares = [own] + self._thread_shares(own, num_groups - 1)
         progress = Progress(self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                             self._frames.numpy(), self._episodes.numpy(), target.numpy())  # fmt: skip
         pool = ThreadPoolExecutor(num_groups - 1) if num_groups > 1 else None
@@ -358,12 +359,11 @@ class OnlineTrainer:
             if pool is not None:
                 pool.shutdown()
         # The pending step as a TensorDict, as the step-by-step loop leaves it.
-        physical, cell, action, ambiguous, lost, values = (torch.from_numpy(a) for a in pending)  # (its fields in order)
         batch = env.batch_size
-        td = self.quantizer._call(env.current_observation(lost.reshape(batch)))
-        td.set("action_value", values.reshape(*batch, -1).to(td.device))
-        td.set("action", action.reshape(batch).to(td.device))
-        td.set("ambiguous", ambiguous.reshape(batch).to(td.device))
+        td = self.quantizer._call(env.current_observation(torch.from_numpy(pending.lost).reshape(batch)))
+        td.set("action_value", torch.from_numpy(pending.values).reshape(*batch, -1).to(td.device))
+        td.set("action", torch.from_numpy(pending.action).reshape(batch).to(td.device))
+        td.set("ambiguous", torch.from_numpy(pending.ambiguous).reshape(batch).to(td.device))
         self._td = td
 
     def _thread_shares(self, shares: np.ndarray, count: int) -> list[np.ndarray]:
