@@ -13,6 +13,7 @@ from torchrl_stereonav.config import PAPER
 from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import statemap as kernels
 from torchrl_stereonav.core.arrays import LearnerArrays, TableArrays, TriggerArrays
+from torchrl_stereonav.core.loop import split_and_follow
 from torchrl_stereonav.statemap.map import HybridStateMap
 from torchrl_stereonav.statemap.protocol import SplitFollower, SplitResult
 
@@ -195,8 +196,6 @@ class SplitTrigger:
         followers get :meth:`~torchrl_stereonav.statemap.SplitFollower.follow_split` of the
         results. Returns the results of the splits that created cells.
         """
-        from torchrl_stereonav.core.loop import split_and_follow  # the loop's kernels import these
-
         table, learner = self._follow_arrays()
         robots = learner.trace_length.shape[0] // self.map.num_runs
         results = []
