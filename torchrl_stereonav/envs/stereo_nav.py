@@ -17,8 +17,8 @@ from torchrl.envs import EnvBase
 from torchrl_stereonav import geometry
 from torchrl_stereonav._checks import check_tensor, checked_device, is_seed
 from torchrl_stereonav.core import as_array, physics
-from torchrl_stereonav.core.rng import START_PROBE_STREAM, START_STREAM, stream_keys
 from torchrl_stereonav.core.arrays import EnvArrays
+from torchrl_stereonav.core.rng import START_PROBE_STREAM, START_STREAM, stream_keys
 from torchrl_stereonav.envs.render import StereoRenderer
 
 __all__ = ["ACTION_NAMES", "COLUMN_FEATURES", "DISPARITY_SCALE", "StereoNavConfig", "StereoNavEnv", "motion_table",

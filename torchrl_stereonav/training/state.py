@@ -136,10 +136,11 @@ def log_records(logger: Any, records: TensorDict, *, runs: bool) -> None:
     else:
         groups = [("", np.arange(frames.shape[0]))]
     many = getattr(logger, "log_scalars", None)
+    columns = {key: records[key].numpy().astype(np.float64) for key, _ in _LOGGED}
     for prefix, rows in groups:
         steps = frames[rows].tolist()
         for key, name in _LOGGED:
-            values = records[key].numpy()[rows].astype(np.float64).tolist()
+            values = columns[key][rows].tolist()
             if many is not None:
                 many(prefix + name, steps, values)
             else:
