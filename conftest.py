@@ -1,5 +1,5 @@
 """Makes ``benchmarks`` importable from the tests (it is not part of the package), fills
-numba's on-disk JIT cache before the first test, and sets up the test processes.
+numba's on-disk JIT cache before the first test, sets up the test processes, and seeds torch before every test.
 
 Many tests start processes (recipes, collectors, ``ParallelEnv`` workers, Ray, and the
 pytest-xdist workers that run the tests: ``-n logical`` in pyproject.toml: one per CPU): with an empty cache
@@ -14,6 +14,8 @@ default, 75 s with one thread each, 98 s serially; 2-core CPU).
 
 import sys
 from pathlib import Path
+
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -43,6 +45,17 @@ def pytest_sessionstart(session):
     config = trainer.base_env.config
     starts = evaluation_starts(config, 2)
     evaluate(config, trainer.quantizer, trainer.q, starts, oracle_steps=None)
+
+
+@pytest.fixture(autouse=True)
+def _torch_seeded():
+    """Every test starts from the same torch RNG state, whichever worker runs it and after
+    whichever tests: random actions (``env.rollout`` without a policy, ``spec.rand()``) draw
+    from torch's global generator, so a test's rollout would otherwise depend on the order
+    pytest-xdist happened to give it."""
+    import torch
+
+    torch.manual_seed(0)
 
 
 def pytest_configure(config):
@@ -101,8 +114,6 @@ SLOW_TESTS = {
 
 
 def pytest_collection_modifyitems(config, items):
-    import pytest
-
     for item in items:  # tests/test_suite.py checks that every name above exists
         module = item.module.__name__.rsplit(".", 1)[-1] if getattr(item, "module", None) else ""
         if module in SLOW_MODULES or getattr(item, "originalname", item.name) in SLOW_TESTS:
