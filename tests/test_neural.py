@@ -13,6 +13,7 @@ from torchrl.envs import Compose, InitTracker, TransformedEnv, check_env_specs
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv
 from torchrl_stereonav.envs import scale_physical_state
 from torchrl_stereonav.neural import DQNConfig, DQNTrainer, FloatObservation, PPOConfig, PPOTrainer, StackedDQN, StackedMLP
+from torchrl_stereonav.neural.qlambda import QLambdaConfig, QLambdaTrainer
 from torchrl_stereonav.neural.stacked import PADDED_OUTPUTS
 
 SMALL = DQNConfig(frames=896, envs=4, frames_per_batch=8, updates_per_batch=1, batch_size=16, buffer_size=512,
@@ -302,3 +303,126 @@ def test_dqn_on_pixels_reads_the_column_profile():
     assert bool(records["loss"][-1].isfinite().all()) and trainer.updates > 0
     with pytest.raises(ValueError, match="pixel_block"):
         DQNTrainer(StereoNavConfig(), SMALL.replace(observation="pixels"), seeds=[0])
+
+
+# ---------------------------------------------------------------------------- the batched Q(lambda)
+
+SMALL_QL = QLambdaConfig(frames=800, envs=4, hidden=(16, 16))
+"""200 online updates (one per step of the 4 robots) in well under a second."""
+
+
+def recorded_actions(trainer) -> list:
+    """Makes ``trainer`` keep the actions of every step it takes; returns that list."""
+    actions, act = [], trainer.act
+    trainer.act = lambda td: (lambda out: (actions.append(out["action"].clone()), out)[1])(act(td))
+    return actions
+
+
+@pytest.mark.parametrize("dueling", [False, True])
+def test_row_gradients_are_each_rows_own_autograd_gradient(dueling):
+    net = StackedMLP(3, 4, seeds=[0, 1], hidden=(5, 6), dueling=dueling)
+    x, action = torch.randn(2, 7, 3), torch.randint(0, 4, (2, 7))
+    values, grads = net.row_gradients(x, action)
+    assert torch.allclose(values, net(x))
+    params = list(net.parameters())
+    for n in range(2):
+        for r in range(7):
+            own = torch.autograd.grad(net(x)[n, r, action[n, r]], params)
+            for grad, expected in zip(grads, own):
+                assert torch.allclose(grad[n, r], expected[n], atol=1e-6)
+                other = 1 - n
+                assert torch.count_nonzero(expected[other]) == 0  # a row reaches its own seed alone
+
+
+def test_one_qlambda_step_is_watkins_update_by_hand():
+    """Plain steps (``optimizer="sgd"``), the paper's credit: theta += alpha mean_b(delta_b e_b),
+    e_b = grad Q(s_b, a_b) at the first step, then decayed by gamma lambda where a' is greedy
+    and the episode goes on, cut to zero elsewhere."""
+    config = SMALL_QL.replace(optimizer="sgd", alpha=0.05, lost_credit="traces", envs=16)
+    def make():  # every action allowed at first, so that the rule explores (values >= 0)
+        trainer = QLambdaTrainer(StereoNavConfig(), config, seeds=[4])
+        with torch.no_grad():
+            trainer.mlp.biases[-1][..., :5] += 2.0
+        return trainer
+
+    trainer = make()
+    before = [p.detach().clone() for p in trainer.mlp.parameters()]
+    captured = {}
+    learn = trainer.learn
+    trainer.learn = lambda chunk: (captured.setdefault("chunk", chunk.clone()), learn(chunk))[1]
+    trainer.run(frames=16)  # one step of the 16 robots
+    step = captured["chunk"][..., 0]
+    fresh = make()  # the same initial weights
+    params = list(fresh.mlp.parameters())
+    assert all(torch.equal(p, q) for p, q in zip(params, before))
+    values = fresh.net(step["observation"])
+    nxt = step["next"]
+    target = nxt["reward"].squeeze(-1) + 0.9 * fresh.net(nxt["observation"]).amax(-1) * ~nxt["terminated"].squeeze(-1)
+    delta = (target - values.gather(-1, step["action"].unsqueeze(-1)).squeeze(-1)).detach()
+    expected = [p.detach().clone() for p in params]
+    following = fresh.net(trainer._pending["observation"]).detach()
+    a_next = trainer._next_action
+    greedy = following.gather(-1, a_next.unsqueeze(-1)).squeeze(-1) == following.amax(-1)
+    for b in range(16):
+        grads = torch.autograd.grad(values[0, b, step["action"][0, b]], params, retain_graph=True)
+        keep = bool(greedy[0, b]) and not bool(nxt["done"][0, b])
+        for e, p_new, g, trace in zip(expected, trainer.mlp.parameters(), grads, trainer.traces):
+            e.add_(g, alpha=0.05 * float(delta[0, b]) / 16)
+            assert torch.allclose(trace[0, b], g[0] * (0.9 * 0.8 if keep else 0.0), atol=1e-6)
+    for e, p_new in zip(expected, trainer.mlp.parameters()):
+        assert torch.allclose(p_new, e, atol=1e-6)
+    assert bool(greedy.any()) and not bool(greedy.all())  # both branches of the trace rule ran
+    assert torch.allclose(trainer.records["loss"][0], delta.square().mean(-1), rtol=1e-5)
+
+
+def test_a_lost_step_with_pair_credit_leaves_its_trace_alone():
+    trainer = QLambdaTrainer(StereoNavConfig(), SMALL_QL.replace(envs=16), seeds=[0])
+    seen = []  # (the step, every trace before its update)
+    learn = trainer.learn
+    trainer.learn = lambda chunk: (seen.append((chunk, [t.clone() for t in trainer.traces])), learn(chunk))[1]
+    trainer.run(frames=16 * 40)
+    lost_rows = 0
+    for (chunk, before), (_, after) in zip(seen, seen[1:]):
+        for b in chunk["next", "lost"][0, :, 0].nonzero().flatten().tolist():
+            lost_rows += 1
+            assert all(torch.equal(x[0, b], y[0, b]) for x, y in zip(before, after))
+    assert lost_rows > 0
+
+
+def test_a_qlambda_seed_in_a_batch_learns_what_it_learns_alone():
+    batch = QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[2, 6, 9])
+    alone = QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[6])
+    actions = {id(batch): recorded_actions(batch), id(alone): recorded_actions(alone)}
+    together, single = batch.run(), alone.run()
+    assert batch.updates == alone.updates >= 100
+    assert all(torch.equal(a[1], b[0]) for a, b in zip(actions[id(batch)], actions[id(alone)]))
+    assert torch.allclose(together["loss"][:, 1], single["loss"][:, 0], rtol=1e-5, atol=1e-7)
+    assert torch.equal(together["catches"][:, 1], single["catches"][:, 0]) and int(single["catches"].sum()) > 0
+    for p, q in zip(batch.mlp.parameters(), alone.mlp.parameters()):
+        assert torch.allclose(p[1], q[0], rtol=1e-4, atol=1e-5)
+    assert not all(torch.equal(a[0], a[1]) for a in actions[id(batch)])  # other seeds, other runs
+
+
+def test_qlambda_resume_mid_run_gives_the_uninterrupted_run():
+    whole, resumed = whole_and_resumed(lambda: QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[0, 1]), 400)
+    assert torch.equal(resumed.records["catches"], whole.records["catches"])
+    assert torch.equal(resumed.records["loss"], whole.records["loss"])
+    for p, q in zip(resumed.mlp.parameters(), whole.mlp.parameters()):
+        assert torch.equal(p, q)
+    for p, q in zip(resumed.traces, whole.traces):
+        assert torch.equal(p, q)
+
+
+def test_qlambda_settings_and_pixels():
+    with pytest.raises(ValueError, match="optimizer"):
+        QLambdaConfig(optimizer="rmsprop")
+    with pytest.raises(ValueError, match="lost_credit"):
+        QLambdaConfig(lost_credit="none")
+    with pytest.raises(ValueError, match="greedy_prob"):
+        QLambdaConfig(greedy_prob=1.5)
+    assert QLambdaConfig(envs=16).frames_per_batch == 16
+    trainer = QLambdaTrainer(StereoNavConfig(pixel_block=(240, 4)), SMALL_QL.replace(frames=64, observation="pixels"),
+                             seeds=[0, 1])  # fmt: skip
+    records = trainer.run()
+    assert trainer.mlp.weights[0].shape == (2, 2 * 80 + 2, 16) and trainer.traces[0].shape == (2, 4, 2 * 80 + 2, 16)
+    assert bool(records["loss"].isfinite().all()) and trainer.updates == 16

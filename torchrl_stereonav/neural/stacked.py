@@ -116,6 +116,41 @@ class StackedMLP(nn.Module):
             h = value + advantage - advantage.mean(-1, keepdim=True)
         return h.reshape(n, *lead, self.out_features)
 
+    def row_gradients(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """Every row's action values and, per row, the gradient of its value of ``action``
+        with respect to its own seed's parameters: what a trace per robot accumulates.
+
+        ``x`` is ``[N, R, in]`` and ``action`` ``[N, R]``. Returns the values ``[N, R, out]``
+        (detached) and one gradient per parameter of :meth:`parameters` (weights, then
+        biases), ``[N, R, *parameter.shape[1:]]``. Autograd gives the gradient at each
+        layer's output, which for row ``r`` depends on row ``r`` alone; a weight's gradient
+        for the row is then its input times that gradient (an outer product), with no
+        ``vmap`` over rows.
+        """
+        n = self.num_seeds
+        if x.dim() != 3 or x.shape[0] != n or x.shape[-1] != self.in_features or action.shape != x.shape[:2]:
+            raise ValueError(f"row_gradients takes [{n}, R, {self.in_features}] inputs and [{n}, R] actions, "
+                             f"got {tuple(x.shape)} and {tuple(action.shape)}")  # fmt: skip
+        act = ACTIVATIONS[self.activation]
+        last = len(self.weights) - 1
+        inputs, outputs = [], []
+        with torch.enable_grad():
+            h = x
+            for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+                inputs.append(h)
+                z = torch.baddbmm(b, h, w)
+                outputs.append(z)
+                h = act(z) if i < last else z
+            h = h[..., : self._heads]
+            if self.dueling:
+                value, advantage = h[..., :1], h[..., 1:]
+                h = value + advantage - advantage.mean(-1, keepdim=True)
+            chosen = h.gather(-1, action.unsqueeze(-1)).sum()
+            at_outputs = torch.autograd.grad(chosen, outputs)
+        weights = [h_in.detach().unsqueeze(-1) * g.unsqueeze(-2) for h_in, g in zip(inputs, at_outputs)]
+        biases = [g.unsqueeze(-2) for g in at_outputs]
+        return h.detach(), weights + biases
+
 
 class ColumnProfile(nn.Module):
     """A network's view of the env's ``pixels`` (``[..., 2, h, w]`` grey levels): per camera,

@@ -40,8 +40,9 @@ one name in every recipe, not ``--dqn.frames`` (``Annotated[int, BUDGET]``)."""
 
 def check_learner(config, *counts: str) -> None:
     """The checks every stacked learner's config shares: its ``observation``, the positive
-    ``frames``, ``envs``, ``frames_per_batch`` (a multiple of ``envs``) and ``counts``, ``lr``,
-    ``gamma``, ``max_grad_norm``, ``activation`` and ``hidden``; each error names its field."""
+    ``frames``, ``envs``, ``frames_per_batch`` (a multiple of ``envs``) and ``counts``, ``lr`` and
+    ``max_grad_norm`` where the config has them, ``gamma``, ``activation`` and ``hidden``; each
+    error names its field."""
     from torchrl_stereonav.neural.stacked import ACTIVATIONS
 
     check_choice("observation", config.observation, OBSERVATIONS)
@@ -49,9 +50,10 @@ def check_learner(config, *counts: str) -> None:
         check_int(name, getattr(config, name), 1)
     if config.frames_per_batch % config.envs:
         raise ValueError(f"frames_per_batch must be a multiple of envs ({config.envs}), got {config.frames_per_batch}")
-    check_real("lr", config.lr, 0.0, 1.0, open_low=True)
+    if hasattr(config, "lr"):  # (Q(lambda) names its step size alpha and checks it itself)
+        check_real("lr", config.lr, 0.0, 1.0, open_low=True)
     check_real("gamma", config.gamma, 0.0, 1.0)
-    if config.max_grad_norm is not None:
+    if getattr(config, "max_grad_norm", None) is not None:
         check_real("max_grad_norm", config.max_grad_norm, 0.0, float("inf"), open_low=True)
     check_choice("activation", config.activation, tuple(ACTIVATIONS))
     if not isinstance(config.hidden, tuple) or not config.hidden:
