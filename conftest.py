@@ -103,7 +103,7 @@ SLOW_TESTS = {
     "test_a_parallel_env_of_a_lambda_over_an_env_steps_as_that_env", "test_run_of_a_batch_equals_the_same_seed_alone",
     "test_a_multi_process_collector_runs_the_table_policy", "test_learning_from_pixels_equals_learning_from_analytic_features",
     "test_check_env_specs", "test_pipeline_from_pixels_gives_the_same_states_as_analytic_features",
-    "test_the_same_loop_learns_with_a_network_in_place_of_the_table", "test_the_iqm_and_the_quantile_are_scipys",
+"test_the_iqm_and_the_quantile_are_scipys",
     "test_envs_copy_at_every_batch_shape_and_the_copies_step_as_the_original", "test_loggers_come_from_torchrl_get_logger",
     "test_every_option_shows_help_text_and_a_default", "test_unambiguous_cells_do_not_split",
     "test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans",

@@ -43,11 +43,13 @@ from tensordict import TensorDict
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import torchrl_stereonav  # noqa: E402
+from torchrl.envs import StepCounter  # noqa: E402
 from torchrl_stereonav import StereoNavConfig, StereoNavEnv  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import AgentConfig, EvalConfig, ExperimentConfig  # noqa: E402
 from torchrl_stereonav.oracle import OraclePolicy, plan  # noqa: E402
 from torchrl_stereonav.sweep import run_script  # noqa: E402
+from torchrl_stereonav.tabular import WatkinsQLambda  # noqa: E402
 from torchrl_stereonav.training import OnlineTrainer, concat_runs, load_checkpoint, save_checkpoint  # noqa: E402
 
 RECIPES = Path(torchrl_stereonav.__file__).resolve().parents[1] / "recipes"
@@ -280,12 +282,6 @@ def _ctrl_c_then_resume(folder):
     return bool(read("whole")) and read("whole") == read("cut")
 
 
-def _mlp():
-    from tensordict.nn import TensorDictModule
-
-    return TensorDictModule(torch.nn.Linear(2, 5).double(), in_keys=["physical_state"], out_keys=["action_value"])
-
-
 def _infinite_reward(folder):
     # A transition whose reward is infinite: the learner names the run, cell and update.
     from torchrl_stereonav.tabular import TabularQ, WatkinsQLambda
@@ -456,8 +452,11 @@ def cases() -> list[Case]:
           ("episodes",)),  # fmt: skip
         c("trainer", "run(chunk=0)", lambda f: OnlineTrainer(StereoNavEnv(seed=0)).run(episodes=1, chunk=0),
           ("chunk",)),  # fmt: skip
-        c("trainer", "run(fused=True) with a network", lambda f: OnlineTrainer(
-            StereoNavEnv(seed=0), q_module=_mlp()).run(episodes=1, fused=True), ("fused", "network")),  # fmt: skip
+        c("trainer", "run(fused=True) with an observation transform", lambda f: OnlineTrainer(
+            StereoNavEnv(seed=0), observation_transform=StepCounter()).run(episodes=1, fused=True),
+          ("fused", "observation transform")),  # fmt: skip
+        c("trainer", "WatkinsQLambda on a network", lambda f: WatkinsQLambda(torch.nn.Linear(2, 5)),
+          ("q_module", "TabularQ", "QLambdaTrainer")),  # fmt: skip
         c("trainer", "concat_runs of different B", lambda f: concat_runs([
             OnlineTrainer(StereoNavEnv(batch_size=[1, 1], seed=[0])).state_dict(),
             OnlineTrainer(StereoNavEnv(batch_size=[1, 2], seed=[1])).state_dict()]), ("B",)),  # fmt: skip
@@ -517,18 +516,18 @@ def cases() -> list[Case]:
           ("starts",)),  # fmt: skip
         c("recipe", "dqn_features --frames 0", recipe("dqn_features.py", *dqn("--frames", "0")), ("frames",)),
         c("recipe", "dqn_features --device cuda", recipe("dqn_features.py", *dqn("--device", "cuda")), ("device",)),
-        c("recipe", "dqn_pixels --dqn.buffer_size 0", recipe("dqn_pixels.py", *dqn("--dqn.buffer_size", "0")),
+        c("recipe", "dqn_features --dqn.buffer_size 0", recipe("dqn_features.py", *dqn("--dqn.buffer_size", "0")),
           ("buffer_size",)),  # fmt: skip
         c("recipe", "collector_qlambda --frames 100 (not a multiple of 8 steps per batch)",
           recipe("collector_qlambda.py", "--seeds", "0", "--frames", "100", "--no-progress"), ("frames_per_robot",)),
         c("recipe", "collector_qlambda --frames-per-robot 0",
           recipe("collector_qlambda.py", "--seeds", "0", "--frames-per-robot", "0", "--no-progress"),
           ("frames_per_robot",)),  # fmt: skip
-        c("recipe", "qlambda_network --reward-scale 0",
-          recipe("qlambda_network.py", "--seeds", "0", "--reward-scale", "0", "--no-progress"), ("reward_scale",)),
-        c("recipe", "qlambda_network --agent.alpha_visits 10",
-          recipe("qlambda_network.py", "--seeds", "0", "--agent.alpha_visits", "10", "--no-progress"),
-          ("alpha_visits",)),  # fmt: skip
+        c("recipe", "qlambda_network --qlambda.alpha 0",
+          recipe("qlambda_network.py", "--seeds", "0", "--qlambda.alpha", "0", "--no-progress"), ("alpha",)),
+        c("recipe", "qlambda_network --qlambda.optimizer rmsprop",
+          recipe("qlambda_network.py", "--seeds", "0", "--qlambda.optimizer", "rmsprop", "--no-progress"),
+          ("optimizer",)),  # fmt: skip
         c("recipe", "demo_rollout --starts 0", recipe("demo_rollout.py", "--starts", "0", "--no-progress"),
           ("starts",)),  # fmt: skip
         c("recipe", "--out holding another run", _existing_out, ("--overwrite",)),

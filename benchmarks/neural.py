@@ -3,15 +3,17 @@
 Rows (one JSON, one machine):
 
 * ``dqn_reference``: the TorchRL pipeline the DQN recipe used to run, one seed after another
-  (``torchrl_stereonav.dqn.train_dqn``: a ``Collector``, ``TensorDictReplayBuffer``,
-  ``DQNLoss`` and ``SoftUpdate``), for ``--reference-seeds`` seeds at the same budget; its
-  per-seed time and frames/s, and the time 32 seeds would take at that rate;
+  (``torchrl_stereonav.dqn.train_dqn`` at commit 5928f56, the last to have it: a
+  ``Collector``, ``TensorDictReplayBuffer``, ``DQNLoss`` and ``SoftUpdate``), run from a
+  checkout of that commit given as ``--reference``, for ``--reference-seeds`` seeds at the
+  same budget; its per-seed time and frames/s, and the time 32 seeds would take at that rate;
 * ``dqn_stacked``: :class:`~torchrl_stereonav.neural.DQNTrainer`, ``--seeds`` seeds as one
   program at the default budget (training time and aggregate frames/s, updates included),
   and the whole recipe as a process (``recipes/dqn_features.py``: imports, training, the
   greedy tests of every seed, results);
 * ``ppo_recipe``, ``ppo_pixels_recipe``: ``recipes/ppo.py`` on the features and on pixels,
-  ``--seeds`` seeds at its default budget, as processes;
+  ``--seeds`` seeds at its default budget, as processes; ``qlambda_recipe``:
+  ``recipes/qlambda_network.py`` the same way;
 * ``pixel_env``: ``StereoNavEnv(batch_size=[64])`` stepped by ``step_and_maybe_reset`` with a
   random policy, robot-steps per second, with the network-resolution ``pixels``
   (``pixel_block`` 4x4, 240x4 and 240x1), without pixels, and with the full 320 x 240 render;
@@ -19,11 +21,13 @@ Rows (one JSON, one machine):
 
 Usage::
 
-    python benchmarks/neural.py --out results/neural.json
+    git worktree add /tmp/ref 5928f56
+    python benchmarks/neural.py --reference /tmp/ref --out results/neural.json
 """
 
 from __future__ import annotations
 
+import json
 import platform
 import subprocess
 import sys
@@ -44,9 +48,9 @@ from torchrl_stereonav.config import check_int, check_seeds  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig, DQNTrainer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-REFERENCE = DQNConfig(loss="l2", eps_fraction=0.5)
-"""The settings the one-seed-at-a-time recipe ran: TorchRL ``DQNLoss``'s L2 loss, epsilon
-annealed over half the frames, a tanh MLP (TorchRL's ``MLP`` default)."""
+REFERENCE_COMMIT = "5928f56"
+"""The last commit with the one-seed-at-a-time DQN pipeline (``torchrl_stereonav.dqn.train_dqn``)."""
+
 
 
 @dataclass
@@ -55,7 +59,10 @@ class Args:
 
     out: Path = field(default=Path("results/neural.json"), metadata={"help": "the JSON to write"})
     seeds: tuple[int, ...] = field(default=tuple(range(32)), metadata={"help": "the stacked learner's seeds"})
-    reference_seeds: int = field(default=2, metadata={"help": "seeds of the one-at-a-time reference (0: none)"})
+    reference: Path | None = field(default=None, metadata={
+        "help": f"a checkout of {REFERENCE_COMMIT} (git worktree add /tmp/ref {REFERENCE_COMMIT}): times its "
+                "one-seed-at-a-time DQN; none: no reference row"})  # fmt: skip
+    reference_seeds: int = field(default=2, metadata={"help": "seeds of the one-at-a-time reference"})
     frames: int = field(default=DQNConfig.frames, metadata={"help": "environment steps per seed"})
     env_steps: int = field(default=400, metadata={"help": "timed steps of each pixel-env row"})
     recipe: bool = field(default=True, metadata={"help": "time the DQN and PPO recipes as processes"})
@@ -67,26 +74,48 @@ class Args:
         check_int("env_steps", self.env_steps, 1)
 
 
-def reference(frames: int, seeds: int) -> dict:
-    """The one-seed-at-a-time TorchRL pipeline, timed per seed."""
-    from torch import nn
-    from torchrl.envs import Compose, InitTracker, RewardScaling, TransformedEnv
-    from torchrl.modules import MLP
+REFERENCE_RUN = """
+import json, sys, time
+import torch
+from torch import nn
+from torchrl.envs import Compose, InitTracker, RewardScaling, TransformedEnv
+from torchrl.modules import MLP
+from torchrl_stereonav import StereoNavEnv
+from torchrl_stereonav.dqn import StateFeatures, train_dqn
+from torchrl_stereonav.neural import DQNConfig
 
-    from torchrl_stereonav.dqn import StateFeatures, train_dqn
+frames, seeds = int(sys.argv[1]), int(sys.argv[2])
+config = DQNConfig(loss="l2", eps_fraction=0.5, frames=frames)
+times = []
+for seed in range(seeds):
+    torch.manual_seed(seed)
+    started = time.perf_counter()
+    base = StereoNavEnv(batch_size=[8], seed=seed)
+    env = TransformedEnv(base, Compose(InitTracker(), RewardScaling(loc=0.0, scale=1e-3)))
+    net = nn.Sequential(StateFeatures(320), MLP(in_features=2, out_features=5, num_cells=[64, 64]))
+    train_dqn(env, net, ["physical_state"], config)
+    times.append(time.perf_counter() - started)
+print(json.dumps(times))
+"""
+"""The reference's timing, run in the reference tree: TorchRL ``DQNLoss``'s L2 loss, epsilon
+annealed over half the frames, a tanh MLP (TorchRL's ``MLP`` default), 8 robots a seed."""
 
-    times = []
-    for seed in range(seeds):
-        torch.manual_seed(seed)
-        started = time.perf_counter()
-        base = StereoNavEnv(batch_size=[8], seed=seed)
-        env = TransformedEnv(base, Compose(InitTracker(), RewardScaling(loc=0.0, scale=1e-3)))
-        net = nn.Sequential(StateFeatures(320), MLP(in_features=2, out_features=5, num_cells=[64, 64]))
-        train_dqn(env, net, ["physical_state"], REFERENCE.replace(frames=frames))
-        times.append(time.perf_counter() - started)
+
+def reference(tree: Path, frames: int, seeds: int) -> dict:
+    """The one-seed-at-a-time TorchRL pipeline of the reference tree, timed per seed (a process
+    of its own, importing the reference's package)."""
+    import os
+
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    done = subprocess.run([sys.executable, "-c", REFERENCE_RUN, str(frames), str(seeds)], capture_output=True,
+                          text=True, cwd=tree, env=env)  # fmt: skip
+    if done.returncode:
+        raise RuntimeError(f"the reference failed: {done.stderr[-2000:]}")
+    times = json.loads(done.stdout.strip().splitlines()[-1])
     per_seed = sum(times) / len(times)
-    return {"seeds": seeds, "frames_per_seed": frames, "seconds_per_seed": times,
-            "frames_per_second": frames / per_seed, "projected_32_seeds_seconds": 32 * per_seed}  # fmt: skip
+    return {"tree": str(tree), "commit": REFERENCE_COMMIT, "seeds": seeds, "frames_per_seed": frames,
+            "seconds_per_seed": times, "frames_per_second": frames / per_seed,
+            "projected_32_seeds_seconds": 32 * per_seed}  # fmt: skip
 
 
 def stacked(frames: int, seeds: tuple[int, ...], device: str = "cpu") -> dict:
@@ -153,8 +182,9 @@ def main(argv: list[str] | None = None) -> dict:
         result["dqn_recipe"] = recipe_process("dqn_features", args.seeds, "--frames", str(args.frames))
         result["ppo_recipe"] = recipe_process("ppo", args.seeds)
         result["ppo_pixels_recipe"] = recipe_process("ppo", args.seeds, "--ppo.observation", "pixels")
-    if args.reference_seeds:
-        result["dqn_reference"] = reference(args.frames, args.reference_seeds)
+        result["qlambda_recipe"] = recipe_process("qlambda_network", args.seeds)
+    if args.reference is not None:
+        result["dqn_reference"] = reference(args.reference, args.frames, args.reference_seeds)
     if torch.cuda.is_available():
         result["cuda"] = stacked(args.frames, args.seeds, device="cuda")
     else:

@@ -4,11 +4,13 @@ Each row is a recipe run on ``--seeds`` (every seed's greedy tests from the 100 
 seed 2024, against the oracle):
 
 * ``best``: the tabular ``best`` preset (``recipes/state_map.py``), 400 episodes;
-* ``dqn_features_equal``, ``ppo_features_equal``: the stacked DQN and PPO on (x_left, d') at
-  the tabular run's mean environment steps per seed (rounded up to whole batches);
-* ``dqn_features``, ``ppo_features``, ``ppo_pixels``: DQN and PPO at their own default budgets
-  (``DQNConfig.frames``, ``PPOConfig.frames``), PPO on the features and on the 2 x 80 column
-  profiles of both images.
+* ``dqn_features_equal``, ``ppo_features_equal``, ``qlambda_features_equal``: the stacked DQN,
+  PPO and Watkins Q(lambda) on (x_left, d') at the tabular run's mean environment steps per
+  seed (rounded up to whole batches);
+* ``dqn_features``, ``ppo_features``, ``ppo_pixels``, ``qlambda_features``: DQN, PPO and
+  Q(lambda) at their own default budgets (``DQNConfig.frames``, ``PPOConfig.frames``,
+  ``QLambdaConfig.frames``), PPO on the features and on the 2 x 80 column profiles of both
+  images.
 
 Writes ``--out`` (per row: the caught share, steps / oracle and SPL as mean, 95% interval and
 IQM over seeds, the worst seed, the frames per seed and the recipe's wall time; the
@@ -33,11 +35,11 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
-from recipes import dqn_features, ppo, state_map  # noqa: E402
+from recipes import dqn_features, ppo, qlambda_network, state_map  # noqa: E402
 from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import check_int, check_seeds  # noqa: E402
-from torchrl_stereonav.neural import DQNConfig, PPOConfig  # noqa: E402
+from torchrl_stereonav.neural import DQNConfig, PPOConfig, QLambdaConfig  # noqa: E402
 from torchrl_stereonav.plotting import plot_performance_profile, save_figure  # noqa: E402
 from torchrl_stereonav.stats import performance_profile  # noqa: E402
 
@@ -56,6 +58,7 @@ class Args:
     episodes: int = field(default=400, metadata={"help": "the tabular run's learning episodes"})
     dqn_frames: int = field(default=DQNConfig.frames, metadata={"help": "DQN's own budget, steps per seed"})
     ppo_frames: int = field(default=PPOConfig.frames, metadata={"help": "PPO's own budget, steps per seed"})
+    qlambda_frames: int = field(default=QLambdaConfig.frames, metadata={"help": "Q(lambda)'s own budget, steps per seed"})
     eval_starts: int = field(default=100, metadata={"help": "greedy test starts (seed 2024)"})
 
     def __post_init__(self) -> None:
@@ -63,6 +66,7 @@ class Args:
         check_int("episodes", self.episodes, 1)
         check_int("dqn_frames", self.dqn_frames, DQNConfig.frames_per_batch)
         check_int("ppo_frames", self.ppo_frames, PPOConfig.frames_per_batch)
+        check_int("qlambda_frames", self.qlambda_frames, QLambdaConfig.envs)
         check_int("eval_starts", self.eval_starts, 1)
 
 
@@ -93,12 +97,15 @@ def main(argv: list[str] | None = None) -> dict:
     table["best"] = row(tabular, frames)
     dqn_frames = math.ceil(frames / DQNConfig.frames_per_batch) * DQNConfig.frames_per_batch
     ppo_equal = math.ceil(frames / PPOConfig.frames_per_batch) * PPOConfig.frames_per_batch
+    qlambda_equal = math.ceil(frames / QLambdaConfig.envs) * QLambdaConfig.envs
     runs = {
         "dqn_features_equal": (dqn_features, ["--frames", str(dqn_frames)], dqn_frames),
         "ppo_features_equal": (ppo, ["--frames", str(ppo_equal)], ppo_equal),
+        "qlambda_features_equal": (qlambda_network, ["--frames", str(qlambda_equal)], qlambda_equal),
         "dqn_features": (dqn_features, ["--frames", str(args.dqn_frames)], args.dqn_frames),
         "ppo_features": (ppo, ["--frames", str(args.ppo_frames)], args.ppo_frames),
         "ppo_pixels": (ppo, ["--frames", str(args.ppo_frames), "--ppo.observation", "pixels"], args.ppo_frames),
+        "qlambda_features": (qlambda_network, ["--frames", str(args.qlambda_frames)], args.qlambda_frames),
     }
     for name, (recipe, options, budget) in runs.items():
         results = recipe.main(["--out", str(args.runs / name), "--seeds", *seeds, *options, *common])

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
 import torch
 
 from benchmarks import bad_inputs, env_throughput, learner
+from benchmarks._stamp import ROOT
 from experiments import baselines, learner_variants
 from torchrl_stereonav import StereoNavEnv
 from torchrl_stereonav.oracle import plan
@@ -143,19 +145,39 @@ def test_baselines_writes_its_table(tmp_path: Path):
     assert (tmp_path / "profile.png").stat().st_size > 5000
 
 
-def test_the_neural_benchmark_writes_every_row(tmp_path: Path):
+def test_the_neural_benchmark_writes_every_row(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     from benchmarks import neural
 
+    calls = []
+
+    class Done:  # the reference tree's process: its per-seed times
+        returncode, stdout, stderr = 0, "training...\n[2.0, 6.0]\n", ""
+
+    real = subprocess.run
+
+    def run(command, **kwargs):
+        if command[1:2] != ["-c"]:  # git, for the stamp
+            return real(command, **kwargs)
+        calls.append((command, kwargs))
+        return Done()
+
+    monkeypatch.setattr(neural.subprocess, "run", run)
     out = tmp_path / "neural.json"
-    result = neural.main(["--out", str(out), "--seeds", "0-1", "--reference-seeds", "1", "--frames", "128",
-                          "--env-steps", "3", "--no-recipe"])  # fmt: skip
+    result = neural.main(["--out", str(out), "--seeds", "0-1", "--reference", str(tmp_path), "--reference-seeds", "2",
+                          "--frames", "128", "--env-steps", "3", "--no-recipe"])  # fmt: skip
     assert json.loads(out.read_text()) == result and (result["commit"] is None or len(result["commit"].split("+")[0]) == 40)
     stacked, ref = result["dqn_stacked"], result["dqn_reference"]
+    ((command, kwargs),) = calls  # the reference's own package first on the path, in its tree
+    assert command[-2:] == ["128", "2"] and kwargs["cwd"] == tmp_path and kwargs["env"]["PYTHONPATH"] == str(tmp_path)
+    assert ref["seconds_per_seed"] == [2.0, 6.0] and ref["commit"] == neural.REFERENCE_COMMIT
     # Two batches of 64 steps; the 128-row samples start once 128 are stored: 4 updates, in the second.
     assert stacked["seeds"] == 2 and stacked["frames_per_seed"] == 128 and stacked["updates"] == 4
     assert stacked["frames_per_second"] == pytest.approx(256 / stacked["train_seconds"])
-    assert ref["frames_per_second"] == pytest.approx(128 / ref["seconds_per_seed"][0])
-    assert ref["projected_32_seeds_seconds"] == pytest.approx(32 * ref["seconds_per_seed"][0])
+    assert ref["frames_per_second"] == pytest.approx(128 / 4.0) and ref["projected_32_seeds_seconds"] == 32 * 4.0
+    if (ROOT / ".git").exists():  # the reference commit holds the one-seed-at-a-time pipeline the row times
+        shown = subprocess.run(["git", "show", f"{neural.REFERENCE_COMMIT}:torchrl_stereonav/dqn.py"], cwd=ROOT,
+                               capture_output=True, text=True)  # fmt: skip
+        assert shown.returncode == 0 and "def train_dqn(" in shown.stdout
     pixels = result["pixel_env"]
     assert pixels["pixels_4x4"]["pixels_shape"] == [2, 60, 80] and pixels["pixels_240x1"]["pixels_shape"] == [2, 1, 320]
     assert all(row["robot_steps_per_second"] > 0 for row in pixels.values())
@@ -168,14 +190,16 @@ def test_tabular_vs_neural_writes_its_table(tmp_path: Path):
     out = tmp_path / "table.json"
     result = tabular_vs_neural.main(["--out", str(out), "--figure", str(tmp_path / "profile.png"), "--runs",
                                      str(tmp_path / "runs"), "--seeds", "0-1", "--episodes", "2", "--dqn-frames", "128",
-                                     "--ppo-frames", "2048", "--eval-starts", "3"])  # fmt: skip
+                                     "--ppo-frames", "2048", "--qlambda-frames", "64", "--eval-starts", "3"])  # fmt: skip
     table = result["table"]
-    assert list(table) == ["best", "dqn_features_equal", "ppo_features_equal", "dqn_features", "ppo_features",
-                           "ppo_pixels"]  # fmt: skip
+    assert list(table) == ["best", "dqn_features_equal", "ppo_features_equal", "qlambda_features_equal",
+                           "dqn_features", "ppo_features", "ppo_pixels", "qlambda_features"]  # fmt: skip
     frames = table["best"]["frames_per_seed"]
     assert table["dqn_features_equal"]["frames_per_seed"] == -(-frames // 64) * 64  # equal steps, whole batches
     assert table["dqn_features"]["frames_per_seed"] == 128
     assert table["ppo_features_equal"]["frames_per_seed"] == -(-frames // 2048) * 2048
+    assert table["qlambda_features_equal"]["frames_per_seed"] == -(-frames // 8) * 8
+    assert table["qlambda_features"]["frames_per_seed"] == 64
     for entry in table.values():
         caught = entry["per_seed_caught"]
         assert entry["caught"]["mean"] == pytest.approx(sum(caught) / 2) and entry["worst_seed_caught"] == min(caught)

@@ -17,7 +17,7 @@ from torchrl_stereonav.config import BEST, ExperimentConfig
 RECIPES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "recipes").glob("*.py")
                  if not p.name.startswith("_"))  # fmt: skip
 WITH_AGENT = {"state_map", "initial_resolution", "width_transfer", "collector_qlambda"}
-NETWORKS = {"dqn_features", "dqn_pixels", "ppo", "qlambda_network"}  # where a device applies (the table is CPU code)
+NETWORKS = {"dqn_features", "ppo", "qlambda_network"}  # where a device applies (the table is CPU code)
 WITH_ENV = WITH_AGENT | NETWORKS | {"scene", "demo_rollout"}
 
 
@@ -92,13 +92,13 @@ def test_hydra_spelling_flags_none_and_ranges(tmp_path):
     assert swept.common == ("episodes=10", "agent.lam=0")
 
 
-def test_the_dqn_recipes_take_the_shared_names(tmp_path):
+def test_the_network_recipes_take_the_shared_names(tmp_path):
     config = parse_config(recipe("dqn_features").Config, ["--seeds", "0-2", "--env.max_episode_steps", "50",
                                                           "--eval.starts", "7", "--dqn.lr", "0.01"])  # fmt: skip
     assert config.seeds == (0, 1, 2) and config.env.max_episode_steps == 50 and config.eval.starts == 7
     assert config.dqn.lr == 0.01 and parse_config(recipe("dqn_features").Config, []).seeds == tuple(range(8))
-    pixels = parse_config(recipe("dqn_pixels").Config, [])
-    assert (pixels.dqn.batch_size, pixels.dqn.buffer_size, pixels.dqn.lr) == (64, 20_000, 5e-4)
+    qlambda = parse_config(recipe("qlambda_network").Config, ["--seeds", "4-5", "--frames", "640", "--qlambda.lam", "0.5"])
+    assert qlambda.seeds == (4, 5) and (qlambda.qlambda.frames, qlambda.qlambda.lam) == (640, 0.5)
 
 
 def test_library_modules_import_nothing_from_the_cli():

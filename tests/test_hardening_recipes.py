@@ -138,8 +138,9 @@ def test_resume_refuses_another_config(tmp_path, monkeypatch):
         ("ppo.py", ["--device", "cuda:7"]),
         ("ppo.py", ["--ppo.minibatch_size", "300"]),
         ("ppo.py", ["--ppo.observation", "rgb"]),
-        ("dqn_pixels.py", ["--dqn.buffer_size", "0"]),
-        ("dqn_pixels.py", ["--downsample", "7"]),
+        ("dqn_features.py", ["--dqn.buffer_size", "0"]),
+        ("qlambda_network.py", ["--qlambda.optimizer", "rmsprop"]),
+        ("qlambda_network.py", ["--qlambda.observation", "pixels"]),  # without --env.pixel_block
         ("demo_rollout.py", ["--starts", "0"]),
         ("scene.py", ["--pose", "0.1", "0.1", "3.1"]),
     ],

@@ -237,34 +237,20 @@ def test_ppo_recipe_trains_its_seeds_as_one_program(tmp_path: Path, observation)
         assert saved["network"]["weights.0"].shape == (2, 2, 64)
 
 
-def test_qlambda_network_recipe_trains_each_seed_through_the_papers_loop(tmp_path: Path):
+def test_qlambda_network_recipe_trains_its_seeds_as_one_program(tmp_path: Path):
     out = tmp_path / "qlambda_network"
-    run_recipe("qlambda_network.py", "--out", str(out), "--seeds", "0-1", "--episodes", "3", "--eval.starts", "3",
-               "--env.max_episode_steps", "30", "--no-progress")  # fmt: skip
+    run_recipe("qlambda_network.py", "--out", str(out), "--seeds", "0-1", "--frames", "256", "--qlambda.envs", "4",
+               "--eval.starts", "3", "--no-progress")  # fmt: skip
     results = json.loads((out / "results.json").read_text())
     runs = results["runs"]
-    assert [r["seed"] for r in runs] == [0, 1] and results["summary"]["eval_success_rate"]["n"] == 2
-    curves = [json.loads((out / "seeds" / f"seed{s}.json").read_text())["curve"] for s in (0, 1)]
-    assert [len(c) for c in curves] == [3, 3]  # one (frame, caught) point per episode
-    assert all(c[0][0] < c[1][0] < c[2][0] for c in curves)
-    assert all(r["train_frames"] == c[-1][0] <= 90 for r, c in zip(runs, curves))
+    assert [r["seed"] for r in runs] == [0, 1] and all(r["train_frames"] == 256 for r in runs)
+    assert results["summary"]["eval_success_rate"]["n"] == 2
     config = json.loads((out / "config.json").read_text())
-    assert config["agent"]["alpha"] == 1e-3 and config["agent"]["lost_credit"] == "pair"
+    assert config["qlambda"]["lost_credit"] == "pair" and config["qlambda"]["envs"] == 4
+    saved = torch.load(out / "networks.pt", weights_only=True)
+    assert saved["seeds"] == [0, 1] and saved["network"]["weights.0"].shape == (2, 2, 64)
+    losses = next(out.rglob("loss.csv")).read_text().splitlines()
+    assert len(losses) == 256 // 4  # one mean squared TD error per step of the robots
     assert (out / "learning_curve.png").stat().st_size > 5000
 
 
-def test_dqn_pixels_recipe(tmp_path: Path):
-    """TorchRL's DQN pipeline, one seed, on the full images; its collector gets an InitTracker
-    (TorchRL 0.14 warns "missing InitTracker" without one)."""
-    import warnings
-
-    out = tmp_path / "dqn_pixels"
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        run_recipe("dqn_pixels.py", "--out", str(out), "--seeds", "0", "--frames", "128", "--dqn.envs", "4",
-                   "--dqn.batch_size", "16", "--eval.starts", "2", "--env.max_episode_steps", "20", "--no-progress")  # fmt: skip
-    assert not [w for w in caught if "InitTracker" in str(w.message)]
-    results = json.loads((out / "results.json").read_text())
-    (run,) = results["runs"]
-    assert run["train_frames"] == 128 and results["summary"]["eval_success_rate"]["mean"] == run["eval_success_rate"]
-    assert any(out.rglob("loss.csv"))

@@ -132,42 +132,14 @@ def test_lost_credit_pair_teaches_only_the_undone_pair():
     assert learner.live_traces == 0
 
 
-def test_lost_credit_pair_on_a_network_steps_only_the_lost_pairs_gradient():
-    """A linear network on one-hot features, hand-computed: a lost (undone) step moves only
-    its own action's weights by alpha * delta * grad Q(s, a) and leaves the traces as they were."""
-    from tensordict.nn import TensorDictModule
-
-    def step(x, a, r, x2, a2, lost):
-        return TensorDict({"obs": torch.tensor([x]), "action": torch.tensor([a]),
-                           "next": {"obs": torch.tensor([x2]), "action": torch.tensor([a2]),
-                                    "reward": torch.tensor([[r]]), "terminated": torch.tensor([[False]]),
-                                    "done": torch.tensor([[False]]), "lost": torch.tensor([lost])}}, [1])  # fmt: skip
-
-    for credit in ("pair", "traces"):
-        linear = nn.Linear(2, 2, bias=False)
-        nn.init.zeros_(linear.weight)
-        learner = WatkinsQLambda(TensorDictModule(linear, in_keys=["obs"], out_keys=["action_value"]), alpha=0.5,
-                                 gamma=0.9, lam=0.8, lost_credit=credit)  # fmt: skip
-        # delta = 1 at (x = e0, a = 0): W[0, 0] = 0.5; a' = 0 ties for the max: the trace decays to 0.72 e00.
-        assert learner.update(step([1.0, 0.0], 0, 1.0, [0.0, 1.0], 0, False)).tolist() == [1.0]
-        # lost at (e1, a = 1), undone: Q(s', .) = (W[0, 1], W[1, 1]) = 0, so delta = -1.
-        assert learner.update(step([0.0, 1.0], 1, -1.0, [0.0, 1.0], 0, True)).tolist() == [-1.0]
-        weight, trace = linear.weight.detach(), learner.state_dict()["param_traces"][0][0]
-        if credit == "pair":  # W[1, 1] -= 0.5; W[0, 0] and the trace as they were
-            assert weight.tolist() == [[0.5, 0.0], [0.0, -0.5]]
-            assert trace.flatten().tolist() == pytest.approx([0.72, 0.0, 0.0, 0.0])
-        else:  # the -1 also flows back along the trace: W[0, 0] -= 0.5 * 0.72
-            assert weight.flatten().tolist() == pytest.approx([0.5 - 0.36, 0.0, 0.0, -0.5])
-
-
 def test_lost_credit_pair_needs_the_lost_entry():
     q = TabularQ(2, 2)
     with pytest.raises(KeyError, match="lost"):
         WatkinsQLambda(q, lost_credit="pair").update(transition(0, 0, 0.0, 1, 0))
     with pytest.raises(ValueError, match="lost_credit"):
         WatkinsQLambda(q, lost_credit="blame")
-    with pytest.raises(ValueError, match="network learner accumulates"):
-        WatkinsQLambda(nn.Linear(2, 2), trace="replacing_clear")
+    with pytest.raises(TypeError, match="q_module must be a TabularQ.*neural.QLambdaTrainer"):
+        WatkinsQLambda(nn.Linear(2, 2))
 
 
 def test_termination_versus_truncation():
@@ -196,7 +168,7 @@ def test_bad_hyperparameters():
                           (dict(alpha_visits=0), "alpha_visits"), (dict(alpha_visits=True), "alpha_visits")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             WatkinsQLambda(q, **kwargs)
-    with pytest.raises(ValueError, match="needs a TabularQ"):
+    with pytest.raises(TypeError, match="q_module must be a TabularQ"):
         WatkinsQLambda(nn.Linear(2, 2), alpha_visits=5)
 
 
@@ -488,36 +460,6 @@ def test_trigger_records_fail_and_succeed():
     fail, succeed = quantizer.experience(5)
     assert fail.flatten(1).any(1).tolist() == [False, False, False, False, True]
     assert succeed.flatten(1).any(1).tolist() == [False, False, False, True, False]
-
-
-# ----------------------------------------------------------------------------- networks
-def test_the_same_learner_drives_a_network_along_delta():
-    net = nn.Sequential(nn.Linear(2, 8), nn.Tanh(), nn.Linear(8, 2)).double()
-    torch.manual_seed(0)
-    from tensordict.nn import TensorDictModule
-
-    q = TensorDictModule(net, in_keys=["features"], out_keys=["action_value"])
-    learner = WatkinsQLambda(q, alpha=0.05, gamma=0.9, lam=0.8)
-    td = TensorDict(
-        {
-            "features": torch.tensor([[0.2, -0.4]], dtype=torch.float64),
-            "action": torch.tensor([1]),
-            "next": {
-                "features": torch.tensor([[0.5, 0.1]], dtype=torch.float64),
-                "action": torch.tensor([0]),
-                "reward": torch.tensor([[1.0]]),
-                "terminated": torch.tensor([[True]]),
-                "done": torch.tensor([[True]]),
-            },
-        },
-        [1],
-    )
-    before = float(net(td["features"])[0, 1])
-    delta = float(learner.update(td)[0])
-    after = float(net(td["features"])[0, 1])
-    assert delta == pytest.approx(1.0 - before)
-    assert (after - before) * delta > 0  # moved towards the target
-    assert abs(1.0 - after) < abs(1.0 - before)
 
 
 # ----------------------------------------------------------------------------- runs

@@ -379,36 +379,6 @@ def test_learning_from_pixels_equals_learning_from_analytic_features():
     assert isinstance(vision.env.transform, Compose) and vision.quantizer.image_width == 320
 
 
-def test_the_same_loop_learns_with_a_network_in_place_of_the_table():
-    from tensordict.nn import TensorDictModule
-    from torch import nn
-
-    torch.manual_seed(0)
-
-    class Features(nn.Module):
-        def forward(self, physical_state):
-            return torch.stack((physical_state[..., 0] / 160.0 - 1, physical_state[..., 1] / 32.0), -1).double()
-
-    net = nn.Sequential(Features(), nn.Linear(2, 16), nn.Tanh(), nn.Linear(16, 5)).double()
-    q = TensorDictModule(net, in_keys=["physical_state"], out_keys=["action_value"])
-    before = [p.detach().clone() for p in net.parameters()]
-    t = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(alpha=1e-6), q_module=q)
-    records = t.run(frames=150)
-    assert t.trigger is None and t.quantizer.num_cells == 70  # nothing to split
-    after = list(net.parameters())
-    assert any(not torch.equal(b, a) for b, a in zip(before, after))
-    assert all(torch.isfinite(a).all() for a in after)
-    assert t.frames == 150 and not records["splits"].any()
-    # Its checkpoint (network weights and per-robot parameter traces) resumes exactly.
-    other = nn.Sequential(Features(), nn.Linear(2, 16), nn.Tanh(), nn.Linear(16, 5)).double()
-    resumed = OnlineTrainer(StereoNavEnv(seed=0), AgentConfig(alpha=1e-6),
-                            q_module=TensorDictModule(other, in_keys=["physical_state"], out_keys=["action_value"]))
-    resumed.load_state_dict(t.state_dict())
-    t.run(frames=40)
-    resumed.run(frames=40)
-    assert all(torch.equal(a, b) for a, b in zip(net.parameters(), other.parameters()))
-
-
 def test_run_arguments():
     t = trainer()
     with pytest.raises(ValueError, match="exactly one"):

@@ -1,6 +1,6 @@
 """What the stacked-network recipes share: train with resume checkpoints, test every seed, report.
 
-``recipes/dqn_features.py`` and ``recipes/ppo.py`` are a config (on
+``recipes/dqn_features.py``, ``recipes/ppo.py`` and ``recipes/qlambda_network.py`` are a config (on
 :class:`~torchrl_stereonav.cli.StackedOptions`) and a call of :func:`run_stacked`; a recipe
 prints, this module only returns and writes.
 """
@@ -16,7 +16,10 @@ import torch
 
 from torchrl_stereonav.neural.trainer import StackedTrainer
 
-__all__ = ["run_stacked", "train_resumable"]
+__all__ = ["SUMMARY_KEYS", "plot_catches", "run_stacked", "seed_results", "train_resumable"]
+
+SUMMARY_KEYS = ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "train_catches")
+"""The per-seed figures a network recipe summarizes over seeds (mean, 95% interval, IQM)."""
 
 
 def train_resumable(trainer: StackedTrainer, run: Any, logger: Any, *, checkpoint_seconds: float,
@@ -56,7 +59,6 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     ``checkpoint_seconds``.
     """
     from torchrl_stereonav._io import save_atomic, write_json
-    from torchrl_stereonav.dqn import SUMMARY_KEYS, dqn_results, plot_catches
     from torchrl_stereonav.stats import summarize
     from torchrl_stereonav.training import evaluate, evaluation_starts
 
@@ -75,7 +77,7 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     runs, curves = [], {}
     for index, (seed, test) in enumerate(zip(config.seeds, tests)):
         curves[seed] = list(zip(records["frames"].tolist(), records["catches"][:, index].tolist()))
-        runs.append(dqn_results(method, curves[seed], test, seed=seed, device=config.device))
+        runs.append(seed_results(method, curves[seed], test, seed=seed, device=config.device))
         for key in ("mean_steps", "success_rate", "steps_ratio_to_oracle", "spl"):
             logger.log_scalar(f"seed{seed}/eval/{key}", test[key], step=trainer.frames)
     if config.figures:
@@ -87,3 +89,44 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     write_json(out / "results.json", results)
     run.complete()
     return results
+
+
+def seed_results(method: str, curve: list[tuple[int, float]], evaluation: dict, **extra) -> dict:
+    """One seed's entry of a network recipe's ``results.json``, in the tabular recipes' format.
+
+    Args:
+        method: a description of the learner.
+        curve: ``(frames, catches in that batch)`` after each batch.
+        evaluation: the seed's :func:`~torchrl_stereonav.training.evaluate` figures.
+        **extra: further entries (seed, device).
+    """
+    return {
+        "method": method,
+        "train_frames": curve[-1][0] if curve else 0,
+        "train_catches": int(sum(c for _, c in curve)),
+        "eval_mean_steps": evaluation["mean_steps"],
+        "eval_success_rate": evaluation["success_rate"],
+        "eval_mean_steps_success": evaluation["mean_steps_success"],
+        "oracle_mean_steps": evaluation["oracle_mean_steps"],
+        "steps_ratio_to_oracle": evaluation["steps_ratio_to_oracle"],
+        "spl": evaluation["spl"],
+        **extra,
+    }
+
+
+def plot_catches(curves: dict[int, list[tuple[int, float]]], path: Path, title: str) -> None:
+    """The learning-curve figure of network recipes: each seed's catches so far against its
+    environment steps (``curves``: seed -> ``(frames, catches in that batch)`` pairs)."""
+    import matplotlib.pyplot as plt
+
+    from torchrl_stereonav.plotting import save_figure
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for seed, curve in curves.items():
+        ax.plot([f for f, _ in curve], torch.tensor([c for _, c in curve]).cumsum(0).tolist(), lw=1, label=f"seed {seed}")
+    ax.set_xlabel("environment steps per seed")
+    ax.set_ylabel("catches so far (training)")
+    ax.set_title(title)
+    if len(curves) <= 10:
+        ax.legend(fontsize="small")
+    save_figure(fig, path)

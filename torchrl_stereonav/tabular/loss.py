@@ -76,14 +76,13 @@ class QLambdaLoss(LossModule):
     (transitions applied, robot-steps) and ``splits`` (splits made).
 
     Args:
-        learner: the Watkins Q(lambda) learner (a table's or a network's).
+        learner: the table's Watkins Q(lambda) learner.
 
     Keyword Args:
-        trigger: the :class:`~torchrl_stereonav.statemap.SplitTrigger` (tables only; its
-            followers must include the learner). ``None``: the map stays as it is.
+        trigger: the :class:`~torchrl_stereonav.statemap.SplitTrigger` (its followers must
+            include the learner). ``None``: the map stays as it is.
         state_map: the map to look cells up in (a ``HybridStateQuantizer`` or its
             :class:`~torchrl_stereonav.statemap.HybridStateMap`); default the trigger's.
-            A network learner takes neither: it reads the observations themselves.
 
     Keys (``set_keys``): ``physical_state``, ``action``,
     ``ambiguous`` (the exploration's flag, for the trigger), ``reward``, ``done``,
@@ -143,20 +142,16 @@ class QLambdaLoss(LossModule):
             if not isinstance(state_map, HybridStateMap):
                 raise TypeError(f"state_map must be a HybridStateQuantizer or HybridStateMap, got "
                                 f"{type(state_map).__name__}")  # fmt: skip
-        if not learner.tabular:
-            if trigger is not None or state_map is not None:
-                raise ValueError("a network learner has no cells: give it no trigger and no state_map")
-        else:
-            if trigger is not None and state_map is not None and trigger.map is not state_map:
-                raise ValueError("state_map must be the trigger's map (the map the splits change)")
-            state_map = state_map if state_map is not None else (trigger.map if trigger is not None else None)
-            if state_map is None:
-                raise ValueError("a table learner looks its cells up in a map: give trigger= or state_map=")
-            if trigger is not None and not any(f is learner for f in trigger.followers):
-                raise ValueError("the trigger's followers must include the learner (SplitTrigger(map, [q, learner])): "
-                                 "its traces must follow the splits")  # fmt: skip
-            if (state_map.runs or None) != (learner.q.runs or None):
-                raise ValueError(f"the map has runs={state_map.runs} and the table runs={learner.q.runs}")
+        if trigger is not None and state_map is not None and trigger.map is not state_map:
+            raise ValueError("state_map must be the trigger's map (the map the splits change)")
+        state_map = state_map if state_map is not None else (trigger.map if trigger is not None else None)
+        if state_map is None:
+            raise ValueError("a table learner looks its cells up in a map: give trigger= or state_map=")
+        if trigger is not None and not any(f is learner for f in trigger.followers):
+            raise ValueError("the trigger's followers must include the learner (SplitTrigger(map, [q, learner])): "
+                             "its traces must follow the splits")  # fmt: skip
+        if (state_map.runs or None) != (learner.q.runs or None):
+            raise ValueError(f"the map has runs={state_map.runs} and the table runs={learner.q.runs}")
         self.learner, self.trigger = learner, trigger
         self.value_network = learner.q  # registered: loss.parameters() and state_dict() hold it
         self.state_map = state_map
@@ -168,9 +163,8 @@ class QLambdaLoss(LossModule):
     @property
     def in_keys(self) -> list[NestedKey]:
         keys = self.tensor_keys
-        needed = [keys.action, ("next", keys.reward), ("next", keys.done), ("next", keys.terminated)]
-        if self.learner.tabular:
-            needed += [keys.physical_state, ("next", keys.physical_state)]
+        needed = [keys.action, ("next", keys.reward), ("next", keys.done), ("next", keys.terminated),
+                  keys.physical_state, ("next", keys.physical_state)]
         if self.trigger is not None and self.trigger.split_ambiguous:
             needed.append(keys.ambiguous)
         if self.learner.lost_credit == "pair":
@@ -205,8 +199,8 @@ class QLambdaLoss(LossModule):
         steps = batch.batch_size[-1]
         if traj is not None and steps > 1:
             self._check_continues(traj[..., :-1], traj[..., 1:], done[..., :-1], "this batch")
-        # One unbind of what the updates read (a network reads its own in_keys too).
-        reads = batch if not self.learner.tabular else batch.select(*self.in_keys, keys.traj_ids, strict=False)
+        # One unbind of what the updates read.
+        reads = batch.select(*self.in_keys, keys.traj_ids, strict=False)
         per_step = reads.unbind(batch.batch_dims - 1)
         for t in range(steps - 1):
             self._apply(per_step[t], action[..., t + 1], totals)
@@ -253,7 +247,7 @@ class QLambdaLoss(LossModule):
         if missing:
             raise KeyError(f"the batch lacks {missing}; QLambdaLoss reads {self.in_keys} (the env's entries and "
                            "the policy's 'action' and 'ambiguous')")  # fmt: skip
-        runs = self.learner.q.runs if self.learner.tabular else None
+        runs = self.learner.q.runs
         robots, steps = tensordict.batch_size[:-1], tensordict.batch_size[-1]
         if runs is None and len(robots) > 1:  # [W, B, T] of stacked workers: W x B robots
             return tensordict.reshape(-1, steps)
@@ -276,23 +270,18 @@ class QLambdaLoss(LossModule):
     def _apply(self, step: TensorDictBase, next_action: torch.Tensor, totals: list) -> None:
         """One update of every robot: fresh cells, a', the learner, the trigger and its splits."""
         keys = self.tensor_keys
-        if not self.learner.tabular:  # the network reads its own in_keys
-            transition = step.exclude(keys.traj_ids)
-            transition.set(("next", "action"), next_action)
-            for name in ("reward", "done", "terminated"):
-                transition.set(("next", name), step.get(("next", getattr(keys, name))))
-        else:  # what the learner and the trigger read, under their names
-            nxt = {name: step.get(("next", getattr(keys, name))) for name in ("reward", "done", "terminated")}
-            if self.learner.lost_credit == "pair":
-                nxt["lost"] = step.get(("next", keys.lost))
-            physical, next_physical = step.get(keys.physical_state), step.get(("next", keys.physical_state))
-            nxt.update(action=next_action, physical_state=next_physical)
-            nxt[self.learner.state_key] = self.state_map.lookup(next_physical).to(next_physical.device)
-            entries = {"action": step.get(keys.action), "physical_state": physical, "next": nxt,
-                       self.learner.state_key: self.state_map.lookup(physical).to(physical.device)}  # fmt: skip
-            if self.trigger is not None and self.trigger.split_ambiguous:
-                entries["ambiguous"] = step.get(keys.ambiguous)
-            transition = TensorDict(entries, step.batch_size)
+        # what the learner and the trigger read, under their names
+        nxt = {name: step.get(("next", getattr(keys, name))) for name in ("reward", "done", "terminated")}
+        if self.learner.lost_credit == "pair":
+            nxt["lost"] = step.get(("next", keys.lost))
+        physical, next_physical = step.get(keys.physical_state), step.get(("next", keys.physical_state))
+        nxt.update(action=next_action, physical_state=next_physical)
+        nxt[self.learner.state_key] = self.state_map.lookup(next_physical).to(next_physical.device)
+        entries = {"action": step.get(keys.action), "physical_state": physical, "next": nxt,
+                   self.learner.state_key: self.state_map.lookup(physical).to(physical.device)}  # fmt: skip
+        if self.trigger is not None and self.trigger.split_ambiguous:
+            entries["ambiguous"] = step.get(keys.ambiguous)
+        transition = TensorDict(entries, step.batch_size)
         delta, _ = learn_step(self.learner, self.trigger, transition)
         totals[0] += float(delta.abs().sum())
         totals[1] += delta.numel()

@@ -1,4 +1,4 @@
-"""Watkins' Q(lambda), exactly the paper's Figure 2, for a table or a network."""
+"""Watkins' Q(lambda), exactly the paper's Figure 2, on a table."""
 
 from __future__ import annotations
 
@@ -43,8 +43,7 @@ class WatkinsQLambda:
     Q(lambda) and not Peng's or "naive" Q(lambda) (TorchRL's ``DQNLoss`` with a
     TD(lambda) estimator is the latter).
 
-    Input keys (TorchRL's, plus the next action): ``state_index`` (or the Q
-    network's inputs), ``action``, and under ``"next"``: ``reward``,
+    Input keys (TorchRL's, plus the next action): ``state_index``, ``action``, and under ``"next"``: ``reward``,
     ``terminated``, ``done``, the next state, and ``action`` = ``a'``.
 
     Why a learner and not a :class:`~torchrl.objectives.LossModule`: a tabular
@@ -72,16 +71,14 @@ class WatkinsQLambda:
     every trace on a split cell's rows is cleared (the experience behind them is
     now spread over several cells); visit counts of new cells start at 0.
 
-    Tables: the update is the kernel :func:`torchrl_stereonav.core.tabular.qlambda_rows`
+    The update is the kernel :func:`torchrl_stereonav.core.tabular.qlambda_rows`
     (the table and traces live on the CPU). Traces are kept sparse, as (cell, action)
     entries per robot, so an update costs time proportional to the live traces, not
-    to ``|cells| x |actions|``. Networks (any module writing ``action_value``):
-    semi-gradient Watkins Q(lambda) with one trace per parameter and robot,
-    ``e = gamma lambda e + grad Q(s, a)``, ``theta += alpha delta e``, in torch
-    (it needs autograd, which a kernel has not).
+    to ``|cells| x |actions|``. On networks (one trace per parameter and robot, many
+    seeds at once) the same algorithm is :class:`torchrl_stereonav.neural.QLambdaTrainer`.
 
     Args:
-        q_module: a :class:`TabularQ` or a network module with the same out key.
+        q_module: the :class:`TabularQ`.
 
     Keyword Args:
         alpha: step size in ``(0, 1]`` (paper: 0.6).
@@ -95,9 +92,8 @@ class WatkinsQLambda:
             accumulating trace on a self-looping cell grows to ``1 / (1 - gamma lambda)``
             (3.6 with the paper's values), so ``alpha e > 1``: the overshoot behind the
             oscillating values the paper warns of.
-        lost_credit: ``"traces"`` (the paper's Figure 2) or ``"pair"`` (an experiment, not
-            the paper; a network: the lost step's gradient alone, ``theta += alpha delta
-            grad Q(s, a)``, traces untouched). A step that loses the target is undone: the
+        lost_credit: ``"traces"`` (the paper's Figure 2) or ``"pair"`` (not the paper;
+            the ``best`` presets'). A step that loses the target is undone: the
             robot is where it was and nothing earlier in the episode led to the loss
             but the undone action itself. With ``"pair"`` such a step's TD error
             updates only that (cell, action) pair (with its step size), and the traces
@@ -150,11 +146,9 @@ class WatkinsQLambda:
         if alpha_visits is not None and (isinstance(alpha_visits, bool) or not isinstance(alpha_visits, int)
                                          or alpha_visits < 1):  # fmt: skip
             raise ValueError(f"alpha_visits must be None or an int >= 1, got {alpha_visits!r}")
-        if alpha_visits is not None and not isinstance(q_module, TabularQ):
-            raise ValueError("alpha_visits counts visits of table entries; it needs a TabularQ")
-        if trace != "accumulating" and not isinstance(q_module, TabularQ):
-            raise ValueError(f"trace={trace!r} replaces table entries' traces; a network learner accumulates "
-                             "gradients (trace='accumulating')")  # fmt: skip
+        if not isinstance(q_module, TabularQ):
+            raise TypeError(f"q_module must be a TabularQ, got {type(q_module).__name__}; Watkins Q(lambda) on "
+                            "networks is torchrl_stereonav.neural.QLambdaTrainer")  # fmt: skip
         if lost_credit not in LOST_CREDITS:
             raise ValueError(f"lost_credit must be one of {LOST_CREDITS}, got {lost_credit!r}")
         self.lost_credit = lost_credit
@@ -163,11 +157,9 @@ class WatkinsQLambda:
         self.q = q_module
         self.alpha, self.gamma, self.lam, self.trace = float(alpha), float(gamma), float(lam), trace
         self.state_key, self.value_key = state_key, value_key
-        self.tabular = isinstance(q_module, TabularQ)
         self.updates = 0  # update calls so far (named in errors)
         self._robots = 0
         self._index = self._value = self._length = None  # sparse table traces (NumPy, [robots, capacity])
-        self._param_traces: list[list[torch.Tensor]] | None = None  # network traces
         self._shares: np.ndarray | None = None
         self._settings = np.empty(3, dtype=np.float64)
         self._settings[kernels.ALPHA], self._settings[kernels.GAMMA], self._settings[kernels.LAMBDA] = \
@@ -176,28 +168,21 @@ class WatkinsQLambda:
         self._options[kernels.TRACE_KIND] = {"accumulating": kernels.ACCUMULATING, "replacing": kernels.REPLACING,
                                              "replacing_clear": kernels.REPLACING_CLEAR}[trace]  # fmt: skip
         self._options[kernels.ALPHA_VISITS], self._options[kernels.PAIR_CREDIT] = alpha_visits or 0, lost_credit == "pair"
-        self._options[kernels.NUM_ACTIONS] = q_module.num_actions if self.tabular else 0
+        self._options[kernels.NUM_ACTIONS] = q_module.num_actions
 
     # ------------------------------------------------------------------ traces
-    def _ensure(self, robots: int, device: torch.device) -> None:
+    def _ensure(self, robots: int) -> None:
         if robots == self._robots:
             return
         self._robots = robots
-        if self.tabular:
-            self._index = np.zeros((robots, 16), dtype=np.int64)
-            self._value = np.zeros((robots, 16), dtype=np.float64)
-            self._length = np.zeros(robots, dtype=np.int64)
-        else:
-            self._param_traces = [
-                [torch.zeros_like(p) for p in self.q.parameters()] for _ in range(robots)
-            ]
+        self._index = np.zeros((robots, 16), dtype=np.int64)
+        self._value = np.zeros((robots, 16), dtype=np.float64)
+        self._length = np.zeros(robots, dtype=np.int64)
 
     def reserve(self, robots: int, steps: int) -> None:
         """Room for ``steps`` more trace entries per robot (of ``robots``): the traces grow
         here, never inside a kernel."""
-        self._ensure(robots, torch.device("cpu"))
-        if not self.tabular:
-            return
+        self._ensure(robots)
         need = int(self._length.max()) + steps if robots else 0
         capacity = self._index.shape[1]
         if need > capacity:
@@ -208,8 +193,7 @@ class WatkinsQLambda:
             self._index, self._value = index, value
 
     def arrays(self) -> LearnerArrays:
-        """The kernels' :class:`~torchrl_stereonav.core.arrays.LearnerArrays` (tables;
-        :meth:`reserve` first)."""
+        """The kernels' :class:`~torchrl_stereonav.core.arrays.LearnerArrays` (:meth:`reserve` first)."""
         visits = self.visit_counts().numpy() if self.alpha_visits is not None else np.zeros(0)
         return LearnerArrays(visits, self._index, self._value, self._length, self._settings, self._options)
 
@@ -224,24 +208,18 @@ class WatkinsQLambda:
         """Clears the traces of all robots, or of the robots where ``robots`` (bool [B]) is True."""
         if self._robots == 0:
             return
-        if self.tabular:
-            if robots is None:
-                self._length[:] = 0
-            else:
-                self._length[robots.reshape(-1).cpu().numpy()] = 0
+        if robots is None:
+            self._length[:] = 0
         else:
-            for b, traces in enumerate(self._param_traces):
-                if robots is None or bool(robots[b]):
-                    for t in traces:
-                        t.zero_()
+            self._length[robots.reshape(-1).cpu().numpy()] = 0
 
     def follow_arrays(self) -> LearnerArrays | None:
         """What :func:`~torchrl_stereonav.core.loop.split_and_follow` needs of the learner to
         follow a split (:class:`~torchrl_stereonav.statemap.SplitTrigger` passes it): its
         :meth:`arrays`, whose traces on the split cells are zeroed
         (:func:`torchrl_stereonav.core.tabular.clear_cells`). None where there is nothing to
-        follow (a network, or no traces yet)."""
-        if not self.tabular or self._robots == 0:
+        follow (no traces yet)."""
+        if self._robots == 0:
             return None
         return self.arrays()
 
@@ -255,7 +233,7 @@ class WatkinsQLambda:
 
     @property
     def live_traces(self) -> int:
-        """Number of live (state, action) trace entries over all robots (tables)."""
+        """Number of live (state, action) trace entries over all robots."""
         return 0 if self._length is None else int(self._length.sum())
 
     def raise_non_finite(self, entry: int, update: int) -> None:
@@ -283,11 +261,8 @@ class WatkinsQLambda:
             raise ValueError(
                 f"update takes one step of B robots (batch_size [B]), got {tuple(tensordict.batch_size)}"
             )
-        if tensordict.batch_dims == 0 and not self.tabular:  # one robot without a batch dimension
-            tensordict = tensordict.unsqueeze(0)  # (the table path reads flat tensors: no copy needed)
         robots = tensordict.batch_size.numel()
-        device = self.q.table.device if self.tabular else next(self.q.parameters()).device
-        self._ensure(robots, device)
+        self._ensure(robots)
         nxt = tensordict.get("next")
         action, next_action = tensordict.get("action"), nxt.get("action")
         reward, terminated, done = nxt.get("reward"), nxt.get("terminated"), nxt.get("done")
@@ -298,13 +273,7 @@ class WatkinsQLambda:
             if lost is None:
                 raise KeyError("lost_credit='pair' reads the env's ('next', 'lost') entry")
         self.updates += 1
-        if self.tabular:  # (flat NumPy arrays for the kernel)
-            return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active, lost)
-        if active is not None:
-            raise ValueError("partial steps ('_step') are for tables; a network learner steps every robot")
-        flat = lambda value: value.reshape(-1).to(device)  # noqa: E731
-        return self._update_network(tensordict, nxt, flat(action).long(), flat(next_action).long(), flat(reward),
-                                    flat(terminated), flat(done), None if lost is None else flat(lost))  # fmt: skip
+        return self._update_table(tensordict, nxt, action, next_action, reward, terminated, done, active, lost)
 
     def _update_table(self, td, nxt, action, next_action, reward, terminated, done, active, lost):
         q = self.q
@@ -325,37 +294,6 @@ class WatkinsQLambda:
             self.raise_non_finite(entry, self.updates)
         return torch.from_numpy(delta)
 
-    def _update_network(self, td, nxt, action, next_action, reward, terminated, done, lost):
-        params = [p for p in self.q.parameters() if p.requires_grad]
-        with torch.no_grad():
-            next_values = self.q(nxt.clone(False)).get(self.value_key)
-            next_values = next_values.reshape(-1, next_values.shape[-1])
-            best = next_values.amax(dim=-1)
-            greedy = next_values.gather(-1, next_action.unsqueeze(-1)).squeeze(-1) == best
-            target = reward.to(best.dtype) + self.gamma * best * ~terminated
-        deltas, own = [], []  # own: a lost step's gradient (lost_credit="pair": it updates only its pair)
-        for b in range(td.batch_size.numel()):
-            value = self.q(td[b : b + 1].clone(False)).get(self.value_key).reshape(-1)[action[b]]
-            grads = torch.autograd.grad(value, params)
-            deltas.append((target[b] - value).detach())
-            pair = lost is not None and bool(lost[b])
-            own.append(grads if pair else None)
-            if not pair:
-                for trace, grad in zip(self._param_traces[b], grads):
-                    trace.add_(grad)
-        delta = torch.stack(deltas)
-        with torch.no_grad():
-            for b, traces in enumerate(self._param_traces):
-                for p, step in zip(params, own[b] if own[b] is not None else traces):
-                    p.add_(step, alpha=self.alpha * float(delta[b]))
-            for b, traces in enumerate(self._param_traces):
-                if own[b] is not None:
-                    continue  # the undone step leaves the traces as they were
-                keep = bool(greedy[b]) and not bool(done[b])
-                for trace in traces:
-                    trace.mul_(self.gamma * self.lam) if keep else trace.zero_()
-        return delta
-
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict:
         """Traces and settings (tensors and plain numbers only)."""
@@ -363,7 +301,7 @@ class WatkinsQLambda:
                  "alpha_visits": self.alpha_visits, "lost_credit": self.lost_credit, "robots": self._robots}
         if self._visits is not None:
             state["visits"] = self._visits.clone()
-        if self.tabular and self._robots:
+        if self._robots:
             # Up to the longest trace (the capacity depends on the batch's history); dead
             # slots hold 0 (their contents are leftovers).
             n = max(int(self._length.max()), 1)
@@ -371,8 +309,6 @@ class WatkinsQLambda:
             state.update(index=torch.from_numpy(np.where(live, self._index[:, :n], 0)),
                          value=torch.from_numpy(np.where(live, self._value[:, :n], 0.0)),
                          length=torch.from_numpy(self._length.copy()))  # fmt: skip
-        elif self._robots:
-            state["param_traces"] = [[t.clone() for t in traces] for traces in self._param_traces]
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -384,15 +320,12 @@ class WatkinsQLambda:
                     f"checkpoint learner has {name}={state.get(name)!r}, this one {getattr(self, name)!r}"
                 )
         self._check_state(state)  # everything, before anything is applied
-        device = self.q.table.device if self.tabular else next(self.q.parameters()).device
         self._visits = state["visits"].clone() if "visits" in state else None
         self._robots = int(state["robots"])
-        if self.tabular and self._robots:
+        if self._robots:
             self._index = state["index"].numpy().copy()
             self._value = state["value"].numpy().copy()
             self._length = state["length"].numpy().copy()
-        elif self._robots:
-            self._param_traces = [[t.clone().to(device) for t in traces] for traces in state["param_traces"]]
 
     @staticmethod
     def select_run_state(state: dict, run: int, robots: int, table_size: int) -> dict:
@@ -451,26 +384,14 @@ class WatkinsQLambda:
         robots = state.get("robots")
         if isinstance(robots, bool) or not isinstance(robots, int) or robots < 0:
             raise ValueError(f"corrupted or mismatched checkpoint: learner 'robots' must be an int >= 0, got {robots!r}")
-        if self.tabular:
-            table = self.q.table
-            if "visits" in state:
-                check_tensor("learner", "visits", state.get("visits"), dtype=table.dtype, shape=[table.numel()],
-                             low=0)  # fmt: skip
-            if robots:
-                index = check_tensor("learner", "index", state.get("index"), dtype=torch.int64,
-                                     shape=[robots, None], low=0, high=table.numel() - 1)  # fmt: skip
-                check_tensor("learner", "value", state.get("value"), dtype=table.dtype,
-                             shape=list(index.shape), low=0)  # fmt: skip
-                check_tensor("learner", "length", state.get("length"), dtype=torch.int64, shape=[robots],
-                             low=0, high=index.shape[1])  # fmt: skip
-        elif robots:
-            traces = state.get("param_traces")
-            shapes = [(p.dtype, p.shape) for p in self.q.parameters()]
-            if not (isinstance(traces, list) and len(traces) == robots and all(
-                    isinstance(t, list) and len(t) == len(shapes) for t in traces)):  # fmt: skip
-                raise ValueError(f"corrupted or mismatched checkpoint: learner 'param_traces' must hold "
-                                 f"{robots} lists of {len(shapes)} tensors")  # fmt: skip
-            for robot in traces:
-                for k, (trace, (dtype, shape)) in enumerate(zip(robot, shapes)):
-                    check_tensor("learner", f"param_traces[.][{k}]", trace, dtype=dtype, shape=list(shape),
-                                 finite=True)  # fmt: skip
+        table = self.q.table
+        if "visits" in state:
+            check_tensor("learner", "visits", state.get("visits"), dtype=table.dtype, shape=[table.numel()],
+                         low=0)  # fmt: skip
+        if robots:
+            index = check_tensor("learner", "index", state.get("index"), dtype=torch.int64,
+                                 shape=[robots, None], low=0, high=table.numel() - 1)  # fmt: skip
+            check_tensor("learner", "value", state.get("value"), dtype=table.dtype,
+                         shape=list(index.shape), low=0)  # fmt: skip
+            check_tensor("learner", "length", state.get("length"), dtype=torch.int64, shape=[robots],
+                         low=0, high=index.shape[1])  # fmt: skip

@@ -47,7 +47,7 @@ from torchrl_stereonav.core import as_array
 from torchrl_stereonav.core import loop as fused_loop
 from torchrl_stereonav.core.arrays import Buffers, Pending, Progress
 from torchrl_stereonav.envs.stereo_nav import StereoNavEnv
-from torchrl_stereonav.tabular.agent import TabularAgent, make_exploration, make_learner
+from torchrl_stereonav.tabular.agent import TabularAgent
 from torchrl_stereonav.tabular.loss import learn_step
 from torchrl_stereonav.training.state import cat_records, log_records, records_from_rows, select_run
 from torchrl_stereonav.transforms.quantizer import HybridStateQuantizer
@@ -75,7 +75,7 @@ class OnlineTrainer:
     traces) lives on the CPU; the env's outputs may live on any device.
 
     :meth:`run` trains a table through the fused loop, or with ``fused=False`` (and
-    always for a network or an observation transform) steps ``trainer.env``
+    always with an observation transform) steps ``trainer.env``
     (``TransformedEnv(env, quantizer)``) with TorchRL's ``step_and_maybe_reset`` and
     acts with ``trainer.policy`` (``TensorDictSequential(TabularQ, PaperExploration)``);
     the two give the same results. :meth:`run` stops each run when it reaches its
@@ -99,10 +99,6 @@ class OnlineTrainer:
             (``physical_state``, ``state_index``, ``action``, ``ambiguous`` and under
             ``"next"`` ``physical_state``, ``state_index``, ``reward``, ``terminated``,
             ``truncated``, ``done``, ``lost``); the step-by-step loop every entry.
-        q_module: a network writing ``action_value`` (e.g. an MLP on ``physical_state``)
-            to use instead of the table (one run only); the exploration rule, the loop
-            and the learner stay the same (semi-gradient Watkins Q(lambda)), and nothing
-            is split (a network has no cells). Choose ``agent.alpha`` for it.
         observation_transform: a TorchRL transform applied before the map lookup, e.g.
             a :class:`~torchrl_stereonav.transforms.TargetDetector` to learn from the
             stereo images (with ``from_pixels=True``) instead of the analytic columns.
@@ -126,7 +122,6 @@ class OnlineTrainer:
         logger: Any | None = None,
         replay_buffer: Any | None = None,
         observation_transform: Transform | None = None,
-        q_module: torch.nn.Module | None = None,
     ) -> None:
         if not isinstance(env, StereoNavEnv):
             raise TypeError(
@@ -144,21 +139,12 @@ class OnlineTrainer:
         self.robots = env.batch_size[-1] if env.batch_dims else 1
         self.seeds = env.seeds
         self._seed_array = np.array(self.seeds, dtype=np.uint64)  # a record's seed: seeds[run]
-        self.tabular = q_module is None
-        if not self.tabular and self.runs is not None:
-            raise ValueError("a network q_module trains one run: use an env of batch () or [B]")
-        num_actions = env.config.num_actions
-        if self.tabular:  # the map, table, exploration, learner and trigger, wired (the env holds none of it)
-            self.tabular_agent = TabularAgent(agent, seeds=self.seeds, runs=self.runs, num_actions=num_actions,
-                                              image_width=env.config.image_width)  # fmt: skip
-            parts = self.tabular_agent
-            self.quantizer, self.q, self.exploration = parts.quantizer, parts.q, parts.exploration
-            self.learner, self.trigger = parts.learner, parts.trigger
-        else:  # a network: the same exploration rule and learner; the map only labels cells
-            self.tabular_agent = None
-            self.quantizer = HybridStateQuantizer(agent.n_x, agent.n_d, runs=self.runs, max_cells=agent.max_cells)
-            self.q, self.exploration = q_module, make_exploration(agent, self.seeds, self.runs)
-            self.learner, self.trigger = make_learner(agent, q_module), None
+        # the map, table, exploration, learner and trigger, wired (the env holds none of it)
+        self.tabular_agent = TabularAgent(agent, seeds=self.seeds, runs=self.runs, num_actions=env.config.num_actions,
+                                          image_width=env.config.image_width)  # fmt: skip
+        parts = self.tabular_agent
+        self.quantizer, self.q, self.exploration = parts.quantizer, parts.q, parts.exploration
+        self.learner, self.trigger = parts.learner, parts.trigger
         transform = self.quantizer if observation_transform is None else Compose(observation_transform, self.quantizer)
         self.env = TransformedEnv(env, transform)
         self.observation_transform = observation_transform
@@ -172,7 +158,6 @@ class OnlineTrainer:
         self._episode_lost = torch.zeros(rows, dtype=torch.int64)
         self._td: TensorDictBase | None = None
         self._shares: list[np.ndarray] = []  # the learner's scratch for the fused loop's other threads
-        self._no_trigger = np.zeros((runs, 5), dtype=np.int64)  # split counters of a network (it never splits)
         self._run_ids = torch.arange(runs, device=env.device).view(-1, 1).expand(runs, self.robots).reshape(
             env.batch_size)  # fmt: skip
 
@@ -217,8 +202,8 @@ class OnlineTrainer:
 
     @property
     def can_fuse(self) -> bool:
-        """Whether :meth:`run` can take the fused loop: a table, no observation transform."""
-        return self.tabular and self.observation_transform is None
+        """Whether :meth:`run` can take the fused loop: no observation transform."""
+        return self.observation_transform is None
 
     def run(self, *, episodes: int | None = None, frames: int | None = None,
             progress: bool = False, stop: Callable[[], bool] | None = None, fused: bool | None = None,
@@ -253,8 +238,8 @@ class OnlineTrainer:
         if fused is None:
             fused = self.can_fuse
         if fused and not self.can_fuse:
-            raise ValueError("fused=True needs a table and no observation transform (a network or a transform "
-                             "steps through TorchRL: fused=False)")  # fmt: skip
+            raise ValueError("fused=True needs no observation transform (a transform steps through TorchRL: "
+                             "fused=False)")  # fmt: skip
         if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
             raise ValueError(f"chunk must be an int >= 1 (steps per fused kernel call), got {chunk!r}")
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
@@ -438,7 +423,7 @@ class OnlineTrainer:
             del td_next["_step"]
             transition.set("_step", mask)
         transition.set(("next", "action"), td_next.get("action"))
-        if learn_step(self.learner, self.trigger, transition, mask)[1]:  # a split (tables only)
+        if learn_step(self.learner, self.trigger, transition, mask)[1]:  # a split
             self.tabular_agent.relookup(td_next)  # the pending states' cells in the split map
         if self.replay_buffer is not None:
             stored = transition.exclude("_step")
@@ -456,7 +441,7 @@ class OnlineTrainer:
         flat = lambda key, dtype: as_array(nxt.get(key), dtype)  # noqa: E731
         active = np.ones(self.num_runs, dtype=np.bool_) if stepped is None else \
             stepped.view(self.num_runs, -1).any(-1).numpy()  # fmt: skip
-        counters = self.trigger.counters.numpy() if self.trigger is not None else self._no_trigger
+        counters = self.trigger.counters.numpy()
         buffer = np.empty((rows, len(fused_loop.RECORD_FIELDS)))
         progress = Progress(self._episode_steps.numpy(), self._episode_return.numpy(), self._episode_lost.numpy(),
                             self._frames.numpy(), self._episodes.numpy(), self._episode_goal.numpy())  # fmt: skip
@@ -480,7 +465,7 @@ class OnlineTrainer:
             "transform": self.env.transform.state_dict(),
             "q": self.q.state_dict(),
             "learner": self.learner.state_dict(),
-            "trigger": self.trigger.state_dict() if self.trigger is not None else {},
+            "trigger": self.trigger.state_dict(),
             "exploration": {k: v.clone() for k, v in self.exploration.state_dict().items()},
             "env": self.base_env.sim_state(),
             "td": self._td.cpu().to_dict(),
@@ -548,8 +533,7 @@ class OnlineTrainer:
         env = self.base_env
         twin_env = StereoNavEnv(env.config, batch_size=env.batch_size, seed=list(self.seeds), device=env.device)
         transform = None if self.observation_transform is None else self.observation_transform.clone()
-        q_module = None if self.tabular else copy.deepcopy(self.q)
-        return OnlineTrainer(twin_env, self.agent, observation_transform=transform, q_module=q_module)
+        return OnlineTrainer(twin_env, self.agent, observation_transform=transform)
 
     def _apply(self, state: dict, reference: TensorDictBase | None) -> None:
         """Loads every part of ``state``; with a ``reference`` pending step, also checks the
@@ -558,14 +542,13 @@ class OnlineTrainer:
             self._check_loop_state(state, reference)
         self.env.transform.load_state_dict(state["transform"])
         self.q.load_state_dict(state["q"])
-        if reference is not None and self.tabular:
+        if reference is not None:
             robots = state["learner"].get("robots")
             if robots not in (0, self.base_env.batch_size.numel()):
                 raise ValueError(f"corrupted or mismatched checkpoint: learner traces of {robots!r} robots, "
                                  f"this env has {self.base_env.batch_size.numel()}")  # fmt: skip
         self.learner.load_state_dict(state["learner"])
-        if self.trigger is not None:
-            self.trigger.load_state_dict(state["trigger"])
+        self.trigger.load_state_dict(state["trigger"])
         exploration = state["exploration"]
         for name, mine in self.exploration.state_dict().items():
             check_tensor("exploration", name, exploration.get(name), dtype=mine.dtype, shape=list(mine.shape))
@@ -574,7 +557,7 @@ class OnlineTrainer:
         self.exploration.load_state_dict(exploration)
         self.base_env.load_sim_state(state["env"])
         self._td = TensorDict(state["td"], batch_size=self.base_env.batch_size).to(self.base_env.device)
-        if reference is not None and self.tabular:
+        if reference is not None:
             cells = self.quantizer.lookup(self._td.get("physical_state"))
             if not torch.equal(cells, self._td.get("state_index")):
                 raise ValueError("corrupted or mismatched checkpoint: the pending step's 'state_index' "
