@@ -4,7 +4,9 @@ Each variant is a set of :class:`~torchrl_stereonav.neural.QLambdaConfig` change
 recipe's defaults; its seeds train as one program, then every seed takes the greedy tests
 from the validation starts (``--eval-seed``, 7: never the test starts of seed 2024). Writes,
 per variant, the mean with a 95% interval over seeds of the share caught and the steps
-against the oracle, the worst seed and the training time. How ``recipes/qlambda_network.py``'s
+against the oracle, the worst seed, the training time, how often the caught tests took each
+action (turn left, turn right, 6, 12 and 24 inches forward; the mean over seeds) and how the
+failed tests ended. How ``recipes/qlambda_network.py``'s
 defaults were chosen (docs/reproduction.md).
 
     python experiments/qlambda_network_variants.py --out results/qlambda_network_variants.json
@@ -86,9 +88,13 @@ def run_variant(changes: dict, args: Args) -> dict:
     with torch.no_grad():
         tests = evaluate(env.replace(float_observation=True), None, copy.deepcopy(trainer.policy()).cpu(), starts)
     caught = [t["success_rate"] for t in tests]
+    actions = [t["caught_actions"] for t in tests if t["caught_actions"] is not None]
+    failures = {kind: sum(t["failures"][kind] for t in tests) for kind in tests[0]["failures"]}
     return {"changes": {k: list(v) if isinstance(v, tuple) else v for k, v in changes.items()},
             "frames_per_seed": trainer.frames, "caught": figure_ci("success_rate", caught), "worst_seed": min(caught),
             "per_seed_caught": caught,
+            "caught_actions": [sum(a[k] for a in actions) / len(actions) for k in range(5)] if actions else None,
+            "failures": failures,
             "steps_ratio_to_oracle": figure_ci("steps_ratio_to_oracle", [t["steps_ratio_to_oracle"] for t in tests]),
             "train_seconds": seconds}  # fmt: skip
 

@@ -239,3 +239,21 @@ def test_long_runs_writes_its_table(tmp_path: Path, monkeypatch: pytest.MonkeyPa
         long_runs.main(["--out", str(out), "--episodes", "10", "--base", "20"])
     with pytest.raises(SystemExit):
         long_runs.main(["--out", str(out), "--reference", str(tmp_path)])
+
+
+def test_batch_against_alone_compares_the_summaries(tmp_path: Path):
+    """At a tiny budget a seed in the batch and the seed alone are the same run (to rounding),
+    so their tests give the same figures and the difference of the means is 0."""
+    from benchmarks import batch_vs_alone
+
+    out = tmp_path / "batch.json"
+    result = batch_vs_alone.main(["--out", str(out), "--seeds", "0-1", "--frames", "64", "--eval.starts", "3",
+                                  "--learners", "dqn", "qlambda"])  # fmt: skip
+    assert json.loads(out.read_text()) == result and list(result["learners"]) == ["dqn", "qlambda"]
+    for entry in result["learners"].values():
+        caught = entry["success_rate"]
+        assert caught["per_seed_batch"] == caught["per_seed_alone"] and len(caught["per_seed_batch"]) == 2
+        assert caught["batch"]["mean"] == pytest.approx(sum(caught["per_seed_batch"]) / 2)
+        assert caught["difference"]["difference"] == 0.0 and caught["agree"]
+    with pytest.raises(SystemExit):
+        batch_vs_alone.main(["--out", str(out), "--seeds", "0"])
