@@ -426,3 +426,43 @@ def test_qlambda_settings_and_pixels():
     records = trainer.run()
     assert trainer.mlp.weights[0].shape == (2, 2 * 80 + 2, 16) and trainer.traces[0].shape == (2, 4, 2 * 80 + 2, 16)
     assert bool(records["loss"].isfinite().all()) and trainer.updates == 16
+
+
+# ---------------------------------------------------------------------------- prioritized replay
+
+
+def test_prioritized_draws_follow_the_priorities_and_weigh_by_them():
+    """Rows are drawn with probability p^alpha / sum p^alpha from each seed's own priorities,
+    with weights (size P)^-beta over the largest; new rows get the largest priority (at least 1)."""
+    config = SMALL.replace(prioritized=True, priority_alpha=1.0, priority_beta=0.5, batch_size=512, buffer_size=512)
+    trainer = DQNTrainer(StereoNavConfig(), config, seeds=[0, 1])
+    trainer.run(frames=16)  # 16 transitions a seed stored, no update yet
+    assert trainer.updates == 0 and torch.equal(trainer.priorities[:, :16], torch.ones(2, 16))
+    trainer.priorities[0, :16] = torch.tensor([1.0, 3.0] * 8)  # seed 0: odd slots 3 times as likely
+    trainer.priorities[1, :16] = torch.tensor([4.0] + [0.0] * 15)  # seed 1: slot 0 only
+    batch = trainer.sample()
+    odd = (batch["slot"][0] % 2 == 1).double().mean()
+    assert abs(float(odd) - 0.75) < 0.06 and bool((batch["slot"][1] == 0).all())
+    expected = ((16 * torch.tensor([1.0, 3.0]) / 32) ** -0.5) / ((16 * 1.0 / 32) ** -0.5)
+    assert torch.allclose(batch["priority_weight"][0], expected[batch["slot"][0] % 2].float())
+    trainer.run(frames=32)  # the next rows enter at their seed's largest priority (no update yet)
+    assert trainer.updates == 0 and torch.equal(trainer.priorities[:, 16:32], torch.tensor([[3.0], [4.0]]).expand(2, 16))
+
+
+def test_a_prioritized_seed_in_a_batch_learns_what_it_learns_alone_and_resumes():
+    config = SMALL.replace(prioritized=True)
+    batch = DQNTrainer(StereoNavConfig(), config, seeds=[3, 5, 8])
+    alone = DQNTrainer(StereoNavConfig(), config, seeds=[5])
+    together, single = batch.run(), alone.run()
+    assert batch.updates == alone.updates >= 100
+    assert torch.equal(seed_rows(batch, 1)["action"], seed_rows(alone, 0)["action"])
+    assert torch.allclose(together["loss"][:, 1], single["loss"][:, 0], rtol=1e-5, atol=1e-7, equal_nan=True)
+    assert torch.allclose(batch.priorities[1], alone.priorities[0], rtol=1e-4, atol=1e-6)
+    assert float(alone.priorities.max()) > 0 and not torch.equal(alone.priorities[0, :64], torch.ones(64))
+    whole, resumed = whole_and_resumed(lambda: DQNTrainer(StereoNavConfig(), config, seeds=[0, 1]), 400)
+    assert torch.equal(resumed.priorities, whole.priorities)
+    assert torch.allclose(resumed.records["loss"], whole.records["loss"], rtol=0, atol=0, equal_nan=True)
+    state = whole.state_dict()
+    state["priorities"] = -state["priorities"]
+    with pytest.raises(ValueError, match="priorities"):
+        DQNTrainer(StereoNavConfig(), config, seeds=[0, 1]).load_state_dict(state)

@@ -14,6 +14,12 @@ TorchRL's sota DQN (``sota-implementations/dqn``) as one program over N seeds:
   gather draws ``[N, batch_size]`` rows (one flat index: TensorDict's two-index gather took
   twice as long);
   n-step returns come from TorchRL's ``MultiStepTransform``;
+- prioritized replay (Schaul et al. 2016, proportional): each seed's priorities are a row of one
+  ``[N, buffer_size]`` tensor and its rows are drawn by the inverse of their cumulative sum at
+  that seed's uniforms, with importance weights ``(size P(i))^-beta`` over their largest.
+  TorchRL's ``PrioritizedSampler`` is one sum tree over one storage, drawing from torch's
+  global generator, so it would mix the seeds' rows and streams (and its C++ segment trees
+  do not load against every torch build);
 - one Adam over the stacked parameters: Adam is elementwise, and the loss is the *sum* of the
   seeds' mean losses, so each seed's slice gets the gradient and the update it would get
   alone; gradient clipping, when asked for, is per seed.
@@ -39,6 +45,7 @@ from torch import nn
 from torchrl.data import LazyTensorStorage
 from torchrl.envs import MultiStepTransform
 
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import check_choice, check_int, check_real
 from torchrl_stereonav.core.rng import EXPLORATION_STREAM, REPLAY_STREAM
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
@@ -61,8 +68,8 @@ class DQNConfig:
     first quarter: chosen over seeds 0-31 on the validation starts (seed 7), where they
     caught 97.6% (worst seed 76%) at 2.46x the oracle's steps against 91.6% (53%) at 3.95x
     for double DQN with the L2 loss over the first half; n-step returns, a dueling head,
-    a hard target, gamma 0.95 or 0.99, wider or deeper MLPs, larger batches or more updates,
-    and twice the frames measured no better (docs/reproduction.md).
+    prioritized replay, a hard target, gamma 0.95 or 0.99, wider or deeper MLPs, larger
+    batches or more updates, and twice the frames measured no better (docs/reproduction.md).
 
     Attributes:
         frames: environment steps per seed (all its robots together); ``--frames`` on the
@@ -82,6 +89,10 @@ class DQNConfig:
         tau: the soft update's rate.
         hard_period: updates between hard copies.
         loss: ``"l2"`` (TorchRL ``DQNLoss``'s default) or ``"smooth_l1"`` (Huber).
+        prioritized: prioritized replay (module docstring); new transitions get the seed's
+            largest priority so far (at least 1), sampled ones ``|delta| + 1e-6``.
+        priority_alpha: how much the priorities shape the draws (0: uniform).
+        priority_beta: the importance weights' exponent.
         max_grad_norm: per-seed gradient-norm clip; None clips nothing.
         eps_init: exploration probability at the start ...
         eps_end: ... annealed linearly to this ...
@@ -107,6 +118,9 @@ class DQNConfig:
     tau: float = 0.01
     hard_period: int = 100
     loss: str = "smooth_l1"
+    prioritized: bool = False
+    priority_alpha: float = 0.6
+    priority_beta: float = 0.4
     max_grad_norm: float | None = None
     eps_init: float = 1.0
     eps_end: float = 0.05
@@ -124,7 +138,9 @@ class DQNConfig:
         check_real("eps_fraction", self.eps_fraction, 0.0, 1.0, open_low=True)
         check_choice("target_update", self.target_update, TARGET_UPDATES)
         check_choice("loss", self.loss, LOSSES)
-        for name in ("double", "dueling"):
+        check_real("priority_alpha", self.priority_alpha, 0.0, float("inf"))
+        check_real("priority_beta", self.priority_beta, 0.0, 1.0)
+        for name in ("double", "dueling", "prioritized"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
 
@@ -140,6 +156,8 @@ class StackedDQN(nn.Module):
     ``MultiStepTransform``) and returns each seed's loss, ``[N]``: the mean over its rows of
     ``(Q(s, a) - y)^2`` (or Huber), ``y = r + gamma^k (1 - terminated) Q_target(s', a')``,
     ``a'`` the online argmax with ``double``, else the target's. Truncated steps bootstrap.
+    A ``"priority_weight"`` entry weights the rows (prioritized replay); the TD errors
+    ``y - Q(s, a)`` are written to the batch's ``"td_error"``, as TorchRL's ``DQNLoss`` does.
     """
 
     def __init__(self, q: nn.Module, config: DQNConfig, observation_key: str = "observation") -> None:
@@ -168,7 +186,9 @@ class StackedDQN(nn.Module):
             per_row = (value - target).square()
         else:
             per_row = nn.functional.smooth_l1_loss(value, target, reduction="none")
-        return per_row.mean(-1)
+        batch.set("td_error", (target - value).detach())
+        weight = batch.get("priority_weight", None)
+        return (per_row if weight is None else per_row * weight).mean(-1)
 
     @torch.no_grad()
     def update_target(self, updates: int) -> None:
@@ -228,6 +248,7 @@ class DQNTrainer(StackedTrainer):
         self.storage = LazyTensorStorage(config.buffer_size * n, device=self.device)
         self.multistep = MultiStepTransform(config.n_steps, config.gamma) if config.n_steps > 1 else None
         self._written = 0  # transitions per seed written to the replay
+        self.priorities = torch.zeros(n, config.buffer_size, device=self.device) if config.prioritized else None
 
     # ------------------------------------------------------------------ acting
     def epsilon(self, frames: int | None = None) -> float:
@@ -265,18 +286,40 @@ class DQNTrainer(StackedTrainer):
         count = items.shape[0] // n
         slots = torch.arange(self._written, self._written + count) % self.config.buffer_size
         self.storage.set((slots.unsqueeze(-1) * n + self._seed_index.T).reshape(-1), items)
+        if self.priorities is not None:
+            top = self.priorities.amax(-1, keepdim=True).clamp_min(1.0)
+            self.priorities[:, slots.to(self.device)] = top
         self._written += count
 
     def sample(self) -> TensorDict:
-        """``[N, batch_size]`` replay rows, seed ``s``'s indices from its replay stream."""
-        size = min(self._written, self.config.buffer_size)
-        slots = torch.from_numpy((self.draw("replay", self.config.batch_size) * size).astype(np.int64))
+        """``[N, batch_size]`` replay rows, seed ``s``'s indices from its replay stream
+        (uniform, or by priority with their ``"priority_weight"`` and ``"slot"``)."""
+        cfg = self.config
+        size = min(self._written, cfg.buffer_size)
+        draws = torch.from_numpy(self.draw("replay", cfg.batch_size))
+        if self.priorities is None:
+            slots = (draws * size).long()
+        else:
+            p = self.priorities[:, :size].double() ** cfg.priority_alpha
+            cumulative = p.cumsum(-1)
+            total = cumulative[:, -1:]
+            slots = torch.searchsorted(cumulative, draws.to(cumulative) * total).clamp_max(size - 1).cpu()
         index = slots * self.num_seeds + self._seed_index
-        return self.storage.get(index.reshape(-1).to(self.device)).reshape(*index.shape)
+        batch = self.storage.get(index.reshape(-1).to(self.device)).reshape(*index.shape)
+        if self.priorities is not None:
+            chosen = p.gather(-1, slots.to(self.device)) / total
+            weight = (size * chosen) ** -cfg.priority_beta
+            largest = (size * p.amin(-1, keepdim=True) / total) ** -cfg.priority_beta
+            batch.set("priority_weight", (weight / largest).float())
+            batch.set("slot", slots.to(self.device))
+        return batch
 
     def update(self) -> torch.Tensor:
         """One gradient step of every seed; returns the seeds' losses ``[N]``."""
-        losses = self.learner(self.sample())
+        batch = self.sample()
+        losses = self.learner(batch)
+        if self.priorities is not None:
+            self.priorities.scatter_(-1, batch.get("slot"), batch.get("td_error").abs() + 1e-6)
         self.optimizer.zero_grad(set_to_none=True)
         losses.sum().backward()
         if self.config.max_grad_norm is not None:
@@ -308,15 +351,21 @@ class DQNTrainer(StackedTrainer):
             "optimizer": _to_cpu(self.optimizer.state_dict()),
             "storage": self.storage.get(torch.arange(written)).cpu().to_dict() if written else {},
             "written": self._written,
+            "priorities": None if self.priorities is None else self.priorities.cpu(),
             "multistep": (self.multistep._buffer.cpu().to_dict()
                           if self.multistep is not None and self.multistep._buffer is not None else None),  # fmt: skip
         }
 
     def _load_state(self, state: dict) -> None:
+        if self.priorities is not None:  # (checked before anything changes)
+            check_tensor(type(self).__name__, "priorities", state.get("priorities"), dtype=torch.float32,
+                         shape=list(self.priorities.shape), low=0)  # fmt: skip
         self.learner.q.load_state_dict(state["q"])
         self.learner.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self._written = int(state["written"])
+        if self.priorities is not None:
+            self.priorities.copy_(state["priorities"])
         if state["storage"]:
             items = TensorDict.from_dict(state["storage"], batch_dims=1).to(self.device)
             self.storage.set(torch.arange(items.shape[0]), items)
