@@ -109,7 +109,9 @@ SLOW_TESTS = {
     "test_replaying_the_tests_actions_retraces_the_tests_and_the_oracles_plans",
     "test_library_modules_import_nothing_from_the_cli", "test_greedy_tests_in_the_kernel_equal_a_step_by_step_torchrl_loop",
     "test_following_the_oracle_catches_in_exactly_its_step_count", "test_joined_checkpoints_name_the_file_that_does_not_join",
-    "test_state_map_solid_initial_and_dashed_split_cells",
+    "test_state_map_solid_initial_and_dashed_split_cells", "test_a_qlambda_seed_in_a_batch_learns_what_it_learns_alone",
+    "test_qlambda_resume_mid_run_gives_the_uninterrupted_run",
+    "test_a_prioritized_seed_in_a_batch_learns_what_it_learns_alone_and_resumes",
 }  # fmt: skip
 
 
