@@ -107,10 +107,11 @@ def reference(tree: Path, frames: int, seeds: int) -> dict:
     import os
 
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    done = subprocess.run([sys.executable, "-c", REFERENCE_RUN, str(frames), str(seeds)], capture_output=True,
-                          text=True, cwd=tree, env=env)  # fmt: skip
-    if done.returncode:
-        raise RuntimeError(f"the reference failed: {done.stderr[-2000:]}")
+    for args in (("64", "1"), (str(frames), str(seeds))):  # a first short run fills the tree's JIT cache
+        done = subprocess.run([sys.executable, "-c", REFERENCE_RUN, *args], capture_output=True, text=True, cwd=tree,
+                              env=env)  # fmt: skip
+        if done.returncode:
+            raise RuntimeError(f"the reference failed: {done.stderr[-2000:]}")
     times = json.loads(done.stdout.strip().splitlines()[-1])
     per_seed = sum(times) / len(times)
     return {"tree": str(tree), "commit": REFERENCE_COMMIT, "seeds": seeds, "frames_per_seed": frames,

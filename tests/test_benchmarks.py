@@ -167,7 +167,7 @@ def test_the_neural_benchmark_writes_every_row(tmp_path: Path, monkeypatch: pyte
                           "--frames", "128", "--env-steps", "3", "--no-recipe"])  # fmt: skip
     assert json.loads(out.read_text()) == result and (result["commit"] is None or len(result["commit"].split("+")[0]) == 40)
     stacked, ref = result["dqn_stacked"], result["dqn_reference"]
-    ((command, kwargs),) = calls  # the reference's own package first on the path, in its tree
+    (_, (command, kwargs)) = calls  # a warm-up, then the timed run: the reference's package first, in its tree
     assert command[-2:] == ["128", "2"] and kwargs["cwd"] == tmp_path and kwargs["env"]["PYTHONPATH"] == str(tmp_path)
     assert ref["seconds_per_seed"] == [2.0, 6.0] and ref["commit"] == neural.REFERENCE_COMMIT
     # Two batches of 64 steps; the 128-row samples start once 128 are stored: 4 updates, in the second.
