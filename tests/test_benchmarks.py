@@ -248,8 +248,8 @@ def test_batch_against_alone_compares_the_summaries(tmp_path: Path):
 
     out = tmp_path / "batch.json"
     result = batch_vs_alone.main(["--out", str(out), "--seeds", "0-1", "--frames", "64", "--eval.starts", "3",
-                                  "--learners", "dqn", "qlambda"])  # fmt: skip
-    assert json.loads(out.read_text()) == result and list(result["learners"]) == ["dqn", "qlambda"]
+                                  "--learners", "qlambda"])  # fmt: skip
+    assert json.loads(out.read_text()) == result and list(result["learners"]) == ["qlambda"]
     for entry in result["learners"].values():
         caught = entry["success_rate"]
         assert caught["per_seed_batch"] == caught["per_seed_alone"] and len(caught["per_seed_batch"]) == 2

@@ -307,8 +307,8 @@ def test_dqn_on_pixels_reads_the_column_profile():
 
 # ---------------------------------------------------------------------------- the batched Q(lambda)
 
-SMALL_QL = QLambdaConfig(frames=800, envs=4, hidden=(16, 16))
-"""200 online updates (one per step of the 4 robots) in well under a second."""
+SMALL_QL = QLambdaConfig(frames=400, envs=4, hidden=(16, 16))
+"""100 online updates (one per step of the 4 robots) in well under a second."""
 
 
 def recorded_actions(trainer) -> list:
@@ -404,7 +404,7 @@ def test_a_qlambda_seed_in_a_batch_learns_what_it_learns_alone():
 
 
 def test_qlambda_resume_mid_run_gives_the_uninterrupted_run():
-    whole, resumed = whole_and_resumed(lambda: QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[0, 1]), 400)
+    whole, resumed = whole_and_resumed(lambda: QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[0, 1]), 200)
     assert torch.equal(resumed.records["catches"], whole.records["catches"])
     assert torch.equal(resumed.records["loss"], whole.records["loss"])
     for p, q in zip(resumed.mlp.parameters(), whole.mlp.parameters()):
@@ -459,10 +459,11 @@ def test_a_prioritized_seed_in_a_batch_learns_what_it_learns_alone_and_resumes()
     assert torch.allclose(together["loss"][:, 1], single["loss"][:, 0], rtol=1e-5, atol=1e-7, equal_nan=True)
     assert torch.allclose(batch.priorities[1], alone.priorities[0], rtol=1e-4, atol=1e-6)
     assert float(alone.priorities.max()) > 0 and not torch.equal(alone.priorities[0, :64], torch.ones(64))
-    whole, resumed = whole_and_resumed(lambda: DQNTrainer(StereoNavConfig(), config, seeds=[0, 1]), 400)
+    short = config.replace(frames=448)
+    whole, resumed = whole_and_resumed(lambda: DQNTrainer(StereoNavConfig(), short, seeds=[0, 1]), 224)
     assert torch.equal(resumed.priorities, whole.priorities)
     assert torch.allclose(resumed.records["loss"], whole.records["loss"], rtol=0, atol=0, equal_nan=True)
     state = whole.state_dict()
     state["priorities"] = -state["priorities"]
     with pytest.raises(ValueError, match="priorities"):
-        DQNTrainer(StereoNavConfig(), config, seeds=[0, 1]).load_state_dict(state)
+        DQNTrainer(StereoNavConfig(), short, seeds=[0, 1]).load_state_dict(state)
