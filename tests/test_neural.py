@@ -134,6 +134,20 @@ def test_the_dqn_loss_by_hand(double):
     assert torch.allclose(learner(batch), torch.tensor([loss0, loss1]), atol=1e-6)
 
 
+def test_the_step_size_falls_linearly_to_the_last_batch():
+    trainer = DQNTrainer(StereoNavConfig(), SMALL, seeds=[0])
+    steps = []
+    update = trainer.update
+    trainer.update = lambda: (update(), steps.append(trainer.optimizer.param_groups[0]["lr"]))[0]
+    trainer.run()
+    batches = SMALL.frames // SMALL.frames_per_batch  # 112; updates from the 2nd batch (16 rows stored)
+    assert steps[0] == pytest.approx(SMALL.lr * (1 - 1 / batches)) and steps[-1] == pytest.approx(SMALL.lr / batches)
+    assert len(steps) == batches - 1 and all(a > b for a, b in zip(steps, steps[1:]))
+    constant = DQNTrainer(StereoNavConfig(), SMALL.replace(anneal=False), seeds=[0])
+    constant.run()
+    assert constant.optimizer.param_groups[0]["lr"] == SMALL.lr
+
+
 def test_soft_and_hard_target_updates():
     net = StackedMLP(2, 5, seeds=[0], hidden=(4,))
     soft = StackedDQN(net, DQNConfig(tau=0.25))

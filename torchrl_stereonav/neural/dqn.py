@@ -62,14 +62,14 @@ LOSSES = ("l2", "smooth_l1")
 class DQNConfig:
     """The DQN learner of N stacked seeds (each field is a command-line option, ``--dqn.*``).
 
-    The defaults are TorchRL's sota DQN's shape at the budget the tabular presets are compared
-    at (22,016 steps a seed, 8 robots, 4 updates of 128 rows per 64 steps, a soft target at
-    0.01), with the Huber loss, one-step targets, no double DQN and epsilon annealed over the
-    first quarter: chosen over seeds 0-31 on the validation starts (seed 7), where they
-    caught 97.6% (worst seed 76%) at 2.46x the oracle's steps against 91.6% (53%) at 3.95x
-    for double DQN with the L2 loss over the first half; n-step returns, a dueling head,
-    prioritized replay, a hard target, gamma 0.95 or 0.99, wider or deeper MLPs, larger
-    batches or more updates, and twice the frames measured no better (docs/reproduction.md).
+    The defaults are TorchRL's sota DQN's shape (8 robots, 4 updates of 128 rows per 64 steps,
+    a soft target at 0.01) with the Huber loss, one-step targets, no double DQN, epsilon
+    annealed over the first quarter, and Adam's step size annealed linearly to 0 over 176,128
+    steps a seed: chosen over seeds 0-31 on the validation starts (seed 7), where they caught
+    100.0% (worst seed 100%) at 1.23x the oracle's steps; at a constant step size and 22,016
+    steps 97.6% (76%) at 2.46x, and more steps at a constant step size did worse. n-step
+    returns, a dueling head, prioritized replay, a hard target, gamma 0.95 or 0.99, wider or
+    deeper MLPs, larger batches or more updates measured no better (docs/reproduction.md).
 
     Attributes:
         frames: environment steps per seed (all its robots together); ``--frames`` on the
@@ -80,6 +80,7 @@ class DQNConfig:
         batch_size: replay rows per seed and update.
         buffer_size: replay capacity per seed, in transitions.
         lr: Adam's step size.
+        anneal: the step size falls linearly from ``lr`` to 0 over ``frames``.
         gamma: discount of the learner (the paper's 0.9 by default).
         double: double DQN (the online network picks the next action, the target values it).
         dueling: a dueling head (``V + A - mean A``).
@@ -103,13 +104,14 @@ class DQNConfig:
             images, read through their :class:`~torchrl_stereonav.neural.stacked.ColumnProfile`).
     """
 
-    frames: Annotated[int, BUDGET] = 22_016
+    frames: Annotated[int, BUDGET] = 176_128
     envs: int = 8
     frames_per_batch: int = 64
     updates_per_batch: int = 4
     batch_size: int = 128
     buffer_size: int = 50_000
     lr: float = 1e-3
+    anneal: bool = True
     gamma: float = 0.9
     double: bool = False
     dueling: bool = False
@@ -140,7 +142,7 @@ class DQNConfig:
         check_choice("loss", self.loss, LOSSES)
         check_real("priority_alpha", self.priority_alpha, 0.0, float("inf"))
         check_real("priority_beta", self.priority_beta, 0.0, 1.0)
-        for name in ("double", "dueling", "prioritized"):
+        for name in ("anneal", "double", "dueling", "prioritized"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
 
@@ -322,6 +324,8 @@ class DQNTrainer(StackedTrainer):
             self.priorities.scatter_(-1, batch.get("slot"), batch.get("td_error").abs() + 1e-6)
         self.optimizer.zero_grad(set_to_none=True)
         losses.sum().backward()
+        if self.config.anneal:
+            self.optimizer.param_groups[0]["lr"] = self.annealed(self.config.lr)
         if self.config.max_grad_norm is not None:
             clip_per_seed(list(self.learner.q.parameters()), self.config.max_grad_norm)
         self.optimizer.step()

@@ -98,6 +98,8 @@ class QLambdaConfig:
         check_real("greedy_prob", self.greedy_prob, 0.0, 1.0)
         check_choice("lost_credit", self.lost_credit, LOST_CREDITS)
         check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        if not isinstance(self.anneal, bool):
+            raise ValueError(f"anneal must be a bool, got {self.anneal!r}")
 
     replace = replace_fields
 
@@ -190,7 +192,7 @@ class QLambdaTrainer(StackedTrainer):
             along = torch.where(pair.view(shape), grad, trace)
             directions.append(torch.einsum("nb,nb...->n...", weight, along))
             trace.mul_(decay.view(shape))
-        alpha = cfg.alpha * (1.0 - min(1.0, (self.frames - cfg.envs) / cfg.frames)) if cfg.anneal else cfg.alpha
+        alpha = self.annealed(cfg.alpha) if cfg.anneal else cfg.alpha
         if self.optimizer is None:
             torch._foreach_add_(self.parameters, directions, alpha=alpha)
         else:

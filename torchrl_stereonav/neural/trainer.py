@@ -143,6 +143,12 @@ class StackedTrainer:
     def num_seeds(self) -> int:
         return len(self.seeds)
 
+    def annealed(self, value: float) -> float:
+        """``value`` scaled down linearly over the budget: itself during the first batch, falling
+        to ``value / batches`` in the last (``config.frames``; a learner's ``anneal`` option)."""
+        cfg = self.config
+        return value * (1.0 - min(1.0, (self.frames - cfg.frames_per_batch) / cfg.frames))
+
     def draw(self, stream: str, count: int) -> np.ndarray:
         """The next ``count`` numbers of every seed's ``stream``: float64 ``[N, count]`` in [0, 1)."""
         return uniforms(self._keys[stream], self._counters[stream], count)
