@@ -42,7 +42,7 @@ def whole(tmp_path_factory) -> Path:
 def test_engines_and_chunks_give_the_same_rows(tmp_path, whole):
     pytest.importorskip("ray")
     file = variants_file(tmp_path)
-    run_sweep(tmp_path / "ray", file, "--engine", "ray", "--num-cpus", "2", "--chunk", "2")
+    run_sweep(tmp_path / "ray", file, "--engine", "ray", "--num-cpus", "1", "--chunk", "2")
     first, second = rows(whole), rows(tmp_path / "ray")
     assert first == second and len(first) == 9
     assert [(r["variant"], r["seed"]) for r in first] == [(v, s) for v in VARIANTS for s in (0, 1, 2)]
