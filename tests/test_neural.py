@@ -425,6 +425,13 @@ def test_qlambda_resume_mid_run_gives_the_uninterrupted_run():
         assert torch.equal(p, q)
     for p, q in zip(resumed.traces, whole.traces):
         assert torch.equal(p, q)
+    state = whole.state_dict()
+    state["traces"][1] = state["traces"][1][:, :2]  # the traces of 2 robots where there are 4
+    fresh = QLambdaTrainer(StereoNavConfig(), SMALL_QL, seeds=[0, 1])
+    before = [p.clone() for p in fresh.mlp.parameters()]
+    with pytest.raises(ValueError, match=r"traces\[1\]"):
+        fresh.load_state_dict(state)
+    assert all(torch.equal(p, q) for p, q in zip(before, fresh.mlp.parameters()))  # nothing changed
 
 
 def test_qlambda_settings_and_pixels():

@@ -35,6 +35,7 @@ from typing import Annotated, Sequence
 import torch
 from tensordict import TensorDict
 
+from torchrl_stereonav._checks import check_tensor
 from torchrl_stereonav.config import LOST_CREDITS, check_choice, check_real
 from torchrl_stereonav.envs.stereo_nav import StereoNavConfig
 from torchrl_stereonav.neural.stacked import ProfileMLP, StackedQValue
@@ -215,8 +216,18 @@ class QLambdaTrainer(StackedTrainer):
         }
 
     def _load_state(self, state: dict) -> None:
+        where = type(self).__name__  # (everything checked before anything changes)
+        traces = state.get("traces")
+        if not isinstance(traces, list) or len(traces) != len(self.traces):
+            raise ValueError(f"corrupted or mismatched checkpoint: {where} 'traces' must be a list of "
+                             f"{len(self.traces)} tensors")  # fmt: skip
+        for k, (saved, mine) in enumerate(zip(traces, self.traces)):
+            check_tensor(where, f"traces[{k}]", saved, dtype=mine.dtype, shape=list(mine.shape), finite=True)
+        if state.get("next_action") is not None:
+            check_tensor(where, "next_action", state["next_action"], dtype=torch.int64,
+                         shape=[self.num_seeds, self.config.envs], low=0, high=self.env_config.num_actions - 1)  # fmt: skip
         self.mlp.load_state_dict(state["net"])
-        for trace, saved in zip(self.traces, state["traces"], strict=True):
+        for trace, saved in zip(self.traces, traces):
             trace.copy_(saved)
         self.rule.load_state_dict(state["rule"])
         if self.optimizer is not None:
