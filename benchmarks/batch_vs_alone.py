@@ -22,7 +22,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import torch  # noqa: E402
 
 from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
@@ -30,7 +29,7 @@ from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
 from torchrl_stereonav.config import EvalConfig, check_int, check_seeds  # noqa: E402
 from torchrl_stereonav.neural import DQNConfig, DQNTrainer, PPOConfig, PPOTrainer, QLambdaConfig, QLambdaTrainer  # noqa: E402
 from torchrl_stereonav.stats import BOUNDS, difference_ci, figure_ci  # noqa: E402
-from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.neural.experiment import greedy_tests  # noqa: E402
 
 LEARNERS = {"dqn": (DQNTrainer, DQNConfig), "ppo": (PPOTrainer, PPOConfig), "qlambda": (QLambdaTrainer, QLambdaConfig)}
 FIGURES = ("success_rate", "steps_ratio_to_oracle")
@@ -64,9 +63,7 @@ def train_and_test(trainer_class, config, seeds, args: Args) -> tuple[list[dict]
     started = time.perf_counter()
     trainer.run()
     seconds = time.perf_counter() - started
-    starts = evaluation_starts(env, args.eval.starts, args.eval.seed)
-    with torch.no_grad():
-        tests = evaluate(env.replace(float_observation=True), None, copy.deepcopy(trainer.policy()).cpu(), starts)
+    tests = greedy_tests(copy.deepcopy(trainer.policy()).cpu(), env, args.eval)
     return [{name: test[name] for name in FIGURES} for test in tests], seconds
 
 

@@ -23,15 +23,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import torch  # noqa: E402
 
 from benchmarks._stamp import stamp  # noqa: E402
 from torchrl_stereonav import StereoNavConfig  # noqa: E402
 from torchrl_stereonav.cli import parse_config, write_json  # noqa: E402
-from torchrl_stereonav.config import check_int, check_seeds  # noqa: E402
+from torchrl_stereonav.config import EvalConfig, check_int, check_seeds  # noqa: E402
 from torchrl_stereonav.neural import QLambdaConfig, QLambdaTrainer  # noqa: E402
 from torchrl_stereonav.stats import figure_ci  # noqa: E402
-from torchrl_stereonav.training import evaluate, evaluation_starts  # noqa: E402
+from torchrl_stereonav.neural.experiment import greedy_tests  # noqa: E402
 
 PAPER = {"optimizer": "sgd", "lost_credit": "traces", "anneal": False}
 """The paper's Figure 2 on the network: plain steps, the -1 along every trace, a constant step size."""
@@ -84,9 +83,8 @@ def run_variant(changes: dict, args: Args) -> dict:
     started = time.perf_counter()
     trainer.run()
     seconds = time.perf_counter() - started
-    starts = evaluation_starts(env, args.eval_starts, args.eval_seed)
-    with torch.no_grad():
-        tests = evaluate(env.replace(float_observation=True), None, copy.deepcopy(trainer.policy()).cpu(), starts)
+    tests = greedy_tests(copy.deepcopy(trainer.policy()).cpu(), env, EvalConfig(starts=args.eval_starts,
+                                                                               seed=args.eval_seed))  # fmt: skip
     caught = [t["success_rate"] for t in tests]
     actions = [t["caught_actions"] for t in tests if t["caught_actions"] is not None]
     failures = {kind: sum(t["failures"][kind] for t in tests) for kind in tests[0]["failures"]}

@@ -16,7 +16,7 @@ import torch
 
 from torchrl_stereonav.neural.trainer import StackedTrainer
 
-__all__ = ["SUMMARY_KEYS", "plot_catches", "run_stacked", "seed_results", "train_resumable"]
+__all__ = ["SUMMARY_KEYS", "greedy_tests", "plot_catches", "run_stacked", "seed_results", "train_resumable"]
 
 SUMMARY_KEYS = ("eval_success_rate", "eval_mean_steps", "steps_ratio_to_oracle", "spl", "train_catches")
 """The per-seed figures a network recipe summarizes over seeds (mean, 95% interval, IQM)."""
@@ -60,8 +60,6 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     """
     from torchrl_stereonav._io import save_atomic, write_json
     from torchrl_stereonav.stats import summarize
-    from torchrl_stereonav.training import evaluate, evaluation_starts
-
     started = time.perf_counter()
     train_resumable(trainer, run, logger, checkpoint_seconds=config.checkpoint_seconds, progress=config.progress)
     train_seconds = time.perf_counter() - started
@@ -69,10 +67,7 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     policy = copy.deepcopy(trainer.policy()).cpu()  # the tests step a CPU env
     save_atomic({"seeds": list(config.seeds), "observation": trainer.observation_key,
                  "network": policy.net.state_dict()}, out / "networks.pt")  # fmt: skip
-    starts = evaluation_starts(config.env, config.eval.starts, config.eval.seed)
-    with torch.no_grad():
-        tests = evaluate(config.env.replace(float_observation=True), None, policy, starts,
-                         max_steps=config.eval.max_steps, ties=config.eval.ties)  # fmt: skip
+    tests = greedy_tests(policy, config.env, config.eval)
     records = trainer.records
     runs, curves = [], {}
     for index, (seed, test) in enumerate(zip(config.seeds, tests)):
@@ -89,6 +84,18 @@ def run_stacked(config: Any, trainer: StackedTrainer, run: Any, logger: Any, *, 
     write_json(out / "results.json", results)
     run.complete()
     return results
+
+
+def greedy_tests(policy: Any, env_config: Any, eval_config: Any) -> list[dict]:
+    """Every stacked seed's greedy tests: ``policy`` (a CPU copy of a trainer's ``policy()``)
+    from ``eval_config``'s fixed, seeded starts in ``env_config``'s task on the float
+    observation; one :func:`~torchrl_stereonav.training.evaluate` dict per seed."""
+    from torchrl_stereonav.training import evaluate, evaluation_starts
+
+    starts = evaluation_starts(env_config, eval_config.starts, eval_config.seed)
+    with torch.no_grad():
+        return evaluate(env_config.replace(float_observation=True), None, policy, starts,
+                        max_steps=eval_config.max_steps, ties=eval_config.ties)  # fmt: skip
 
 
 def seed_results(method: str, curve: list[tuple[int, float]], evaluation: dict, **extra) -> dict:
